@@ -1,0 +1,1 @@
+"""btfrig.pipeline: the end-to-end job, Dask batches and the report."""

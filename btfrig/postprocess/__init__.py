@@ -1,0 +1,1 @@
+"""btfrig.postprocess."""

@@ -1,0 +1,90 @@
+"""The ``acquisition`` config section: what to measure, how to expose it, which calibration shots.
+
+Registered with :func:`btfrig.config.register_section` on import (``load_config`` imports it).
+Every field has a default, so a config may omit the section entirely.
+"""
+
+from __future__ import annotations
+
+from btfrig.config import Field, Section, register_section
+
+__all__ = ["ACQUISITION"]
+
+
+def _check_exposure(d, fail):
+    if d["min_s"] > d["max_s"]:
+        fail("min_s", f"{d['min_s']} > max_s {d['max_s']}")
+    if not d["min_s"] <= d["exposure_s"] <= d["max_s"]:
+        fail("exposure_s", f"{d['exposure_s']} outside [min_s, max_s] = [{d['min_s']}, {d['max_s']}]")
+    if d["underexposed_level"] >= d["saturation_level"]:
+        fail("underexposed_level", "must be below saturation_level")
+
+
+EXPOSURE = Section({
+    "policy": Field(str, default="auto", choices=("auto", "fixed"),
+                    doc="auto: test shots choose a fixed exposure or a bracket; fixed: use exposure_s"),
+    "exposure_s": Field(float, default=0.01, range=(1e-5, 60.0),
+                        doc="seconds; the fixed exposure, or the first test-shot exposure of auto"),
+    "gain": Field(float, default=1.0, range=(1.0, 64.0), doc="linear gain, 1 = base ISO"),
+    "min_s": Field(float, default=1e-4, range=(1e-5, 60.0), doc="shortest exposure auto may choose, s"),
+    "max_s": Field(float, default=2.0, range=(1e-5, 60.0), doc="longest exposure auto may choose, s"),
+    "max_brackets": Field(int, default=3, range=(1, 3), doc="at most this many exposures per shot"),
+    "bracket_ratio": Field(float, default=8.0, range=(1.5, 256.0),
+                           doc="preferred ratio between successive bracket exposures"),
+    "saturation_level": Field(float, default=0.98, range=(0.1, 1.0),
+                              doc="a pixel is saturated at or above this fraction of (white - black)"),
+    "underexposed_level": Field(float, default=0.02, range=(0.0, 0.5),
+                                doc="a pixel is underexposed below this fraction of (white - black)"),
+    "saturated_max_frac": Field(float, default=0.005, range=(0.0, 1.0),
+                                doc="largest allowed saturated pixel fraction at the brightest configuration"),
+    "underexposed_max_frac": Field(float, default=0.05, range=(0.0, 1.0),
+                                   doc="largest allowed underexposed pixel fraction at the darkest configuration"),
+    "target_level": Field(float, default=0.8, range=(0.1, 1.0),
+                          doc="auto aims the (1 - saturated_max_frac) quantile at this fraction of range"),
+    "roi_frac": Field(float, default=0.5, range=(0.05, 1.0),
+                      doc="statistics over the central roi_frac x roi_frac of the frame (the sample)"),
+    "test_configs": Field(int, default=2, range=(1, 8),
+                          doc="test shots at this many brightest and this many darkest configurations"),
+    "max_iterations": Field(int, default=6, range=(1, 20), doc="test-shot rounds per configuration"),
+}, doc="Exposure policy.", check=_check_exposure)
+
+CALIBRATION = Section({
+    "dark": Field(bool, default=True, doc="dark frames (lamp off), one per exposure of the bracket"),
+    "white": Field(str, default="cross", choices=("cross", "all", "none"),
+                   doc="white target at: cross = every view with the light nearest the normal plus the "
+                       "frontal view with every light (2V-1 shots, for a separable lamp/vignetting model); "
+                       "all = every (view, light) pair (per-configuration division); none"),
+    "chart": Field(bool, default=True, doc="colour chart, frontal view, light at chart_light_theta_deg"),
+    "chart_light_theta_deg": Field(float, default=40.0, range=(20.0, 60.0)),
+    "geocal_poses": Field(int, default=12, range=(0, 81), doc="chessboard poses for Zhang calibration (>= 10)"),
+    "geocal_max_theta_deg": Field(float, default=60.0, range=(10.0, 80.0),
+                                  doc="most oblique chessboard view (corner detection fails beyond)"),
+}, doc="Calibration shots, each tagged with its role in the journal.",
+    check=lambda d, fail: fail("geocal_poses", "needs 0 or >= 10 poses") if 0 < d["geocal_poses"] < 10 else None)
+
+SCHEDULE = Section({
+    "order": Field(str, default="tour", choices=("tour", "lexicographic"),
+                   doc="tour: nearest neighbour + 2-opt/Or-opt on move time; lexicographic: view-major"),
+    "budget_s": Field(float, default=5.0, range=(0.0, 600.0), doc="wall-clock seconds for tour improvement"),
+    "neighbours": Field(int, default=10, range=(2, 50), doc="candidate neighbours per shot for 2-opt/Or-opt"),
+})
+
+ACQUISITION = Section({
+    "sampling": Field(str, default="h1", doc="h1 | h2 | dome151 | path to a CSV of directions"),
+    "seed": Field(int, default=0, doc="seed of everything random in the run (simulator, test shots)"),
+    "exposure": EXPOSURE,
+    "calibration": CALIBRATION,
+    "schedule": SCHEDULE,
+    "settle_s": Field(float, default=0.3, range=(0.0, 60.0), doc="wait after each move before exposing, s"),
+    "move_timeout_s": Field(float, default=60.0, range=(0.1, 3600.0),
+                            doc="a move not finished this long after its predicted time is a fault, s"),
+    "capture_retries": Field(int, default=2, range=(0, 10), doc="retries of a failed capture"),
+    "read_retries": Field(int, default=2, range=(0, 10), doc="retries of a failed position read-back"),
+    "position_tolerance": Field(float, default=0.5, range=(0.0, None),
+                                doc="largest allowed |commanded - read-back| per axis, axis units"),
+    "torque_off_at_end": Field(bool, default=False,
+                               doc="switch servo torque off at the end (false: hold the pose)"),
+    "progress_every_s": Field(float, default=2.0, range=(0.05, 3600.0), doc="progress line interval"),
+}, doc="What to measure and how to expose it.")
+
+register_section("acquisition", ACQUISITION)

@@ -1,0 +1,201 @@
+"""``btfrig report RUN``: one self-contained HTML file a lab operator opens in a browser.
+
+Sections: sampling on the hemisphere (measured / flagged / missing shots), the schedule's
+timeline with predicted vs. actual duration (journal), registration residuals per view
+elevation and the colour chart's CIEDE2000 per patch (postprocess summary), eigenvalue
+decay per view slot (seed Fig. 5.8, from the stack), original / reconstructed / difference
+images (seed Fig. 5.7, stack vs. compressed BTF) and the codec trade table. Plots are
+embedded base64 PNGs; a section whose input is absent says so instead of failing.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.fileio import atomic_write
+from btfrig.frames import angles_from_dir
+from btfrig.pipeline import plots
+from btfrig.pipeline.reportdata import (chart_delta_e, find_artefacts, pick_slots, read_journal,
+                                        registration_residuals, shot_status, slot_eigenvalues, timeline)
+
+log = logging.getLogger(__name__)
+
+__all__ = ["build_report", "render_html"]
+
+_CSS = """body{font-family:sans-serif;max-width:1150px;margin:1em auto;color:#222}
+h1{font-size:1.5em}h2{font-size:1.15em;border-bottom:1px solid #ccc;margin-top:1.6em}
+img{max-width:100%}.absent{color:#8a4b00;background:#fff4e0;padding:.4em .7em;border-left:4px solid #f28e2b}
+table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ccc;padding:.2em .6em;text-align:right}
+th{background:#f0f0f0}.kv td{text-align:left}"""
+
+
+def _img(png: bytes, alt: str) -> str:
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
+
+
+def _absent(why: str) -> str:
+    return f'<p class="absent">Not available: {html.escape(why)}</p>'
+
+
+def _table(rows: list[dict]) -> str:
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in cols)
+
+    def cell(v):
+        if isinstance(v, float):
+            v = f"{v:.4g}"
+        return f"<td>{html.escape('' if v is None else str(v))}</td>"
+    body = "".join("<tr>" + "".join(cell(r.get(c)) for c in cols) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _fmt_s(s):
+    if s is None:
+        return "unknown"
+    return f"{s:.1f} s ({s / 3600:.2f} h)" if s >= 60 else f"{s:.2f} s"
+
+
+def _section(title, fn):
+    """Run one section builder; an exception becomes a plain 'not available' line, not a failure."""
+    try:
+        body = fn()
+    except Exception as exc:  # noqa: BLE001 - a broken input must not stop the other sections
+        log.warning("report section %r failed: %s", title, exc)
+        body = _absent(f"{type(exc).__name__}: {exc}")
+    return f"<h2>{html.escape(title)}</h2>\n{body}\n"
+
+
+def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=None,
+                n_directions: int = 3) -> str:
+    """The report for ``run_dir`` as an HTML string (see :func:`build_report`)."""
+    art = find_artefacts(run_dir, stack=stack, summary=summary, compressed=compressed, trade=trade)
+    records = read_journal(art.run)
+    st = None
+    if art.stack is not None:
+        from btfrig.stackformat import open_stack
+
+        st = open_stack(art.stack)
+    summ = json.loads(art.summary.read_text()) if art.summary is not None else None
+    parts = []
+
+    def overview():
+        tl = timeline(records)
+        rows = [("run", art.run), ("run id", tl["run_id"]), ("exit status", tl["exit_status"]),
+                ("stack", art.stack or "none"), ("postprocess summary", art.summary or "none"),
+                ("compressed BTF", art.compressed or "none"), ("exported .btf", art.exported or "none")]
+        if st is not None:
+            rows.append(("stack shape (V, L, H, W, 3)", st.shape))
+        return '<table class="kv">' + "".join(
+            f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in rows) + "</table>"
+
+    def sampling():
+        ok = np.asarray(st.shot_ok[...]) if st is not None else None
+        vd, ld, status = shot_status(records, shot_ok=ok)
+        note = "" if st is not None else _absent("no normtexture stack, so flagged shots cannot be told apart")
+        return note + _img(plots.plot_sampling(vd, ld, status), "sampling on the hemisphere")
+
+    def schedule():
+        tl = timeline(records)
+        if not len(tl["actual_t_s"]):
+            return _absent("the journal has no shot records yet")
+        txt = (f"<p>Actual duration (journal, wall clock): {_fmt_s(tl['actual_total_s'])}; predicted rig time "
+               f"(plan): {_fmt_s(tl['predicted_total_s'])}")
+        if tl["time_scale"]:
+            txt += f"; simulated with time scale {tl['time_scale']} (rig time = wall time x scale)"
+        txt += f". {len(tl['actual_t_s'])} frames written.</p>"
+        return txt + _img(plots.plot_timeline(tl["actual_t_s"], predicted_t_s=tl["predicted_t_s"],
+                                              events=tl["events"]), "timeline")
+
+    def residuals():
+        if summ is None:
+            return _absent("no postprocess summary JSON (run `btfrig postprocess RUN`)")
+        got = registration_residuals(summ)
+        if got is None:
+            return _absent(f"{art.summary} has no registration residuals")
+        return _img(plots.plot_residuals(*got), "registration residuals")
+
+    def chart():
+        if summ is None:
+            return _absent("no postprocess summary JSON (run `btfrig postprocess RUN`)")
+        got = chart_delta_e(summ)
+        if got is None:
+            return _absent(f"{art.summary} has no colour-chart CIEDE2000 values")
+        return _img(plots.plot_delta_e(got[0], names=got[1]), "CIEDE2000 per patch")
+
+    def eigen():
+        if st is None:
+            return _absent("no normtexture stack")
+        slots = pick_slots(st.nominal_view_dir)
+        return _img(plots.plot_eigenvalues(slot_eigenvalues(st, slots)), "eigenvalue decay")
+
+    def recon():
+        if st is None:
+            return _absent("no normtexture stack")
+        btf = None
+        why = "no compressed BTF file"
+        if art.compressed is not None:
+            import btfrig
+
+            btf = btfrig.open(art.compressed)
+        ok = np.asarray(st.shot_ok[...])
+        rows = []
+        for v in pick_slots(st.nominal_view_dir)[:n_directions]:
+            ls = np.flatnonzero(ok[v]) if ok[v].any() else np.arange(st.shape[1])
+            ld = st.nominal_light_dir[ls]
+            l_idx = int(ls[np.argmin(np.abs(np.degrees(angles_from_dir(ld)[0]) - 40))])
+            vdir, ldir = np.asarray(st.view_dir[v, l_idx]), np.asarray(st.light_dir[v, l_idx])
+            orig = np.asarray(st.normtex[v, l_idx], np.float32)
+            rec = np.asarray(btf.texture(vdir, ldir), np.float32) if btf is not None else None
+            tv, pv = np.degrees(angles_from_dir(vdir))
+            tl_, pl = np.degrees(angles_from_dir(ldir))
+            rows.append((f"view {v} ({tv:.0f},{pv:.0f}) light {l_idx} ({tl_:.0f},{pl:.0f})", orig, rec))
+        note = "" if btf is not None else _absent(f"{why}: showing originals only")
+        return note + _img(plots.plot_reconstruction(rows), "original reconstructed difference")
+
+    def trade_table():
+        if art.trade is None:
+            return _absent("no codec trade table (codec_trade.json; `btfrig demo` writes one)")
+        data = json.loads(art.trade.read_text())
+        rows = data["rows"] if isinstance(data, dict) else data
+        return _table(rows) if rows else _absent(f"{art.trade} is empty")
+
+    for title, fn in (("Overview", overview), ("Sampling on the hemisphere", sampling),
+                      ("Schedule: timeline, predicted vs. actual duration", schedule),
+                      ("Registration residuals per view elevation", residuals),
+                      ("Colour chart: CIEDE2000 per patch", chart),
+                      ("Eigenvalue decay per view slot (per-view PCA, cf. seed Fig. 5.8)", eigen),
+                      ("Original / reconstructed / difference (cf. seed Fig. 5.7)", recon),
+                      ("Codec trade-off", trade_table)):
+        parts.append(_section(title, fn))
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>btfrig report: "
+            f"{html.escape(art.run.name)}</title><style>{_CSS}</style></head><body>\n"
+            f"<h1>btfrig measurement report: {html.escape(art.run.name)}</h1><p>generated {now}</p>\n"
+            + "".join(parts) + "</body></html>\n")
+
+
+def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None, trade=None) -> Path:
+    """Write the HTML report for ``run_dir`` atomically and return its path.
+
+    Parameters
+    ----------
+    run_dir : path
+        A run directory (``journal.jsonl`` required; everything else optional).
+    out : path, optional
+        Output file (default ``RUN/report.html``).
+    stack, summary, compressed, trade : path, optional
+        Override the artefact paths found via ``RUN/artefacts.json`` or default names.
+    """
+    out = Path(out) if out is not None else Path(run_dir) / "report.html"
+    text = render_html(run_dir, stack=stack, summary=summary, compressed=compressed, trade=trade)
+    with atomic_write(out, "w") as f:
+        f.write(text)
+    log.info("report written to %s", out)
+    return out

@@ -1,0 +1,190 @@
+"""Direction samplings of the hemisphere: which view and light directions a measurement uses.
+
+A measurement takes every (view, light) pair of a sampling (81 x 81 = 6561 shots for H1/H2).
+Directions are sample-local unit vectors (:mod:`btfrig.frames`).
+
+Built-in samplings
+------------------
+``h1``, ``h2``
+    The seed thesis's Table 5.1 (= Table 2.4 for H2): rings at theta = 0, 17, 34, 51, 68, 85
+    (H1) resp. 0, 15, 30, 45, 60, 75 deg (H2) with dphi = -, 60, 30, 20, 18, 15 deg, i.e.
+    1, 6, 12, 18, 20, 24 directions per ring, 81 in all. Every ring starts at phi = 0: the
+    table's footnote puts the pole shot at phi = 0, and every direction the thesis names
+    is a multiple of its ring's dphi from 0 (view slots (60, 342), (45, 300), (75, 45) in
+    Fig. 5.8 / 5.6, light (45, 200) in Fig. 5.18, (60, 144) and (60, 18) in Fig. 2.16).
+``dome151``
+    The 151 directions of the Bonn dome (Dome I) used for the UBO2014 data, from the
+    University of Bonn's btflib (``matlab/+utils/create_ubo_dome1_sampling.m``): rings at
+    theta = 0, 11, 23.5, 30, 37.5, 45, 52.5, 60, 67.5, 75 deg with 1, 6, 12, 12, 12, 18, 18,
+    24, 24, 24 directions, evenly spaced in phi starting at an offset of 0, 15, 0, 15, 0,
+    0, 7.5, 0, 7.5, 0 deg. (btflib reports phi in [-180, 180); here phi is in [0, 360).)
+    It agrees with the angles btf-extractor documents for a UBO2014 file, e.g.
+    (theta_l, phi_l, theta_v, phi_v) = (60, 270, 60, 135).
+CSV file
+    Any path ending in ``.csv`` with header ``theta_deg,phi_deg`` and one direction per line
+    (``#`` starts a comment); theta in [0, 90), phi any (wrapped to [0, 360)); duplicate
+    directions are refused. See ``configs/sampling/``.
+
+Examples
+--------
+>>> s = get_sampling("h1")
+>>> len(s), s.theta_deg[:8].tolist()
+(81, [0.0, 17.0, 17.0, 17.0, 17.0, 17.0, 17.0, 34.0])
+>>> s.phi_deg[1:7].tolist()
+[0.0, 60.0, 120.0, 180.0, 240.0, 300.0]
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.frames import angle_between, dir_from_angles
+
+__all__ = ["Sampling", "get_sampling", "ring_sampling", "SAMPLINGS", "SamplingError"]
+
+log = logging.getLogger(__name__)
+
+#: Rings of the built-in samplings: (theta_deg, count, phi offset deg).
+SAMPLINGS = {
+    "h1": [(0.0, 1, 0.0), (17.0, 6, 0.0), (34.0, 12, 0.0), (51.0, 18, 0.0), (68.0, 20, 0.0), (85.0, 24, 0.0)],
+    "h2": [(0.0, 1, 0.0), (15.0, 6, 0.0), (30.0, 12, 0.0), (45.0, 18, 0.0), (60.0, 20, 0.0), (75.0, 24, 0.0)],
+    "dome151": [(0.0, 1, 0.0), (11.0, 6, 15.0), (23.5, 12, 0.0), (30.0, 12, 15.0), (37.5, 12, 0.0),
+                (45.0, 18, 0.0), (52.5, 18, 7.5), (60.0, 24, 0.0), (67.5, 24, 7.5), (75.0, 24, 0.0)],
+}
+
+#: Two directions closer than this (rad) count as duplicates.
+DUPLICATE_TOL = 1e-6
+
+
+class SamplingError(ValueError):
+    """A bad sampling spec or CSV file (one line, naming the file and line)."""
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """An ordered set of directions on the upper hemisphere.
+
+    Attributes
+    ----------
+    name : str
+        ``h1``, ``h2``, ``dome151`` or the CSV path.
+    theta_deg, phi_deg : ndarray (n,) float64
+        Polar angle in [0, 90) and azimuth in [0, 360), degrees.
+    dirs : ndarray (n, 3) float64
+        Sample-local unit vectors (:func:`btfrig.frames.dir_from_angles`).
+    """
+
+    name: str
+    theta_deg: np.ndarray
+    phi_deg: np.ndarray
+    dirs: np.ndarray = field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.theta_deg)
+
+    @classmethod
+    def from_angles(cls, name: str, theta_deg, phi_deg) -> "Sampling":
+        """Build a sampling from angles in degrees (phi wrapped to [0, 360)); validates."""
+        t = np.asarray(theta_deg, dtype=np.float64).ravel()
+        p = np.mod(np.asarray(phi_deg, dtype=np.float64).ravel(), 360.0)
+        if t.shape != p.shape or t.size == 0:
+            raise SamplingError(f"sampling {name}: need equally many theta and phi values (> 0)")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+            raise SamplingError(f"sampling {name}: non-finite angle")
+        bad = np.flatnonzero((t < 0) | (t >= 90))
+        if bad.size:
+            raise SamplingError(f"sampling {name}: direction {bad[0]}: theta {t[bad[0]]} deg not in [0, 90)")
+        p = np.where(t == 0, 0.0, p)  # the pole has phi 0 by convention (btfrig.frames)
+        d = dir_from_angles(np.radians(t), np.radians(p))
+        _refuse_duplicates(name, d, lines=None)
+        for a in (t, p, d):
+            a.setflags(write=False)
+        return cls(name, t, p, d)
+
+    def index_of(self, direction, *, tol_rad: float = DUPLICATE_TOL) -> int:
+        """Index of the direction closest to ``direction`` (3,), or -1 when none is within ``tol_rad``."""
+        ang = angle_between(self.dirs, np.asarray(direction, dtype=np.float64)[None, :])
+        i = int(np.argmin(ang))
+        return i if ang[i] <= tol_rad else -1
+
+
+def _refuse_duplicates(name, d, lines):
+    ang = angle_between(d[:, None, :], d[None, :, :])
+    np.fill_diagonal(ang, np.inf)
+    i, j = np.unravel_index(np.argmin(ang), ang.shape)
+    if ang[i, j] < DUPLICATE_TOL:
+        i, j = min(i, j), max(i, j)
+        where = f"line {lines[j]}" if lines is not None else f"direction {j}"
+        first = f"line {lines[i]}" if lines is not None else f"direction {i}"
+        raise SamplingError(f"{name}: {where}: duplicate direction (same as {first})")
+
+
+def ring_sampling(name: str, rings) -> Sampling:
+    """A sampling of rings ``[(theta_deg, count, phi_offset_deg), ...]``, evenly spaced in phi."""
+    theta, phi = [], []
+    for t, n, off in rings:
+        theta += [t] * n
+        phi += list(off + 360.0 * np.arange(n) / n)
+    return Sampling.from_angles(name, theta, phi)
+
+
+def _read_csv(path: Path) -> Sampling:
+    name = str(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SamplingError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    rows = [(i + 1, line) for i, line in enumerate(text.splitlines())
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise SamplingError(f"{name}: empty sampling file")
+    header = [h.strip() for h in next(csv.reader([rows[0][1]]))]
+    if header != ["theta_deg", "phi_deg"]:
+        raise SamplingError(f"{name}: line {rows[0][0]}: header must be 'theta_deg,phi_deg', got {rows[0][1]!r}")
+    theta, phi, lines = [], [], []
+    for lineno, line in rows[1:]:
+        cells = [c.strip() for c in next(csv.reader([line]))]
+        if len(cells) != 2:
+            raise SamplingError(f"{name}: line {lineno}: expected 2 values (theta_deg,phi_deg), got {len(cells)}")
+        try:
+            t, p = float(cells[0]), float(cells[1])
+        except ValueError:
+            raise SamplingError(f"{name}: line {lineno}: not a number: {line.strip()!r}") from None
+        if not (np.isfinite(t) and np.isfinite(p)):
+            raise SamplingError(f"{name}: line {lineno}: non-finite angle")
+        if not 0.0 <= t < 90.0:
+            raise SamplingError(f"{name}: line {lineno}: theta_deg {t} not in [0, 90)")
+        theta.append(t)
+        phi.append(p)
+        lines.append(lineno)
+    if not theta:
+        raise SamplingError(f"{name}: no directions after the header")
+    t = np.asarray(theta)
+    p = np.where(t == 0, 0.0, np.mod(phi, 360.0))
+    _refuse_duplicates(name, dir_from_angles(np.radians(t), np.radians(p)), lines)
+    return Sampling.from_angles(name, t, p)
+
+
+def get_sampling(spec) -> Sampling:
+    """The sampling named ``spec``: ``"h1"``, ``"h2"``, ``"dome151"`` or a CSV path.
+
+    A :class:`Sampling` passes through unchanged.
+
+    Raises
+    ------
+    SamplingError
+        Unknown name, unreadable or malformed CSV (the message names the file and line).
+    """
+    if isinstance(spec, Sampling):
+        return spec
+    key = str(spec)
+    if key.lower() in SAMPLINGS:
+        return ring_sampling(key.lower(), SAMPLINGS[key.lower()])
+    if key.lower().endswith(".csv"):
+        return _read_csv(Path(key))
+    raise SamplingError(f"unknown sampling {key!r}: use one of {sorted(SAMPLINGS)} or a .csv path")

@@ -1,0 +1,146 @@
+"""Meshes and textures of the simulated holder and its targets (sample-local frame, metres).
+
+Pure numpy (no Mitsuba): PLY files for the plate (a square frame around the opening, with
+the marker texture's uv), the opening's walls, heightfield samples, and the bitmaps of
+the plate (grey + ArUco markers) and the chessboard.
+
+Texture orientation (NOTES.md's trap): Mitsuba looks a bitmap up with row 0 at
+``v = 0``. Our meshes set ``v = (top - y) / extent``, so image row 0 is the *top*
+(+y) edge, as in :func:`btfrig.holder.marker_image`; the frontal view shows markers upright.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chessboard_corners, marker_image
+
+__all__ = ["write_ply", "plate_mesh", "wall_mesh", "square_mesh", "grid_mesh", "plate_bitmap",
+           "chessboard_bitmap", "MARKER_WHITE", "MARKER_BLACK", "WALL_DEPTH"]
+
+#: Reflectances of the printed marker's white and black (diffuse, spectrally flat).
+MARKER_WHITE = 0.90
+MARKER_BLACK = 0.03
+#: Depth of the opening's walls below the reference plane, metres (deeper than any relief).
+WALL_DEPTH = 0.012
+
+
+def write_ply(path, vertices, faces, uv=None) -> Path:
+    """Write a binary little-endian PLY (float32 x y z [u v], int32 triangles)."""
+    v = np.asarray(vertices, np.float32).reshape(-1, 3)
+    f = np.asarray(faces, np.int32).reshape(-1, 3)
+    cols = [v]
+    props = ["x", "y", "z"]
+    if uv is not None:
+        cols.append(np.asarray(uv, np.float32).reshape(-1, 2))
+        props += ["u", "v"]
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}"]
+    head += [f"property float {p}" for p in props]
+    head += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header", ""]
+    vert = np.ascontiguousarray(np.concatenate(cols, axis=1), "<f4")
+    face = np.empty(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"] = 3
+    face["i"] = f
+    path = Path(path)
+    with open(path, "wb") as fh:
+        fh.write("\n".join(head).encode("ascii"))
+        fh.write(vert.tobytes())
+        fh.write(face.tobytes())
+    return path
+
+
+def _quads(n_rows, n_cols, offset=0):
+    """Two counter-clockwise (seen from +z, rows top to bottom) triangles per grid cell."""
+    idx = np.arange(n_rows * n_cols).reshape(n_rows, n_cols) + offset
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()  # top-left, top-right
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()  # bottom-right, bottom-left
+    return np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
+
+
+def grid_mesh(x, y, z):
+    """Triangles of a heightfield ``z[i, j]`` at ``(x[j], y[i])`` (y descending), normals +z."""
+    X, Y = np.meshgrid(x, y)
+    v = np.stack([X.ravel(), Y.ravel(), np.asarray(z).ravel()], axis=1)
+    ext = (x[-1] - x[0])
+    uv = np.stack([(X.ravel() - x[0]) / ext, (y[0] - Y.ravel()) / ext], axis=1)
+    return v, _quads(len(y), len(x)), uv
+
+
+def square_mesh(half: float, z: float = 0.0, centre=(0.0, 0.0)):
+    """A square facing +z (two triangles), uv row 0 at its top edge."""
+    return grid_mesh(np.array([-half, half]) + centre[0], np.array([half, -half]) + centre[1],
+                     np.full((2, 2), z))
+
+
+def plate_mesh(layout: HolderLayout = DEFAULT_HOLDER):
+    """The plate's top face: a square frame around the opening; uv spans the whole plate."""
+    P, s = layout.plate_size / 2, layout.opening_size / 2
+    t = np.array([-P, -s, s, P])
+    X, Y = np.meshgrid(t, t[::-1])
+    v = np.stack([X.ravel(), Y.ravel(), np.zeros(16)], axis=1)
+    uv = np.stack([(X.ravel() + P) / (2 * P), (P - Y.ravel()) / (2 * P)], axis=1)
+    f = _quads(4, 4)
+    keep = np.ones(9, bool)
+    keep[4] = False  # the centre cell is the opening
+    f = f.reshape(2, 9, 3)[:, keep].reshape(-1, 3)
+    return v, f, uv
+
+
+def wall_mesh(layout: HolderLayout = DEFAULT_HOLDER, depth: float = WALL_DEPTH):
+    """The opening's four walls, from z=0 down to ``-depth``, facing the opening's centre."""
+    c = layout.opening_corners()  # TL, TR, BR, BL at z = 0
+    verts, faces = [], []
+    for k in range(4):
+        p, q = c[k], c[(k + 1) % 4]
+        base = len(verts)
+        verts += [p, q, q - [0, 0, depth], p - [0, 0, depth]]
+        # Corners run clockwise seen from +z, so (p, q, q_low) would face outward: reversed.
+        faces += [[base, base + 2, base + 1], [base, base + 3, base + 2]]
+    return np.array(verts), np.array(faces), None
+
+
+def plate_bitmap(*, texels_per_mm: float, layout: HolderLayout = DEFAULT_HOLDER) -> np.ndarray:
+    """Reflectance image of the plate's top face, float32 (H, W), row 0 at +y.
+
+    Grey plate, white quiet zones, black ArUco modules (ids = marker index). The texel
+    size divides the marker geometry exactly (marker edges fall on texel edges), so a
+    nearest-neighbour lookup draws sharp edges at their true positions.
+    """
+    tpm = float(texels_per_mm)
+    n = int(round(layout.plate_size * 1e3 * tpm))
+    img = np.full((n, n), layout.plate_reflectance, np.float32)
+    zone = layout.marker_size + 2 * layout.marker_margin
+    zpx = int(round(zone * 1e3 * tpm))
+    if abs(zpx - zone * 1e3 * tpm) > 1e-6 or abs(layout.marker_size * 1e3 * tpm / 6 - round(
+            layout.marker_size * 1e3 * tpm / 6)) > 1e-6:
+        raise ValueError(f"sim.render.plate_texels_per_mm: {tpm} does not divide the marker modules exactly")
+    for i, (cx, cy) in enumerate(layout.marker_centres):
+        m = marker_image(i, zpx, layout=layout).astype(np.float32) / 255.0
+        m = MARKER_BLACK + (MARKER_WHITE - MARKER_BLACK) * m
+        col0 = int(round((cx - zone / 2 + layout.plate_size / 2) * 1e3 * tpm))
+        row0 = int(round((layout.plate_size / 2 - cy - zone / 2) * 1e3 * tpm))
+        img[row0:row0 + zpx, col0:col0 + zpx] = m
+    return img
+
+
+def chessboard_bitmap(*, texels_per_square: int = 8, layout: HolderLayout = DEFAULT_HOLDER) -> np.ndarray:
+    """Reflectance image (H, W) float32 of the opening with the chessboard, row 0 at +y.
+
+    The board (``board_squares`` squares of ``board_square``) is centred in the opening on
+    a white surround; the top-left square is black (see :func:`btfrig.holder.chessboard_corners`).
+    """
+    n, sq = layout.board_squares, layout.board_square
+    px_per_m = texels_per_square / sq
+    size = int(round(layout.opening_size * px_per_m))
+    img = np.full((size, size), MARKER_WHITE, np.float32)
+    o = (size - n * texels_per_square) // 2
+    if abs((layout.opening_size - n * sq) * px_per_m / 2 - o) > 1e-6:
+        raise ValueError("chessboard_bitmap: the board does not sit on whole texels in the opening")
+    ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    board = np.where((ii + jj) % 2 == 0, MARKER_BLACK, MARKER_WHITE).astype(np.float32)
+    img[o:o + n * texels_per_square, o:o + n * texels_per_square] = np.kron(
+        board, np.ones((texels_per_square, texels_per_square), np.float32))
+    assert chessboard_corners(layout).shape[0] == (n - 1) ** 2
+    return img

@@ -1,0 +1,264 @@
+"""The Mitsuba scene of the rig: holder + target + lamp + camera, loaded once, moved in place.
+
+Everything is built in the *sample-local* frame; each shot transforms the camera and the
+lamp into that frame (``inv(sample_to_world) @ camera_to_world``), which is exact for a
+rigid motion and means a shot only updates two transforms with ``mi.traverse``
+(NOTES.md: bit-identical to reloading). One scene per target role is loaded lazily and
+kept for the life of the object.
+
+Colour: spectral variants render camera raw RGB directly (``specfilm`` with the camera's
+measured sensitivities, the lamp's spectrum, ColorChecker spectra); RGB variants render
+linear sRGB and convert with :func:`btfrig.sim.spectral.srgb_to_camera_matrix`.
+Output radiance units: ``channel_k = sum L(lambda) s_k(lambda) dlambda`` (nm).
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.holder import DEFAULT_HOLDER, WHITE_REFLECTANCE, HolderLayout, chart_patch_centres
+from btfrig.sim import geometry as geo
+from btfrig.sim import spectral
+from btfrig.sim.cameramodel import CameraModel
+from btfrig.sim.materials import Material, heightfield
+from btfrig.sim.variants import set_variant
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RigScene", "TARGETS", "mi_camera_to_world", "sample_shapes", "frontal_camera", "look_at_camera"]
+
+TARGETS = ("sample", "white", "chart", "geocal")
+#: Reflectance of the chart's black background.
+CHART_BACKGROUND = 0.03
+_FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # OpenCV camera (x right, y down) -> Mitsuba (x left, y up)
+
+
+def mi_camera_to_world(camera_to_frame: np.ndarray) -> np.ndarray:
+    """Mitsuba sensor ``to_world`` from an OpenCV camera-to-frame rigid transform (4, 4)."""
+    return np.asarray(camera_to_frame, np.float64) @ _FLIP
+
+
+def look_at_camera(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """OpenCV camera-to-frame transform (4, 4) of a camera at ``eye`` looking at ``target``.
+
+    Image ``-y`` (up) is the projection of ``up``; for a camera on the ``up`` axis, +y of
+    the frame is used instead, giving the frontal view with +y up in the image.
+    """
+    eye, target = np.asarray(eye, np.float64), np.asarray(target, np.float64)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    up = np.asarray(up, np.float64)
+    if np.linalg.norm(np.cross(z, up)) < 1e-9:
+        up = np.array([0.0, 1.0, 0.0])
+    x = np.cross(-up, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], axis=1)
+    T[:3, 3] = eye
+    return T
+
+
+def frontal_camera(distance: float) -> np.ndarray:
+    """OpenCV camera-to-sample transform of the frontal view at ``distance`` metres (+y up in the image)."""
+    return look_at_camera([0.0, 0.0, distance])
+
+
+def _tmpdir() -> Path:
+    d = Path(tempfile.mkdtemp(prefix="btfrig-sim-"))
+    atexit.register(shutil.rmtree, d, True)
+    return d
+
+
+def _reflectance(value, *, spectral_mode: bool, lamp_kind=None):
+    """A Mitsuba reflectance for a scalar (flat) or a spectrum on WAVELENGTHS."""
+    v = np.asarray(value, np.float64)
+    if v.ndim == 0:
+        return {"type": "spectrum", "value": float(v)} if spectral_mode else {"type": "rgb", "value": [float(v)] * 3}
+    if spectral_mode:
+        return spectral.mi_spectrum(v)
+    return {"type": "rgb", "value": [float(c) for c in _srgb_of_reflectance(v, lamp_kind)]}
+
+
+def _srgb_of_reflectance(refl, lamp_kind):
+    lamp = spectral.lamp_spectrum(*lamp_kind)
+    xyz = np.einsum("...n,n,nk->...k", refl, lamp, spectral.cie_xyz_cmfs()) * spectral.DLAMBDA / np.pi
+    return np.clip(xyz / spectral.xyz_white_scale(lamp) @ spectral.XYZ_TO_LINEAR_SRGB.T, 0, 1)
+
+
+def sample_shapes(material: Material, *, texels_per_mm: float, half_size: float | None, tmp: Path,
+                  prefix: str = "sample") -> dict:
+    """Mitsuba shape dicts of a heightfield sample, one PLY per BSDF label."""
+    x, y, z, label = heightfield(material, texels_per_mm=texels_per_mm, half_size=half_size)
+    v, f, uv = geo.grid_mesh(x, y, z)
+    lab_v = label.ravel()
+    tri_label = np.max(lab_v[f], axis=1) if len(material.bsdfs) > 1 else np.zeros(len(f), int)
+    shapes = {}
+    for k, bsdf in enumerate(material.bsdfs):
+        fk = f[tri_label == k]
+        if len(fk) == 0:
+            continue
+        p = geo.write_ply(tmp / f"{prefix}_{material.name}_{k}_{id(shapes)}.ply", v, fk, uv)
+        shapes[f"{prefix}_{k}"] = {"type": "ply", "filename": str(p), "bsdf": dict(bsdf),
+                                   "face_normals": material.kind == "flat"}
+    return shapes
+
+
+class RigScene:
+    """Loaded Mitsuba scenes (one per target) that render a shot from a ShotGeometry.
+
+    Parameters
+    ----------
+    material : Material
+        The sample in the opening (target ``"sample"``).
+    camera : CameraModel
+    render : dict
+        The ``sim.render`` config section.
+    lamp : dict
+        The ``sim.lamp`` config section.
+    camera_model_name : str
+        ``colour.MSDS_CAMERA_SENSITIVITIES`` key.
+    """
+
+    def __init__(self, material: Material, camera: CameraModel, *, render: dict, lamp: dict,
+                 camera_model_name: str = "Nikon 5100 (NPL)", layout: HolderLayout = DEFAULT_HOLDER):
+        self.material, self.camera, self.render_cfg, self.lamp_cfg = material, camera, render, lamp
+        self.layout = layout
+        self.spectral = bool(render["spectral"])
+        self.mi = set_variant(spectral=self.spectral)
+        self.variant = self.mi.variant()
+        self.sens = spectral.camera_sensitivities(camera_model_name)
+        self.lamp_kind = (lamp["spectrum"], float(lamp["temperature_k"]))
+        self.lamp_spd = spectral.lamp_spectrum(*self.lamp_kind)
+        self.srgb_to_cam = spectral.srgb_to_camera_matrix(camera_model_name, *self.lamp_kind)
+        self.ss = int(round(render.get("resolution_scale", 1)))
+        self._scenes: dict = {}
+        self._params: dict = {}
+        self._intensity = None
+        self._tmp = _tmpdir()
+        log.info("RigScene: variant %s, material %s", self.variant, material.name)
+
+    # -- building ----------------------------------------------------------------------------
+    def _film(self):
+        w, h = self.camera.render_size(self.ss)
+        base = {"width": w, "height": h, "rfilter": {"type": "box"}}
+        if not self.spectral:
+            return {"type": "hdrfilm", "pixel_format": "rgb", **base}
+        chans = {f"s{k}_{c}": spectral.mi_spectrum(self.sens[:, k]) for k, c in enumerate("rgb")}
+        return {"type": "specfilm", **base, **chans}
+
+    def _target_shapes(self, target: str) -> dict:
+        sm = self.spectral
+        L = self.layout
+        half = L.opening_size / 2
+        if target == "sample":
+            return sample_shapes(self.material, texels_per_mm=float(self.render_cfg["mesh_texels_per_mm"]),
+                                 half_size=None, tmp=self._tmp)
+        if target == "white":
+            v, f, uv = geo.square_mesh(half)
+            p = geo.write_ply(self._tmp / "white.ply", v, f, uv)
+            return {"white": {"type": "ply", "filename": str(p), "face_normals": True,
+                              "bsdf": {"type": "diffuse", "reflectance": _reflectance(WHITE_REFLECTANCE,
+                                                                                      spectral_mode=sm)}}}
+        if target == "chart":
+            out = {}
+            v, f, uv = geo.square_mesh(half, z=-2e-4)
+            p = geo.write_ply(self._tmp / "chart_bg.ply", v, f, uv)
+            out["chart_bg"] = {"type": "ply", "filename": str(p), "face_normals": True,
+                               "bsdf": {"type": "diffuse",
+                                        "reflectance": _reflectance(CHART_BACKGROUND, spectral_mode=sm)}}
+            refl = spectral.colorchecker_reflectances()
+            for i, (cx, cy) in enumerate(chart_patch_centres(L)):
+                v, f, uv = geo.square_mesh(L.chart_patch / 2, centre=(cx, cy))
+                p = geo.write_ply(self._tmp / f"patch{i}.ply", v, f, uv)
+                out[f"patch{i:02d}"] = {"type": "ply", "filename": str(p), "face_normals": True,
+                                        "bsdf": {"type": "diffuse", "reflectance": _reflectance(
+                                            refl[i], spectral_mode=sm, lamp_kind=self.lamp_kind)}}
+            return out
+        if target == "geocal":
+            img = geo.chessboard_bitmap(layout=L)
+            v, f, uv = geo.square_mesh(half)
+            p = geo.write_ply(self._tmp / "board.ply", v, f, uv)
+            return {"board": {"type": "ply", "filename": str(p), "face_normals": True,
+                              "bsdf": {"type": "diffuse", "reflectance": self._bitmap(img)}}}
+        raise ValueError(f"target must be one of {TARGETS}, not {target!r}")
+
+    def _bitmap(self, grey: np.ndarray) -> dict:
+        rgb = np.repeat(np.asarray(grey, np.float32)[..., None], 3, axis=-1)
+        return {"type": "bitmap", "bitmap": self.mi.Bitmap(rgb), "filter_type": "nearest", "wrap_mode": "clamp"}
+
+    def _scene_dict(self, target: str) -> dict:
+        mi, L = self.mi, self.layout
+        rc = self.render_cfg
+        f, cx, cy = self.camera.render_intrinsics(self.ss)
+        w, h = self.camera.render_size(self.ss)
+        integ = {"type": rc["integrator"]}
+        if rc["integrator"] == "path":
+            integ["max_depth"] = int(rc["max_depth"])
+        sensor = {"type": "perspective", "fov_axis": "x", "fov": float(np.degrees(2 * np.arctan(w / 2 / f))),
+                  "principal_point_offset_x": float(((cx + 0.5) - w / 2) / w),
+                  "principal_point_offset_y": float(((cy + 0.5) - h / 2) / h),
+                  "near_clip": 1e-3, "far_clip": 100.0,
+                  "to_world": mi.ScalarTransform4f(mi_camera_to_world(frontal_camera(1.0))),
+                  "film": self._film(), "sampler": {"type": "independent", "sample_count": int(rc["spp"])}}
+        i0 = self._intensity
+        lamp = {"type": "spot", "cutoff_angle": float(self.lamp_cfg["cutoff_deg"]),
+                "beam_width": float(self.lamp_cfg["beam_deg"]),
+                "intensity": spectral.mi_spectrum(self.lamp_spd, scale=i0) if self.spectral
+                else {"type": "rgb", "value": [i0] * 3},
+                "to_world": mi.ScalarTransform4f().look_at([0, 0, 1], [0, 0, 0], [0, 1, 0])}
+        plate_img = geo.plate_bitmap(texels_per_mm=float(rc["plate_texels_per_mm"]), layout=L)
+        v, fa, uv = geo.plate_mesh(L)
+        p_plate = geo.write_ply(self._tmp / "plate.ply", v, fa, uv)
+        v, fa, _ = geo.wall_mesh(L)
+        p_wall = geo.write_ply(self._tmp / "walls.ply", v, fa)
+        d = {"type": "scene", "integrator": integ, "sensor": sensor, "lamp": lamp,
+             "plate": {"type": "ply", "filename": str(p_plate), "face_normals": True,
+                       "bsdf": {"type": "diffuse", "reflectance": self._bitmap(plate_img)}},
+             "walls": {"type": "ply", "filename": str(p_wall), "face_normals": True,
+                       "bsdf": {"type": "diffuse", "reflectance": _reflectance(L.plate_reflectance,
+                                                                               spectral_mode=self.spectral)}}}
+        d.update(self._target_shapes(target))
+        return d
+
+    def _scene(self, target: str):
+        if target not in self._scenes:
+            if target not in TARGETS:
+                raise ValueError(f"target must be one of {TARGETS}, not {target!r}")
+            self._scenes[target] = self.mi.load_dict(self._scene_dict(target))
+            self._params[target] = self.mi.traverse(self._scenes[target])
+        return self._scenes[target], self._params[target]
+
+    # -- rendering ---------------------------------------------------------------------------
+    def render_undistorted(self, geometry, *, target: str = "sample", seed: int = 0,
+                           spp: int | None = None) -> np.ndarray:
+        """Camera raw RGB radiance (h_r, w_r, 3) float32 of the undistorted render with margin."""
+        mi = self.mi
+        to_local = np.linalg.inv(np.asarray(geometry.sample_to_world, np.float64))
+        cam_local = to_local @ np.asarray(geometry.camera_to_world, np.float64)
+        lamp_local = (to_local @ np.append(geometry.lamp_pos_world, 1.0))[:3]
+        aim_local = (to_local @ np.append(geometry.lamp_aim_world, 1.0))[:3]
+        if self._intensity is None:  # a fixed lamp: intensity from the first shot's distance
+            self._intensity = float(self.lamp_cfg["irradiance"]) * float(np.sum((lamp_local - aim_local) ** 2))
+        scene, params = self._scene(target)
+        axis = aim_local - lamp_local
+        up = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 * np.linalg.norm(axis) else np.array([0.0, 1.0, 0.0])
+        params["sensor.to_world"] = mi.ScalarTransform4f(mi_camera_to_world(cam_local))
+        params["lamp.to_world"] = mi.ScalarTransform4f().look_at(lamp_local, aim_local, up)
+        params.update()
+        img = np.array(mi.render(scene, seed=int(seed) & 0x7FFFFFFF, spp=int(spp or self.render_cfg["spp"])),
+                       dtype=np.float32)
+        if not self.spectral:
+            img = img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
+        return img
+
+    def render(self, geometry, *, target: str = "sample", seed: int = 0, spp: int | None = None) -> np.ndarray:
+        """Camera raw RGB radiance (height, width, 3) float32 on the distorted sensor grid."""
+        return self.camera.distort_image(self.render_undistorted(geometry, target=target, seed=seed, spp=spp),
+                                         supersample=self.ss)

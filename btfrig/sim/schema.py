@@ -1,0 +1,82 @@
+"""The ``sim`` config section: what the simulated camera renders and how.
+
+Registered with :func:`btfrig.config.register_section`, so ``load_config(...).section("sim")``
+is a plain dict with every default below filled in. The defaults are the cheapest
+render settings whose error is below the sensor's own shot noise at the default
+exposure (measured by ``benchmarks/sim_knobs.py``).
+
+Example (YAML)::
+
+    sim:
+      renderer: mitsuba          # or planar (the cheap analytic stand-in)
+      material: corduroy         # configs/materials/corduroy.yaml, or a path to such a file
+      render: {spp: 16, max_depth: 3, spectral: true, mesh_texels_per_mm: 2.0}
+      lamp: {spectrum: D65, irradiance: 1.0}
+      sensor: {bits: 12, read_noise_e: 3.0}
+"""
+
+from __future__ import annotations
+
+import copy
+
+from btfrig.config import Field, Section, register_section
+
+__all__ = ["SIM_SECTION", "sim_defaults", "CAMERA_DEFAULTS"]
+
+RENDER = Section({
+    "spectral": Field(bool, default=True, doc="spectral variant + camera sensitivities (false: RGB variant)"),
+    "spp": Field(int, default=16, range=(1, 65536), doc="samples per pixel"),
+    "max_depth": Field(int, default=3, range=(2, 64), doc="path depth (2 = direct light only)"),
+    "integrator": Field(str, default="path", choices=("path", "direct")),
+    "resolution_scale": Field(float, default=1.0, range=(0.25, 8.0),
+                              doc="render at this multiple of the camera resolution, then resample"),
+    "mesh_texels_per_mm": Field(float, default=2.0, range=(0.1, 40.0), doc="heightfield mesh density"),
+    "margin_px": Field(int, default=24, range=(0, 1024), doc="undistorted border rendered for the distortion remap"),
+    "plate_texels_per_mm": Field(float, default=4.0, range=(0.5, 32.0), doc="holder/marker texture density"),
+}, doc="Mitsuba render knobs.")
+
+LAMP = Section({
+    "spectrum": Field(str, default="D65", choices=("D65", "blackbody")),
+    "temperature_k": Field(float, default=6000.0, range=(1000.0, 20000.0), doc="blackbody temperature"),
+    "irradiance": Field(float, default=1.0, range=(0.0, 1e6),
+                        doc="irradiance at the aim point, spectrum normalised to unit luminance weight"),
+    "cutoff_deg": Field(float, default=30.0, range=(1.0, 89.0), doc="spot cone half angle"),
+    "beam_deg": Field(float, default=25.0, range=(1.0, 89.0), doc="spot full-intensity half angle"),
+}, doc="The lamp (a spot aimed at ShotGeometry.lamp_aim_world).")
+
+SENSOR = Section({
+    "camera_model": Field(str, default="Nikon 5100 (NPL)", doc="colour.MSDS_CAMERA_SENSITIVITIES key"),
+    "bits": Field(int, default=12, choices=(12, 14)),
+    "black_level": Field(int, default=256, range=(0, 4096), doc="DN"),
+    "full_well_e": Field(float, default=20000.0, range=(100.0, 1e7), doc="electrons at base gain white level"),
+    "read_noise_e": Field(float, default=3.0, range=(0.0, 1000.0), doc="electrons rms"),
+    "electrons_per_unit": Field(float, default=1.5e6, range=(0.0, 1e12),
+                                doc="electrons per (camera-RGB radiance unit x second)"),
+}, doc="Radiance -> raw: RGGB mosaic, shot + read noise, black level, quantization.")
+
+#: Camera model used when the config has no ``camera`` section (OpenCV conventions).
+CAMERA_DEFAULTS = {
+    "width": 512, "height": 384, "fx": 2100.0, "fy": 2100.0, "cx": 255.5, "cy": 191.5,
+    "dist": [0.0, 0.0, 0.0, 0.0, 0.0], "transfer_s": 2.0,
+}
+
+SIM_SECTION = Section({
+    "renderer": Field(str, default="mitsuba", choices=("mitsuba", "planar")),
+    "seed": Field(int, default=0, range=(0, None), doc="run seed; each shot's noise seeds from (seed, file name)"),
+    "material": Field(str, default="corduroy", doc="configs/materials/NAME.yaml or a YAML path"),
+    "render": RENDER,
+    "lamp": LAMP,
+    "sensor": SENSOR,
+    # Read by the simulated devices (btfrig.sim.rig / btfrig.sim.faults), kept free-form here so
+    # their owner decides the fields; listed so a station file may set them.
+    "time_scale": Field(float, default=None, nullable=True, range=(1e-3, 1e7), doc="simulated time scale"),
+    "positioning_error": Field(dict, default={}, doc="seeded positioning error of the simulated axes"),
+    "faults": Field(list, default=[], doc="fault plan entries (btfrig.sim.faults)"),
+}, doc="The simulated camera (btfrig.sim.camera.SimCamera).")
+
+register_section("sim", SIM_SECTION)
+
+
+def sim_defaults() -> dict:
+    """A fully defaulted ``sim`` section (a fresh copy)."""
+    return copy.deepcopy(SIM_SECTION.validate(None, "sim"))

@@ -1,0 +1,147 @@
+"""Spectra the simulator needs: camera sensitivities, the lamp, CIE XYZ, ColorChecker patches.
+
+Everything is sampled on :data:`WAVELENGTHS` (380-780 nm, 5 nm), the grid of the
+measured camera sensitivities in colour-science. Mitsuba's ``specfilm`` integrates
+``channel_k = sum_lambda L(lambda) s_k(lambda) dlambda`` with ``dlambda`` in nm (no
+normalisation; checked by rendering a white diffuser), and :func:`camera_rgb` computes
+the same integral, so the planar stand-in and Mitsuba agree.
+
+Units: lamp spectra are normalised to unit *luminance weight*
+(``sum S ybar / sum ybar = 1``), so ``lamp.irradiance`` scales a daylight-like light
+whose photometric strength is independent of its colour. Camera sensitivities are
+colour-science's (peak 1 per channel).
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import numpy as np
+
+__all__ = [
+    "WAVELENGTHS", "DLAMBDA", "camera_sensitivities", "lamp_spectrum", "cie_xyz_cmfs",
+    "colorchecker_reflectances", "camera_rgb", "xyz_white_scale", "XYZ_TO_LINEAR_SRGB",
+    "mi_spectrum", "srgb_to_camera_matrix",
+]
+
+WAVELENGTHS = np.arange(380.0, 781.0, 5.0)
+DLAMBDA = 5.0
+
+#: CIE XYZ -> linear sRGB (IEC 61966-2-1, D65 white).
+XYZ_TO_LINEAR_SRGB = np.array([[3.2404542, -1.5371385, -0.4985314],
+                               [-0.9692660, 1.8760108, 0.0415560],
+                               [0.0556434, -0.2040259, 1.0572252]])
+
+
+def _colour():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # colour warns about optional dependencies on import
+        import colour
+    return colour
+
+
+def _on_grid(sd) -> np.ndarray:
+    """Values of a colour SpectralDistribution / MultiSpectralDistributions on WAVELENGTHS."""
+    lo, hi = float(sd.wavelengths[0]), float(sd.wavelengths[-1])
+    w = np.clip(WAVELENGTHS, lo, hi)
+    vals = np.asarray(sd.values, dtype=np.float64)
+    if vals.ndim == 1:
+        out = np.interp(w, sd.wavelengths, vals)
+    else:
+        out = np.stack([np.interp(w, sd.wavelengths, vals[:, k]) for k in range(vals.shape[1])], axis=-1)
+    outside = (WAVELENGTHS < lo) | (WAVELENGTHS > hi)
+    out[outside] = 0.0
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def camera_sensitivities(model: str = "Nikon 5100 (NPL)") -> np.ndarray:
+    """Measured R, G, B spectral sensitivities of a real camera, (N, 3) on WAVELENGTHS, peak 1."""
+    colour = _colour()
+    if model not in colour.MSDS_CAMERA_SENSITIVITIES:
+        raise ValueError(f"sim.sensor.camera_model: unknown camera {model!r}; "
+                         f"known: {list(colour.MSDS_CAMERA_SENSITIVITIES.keys())}")
+    out = _on_grid(colour.MSDS_CAMERA_SENSITIVITIES[model])
+    out.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def cie_xyz_cmfs() -> np.ndarray:
+    """CIE 1931 2 degree colour matching functions (N, 3) on WAVELENGTHS."""
+    out = _on_grid(_colour().MSDS_CMFS["CIE 1931 2 Degree Standard Observer"])
+    out.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def lamp_spectrum(kind: str = "D65", temperature_k: float = 6000.0) -> np.ndarray:
+    """Relative spectral power of the lamp (N,), normalised to ``sum S ybar / sum ybar = 1``."""
+    colour = _colour()
+    if kind == "D65":
+        s = _on_grid(colour.SDS_ILLUMINANTS["D65"])
+    elif kind == "blackbody":
+        s = colour.colorimetry.planck_law(WAVELENGTHS * 1e-9, float(temperature_k))
+    else:
+        raise ValueError(f"sim.lamp.spectrum: must be 'D65' or 'blackbody', not {kind!r}")
+    y = cie_xyz_cmfs()[:, 1]
+    s = np.asarray(s, np.float64) / (np.sum(s * y) / np.sum(y))
+    s.setflags(write=False)
+    return s
+
+
+@functools.lru_cache(maxsize=1)
+def colorchecker_reflectances() -> np.ndarray:
+    """Spectral reflectances (24, N) of the ColorChecker patches (N Ohta), chart order."""
+    cc = _colour().SDS_COLOURCHECKERS["ColorChecker N Ohta"]
+    out = np.stack([_on_grid(cc[k]) for k in cc.keys()])
+    out.setflags(write=False)
+    return out
+
+
+def camera_rgb(reflectance, *, lamp, sensitivities, irradiance: float = 1.0) -> np.ndarray:
+    """Camera raw RGB radiance of Lambertian reflectances lit along the normal.
+
+    ``channel_k = irradiance / pi * sum rho S s_k dlambda``, the quantity Mitsuba's
+    specfilm reports. ``reflectance`` is (..., N) or a scalar (spectrally flat).
+    Returns (..., 3) float64.
+    """
+    rho = np.asarray(reflectance, np.float64)
+    if rho.ndim == 0:
+        rho = np.full(len(WAVELENGTHS), float(rho))
+    return irradiance / np.pi * np.einsum("...n,n,nk->...k", rho, lamp, sensitivities) * DLAMBDA
+
+
+def xyz_white_scale(lamp) -> float:
+    """``Y`` of a perfect white diffuser lit normally with unit irradiance: the ground truth's divisor."""
+    return float(np.sum(lamp * cie_xyz_cmfs()[:, 1]) * DLAMBDA / np.pi)
+
+
+def mi_spectrum(values, *, scale: float = 1.0) -> dict:
+    """A Mitsuba ``irregular`` spectrum dict for values (N,) on WAVELENGTHS."""
+    v = np.asarray(values, np.float64) * scale
+    return {"type": "irregular", "wavelengths": ",".join(f"{w:g}" for w in WAVELENGTHS),
+            "values": ",".join(f"{x:.9g}" for x in v)}
+
+
+@functools.lru_cache(maxsize=4)
+def srgb_to_camera_matrix(model: str = "Nikon 5100 (NPL)", kind: str = "D65",
+                          temperature_k: float = 6000.0) -> np.ndarray:
+    """3x3 matrix M with ``camera_rgb ~= M @ linear_srgb`` (least squares over the 24 patches).
+
+    Used by the RGB render variant, which cannot apply spectral sensitivities: it renders
+    linear sRGB reflectance and converts here, at the colour error stated by the benchmark.
+    Scaled so that a white diffuser (sRGB 1,1,1) maps exactly to its spectral camera RGB.
+    """
+    lamp = lamp_spectrum(kind, temperature_k)
+    sens = camera_sensitivities(model)
+    refl = colorchecker_reflectances()
+    cam = camera_rgb(refl, lamp=lamp, sensitivities=sens)
+    xyz = np.einsum("pn,n,nk->pk", refl, lamp, cie_xyz_cmfs()) * DLAMBDA / np.pi / xyz_white_scale(lamp)
+    srgb = xyz @ XYZ_TO_LINEAR_SRGB.T
+    m, *_ = np.linalg.lstsq(srgb, cam, rcond=None)
+    m = m.T
+    white = camera_rgb(1.0, lamp=lamp, sensitivities=sens)
+    m *= (white / (m @ np.ones(3)))[:, None]
+    return m

@@ -1,0 +1,265 @@
+"""Registration: holder pose from marker corners, and anti-aliased resampling onto the frontal plane.
+
+Model. The holder plane is ``z = 0`` of the sample-local frame. With calibrated
+intrinsics the holder pose (sample-to-camera R, t) is estimated from all detected
+marker corners with ``solvePnP`` (IPPE for a planar target, then Levenberg-Marquardt on
+all corners); plane points map to pixels through the full camera model, distortion
+included. Without intrinsics a plane-to-image homography is fitted instead (RANSAC, then
+least squares on the inliers), and directions cannot be measured.
+
+Actual directions ("software jitter correction"). The camera centre in the sample frame
+(``-R^T t``) gives the actual view direction. The lamp is fixed relative to the camera
+for a shot, so a positioning error of the sample moves both by the same rotation in
+the sample frame; we take the smallest rotation that carries the nominal view direction
+to the measured one and apply it to the nominal light direction. (A roll about the view
+axis is not observable from directions alone; its effect on the light direction is
+second order for the sub-degree errors a positioner makes.)
+
+Resampling. Each texel is the box-filtered average of ``n_i x n_j`` bilinear samples of
+the image inside the texel's footprint, with ``n`` per texture axis chosen from the
+mapping's Jacobian (about one sample per image pixel along each axis, capped): a grazing
+view that foreshortens one axis gets fewer samples along it, an output coarser than
+the image gets more (area filtering, no aliasing).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btfrig.holder import DEFAULT_HOLDER, HolderLayout
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Registration", "RegistrationError", "estimate_registration", "plane_to_image", "rectify",
+           "corrected_directions", "image_to_plane", "texel_footprint_px"]
+
+
+class RegistrationError(ValueError):
+    """Too few markers, or a degenerate fit."""
+
+
+@dataclass
+class Registration:
+    """Plane-to-image mapping of one shot.
+
+    Attributes
+    ----------
+    H : ndarray (3, 3)
+        Homography from sample-plane (x, y) metres to image pixels (ignores distortion;
+        exact when ``camera`` is None, the initial guess otherwise).
+    camera : CameraModel or None
+    R, t : ndarray or None
+        Sample-to-camera pose (X_cam = R X_sample + t) when ``camera`` is given.
+    marker_ids : list of int
+    residual_px : float
+        RMS distance between detected and re-projected corners (inliers).
+    """
+
+    H: np.ndarray
+    camera: object = None
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    marker_ids: list = field(default_factory=list)
+    residual_px: float = float("nan")
+    n_corners: int = 0
+
+    @property
+    def view_dir(self) -> np.ndarray | None:
+        """Measured unit direction from the sample centre to the camera, sample-local (None without pose)."""
+        if self.R is None:
+            return None
+        c = -self.R.T @ self.t
+        return c / np.linalg.norm(c)
+
+
+def _object_points(layout, ids):
+    mc = layout.marker_corners()
+    return np.concatenate([mc[i] for i in ids], axis=0)
+
+
+def estimate_registration(corners: dict, *, layout: HolderLayout = DEFAULT_HOLDER, camera=None,
+                          min_markers: int = 2, ransac_px: float = 3.0) -> Registration:
+    """Fit the plane-to-image mapping to detected marker corners.
+
+    Parameters
+    ----------
+    corners : dict id -> (4, 2) image corners (from :func:`detect_markers`)
+    camera : CameraModel, optional
+        Calibrated intrinsics; enables the pose and the measured directions.
+    min_markers : int
+        Fewer detected markers raise RegistrationError.
+
+    Raises
+    ------
+    RegistrationError
+    """
+    import cv2
+
+    ids = sorted(corners)
+    if len(ids) < min_markers:
+        raise RegistrationError(f"only {len(ids)} holder markers found (need {min_markers})")
+    obj = _object_points(layout, ids)
+    img = np.concatenate([np.asarray(corners[i], np.float64) for i in ids], axis=0)
+    if not np.all(np.isfinite(img)):
+        raise RegistrationError("non-finite marker corners")
+    H, inl = cv2.findHomography(obj[:, :2], img, cv2.RANSAC, ransac_px)
+    if H is None:
+        raise RegistrationError("degenerate marker layout (no homography)")
+    inl = inl.ravel().astype(bool)
+    H, _ = cv2.findHomography(obj[inl, :2], img[inl], 0)
+    if camera is None:
+        p = cv2.perspectiveTransform(obj[inl, None, :2], H).reshape(-1, 2)
+        res = float(np.sqrt(np.mean(np.sum((p - img[inl]) ** 2, axis=1))))
+        return Registration(H=H, marker_ids=ids, residual_px=res, n_corners=int(inl.sum()))
+    K, dist = np.asarray(camera.K, float), np.asarray(camera.dist, float)
+    ok, rvec, tvec = cv2.solvePnP(obj[inl], img[inl], K, dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise RegistrationError("solvePnP failed")
+    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, dist, rvec, tvec,
+                                      (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-12))
+    R, _ = cv2.Rodrigues(rvec)
+    p, _ = cv2.projectPoints(obj[inl], rvec, tvec, K, dist)
+    res = float(np.sqrt(np.mean(np.sum((p.reshape(-1, 2) - img[inl]) ** 2, axis=1))))
+    return Registration(H=H, camera=camera, R=R, t=tvec.ravel(), marker_ids=ids, residual_px=res,
+                        n_corners=int(inl.sum()))
+
+
+def plane_to_image(reg: Registration, xy) -> np.ndarray:
+    """Image pixels (..., 2) of sample-plane points (..., 2) metres."""
+    import cv2
+
+    xy = np.asarray(xy, np.float64)
+    shp = xy.shape
+    pts = xy.reshape(-1, 2)
+    if reg.R is None:
+        out = cv2.perspectiveTransform(pts[:, None, :], reg.H).reshape(-1, 2)
+    else:
+        rvec, _ = cv2.Rodrigues(reg.R)
+        obj = np.concatenate([pts, np.zeros((len(pts), 1))], axis=1)
+        out, _ = cv2.projectPoints(obj[:, None, :], rvec, reg.t, np.asarray(reg.camera.K, float),
+                                   np.asarray(reg.camera.dist, float))
+        out = out.reshape(-1, 2)
+    return out.reshape(shp)
+
+
+def texel_footprint_px(reg: Registration, *, resolution: int, layout: HolderLayout = DEFAULT_HOLDER):
+    """Largest and smallest image-pixel length of one texel step along (rows, columns) over the texture."""
+    s = layout.opening_size / resolution
+    g = np.linspace(-layout.opening_size / 2, layout.opening_size / 2, 9)
+    x, y = np.meshgrid(g, g)
+    xy = np.stack([x, y], -1).reshape(-1, 2)
+    p = plane_to_image(reg, xy)
+    dj = np.linalg.norm(plane_to_image(reg, xy + [s, 0]) - p, axis=1)
+    di = np.linalg.norm(plane_to_image(reg, xy - [0, s]) - p, axis=1)
+    return (di.max(), dj.max()), (di.min(), dj.min())
+
+
+def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout = DEFAULT_HOLDER,
+            invalid=None, max_samples: int = 8, region=None):
+    """Resample an image onto the frontal normtexture grid, anti-aliased.
+
+    Parameters
+    ----------
+    image : ndarray (H, W, C) or (H, W), float32 (linear)
+    reg : Registration
+    resolution : int
+        Normtexture side in texels (>= 1).
+    invalid : ndarray (H, W) bool, optional
+        Pixels that must not contribute (saturated, NaN). A texel touching one is invalid.
+    max_samples : int
+        Cap on supersamples per texel axis.
+    region : (x0, y0, size), optional
+        Square region of the plane (metres; top-left corner x0, y0 and side) to resample
+        instead of the sample opening (used for the colour chart and the plate).
+
+    Returns
+    -------
+    texture : ndarray (R, R, C) float32
+    valid : ndarray (R, R) bool
+        Every contributing sample was inside the image and valid, and finite.
+    """
+    import cv2
+
+    if resolution < 1:
+        raise ValueError(f"resolution must be >= 1, got {resolution}")
+    image = np.asarray(image, np.float32)
+    squeeze = image.ndim == 2
+    img = image[..., None] if squeeze else image
+    h, w = img.shape[:2]
+    bad = ~np.all(np.isfinite(img), axis=-1)
+    if invalid is not None:
+        bad |= np.asarray(invalid, bool)
+    img = np.where(bad[..., None], 0.0, img).astype(np.float32)
+    if region is None:
+        x0, y0, size = -layout.opening_size / 2, layout.opening_size / 2, layout.opening_size
+    else:
+        x0, y0, size = region
+    s = size / resolution
+    (fi, fj), _ = texel_footprint_px(reg, resolution=resolution, layout=_Scaled(layout, size))
+    ni = int(np.clip(np.ceil(fi), 1, max_samples))
+    nj = int(np.clip(np.ceil(fj), 1, max_samples))
+    t = np.arange(resolution, dtype=np.float64)
+    acc = np.zeros((resolution, resolution, img.shape[2]), np.float64)
+    badacc = np.zeros((resolution, resolution), np.float32)
+    badf = bad.astype(np.float32)
+    for a in range(ni):
+        yy = y0 - (t + (a + 0.5) / ni) * s
+        for b in range(nj):
+            xx = x0 + (t + (b + 0.5) / nj) * s
+            X, Y = np.meshgrid(xx, yy)
+            uv = plane_to_image(reg, np.stack([X, Y], -1)).astype(np.float32)
+            mx, my = uv[..., 0], uv[..., 1]
+            out = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1) | ~np.isfinite(mx) | ~np.isfinite(my)
+            smp = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            acc += smp.reshape(acc.shape)
+            badacc += cv2.remap(badf, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
+            badacc[out] += 1.0
+    tex = (acc / (ni * nj)).astype(np.float32)
+    valid = (badacc <= 1e-6) & np.all(np.isfinite(tex), axis=-1)
+    return (tex[..., 0] if squeeze else tex), valid
+
+
+class _Scaled:
+    """A layout stand-in whose opening has side ``size`` (for footprint estimates of other regions)."""
+
+    def __init__(self, layout, size):
+        self.opening_size = size
+
+
+def corrected_directions(reg: Registration, nominal_view_dir, nominal_light_dir):
+    """Actual (view_dir, light_dir) from the measured pose (see module docstring); nominal without a pose."""
+    v0 = np.asarray(nominal_view_dir, np.float64)
+    l0 = np.asarray(nominal_light_dir, np.float64)
+    v1 = reg.view_dir
+    if v1 is None:
+        return v0, l0
+    v0 = v0 / np.linalg.norm(v0)
+    axis = np.cross(v0, v1)
+    sn, cs = np.linalg.norm(axis), float(v0 @ v1)
+    if sn < 1e-12:
+        return v1, l0 / np.linalg.norm(l0)
+    k = axis / sn
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    Rm = np.eye(3) + sn * Kx + (1 - cs) * (Kx @ Kx)
+    l1 = Rm @ l0
+    return v1, l1 / np.linalg.norm(l1)
+
+
+def image_to_plane(reg: Registration, uv) -> np.ndarray:
+    """Sample-plane (x, y) metres (..., 2) seen at image pixels uv (..., 2); inverse of plane_to_image."""
+    import cv2
+
+    uv = np.asarray(uv, np.float64)
+    shp = uv.shape
+    pts = uv.reshape(-1, 1, 2)
+    if reg.R is None:
+        return cv2.perspectiveTransform(pts, np.linalg.inv(reg.H)).reshape(shp)
+    n = cv2.undistortPoints(pts, np.asarray(reg.camera.K, float), np.asarray(reg.camera.dist, float), None,
+                                None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
+    d = np.concatenate([n, np.ones((len(n), 1))], axis=1) @ reg.R
+    o = -reg.R.T @ reg.t
+    s = -o[2] / d[:, 2]
+    return (o[:2] + s[:, None] * d[:, :2]).reshape(shp)

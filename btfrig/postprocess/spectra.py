@@ -1,0 +1,103 @@
+"""Spectral data for colour calibration: ColorChecker reflectances, lamp spectra, camera sensitivities.
+
+Shared by colour calibration (the chart's reference values) and the synthetic
+stand-in renderer (camera RGB of a reflectance spectrum), so both integrate on the
+same wavelength grid (400-700 nm, 10 nm, where every data set here is defined).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SHAPE", "chart_reflectances", "lamp_spectrum", "camera_sensitivities", "camera_rgb",
+           "reference_srgb", "DEFAULT_CHART", "DEFAULT_CAMERA"]
+
+DEFAULT_CHART = "ColorChecker N Ohta"
+DEFAULT_CAMERA = "Nikon 5100 (NPL)"
+
+
+def _shape():
+    import colour
+
+    return colour.SpectralShape(400, 700, 10)
+
+
+SHAPE = (400, 700, 10)
+
+
+@functools.lru_cache(maxsize=8)
+def chart_reflectances(name: str = DEFAULT_CHART) -> np.ndarray:
+    """Reflectance spectra of the 24 chart patches, (24, 31) on 400-700 nm / 10 nm, ColorChecker order."""
+    import colour
+
+    if name not in colour.SDS_COLOURCHECKERS:
+        raise ValueError(f"unknown colour chart {name!r} (known: {list(colour.SDS_COLOURCHECKERS)})")
+    sds = colour.SDS_COLOURCHECKERS[name]
+    return np.stack([sds[k].copy().align(_shape()).values for k in sds])
+
+
+@functools.lru_cache(maxsize=8)
+def lamp_spectrum(name="D65") -> np.ndarray:
+    """Relative spectral power of the lamp, (31,) on 400-700 nm / 10 nm.
+
+    ``name`` is a CIE illuminant known to colour-science (``"D65"``, ``"A"``, ...) or a
+    correlated colour temperature in kelvin as a number or ``"5500K"`` (CIE daylight
+    for 4000-25000 K, Planckian otherwise).
+    """
+    import colour
+
+    if isinstance(name, str) and name in colour.SDS_ILLUMINANTS:
+        sd = colour.SDS_ILLUMINANTS[name].copy()
+    else:
+        try:
+            cct = float(str(name).rstrip("Kk"))
+        except ValueError:
+            raise ValueError(f"unknown lamp spectrum {name!r} (a CIE illuminant name or a CCT in K)") from None
+        if 4000 <= cct <= 25000:
+            xy = colour.temperature.CCT_to_xy_CIE_D(cct * 1.4388 / 1.4380)
+            sd = colour.sd_CIE_illuminant_D_series(xy)
+        else:
+            sd = colour.sd_blackbody(cct)
+    return sd.align(_shape()).values.astype(np.float64)
+
+
+@functools.lru_cache(maxsize=4)
+def camera_sensitivities(name: str = DEFAULT_CAMERA) -> np.ndarray:
+    """Camera spectral sensitivities (31, 3) R, G, B on 400-700 nm / 10 nm."""
+    import colour
+
+    if name not in colour.MSDS_CAMERA_SENSITIVITIES:
+        raise ValueError(f"unknown camera {name!r} (known: {list(colour.MSDS_CAMERA_SENSITIVITIES)})")
+    return colour.MSDS_CAMERA_SENSITIVITIES[name].copy().align(_shape()).values
+
+
+def camera_rgb(reflectance, *, lamp="D65", camera: str = DEFAULT_CAMERA) -> np.ndarray:
+    """Camera RGB of reflectance spectra (..., 31) under ``lamp``; a perfect white reads G = 1."""
+    e = lamp_spectrum(lamp)
+    s = camera_sensitivities(camera)
+    white_g = float(e @ s[:, 1])
+    return (np.asarray(reflectance, np.float64) * e) @ s / white_g
+
+
+def reference_srgb(reflectance, *, lamp="D65") -> np.ndarray:
+    """Linear sRGB (D65) of reflectance spectra (..., 31) seen under ``lamp``, perfect white = 1.
+
+    XYZ (CIE 1931 2 deg) under the lamp, normalized so a perfect reflector has Y = 1,
+    then chromatically adapted (CAT02) from the lamp's white point to D65 and
+    converted to linear sRGB (no transfer function).
+    """
+    import colour
+
+    cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(_shape()).values
+    e = lamp_spectrum(lamp)
+    k = 1.0 / float(e @ cmfs[:, 1])
+    xyz = (np.asarray(reflectance, np.float64) * e) @ cmfs * k
+    white = e @ cmfs * k
+    xy_w = white[:2] / white.sum()
+    return colour.XYZ_to_RGB(xyz, "sRGB", illuminant=xy_w, chromatic_adaptation_transform="CAT02",
+                             apply_cctf_encoding=False)

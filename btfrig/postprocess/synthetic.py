@@ -1,0 +1,277 @@
+"""Synthetic stand-in renderer for postprocessing tests and benchmarks (not the rig simulator).
+
+Renders the holder (plate, 8 ArUco markers, and the sample / white / chart /
+chessboard target in the opening) through an exact pinhole camera with optional
+radial distortion, Lambertian shading from a directional lamp with a smooth spatial
+falloff, camera spectral sensitivities (so colour calibration meets real metamerism),
+shot and read noise, clipping, and an RGGB Bayer mosaic written as DNG. Because the
+scene is analytic the ground truth is exact: the true sample-to-camera pose, the
+true texel values (box-filtered over each texel) and the true directions.
+
+The sample texture is a smooth mixture of three ColorChecker spectra, so its camera RGB
+and its true linear sRGB are both linear in the mixing weights.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from btfrig.holder import DEFAULT_HOLDER, HolderLayout
+from btfrig.postprocess import spectra
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SynthCamera", "look_at_pose", "perturb_pose", "render_cfa", "write_dng", "sample_truth",
+           "project_points", "SAMPLE_PATCHES"]
+
+#: ColorChecker patches mixed in the synthetic sample texture (orange, blue, light skin).
+SAMPLE_PATCHES = (6, 7, 1)
+_FREQS = np.array([[1 / 0.021, 1 / 0.033], [-1 / 0.013, 1 / 0.017], [1 / 0.008, -1 / 0.027]])  # cycles/m
+_PHASES = np.array([0.3, 1.7, 4.1])
+
+
+@dataclass
+class SynthCamera:
+    """Pinhole camera; pixel centres follow OpenCV. ``dist`` is OpenCV's (k1, k2, p1, p2, k3)."""
+
+    width: int = 3032
+    height: int = 2008
+    f_px: float = 9000.0
+    distance: float = 1.0
+    dist: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
+    black_level: int = 512
+    white_level: int = 16383
+    full_well_e: float = 20000.0
+    read_noise_dn: float = 2.0
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.f_px, 0, (self.width - 1) / 2], [0, self.f_px, (self.height - 1) / 2], [0, 0, 1.0]])
+
+    def scaled(self, factor: float) -> "SynthCamera":
+        """The same field of view at ``factor`` times the pixel count per axis."""
+        return SynthCamera(int(round(self.width * factor)), int(round(self.height * factor)), self.f_px * factor,
+                           self.distance, self.dist, self.black_level, self.white_level, self.full_well_e,
+                           self.read_noise_dn)
+
+
+def look_at_pose(view_dir, distance: float):
+    """Sample-to-camera rotation R (3, 3) and translation t (3,): X_cam = R X_sample + t.
+
+    The camera sits at ``distance * view_dir`` looking at the origin with the sample's
+    +y axis pointing up in the image where possible (+x for a view along +y).
+    """
+    v = np.asarray(view_dir, np.float64)
+    v = v / np.linalg.norm(v)
+    z = -v
+    up = np.array([0.0, 1.0, 0.0])
+    if abs(up @ v) > 0.999:
+        up = np.array([1.0, 0.0, 0.0])
+    y = -(up - (up @ z) * z)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    R = np.stack([x, y, z])
+    t = -R @ (distance * v)
+    return R, t
+
+
+def perturb_pose(R, t, rng, *, rot_deg: float, trans_m: float):
+    """Apply a random rigid positioning error to the sample (rotation about its centre, then shift)."""
+    import cv2
+
+    axis = rng.normal(size=3)
+    axis *= np.deg2rad(rot_deg) * rng.uniform(0.5, 1.0) / np.linalg.norm(axis)
+    dR, _ = cv2.Rodrigues(axis)
+    dt = rng.normal(size=3) * trans_m
+    dt[2] *= 0.3
+    # X_cam = R (dR X + dt) + t
+    return R @ dR, R @ dt + t
+
+
+def project_points(points, R, t, cam: SynthCamera) -> np.ndarray:
+    """Image coordinates (N, 2) of sample-local points (N, 3)."""
+    import cv2
+
+    rvec, _ = cv2.Rodrigues(np.asarray(R, np.float64))
+    uv, _ = cv2.projectPoints(np.asarray(points, np.float64).reshape(-1, 1, 3), rvec, np.asarray(t, np.float64),
+                              cam.K, np.asarray(cam.dist, np.float64))
+    return uv.reshape(-1, 2)
+
+
+def _pixels_to_plane(uv, R, t, cam: SynthCamera) -> np.ndarray:
+    """Sample-plane (x, y) hit by the rays through image points uv (N, 2); NaN where it misses."""
+    import cv2
+
+    if any(cam.dist):
+        n = cv2.undistortPoints(uv.reshape(-1, 1, 2).astype(np.float64), cam.K, np.asarray(cam.dist, float),
+                                    None, None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+        n = n.reshape(-1, 2)
+    else:
+        n = (uv - cam.K[[0, 1], [2, 2]]) / cam.f_px
+    d = np.concatenate([n, np.ones((len(n), 1))], axis=1) @ R  # ray direction in sample frame
+    o = -R.T @ t  # camera centre in sample frame
+    s = -o[2] / d[:, 2]
+    xy = o[:2] + s[:, None] * d[:, :2]
+    xy[s <= 0] = np.nan
+    return xy
+
+
+def _marker_bits(layout: HolderLayout):
+    import cv2
+
+    from btfrig.holder import ARUCO_DICT
+
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICT))
+    return np.stack([cv2.aruco.generateImageMarker(d, i, 6, borderBits=1) > 127 for i in range(layout.n_markers)])
+
+
+def _flat(refl: float, lamp, camera) -> np.ndarray:
+    return spectra.camera_rgb(np.full(31, refl), lamp=lamp, camera=camera)
+
+
+def sample_weights(xy, *, box: float = 0.0) -> np.ndarray:
+    """Mixing weights (N, 3) of the sample texture at (x, y) metres, box-filtered over ``box`` x ``box``."""
+    xy = np.asarray(xy, np.float64)
+    w = []
+    for k in range(3):
+        f = _FREQS[k]
+        att = np.sinc(f[0] * box) * np.sinc(f[1] * box)
+        w.append(1.0 + 0.8 * att * np.cos(2 * np.pi * (xy[..., 0] * f[0] + xy[..., 1] * f[1]) + _PHASES[k]))
+    w = np.stack(w, axis=-1)
+    return w / 3.0  # weights sum to about 1 (exactly 1 on average)
+
+
+def _albedo(xy, target: str, layout: HolderLayout, lamp, camera) -> np.ndarray:
+    """Camera-RGB albedo (N, 3) at plane points (N, 2) for ``target`` in the opening."""
+    x, y = xy[:, 0], xy[:, 1]
+    out = np.tile(_flat(layout.plate_reflectance, lamp, camera), (len(xy), 1))
+    out[~np.isfinite(x)] = 0.0
+    black, white = _flat(0.03, lamp, camera), _flat(0.85, lamp, camera)
+    bits = _marker_bits(layout)
+    hs, q = layout.marker_size / 2, layout.marker_margin
+    for i, c in enumerate(layout.marker_centres):
+        dx, dy = x - c[0], y - c[1]
+        zone = (np.abs(dx) <= hs + q) & (np.abs(dy) <= hs + q)
+        out[zone] = white
+        inside = (np.abs(dx) < hs) & (np.abs(dy) < hs)
+        col = np.clip(((dx[inside] + hs) / layout.marker_size * 6).astype(int), 0, 5)
+        row = np.clip(((hs - dy[inside]) / layout.marker_size * 6).astype(int), 0, 5)
+        out[inside] = np.where(bits[i][row, col][:, None], white, black)
+    ho = layout.opening_size / 2
+    op = (np.abs(x) <= ho) & (np.abs(y) <= ho)
+    xo, yo = x[op], y[op]
+    if target == "sample":
+        patch = spectra.camera_rgb(spectra.chart_reflectances()[list(SAMPLE_PATCHES)], lamp=lamp, camera=camera)
+        out[op] = sample_weights(xy[op]) @ patch
+    elif target == "white":
+        from btfrig.holder import WHITE_REFLECTANCE
+
+        out[op] = _flat(WHITE_REFLECTANCE, lamp, camera)
+    elif target == "chart":
+        cam_rgb = spectra.camera_rgb(spectra.chart_reflectances(), lamp=lamp, camera=camera)
+        vals = np.tile(black, (len(xo), 1))
+        from btfrig.holder import chart_patch_centres
+
+        for p, (px, py) in enumerate(chart_patch_centres(layout)):
+            m = (np.abs(xo - px) <= layout.chart_patch / 2) & (np.abs(yo - py) <= layout.chart_patch / 2)
+            vals[m] = cam_rgb[p]
+        out[op] = vals
+    elif target == "chessboard":
+        n, s = layout.board_squares, layout.board_square
+        i = np.floor((ho - yo - (ho - n * s / 2)) / s).astype(int)
+        j = np.floor((xo + n * s / 2) / s).astype(int)
+        on = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        vals = np.tile(white, (len(xo), 1))
+        vals[on & ((i + j) % 2 == 0)] = black
+        out[op] = vals
+    else:
+        raise ValueError(f"unknown target {target!r}")
+    return out
+
+
+def lamp_profile(xy) -> np.ndarray:
+    """Relative irradiance over the plate (N,), 1 at the centre, -12 % at 100 mm radius."""
+    return 1.0 - 0.12 * (np.sum(np.asarray(xy) ** 2, axis=-1) / 0.1**2)
+
+
+def render_cfa(cam: SynthCamera, R, t, *, target: str, light_dir, exposure: float, rng=None,
+               supersample: int = 3, layout: HolderLayout = DEFAULT_HOLDER, lamp="D65",
+               camera: str = spectra.DEFAULT_CAMERA, lamp_on: bool = True, noise: bool = True) -> np.ndarray:
+    """Render one RGGB raw frame (H, W) uint16 with black level, noise and clipping.
+
+    ``exposure`` scales the signal: 1.0 puts a perfect white lit along the normal at the
+    lamp centre at 70 % of the sensor's range in green.
+    """
+    h, w = cam.height, cam.width
+    ld = np.asarray(light_dir, np.float64)
+    cos_l = max(ld[2] / np.linalg.norm(ld), 0.0)
+    # only pixels that can see the plate are rendered (bounding box of the projected plate)
+    hp = layout.plate_size / 2 + 0.002
+    box = project_points(np.array([[-hp, -hp, 0], [hp, -hp, 0], [hp, hp, 0], [-hp, hp, 0]]), R, t, cam)
+    u0, v0 = np.clip(np.floor(box.min(0)).astype(int) - 2, 0, [w, h])
+    u1, v1 = np.clip(np.ceil(box.max(0)).astype(int) + 3, 0, [w, h])
+    sig = np.zeros((h, w, 3), np.float64)
+    if lamp_on and u1 > u0 and v1 > v0:
+        uu, vv = np.meshgrid(np.arange(u0, u1, dtype=np.float64), np.arange(v0, v1, dtype=np.float64))
+        acc = np.zeros(uu.shape + (3,))
+        offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+        for oy in offs:
+            for ox in offs:
+                uv = np.stack([uu.ravel() + ox, vv.ravel() + oy], axis=1)
+                xy = _pixels_to_plane(uv, R, t, cam)
+                on = np.all(np.abs(np.nan_to_num(xy, nan=1.0)) <= layout.plate_size / 2, axis=1)
+                a = np.zeros((len(uv), 3))
+                a[on] = _albedo(xy[on], target, layout, lamp, camera) * lamp_profile(xy[on])[:, None]
+                acc += a.reshape(acc.shape)
+        sig[v0:v1, u0:u1] = acc / supersample**2 * cos_l
+    full = cam.white_level - cam.black_level
+    dn = sig * (0.7 * full * exposure)
+    cfa = np.empty((h, w))
+    cfa[0::2, 0::2] = dn[0::2, 0::2, 0]
+    cfa[0::2, 1::2] = dn[0::2, 1::2, 1]
+    cfa[1::2, 0::2] = dn[1::2, 0::2, 1]
+    cfa[1::2, 1::2] = dn[1::2, 1::2, 2]
+    if noise:
+        rng = np.random.default_rng() if rng is None else rng
+        e_per_dn = cam.full_well_e / full
+        cfa = rng.poisson(np.maximum(cfa, 0) * e_per_dn) / e_per_dn + rng.normal(0, cam.read_noise_dn, cfa.shape)
+    return np.clip(np.round(cfa + cam.black_level), 0, cam.white_level).astype(np.uint16)
+
+
+def write_dng(path, cfa, *, black_level: int, white_level: int, exposure_s: float = 0.01) -> None:
+    """Write an RGGB Bayer DNG that LibRaw reads bit-exactly (tags per NOTES.md), atomically."""
+    import io
+
+    import tifffile
+
+    from btfrig.fileio import atomic_write_bytes
+
+    def rat(vals):
+        return [v for x in vals for v in (int(round(x * 10000)), 10000)]
+
+    tags = [(33421, "H", 2, (2, 2), True), (33422, "B", 4, (0, 1, 1, 2), True), (50706, "B", 4, (1, 4, 0, 0), True),
+            (50708, "s", 0, "btfrig synthetic stand-in", True), (50714, "H", 1, (int(black_level),), True),
+            (50717, "H", 1, (int(white_level),), True), (50721, "2i", 9, rat(np.eye(3).ravel()), True),
+            (50728, "2I", 3, [1, 1, 1, 1, 1, 1], True), (50778, "H", 1, (21,), True),
+            (33434, "2I", 1, [int(round(exposure_s * 1e6)), 1000000], True)]
+    buf = io.BytesIO()
+    tifffile.imwrite(buf, np.asarray(cfa, np.uint16), photometric=32803, extratags=tags, subfiletype=0)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def sample_truth(resolution: int, light_dir, *, layout: HolderLayout = DEFAULT_HOLDER, lamp="D65") -> np.ndarray:
+    """The exact normtexture (R, R, 3) linear sRGB of the synthetic sample lit from ``light_dir``.
+
+    Box-filtered over each texel; reflectance factor convention of docs/architecture.md
+    (albedo times cos(theta_l)); the lamp's spatial falloff is removed by the white
+    reference, so it is absent here.
+    """
+    ld = np.asarray(light_dir, np.float64)
+    cos_l = max(ld[2] / np.linalg.norm(ld), 0.0)
+    xy = layout.texel_centres(resolution)
+    w = sample_weights(xy, box=layout.opening_size / resolution)
+    ref = spectra.reference_srgb(spectra.chart_reflectances()[list(SAMPLE_PATCHES)], lamp=lamp)
+    return (w @ ref * cos_l).astype(np.float32)

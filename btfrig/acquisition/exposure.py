@@ -1,0 +1,202 @@
+"""Auto-exposure before a run: test shots at the predicted brightest and darkest configurations.
+
+The brightest configurations are those with the light near the normal and near the
+mirror direction of the view (diffuse term ``cos theta_l`` plus a specular lobe around the
+half vector); the darkest have grazing light far from specular. :func:`choose_exposure`
+shoots test frames there and picks
+
+1. ``t_short``: the longest exposure at which the brightest configurations keep their
+   saturated pixel fraction below ``saturated_max_frac`` (aiming the ``1 - saturated_max_frac``
+   quantile at ``target_level`` of the raw range, assuming a linear sensor);
+2. ``t_long``: the shortest exposure at which the darkest configurations keep their
+   underexposed fraction below ``underexposed_max_frac``;
+3. a single exposure when ``t_long <= t_short``, else a geometric bracket of at most
+   ``max_brackets`` exposures from ``t_short`` to ``t_long``.
+
+Pixel statistics are read from the raw DNG (the CFA values, black level subtracted,
+normalized by ``white - black``) over the central ``roi_frac`` of the frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Callable
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["read_raw", "frame_stats", "brightness_score", "test_configurations", "choose_exposure"]
+
+
+def read_raw(path) -> tuple[np.ndarray, float, float]:
+    """The visible CFA values of a DNG as float64 (H, W), with its black and white levels (DN).
+
+    Uses rawpy (LibRaw); falls back to tifffile for DNGs LibRaw refuses.
+    """
+    try:
+        import rawpy
+
+        with rawpy.imread(str(path)) as raw:
+            img = np.array(raw.raw_image_visible, dtype=np.float64)
+            black = float(np.mean(raw.black_level_per_channel))
+            white = float(raw.white_level)
+        return img, black, white
+    except Exception as exc:  # LibRaw rejects some minimal DNGs
+        log.debug("rawpy could not read %s (%s); trying tifffile", path, exc)
+    import tifffile
+
+    with tifffile.TiffFile(str(path)) as tif:
+        page = tif.pages[0]
+        img = np.array(page.asarray(), dtype=np.float64)
+        tags = page.tags
+        black = float(np.mean(tags["BlackLevel"].value)) if "BlackLevel" in tags else 0.0
+        white = float(np.max(tags["WhiteLevel"].value)) if "WhiteLevel" in tags else float(img.max())
+    return img, black, white
+
+
+def frame_stats(path, *, saturation_level: float, underexposed_level: float, roi_frac: float,
+                saturated_max_frac: float, underexposed_max_frac: float) -> dict:
+    """Statistics of one raw frame, values as fractions of the raw range ``white - black``.
+
+    Returns
+    -------
+    dict
+        ``saturated_frac``, ``underexposed_frac`` (of ROI pixels), ``q_hi`` (the
+        ``1 - saturated_max_frac`` quantile), ``q_lo`` (the ``underexposed_max_frac``
+        quantile), ``mean``.
+    """
+    img, black, white = read_raw(path)
+    h, w = img.shape[:2]
+    dh, dw = int(round(h * (1 - roi_frac) / 2)), int(round(w * (1 - roi_frac) / 2))
+    roi = img[dh:h - dh or None, dw:w - dw or None]
+    x = (roi - black) / max(white - black, 1.0)
+    return {
+        "saturated_frac": float(np.mean(x >= saturation_level)),
+        "underexposed_frac": float(np.mean(x < underexposed_level)),
+        "q_hi": float(np.quantile(x, 1.0 - saturated_max_frac)),
+        "q_lo": float(np.quantile(x, underexposed_max_frac)),
+        "mean": float(np.mean(x)),
+    }
+
+
+def brightness_score(view_dirs, light_dirs, *, lobe_rad: float = 0.25, specular: float = 4.0) -> np.ndarray:
+    """Predicted relative brightness of (view, light) pairs (..., 3), sample-local unit vectors.
+
+    ``cos theta_l * (1 + specular * exp(-(angle(h, n) / lobe_rad)^2))`` with ``h`` the half vector.
+    """
+    v = np.asarray(view_dirs, dtype=np.float64)
+    l = np.asarray(light_dirs, dtype=np.float64)
+    h = v + l
+    h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-12)
+    ang = np.arccos(np.clip(h[..., 2], -1.0, 1.0))
+    return np.clip(l[..., 2], 0.0, None) * (1.0 + specular * np.exp(-((ang / lobe_rad) ** 2)))
+
+
+def test_configurations(shots: list[dict], n: int) -> tuple[list[int], list[int]]:
+    """Indices (into ``shots``) of the ``n`` predicted brightest and ``n`` darkest sample shots."""
+    idx = [i for i, s in enumerate(shots) if s["role"] == "sample"]
+    if not idx:
+        return [], []
+    score = brightness_score([shots[i]["view_dir"] for i in idx], [shots[i]["light_dir"] for i in idx])
+    order = np.argsort(-score, kind="stable")
+    bright = [idx[int(k)] for k in order[:n]]
+    dark = [idx[int(k)] for k in order[::-1][:n] if idx[int(k)] not in bright]
+    return bright, dark
+
+
+def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, policy: dict,
+                    exposure_range=(1e-5, 60.0)) -> dict:
+    """Run the test shots and decide the exposure(s).
+
+    Parameters
+    ----------
+    shoot : callable
+        ``shoot(config_index, exposure_s) -> stats dict`` (:func:`frame_stats` of a test frame).
+    bright, dark : list of int
+        Configurations (shot indices) predicted brightest / darkest.
+    policy : dict
+        The ``acquisition.exposure`` config section.
+    exposure_range : (float, float)
+        The camera's exposure limits, seconds.
+
+    Returns
+    -------
+    dict
+        ``exposures`` (list of {exposure_s, gain}, shortest first), ``t_short``, ``t_long``,
+        ``tests`` (every test shot: config, exposure_s, stats), ``warnings``, ``policy``.
+    """
+    lo = max(policy["min_s"], exposure_range[0])
+    hi = min(policy["max_s"], exposure_range[1])
+    gain = policy["gain"]
+    tests, warnings = [], []
+
+    def test(cfgs, t):
+        stats = []
+        for c in cfgs:
+            s = shoot(c, t)
+            tests.append({"config": c, "exposure_s": t, **s})
+            stats.append(s)
+        return stats
+
+    if policy["policy"] == "fixed" or not bright:
+        t = min(max(policy["exposure_s"], lo), hi)
+        return {"exposures": [{"exposure_s": t, "gain": gain}], "t_short": t, "t_long": t, "tests": [],
+                "warnings": [], "policy": "fixed"}
+
+    sat_max, und_max = policy["saturated_max_frac"], policy["underexposed_max_frac"]
+    t = min(max(policy["exposure_s"], lo), hi)
+    t_short = None
+    for _ in range(policy["max_iterations"]):
+        st = test(bright, t)
+        sat = max(s["saturated_frac"] for s in st)
+        q_hi = max(s["q_hi"] for s in st)
+        if sat > sat_max:
+            if t <= lo:
+                warnings.append(f"brightest configurations saturate ({sat:.3%}) even at {lo:g} s")
+                t_short = lo
+                break
+            t = max(t * min(0.125, policy["target_level"] / max(q_hi, 1e-6)), lo)
+            continue
+        t_short = t
+        want = t * policy["target_level"] / max(q_hi, 1e-6)
+        if q_hi >= 0.5 * policy["target_level"] or t >= hi or want <= t * 1.05:
+            break
+        t = min(want, hi)
+    if t_short is None:
+        warnings.append("brightest configurations: no unsaturated exposure found within max_iterations")
+        t_short = t
+
+    t_long = t_short
+    dark = dark or []
+    for _ in range(policy["max_iterations"]):
+        if not dark:
+            break
+        st = test(dark, t_long)
+        und = max(s["underexposed_frac"] for s in st)
+        q_lo = min(s["q_lo"] for s in st)
+        if und <= und_max:
+            break
+        if t_long >= hi:
+            warnings.append(f"darkest configurations underexposed ({und:.1%}) even at {hi:g} s")
+            break
+        factor = 1.5 * policy["underexposed_level"] / q_lo if q_lo > 0 else 16.0
+        t_long = min(t_long * min(max(factor, 2.0), 256.0), hi)
+
+    ratio = t_long / t_short
+    nmax = policy["max_brackets"]
+    if ratio <= 1.0 + 1e-9:
+        exposures = [t_short]
+    elif nmax == 1:
+        exposures = [t_short]
+        warnings.append(f"one exposure allowed; darkest configurations would need {t_long:g} s")
+    else:
+        n = min(nmax, 1 + math.ceil(math.log(ratio) / math.log(policy["bracket_ratio"]) - 1e-9))
+        n = max(n, 2)
+        exposures = [t_short * ratio ** (k / (n - 1)) for k in range(n)]
+    for w in warnings:
+        log.warning("exposure: %s", w)
+    return {"exposures": [{"exposure_s": float(e), "gain": gain} for e in exposures],
+            "t_short": float(t_short), "t_long": float(t_long), "tests": tests, "warnings": warnings,
+            "policy": "auto", "bright_configs": list(bright), "dark_configs": list(dark)}

@@ -1,0 +1,277 @@
+"""The rail's motion controller: a GRBL 1.1 subset over pyserial (see docs/protocols.md).
+
+:class:`GrblController` owns the serial line (one lock per exchange): soft reset and welcome,
+``$I`` build info, ``$$`` settings, ``$X`` unlock, ``$H`` homing, ``G90``, motion lines, the
+``?`` status report, feed hold ``!`` / resume ``~``. :class:`GrblAxis` is one rotary axis,
+mapped to a GRBL axis letter in degrees (the controller's "mm" are degrees), as a
+:class:`~btfrig.rig.device.Device`. Every line sent and received is logged to
+``btfrig.rig.traffic`` at DEBUG.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, traffic_log
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ALARMS", "ERRORS", "GrblAxis", "GrblController", "parse_status"]
+
+ALARMS = {1: "hard limit triggered (position lost; re-home)", 2: "soft limit: target beyond machine travel",
+          3: "reset while in motion (position lost; re-home)", 4: "probe fail", 5: "probe fail",
+          6: "homing fail: reset during homing", 7: "homing fail: safety door", 8: "homing fail: pull-off",
+          9: "homing fail: limit switch not found"}
+ERRORS = {1: "expected command letter", 2: "bad number format", 3: "invalid $ statement",
+          9: "G-code locked out during alarm", 15: "travel exceeded", 20: "unsupported or invalid g-code command",
+          22: "feed rate not set"}
+_STATUS = re.compile(r"<([A-Za-z]+)(?::\d)?\|MPos:([-\d.,]+)(?:\|FS:([\d.]+),([\d.]+))?")
+
+
+def parse_status(line: str) -> dict:
+    """Parse ``<Idle|MPos:1.000,0.000,0.000|FS:0,0>`` into state, mpos (list), feed."""
+    m = _STATUS.match(line.strip())
+    if not m:
+        raise ValueError(f"not a GRBL status report: {line!r}")
+    return {"state": m.group(1), "mpos": [float(v) for v in m.group(2).split(",")],
+            "feed": float(m.group(3) or 0.0)}
+
+
+class GrblController:
+    """A GRBL controller on a serial port.
+
+    Parameters
+    ----------
+    port : str
+        Serial device path or pyserial URL.
+    baudrate : int
+    name : str
+        Device name in messages.
+    timeout : float
+        Seconds to wait for the reply to one line.
+    """
+
+    def __init__(self, port: str, *, baudrate: int = 115200, name: str = "rail", timeout: float = 2.0):
+        self.port_name, self.baudrate, self.name, self.timeout = port, int(baudrate), name, float(timeout)
+        self._ser = None
+        self._lock = threading.RLock()
+        self.build_info: list[str] = []
+        self.settings: dict[str, float] = {}
+        self.alarm: int | None = None
+
+    # -- line I/O ----------------------------------------------------------------------------
+    def connect(self, *, home: bool = False) -> None:
+        if self._ser is not None:
+            return
+        import serial
+
+        try:
+            self._ser = serial.serial_for_url(self.port_name, baudrate=self.baudrate, timeout=0.05)
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceError(self.name, f"cannot open {self.port_name}: {exc}") from exc
+        self.soft_reset()
+        self.build_info = self.command("$I")
+        self.settings = {k: float(v) for k, v in (ln.split("=", 1) for ln in self.command("$$") if "=" in ln)}
+        if home:
+            self.home()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._ser is not None:
+                self._ser.close()
+                self._ser = None
+
+    def _write(self, data: bytes) -> None:
+        if self._ser is None:
+            raise DeviceError(self.name, "not connected")
+        traffic_log.debug("%s > %r", self.port_name, data)
+        self._ser.write(data)
+
+    def _readline(self, deadline: float) -> str | None:
+        buf = b""
+        while time.monotonic() < deadline:
+            buf += self._ser.readline()
+            if buf.endswith(b"\n"):
+                line = buf.decode("ascii", "replace").strip()
+                traffic_log.debug("%s < %r", self.port_name, line)
+                return line
+        return None
+
+    def _note_alarm(self, line: str) -> None:
+        self.alarm = int(line.split(":", 1)[1])
+        log.warning("%s: ALARM:%d %s", self.name, self.alarm, ALARMS.get(self.alarm, ""))
+
+    def _alarm_fault(self, code: int) -> DeviceFault:
+        return DeviceFault(self.name, f"ALARM:{code} {ALARMS.get(code, 'unknown alarm')}", code=f"ALARM:{code}")
+
+    def command(self, line: str, *, timeout: float | None = None) -> list[str]:
+        """Send one line; return the lines before its ``ok``.
+
+        Raises
+        ------
+        DeviceError
+            On ``error:N`` (the line was refused).
+        DeviceFault
+            On ``ALARM:N`` (the controller is locked until ``$X`` / ``$H``).
+        DeviceTimeout
+            When no ``ok`` / ``error`` / ``ALARM`` arrives within ``timeout``.
+        """
+        with self._lock:
+            self._write(line.encode("ascii") + b"\n")
+            deadline = time.monotonic() + (timeout or self.timeout)
+            lines = []
+            while True:
+                reply = self._readline(deadline)
+                if reply is None:
+                    raise DeviceTimeout(self.name, f"no reply to {line!r} within {timeout or self.timeout:g} s")
+                if reply == "ok":
+                    return lines
+                if reply.startswith("error:"):
+                    code = int(reply.split(":", 1)[1])
+                    raise DeviceError(self.name, f"{line!r} refused: error:{code} {ERRORS.get(code, '')}".rstrip())
+                if reply.startswith("ALARM:"):
+                    self._note_alarm(reply)
+                    raise self._alarm_fault(self.alarm)
+                if reply.startswith("<") or reply.startswith("Grbl"):
+                    continue  # a stray status report / welcome
+                lines.append(reply)
+
+    def status(self) -> dict:
+        """The ``?`` report: ``state`` (Idle, Run, Hold, Alarm, Home...), ``mpos`` (deg), ``feed``."""
+        with self._lock:
+            self._write(b"?")
+            deadline = time.monotonic() + self.timeout
+            while True:
+                reply = self._readline(deadline)
+                if reply is None:
+                    raise DeviceTimeout(self.name, f"no status report within {self.timeout:g} s")
+                if reply.startswith("ALARM:"):
+                    self._note_alarm(reply)
+                elif reply.startswith("<"):
+                    return parse_status(reply)
+
+    def soft_reset(self) -> None:
+        """Ctrl-X: stop at once, flush; wait for the welcome banner."""
+        with self._lock:
+            self._ser.reset_input_buffer()
+            self._write(b"\x18")
+            deadline = time.monotonic() + self.timeout
+            while True:
+                reply = self._readline(deadline)
+                if reply is None:
+                    raise DeviceTimeout(self.name, "no GRBL welcome after soft reset (is it a GRBL controller?)")
+                if reply.startswith("ALARM:"):
+                    self._note_alarm(reply)
+                if reply.startswith("Grbl"):
+                    break
+            time.sleep(0.01)
+            while (extra := self._readline(time.monotonic() + 0.02)) is not None:
+                if "unlock" in extra:
+                    self.alarm = self.alarm or 0
+
+    def unlock(self) -> None:
+        self.command("$X")
+        self.alarm = None
+
+    def home(self, *, timeout: float = 120.0) -> None:
+        """``$H``; GRBL answers ``ok`` when homing is complete."""
+        self.command("$H", timeout=timeout)
+        self.alarm = None
+
+    def feed_hold(self) -> None:
+        with self._lock:
+            self._write(b"!")
+
+    def resume(self) -> None:
+        with self._lock:
+            self._write(b"~")
+
+
+class GrblAxis:
+    """One rotary axis of a :class:`GrblController`, in degrees.
+
+    Parameters
+    ----------
+    name : str
+        Axis name (e.g. ``"rail"``).
+    controller : GrblController
+    letter : str
+        GRBL axis letter (``X``, ``Y`` or ``Z``).
+    limits : Limits
+        Allowed angles, degrees; moves outside are refused before anything is sent.
+    velocity_deg_s : float
+        Feed of ``G1`` moves (sent as ``F`` in deg/min).
+    """
+
+    def __init__(self, name: str, controller: GrblController, letter: str = "X", *, limits: Limits,
+                 velocity_deg_s: float = 30.0, poll_s: float = 0.01):
+        self.name, self.ctl, self.letter = name, controller, letter.upper()
+        self.limits, self.velocity_deg_s, self.poll_s = limits, float(velocity_deg_s), poll_s
+        self._index = "XYZ".index(self.letter)
+
+    def connect(self) -> None:
+        self.ctl.connect()
+        if self.ctl.alarm is not None:
+            self.ctl.unlock()
+        self.ctl.command("G90")
+
+    def close(self) -> None:
+        """The controller is closed by its owner (the Station)."""
+
+    def position(self) -> float:
+        return self.ctl.status()["mpos"][self._index]
+
+    def read(self) -> dict:
+        st = self.ctl.status()
+        return {"value": st["mpos"][self._index], "moving": st["state"] in ("Run", "Home", "Jog"),
+                "state": st["state"], "alarm": self.ctl.alarm}
+
+    def describe(self) -> dict:
+        ver = next((ln for ln in self.ctl.build_info if ln.startswith("[VER:")), "")
+        idx = self._index
+        return {"model": "GRBL motion controller", "firmware": ver.strip("[]").removeprefix("VER:") or None,
+                "units": "deg", "limits": self.limits.as_dict(), "letter": self.letter,
+                "max_rate_deg_s": self.ctl.settings.get(f"$11{idx}", float("nan")) / 60.0,
+                "accel_deg_s2": self.ctl.settings.get(f"$12{idx}"), "port": self.ctl.port_name}
+
+    def move_line(self, value: float) -> str:
+        """The G-code line for a move to ``value`` deg (:class:`LimitError` when outside limits)."""
+        v = self.limits.check(value, device=self.name, what="target")
+        return f"G1 {self.letter}{v:.3f} F{self.velocity_deg_s * 60.0:.1f}"
+
+    def wait_idle(self, status: Status | None = None) -> float:
+        while True:
+            st = self.ctl.status()
+            if st["state"] == "Alarm":
+                raise self.ctl._alarm_fault(self.ctl.alarm or 0)
+            if st["state"] == "Idle":
+                return st["mpos"][self._index]
+            time.sleep(self.poll_s)
+
+    def set(self, value: float, *, timeout: float | None = None) -> Status:
+        """Move to ``value`` degrees; the Status finishes when the controller is Idle again."""
+        try:
+            line = self.move_line(value)
+        except DeviceError as exc:
+            return Status.failed(self.name, exc)
+
+        def work(status):
+            self.ctl.command(line)
+            return self.wait_idle(status)
+
+        return Status.run_in_thread(self.name, work, timeout=timeout or 120.0)
+
+    def trigger(self) -> Status:
+        return Status.finished(self.name, self.read())
+
+    def stop(self) -> None:
+        """Feed hold then soft reset (GRBL's way to stop without losing position at rest)."""
+        try:
+            self.ctl.feed_hold()
+            time.sleep(0.05)
+            self.ctl.soft_reset()
+        except DeviceError as exc:
+            log.warning("%s: stop failed: %s", self.name, exc)

@@ -1,0 +1,351 @@
+"""The rig as a configured set of axes, and the pose solver (inverse and forward kinematics).
+
+:class:`RigModel` is built from the ``rig`` config section (:mod:`btfrig.rig.schema`). Its
+topology (:mod:`btfrig.rig.topologies`) proposes joint solutions for a requested pair of
+sample-local directions; the model checks the holder, the minimum view-light separation
+and the joint limits, picks the candidate nearest to the previous pose, and verifies it by
+forward kinematics. Positions are axis units: deg (rotary), mm (linear), index (selector).
+
+Extremes, and how they are handled
+----------------------------------
+view == light (or closer than ``rig.min_separation_deg``)
+    The camera would block the lamp. The light is moved the least angle that restores the
+    separation: along the great circle from the view through the light. When the two are
+    equal that circle is undefined, and the light moves along the view's meridian (the
+    plane of incidence containing the normal), towards the normal when ``theta_v >= sep``,
+    else away from it; a frontal view uses azimuth 0 (its ``phi`` by the frames convention).
+    Should the moved light fall below ``holder.max_theta_deg``, it is put on the other side
+    of the view on the same circle. Every move is written to ``Pose.notes``.
+below the plate / holder shadowing
+    The holder is the plate plane plus a square rim of height ``rim_height_mm`` at
+    ``rim_half_size_mm`` around the 100 x 100 mm opening (:data:`btfrig.holder.DEFAULT_HOLDER`).
+    A direction with ``theta > max_theta_deg``, or one for which the rim hides (view) or
+    shadows (light) more than ``max_hidden_fraction`` of the opening, is :class:`Unreachable`.
+    The positioner sits behind the plate and never occludes the front.
+joint limits
+    Every candidate (rail side x Euler branch x 360-degree wraps) is checked; when none fits
+    the reason names each candidate's first violated axis and limit.
+singular joint configurations
+    Each topology keeps its decomposition finite: where an angle is undefined (a gimbal
+    axis aligned) it keeps the previous pose's value, so trajectories stay continuous.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
+from btfrig.holder import DEFAULT_HOLDER
+from btfrig.rig.motion import axis_move_time
+
+__all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_x", "rot_y",
+           "rot_z", "look_at"]
+
+log = logging.getLogger(__name__)
+
+
+class Unreachable(Exception):
+    """The rig cannot take this (view, light) pair; ``reason`` says why (axis, limit, holder...)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One configured axis. Limits, speeds and home are in axis units (deg, mm or index)."""
+
+    name: str
+    kind: str  # rotary | linear | selector
+    device: str
+    channel: object
+    lower: float
+    upper: float
+    max_speed: float
+    accel: float
+    settle: float
+    home: float
+    tolerance: float
+    switch_time: float = 0.0
+
+    @property
+    def unit(self) -> str:
+        return {"rotary": "deg", "linear": "mm", "selector": ""}[self.kind]
+
+    @classmethod
+    def from_config(cls, name: str, ax: dict) -> "Axis":
+        kind = ax["kind"]
+        if kind == "selector":
+            return cls(name, kind, ax["device"], ax["channel"], 0, ax["count"] - 1, math.inf, math.inf,
+                       ax["settle_s"], ax["home_index"], 0.0, ax["switch_time_s"])
+        u = "deg" if kind == "rotary" else "mm"
+        lo, hi = ax[f"limits_{u}"]
+        return cls(name, kind, ax["device"], ax["channel"], lo, hi, ax[f"max_speed_{u}_s"], ax[f"accel_{u}_s2"],
+                   ax["settle_s"], ax[f"home_{u}"], ax["tolerance"])
+
+    def violation(self, x: float) -> str | None:
+        """None when ``x`` is within the limits, else a one-line reason naming the axis and limit."""
+        eps = 1e-9
+        if self.kind == "selector" and (x != int(x) or not 0 <= x < self.upper + 1):
+            return f"axis {self.name}: index {x} not in 0..{int(self.upper)}"
+        if x < self.lower - eps or x > self.upper + eps:
+            side = "lower" if x < self.lower else "upper"
+            return f"axis {self.name}: {x:.3f} {self.unit} beyond {side} limit [{self.lower:g}, {self.upper:g}]"
+        return None
+
+
+@dataclass
+class Pose:
+    """Axis positions for one shot plus what they achieve.
+
+    Attributes
+    ----------
+    positions : dict[str, float]
+        Axis name -> position (deg, mm, or index for selectors).
+    view_dir, light_dir : ndarray (3,)
+        The requested sample-local directions.
+    achieved_view_dir, achieved_light_dir : ndarray (3,)
+        What forward kinematics of ``positions`` gives (after any documented adjustment).
+    notes : list[str]
+        Adjustments made, e.g. ``"minimum separation applied: light moved 8.0 deg away from view"``.
+    camera_index, lamp_index : int
+        Which camera and lamp take the shot (the dome selects; 0 elsewhere).
+    """
+
+    positions: dict
+    view_dir: np.ndarray
+    light_dir: np.ndarray
+    achieved_view_dir: np.ndarray
+    achieved_light_dir: np.ndarray
+    notes: list = field(default_factory=list)
+    camera_index: int = 0
+    lamp_index: int = 0
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def look_at(position, target=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Camera-to-world (4, 4) of an OpenCV camera at ``position`` looking at ``target``.
+
+    Image up is world +z (world +y for a camera looking straight up or down).
+    """
+    p = np.asarray(position, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - p
+    z /= np.linalg.norm(z)
+    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 1 - 1e-9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, p
+    return m
+
+
+def _unit(d, what: str) -> np.ndarray:
+    d = np.asarray(d, dtype=np.float64).reshape(-1)
+    n = np.linalg.norm(d) if d.shape == (3,) else 0.0
+    if not (d.shape == (3,) and np.isfinite(n) and n > 0):
+        raise ValueError(f"{what}: need a finite non-zero 3-vector, got {d.tolist()}")
+    return d / n
+
+
+def _slerp_from(v: np.ndarray, towards: np.ndarray, angle: float) -> np.ndarray:
+    """Unit vector at ``angle`` from ``v`` on the great circle through ``towards``."""
+    w = towards - np.dot(towards, v) * v
+    w /= np.linalg.norm(w)
+    return math.cos(angle) * v + math.sin(angle) * w
+
+
+def separate(view_dir, light_dir, *, min_separation: float, max_theta: float):
+    """Move ``light_dir`` minimally so that it is at least ``min_separation`` rad from ``view_dir``.
+
+    Returns ``(light_dir, note)``; ``note`` is None when nothing moved. See the module
+    docstring for the rule (great circle; meridian when equal; other side near the horizon).
+    """
+    v, l = _unit(view_dir, "view_dir"), _unit(light_dir, "light_dir")
+    ang = float(angle_between(v, l))
+    if min_separation <= 0 or ang >= min_separation:
+        return l, None
+    z = np.array([0.0, 0.0, 1.0])
+    if np.linalg.norm(np.cross(v, l)) > 1e-12:
+        new = _slerp_from(v, l, min_separation)
+        how = "along the great circle through view and light"
+    else:
+        theta_v, phi_v = angles_from_dir(v)
+        meridian = np.array([math.cos(phi_v), math.sin(phi_v), 0.0])  # azimuth 0 for a frontal view
+        if theta_v >= min_separation:
+            new, how = _slerp_from(v, z, min_separation), "along the view's meridian towards the normal"
+        else:
+            new, how = _slerp_from(v, meridian, min_separation), "along the view's meridian away from the normal"
+    if angles_from_dir(new)[0] > max_theta:
+        new = 2 * np.dot(new, v) * v - new  # same circle, same angle, the other side of the view
+        how += ", then to the other side of the view (the first choice was beyond the horizon limit)"
+    moved = math.degrees(float(angle_between(l, new)))
+    note = (f"minimum separation applied: light moved {moved:.1f} deg away from view "
+            f"({math.degrees(ang):.1f} -> {math.degrees(min_separation):.1f} deg, {how})")
+    return new, note
+
+
+def hidden_fraction(direction, *, rim_height: float, rim_half_size: float, opening_half_size: float,
+                    grid: int = 48) -> float:
+    """Fraction of the sample opening hidden from (or shadowed for) ``direction`` by the rim.
+
+    The rim is a square wall of height ``rim_height`` (m) whose inner face is at
+    ``+-rim_half_size`` (m); the opening is the square ``+-opening_half_size`` on the plate
+    plane. A point is hidden when the ray from it towards ``direction`` meets the wall below
+    its top. Sampled on a ``grid`` x ``grid`` lattice of the opening.
+    """
+    d = _unit(direction, "direction")
+    rho = math.hypot(d[0], d[1])
+    if rim_height <= 0 or rho < 1e-12:
+        return 0.0
+    if d[2] <= 0:
+        return 1.0
+    reach = rim_height * rho / d[2]  # horizontal run while the ray climbs to the rim top
+    t = (np.arange(grid) + 0.5) / grid * 2 * opening_half_size - opening_half_size
+    px, py = np.meshgrid(t, t)
+    ux, uy = d[0] / rho, d[1] / rho
+    with np.errstate(divide="ignore"):
+        dx = np.where(abs(ux) > 1e-15, (math.copysign(rim_half_size, ux) - px) / ux, np.inf)
+        dy = np.where(abs(uy) > 1e-15, (math.copysign(rim_half_size, uy) - py) / uy, np.inf)
+    return float(np.mean(np.minimum(dx, dy) < reach))
+
+
+class RigModel:
+    """A configured rig: axes, topology, limits; solves and verifies poses.
+
+    Attributes
+    ----------
+    axes : dict[str, Axis]
+    topology : btfrig.rig.topologies.Topology (``.name`` is ``reference``, ``koudelka`` or ``dome``)
+    parallel_cameras : int
+        How many cameras capture one lamp setting at once: the dome fires all its cameras
+        for each lamp (shots that share ``lamp_index`` can be taken together); 1 elsewhere.
+    min_separation : float
+        Radians.
+    """
+
+    def __init__(self, rig: dict):
+        from btfrig.rig.topologies import make_topology
+
+        self.config = rig
+        self.name = rig["name"]
+        self.axes = {n: Axis.from_config(n, a) for n, a in rig["axes"].items()}
+        self.min_separation = math.radians(rig["min_separation_deg"])
+        h = rig["holder"]
+        self.max_theta = math.radians(h["max_theta_deg"])
+        self.rim_height = h["rim_height_mm"] / 1000.0
+        self.rim_half_size = h["rim_half_size_mm"] / 1000.0
+        self.max_hidden_fraction = h["max_hidden_fraction"]
+        self.opening_half_size = DEFAULT_HOLDER.opening_size / 2
+        self.topology = make_topology(rig["topology"], rig, self)
+
+    @classmethod
+    def from_config(cls, config) -> "RigModel":
+        """From a :class:`btfrig.config.Config` (or its ``rig`` section dict)."""
+        rig = config.section("rig") if hasattr(config, "section") else config
+        return cls(rig)
+
+    @property
+    def parallel_cameras(self) -> int:
+        return self.topology.parallel_cameras
+
+    def home(self) -> dict:
+        """Home positions of all axes."""
+        return {n: a.home for n, a in self.axes.items()}
+
+    def limit_violation(self, positions: dict) -> str | None:
+        """The first axis limit ``positions`` violates, or None."""
+        for name, x in positions.items():
+            if name not in self.axes:
+                raise KeyError(f"unknown axis {name!r} (rig has {sorted(self.axes)})")
+            why = self.axes[name].violation(x)
+            if why:
+                return why
+        return None
+
+    def forward(self, positions: dict) -> ShotGeometry:
+        """World geometry (camera, lamp, sample) of ``positions``; axes not given stay at home."""
+        return self.topology.forward({**self.home(), **positions})
+
+    def check_direction(self, d: np.ndarray, role: str) -> None:
+        """Raise Unreachable when ``d`` is below the plate or the holder hides/shadows too much."""
+        theta = float(angles_from_dir(d)[0])
+        if theta > self.max_theta:
+            raise Unreachable(f"{role}_dir below the plate plane limit: theta {math.degrees(theta):.2f} deg "
+                              f"> holder.max_theta_deg {math.degrees(self.max_theta):g}")
+        f = hidden_fraction(d, rim_height=self.rim_height, rim_half_size=self.rim_half_size,
+                            opening_half_size=self.opening_half_size)
+        if f > self.max_hidden_fraction:
+            what = "hides" if role == "view" else "shadows"
+            raise Unreachable(f"holder rim {what} {100 * f:.1f}% of the sample for the {role}_dir at theta "
+                              f"{math.degrees(theta):.1f} deg (limit {100 * self.max_hidden_fraction:g}%)")
+
+    def solve(self, view_dir, light_dir, *, previous=None) -> Pose:
+        """Axis positions for sample-local ``view_dir`` and ``light_dir`` (unit or not).
+
+        Parameters
+        ----------
+        previous : Pose or dict, optional
+            The pose the rig is in; among valid solutions the one that moves there fastest
+            (and keeps undefined angles unchanged) is chosen. Default: home.
+
+        Raises
+        ------
+        Unreachable
+            With the reason (holder, limits: which axis and limit, topology).
+        """
+        v, l_req = _unit(view_dir, "view_dir"), _unit(light_dir, "light_dir")
+        self.check_direction(v, "view")
+        self.check_direction(l_req, "light")
+        l, note = separate(v, l_req, min_separation=self.min_separation, max_theta=self.max_theta)
+        notes = [note] if note else []
+        if note:
+            self.check_direction(l, "light")
+        prev = self.home() if previous is None else {**self.home(), **getattr(previous, "positions", previous)}
+        reasons, best, best_t = [], None, math.inf
+        for cand in self.topology.candidates(v, l, prev):
+            cand = self._wrap_nearest(cand, prev)
+            why = self.limit_violation(cand)
+            if why:
+                reasons.append(why)
+                continue
+            t = max(axis_move_time(self.axes[n], prev[n], x) for n, x in cand.items())
+            if t < best_t - 1e-12:
+                best, best_t = cand, t
+        if best is None:
+            uniq = list(dict.fromkeys(reasons)) or ["the topology has no solution"]
+            raise Unreachable("no solution within joint limits: " + "; ".join(uniq))
+        g = self.forward(best)
+        return Pose(best, v, l_req, g.local_view_dir(), g.local_light_dir(), notes, g.camera_index, g.lamp_index)
+
+    def _wrap_nearest(self, cand: dict, prev: dict) -> dict:
+        """For rotary axes pick x, x - 360 or x + 360: the one within limits nearest to ``prev``."""
+        out = {}
+        for n, x in cand.items():
+            ax = self.axes[n]
+            if ax.kind != "rotary":
+                out[n] = x
+                continue
+            opts = [x + k * 360.0 for k in (-1, 0, 1)]
+            ok = [o for o in opts if ax.violation(o) is None]
+            out[n] = min(ok or [x], key=lambda o: abs(o - prev[n]))
+        return out

@@ -129,14 +129,14 @@ class CameraModel:
 def camera_model_from_config(config=None, *, margin_px: int = 24) -> CameraModel:
     """The camera model from the config's ``camera`` section, else :data:`CAMERA_DEFAULTS`.
 
-    Reads ``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy`` and ``dist`` (or ``k1, k2,
-    p1, p2, k3``) from ``camera`` or ``camera.intrinsics`` where present.
+    Reads ``width``, ``height``, ``camera.intrinsics`` (``fx, fy, cx, cy``) and
+    ``camera.distortion`` (``k1, k2, p1, p2, k3``) as written by :mod:`btfrig.rig.schema`.
     """
     cam = {}
     if config is not None:
         data = getattr(config, "data", config)
         cam = dict(data.get("camera") or {})
-        for sub in ("intrinsics", "sensor"):
+        for sub in ("intrinsics", "distortion"):
             if isinstance(cam.get(sub), dict):
                 cam = {**cam, **cam[sub]}
     d = {**CAMERA_DEFAULTS, **{k: v for k, v in cam.items() if k in CAMERA_DEFAULTS and v is not None}}

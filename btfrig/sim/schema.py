@@ -46,11 +46,11 @@ LAMP = Section({
 
 SENSOR = Section({
     "camera_model": Field(str, default="Nikon 5100 (NPL)", doc="colour.MSDS_CAMERA_SENSITIVITIES key"),
-    "bits": Field(int, default=12, choices=(12, 14)),
+    "bits": Field(int, default=12, choices=(12, 14), doc="used without a camera section (else camera.sensor)"),
     "black_level": Field(int, default=256, range=(0, 4096), doc="DN"),
     "full_well_e": Field(float, default=20000.0, range=(100.0, 1e7), doc="electrons at base gain white level"),
     "read_noise_e": Field(float, default=3.0, range=(0.0, 1000.0), doc="electrons rms"),
-    "electrons_per_unit": Field(float, default=1.5e6, range=(0.0, 1e12),
+    "electrons_per_unit": Field(float, default=3.0e4, range=(0.0, 1e12),
                                 doc="electrons per (camera-RGB radiance unit x second)"),
 }, doc="Radiance -> raw: RGGB mosaic, shot + read noise, black level, quantization.")
 

@@ -1,0 +1,173 @@
+"""The simulated camera: renders the rig's current state and writes a DNG like a real camera.
+
+Each capture takes the *true* geometry of the simulated rig (``sim_rig.geometry()``:
+positions with positioning error), renders the target sitting in the holder
+(``sim_rig`` target role: sample | white | chart | geocal) lit by the lamp when it is on,
+turns the radiance into raw DN (:mod:`btfrig.sim.sensor`: noise seeded from the run seed
+and the destination file name), writes the DNG atomically, and takes
+``camera.transfer_time_s`` of simulated time. Camera faults of the fault plan
+(``capture_error``, ``disk_full``, ``timeout``, ``corrupt_file``) are injected here.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.rig.camera import Camera, CaptureFailed, DiskFull, write_frame
+from btfrig.rig.device import DeviceTimeout, Limits, Status
+from btfrig.sim.cameramodel import camera_model_from_config
+from btfrig.sim.dng import dng_bytes
+from btfrig.sim.materials import load_material
+from btfrig.sim.schema import sim_defaults
+from btfrig.sim.sensor import expose, sensor_levels, sensor_settings, shot_seed
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SimCamera", "make_renderer"]
+
+
+def _section(config, name):
+    data = getattr(config, "data", config) or {}
+    return data.get(name) or {}
+
+
+def make_renderer(config=None, *, renderer: str | None = None):
+    """The renderer of a config: :class:`RigScene` (Mitsuba) or :class:`PlanarRenderer` (stand-in)."""
+    sim = {**sim_defaults(), **_section(config, "sim")}
+    renderer = renderer or sim["renderer"]
+    cam = camera_model_from_config(config, margin_px=int(sim["render"]["margin_px"]))
+    model = sensor_settings(config)["camera_model"]
+    if renderer == "planar":
+        from btfrig.sim.planar import PlanarRenderer
+
+        return PlanarRenderer(cam, lamp=sim["lamp"], camera_model_name=model,
+                              plate_texels_per_mm=float(sim["render"]["plate_texels_per_mm"]))
+    if renderer == "mitsuba":
+        from btfrig.sim.scene import RigScene
+
+        return RigScene(load_material(sim["material"]), cam, render=sim["render"], lamp=sim["lamp"],
+                        camera_model_name=model)
+    raise ValueError(f"sim.renderer: must be 'mitsuba' or 'planar', not {renderer!r}")
+
+
+def _rig_target(sim_rig) -> str:
+    for attr in ("target", "current_target"):
+        v = getattr(sim_rig, attr, None)
+        v = v() if callable(v) else v
+        if isinstance(v, str):
+            return v
+    return "sample"
+
+
+def _lamp_lit(sim_rig) -> bool:
+    for attr in ("lamp_lit", "lamp_is_lit"):
+        f = getattr(sim_rig, attr, None)
+        if callable(f):
+            return bool(f())
+    lamps = getattr(sim_rig, "lamps", None)
+    if isinstance(lamps, dict) and lamps:
+        return any(lp.is_lit() for lp in lamps.values())
+    lamp = getattr(sim_rig, "lamp", None)
+    if lamp is not None and hasattr(lamp, "is_lit"):
+        return bool(lamp.is_lit())
+    return True
+
+
+class SimCamera(Camera):
+    """A :class:`btfrig.rig.camera.Camera` backed by the simulator.
+
+    Parameters
+    ----------
+    config : Config or dict
+        The station config (``camera`` and ``sim`` sections).
+    sim_rig : SimRig
+        Supplies ``geometry()`` (true ShotGeometry), the target role and the lamp state.
+    clock : SimClock, optional
+        Simulated time (default: ``sim_rig.clock``); the transfer time elapses on it.
+    faults : FaultPlan, optional
+        Camera faults (``device: camera``); default ``sim_rig.faults`` when present.
+    renderer : "mitsuba" | "planar", optional
+        Overrides ``sim.renderer``.
+    """
+
+    def __init__(self, config, *, sim_rig, clock=None, faults=None, renderer: str | None = None):
+        self.config = config
+        self.sim_rig = sim_rig
+        self.clock = clock if clock is not None else getattr(sim_rig, "clock", None)
+        self.faults = faults if faults is not None else getattr(sim_rig, "faults", None)
+        sim = {**sim_defaults(), **_section(config, "sim")}
+        self.seed = int(sim["seed"])
+        self.sensor = sensor_settings(config)
+        self.black, self.white, _ = sensor_levels(self.sensor)
+        cam = _section(config, "camera")
+        self.transfer_s = float(cam.get("transfer_time_s", 1.5))
+        self.latency_s = float(cam.get("trigger_latency_s", 0.0))
+        er, gr = cam.get("exposure_range_s", [1e-4, 30.0]), cam.get("gain_range", [1.0, 16.0])
+        self.exposure_limits = Limits(float(er[0]), float(er[1]), "s")
+        self.gain_limits = Limits(float(gr[0]), float(gr[1]), "x")
+        self.renderer_name = renderer or sim["renderer"]
+        self.renderer = make_renderer(config, renderer=self.renderer_name)
+        self.model = camera_model_from_config(config)
+        self.last_radiance = None
+
+    def describe(self) -> dict:
+        return {"model": f"btfrig SimCamera ({self.renderer_name})", "serial": "SIM-0001",
+                "resolution": [self.model.width, self.model.height], "raw_format": "DNG",
+                "exposure_limits": self.exposure_limits.as_dict(), "gain_limits": self.gain_limits.as_dict()}
+
+    def render_radiance(self, *, name: str) -> np.ndarray:
+        """Camera raw RGB radiance (H, W, 3) of the rig's current state (zeros when the lamp is off)."""
+        if not _lamp_lit(self.sim_rig):
+            return np.zeros((self.model.height, self.model.width, 3), np.float32)
+        geometry = self.sim_rig.geometry()
+        return self.renderer.render(geometry, target=_rig_target(self.sim_rig), seed=shot_seed(self.seed, "r" + name))
+
+    def capture(self, exposure_s: float, gain: float, dest_path, *, timeout: float | None = None) -> Status:
+        """Render, expose, write ``dest_path`` atomically; see :meth:`btfrig.rig.camera.Camera.capture`."""
+        try:
+            exposure_s = self.exposure_limits.check(exposure_s, device=self.name, what="exposure")
+            gain = self.gain_limits.check(gain, device=self.name, what="gain")
+        except Exception as exc:
+            return Status.failed(self.name, exc)
+        dest = Path(dest_path)
+        if not dest.parent.is_dir():
+            return Status.failed(self.name, CaptureFailed(self.name, f"directory {dest.parent} does not exist"))
+        kinds = self.faults.tick("camera") if self.faults is not None else set()
+        # Render now (the rig holds still during the exposure), transfer in the background.
+        try:
+            data = self._frame_bytes(exposure_s, gain, dest.name, kinds)
+        except Exception as exc:
+            return Status.failed(self.name, exc)
+
+        def work(status):
+            if self.clock is not None:
+                self.clock.sleep(self.latency_s + exposure_s + self.transfer_s)
+            if "timeout" in kinds:
+                raise DeviceTimeout(self.name, "no frame from the camera (injected timeout)")
+            if "disk_full" in kinds:
+                raise DiskFull(self.name, f"no space left writing {dest} (injected)")
+            info = write_frame(dest, data, device=self.name)
+            info.update(exposure_s=exposure_s, gain=gain)
+            return info
+
+        limit = timeout or (exposure_s + self.latency_s + self.transfer_s) / getattr(self.clock, "time_scale", 1.0) + 60
+        return Status.run_in_thread(self.name, work, timeout=limit)
+
+    def _frame_bytes(self, exposure_s, gain, name, kinds=frozenset()) -> bytes:
+        if "capture_error" in kinds:
+            raise CaptureFailed(self.name, "capture failed (injected camera fault)")
+        radiance = self.render_radiance(name=name)
+        self.last_radiance = radiance
+        raw = expose(radiance, exposure_s=exposure_s, gain=gain, sensor=self.sensor,
+                     seed=shot_seed(self.seed, name))
+        data = dng_bytes(raw, black_level=self.black, white_level=self.white,
+                         model=f"btfrig SimCamera {self.sensor['camera_model']}")
+        if "corrupt_file" in kinds:
+            data = data[: len(data) // 3]
+        return data
+
+    def _capture_bytes(self, exposure_s: float, gain: float) -> bytes:
+        return self._frame_bytes(exposure_s, gain, f"frame-{id(self)}")

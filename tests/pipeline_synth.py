@@ -12,6 +12,7 @@ import numpy as np
 import tifffile
 
 from btfrig.frames import dir_from_angles
+from btfrig.pipeline.shotwork import StandInRawProcessor
 from btfrig.runformat import RunWriter, frame_name, software_versions
 from btfrig.stackformat import create_stack, finalize_stack
 
@@ -55,9 +56,10 @@ def write_dng(path, rgb01: np.ndarray) -> None:
     tifffile.imwrite(path, data, photometric=32803, extratags=tags, subfiletype=0)
 
 
-def make_run(root, *, res: int = 16, views=None, lights=None, missing=(), time_scale=None,
+def make_run(root, *, res: int = 16, views=None, lights=None, missing=(), corrupt=(), time_scale=None,
              stop: bool = True):
-    """A run directory with a DNG per sample shot (``missing``: (v, l) pairs left out)."""
+    """A run directory with a DNG per sample shot (``missing``: (v, l) pairs left out;
+    ``corrupt``: pairs whose frame is garbage, recorded with its true sha256)."""
     views = ring_dirs() if views is None else views
     lights = ring_dirs((0, 45), (1, 4)) if lights is None else lights
     w = RunWriter.create(root, config_text="acquisition: {}\n")
@@ -74,7 +76,10 @@ def make_run(root, *, res: int = 16, views=None, lights=None, missing=(), time_s
             continue
         name = frame_name(p["shot"], 0)
         tmp = w.temp_path(name)
-        write_dng(tmp, lambert(res, lights[l]))
+        if (v, l) in set(corrupt):
+            tmp.write_bytes(b"not a raw file")
+        else:
+            write_dng(tmp, lambert(res, lights[l]))
         sha = w.commit_frame(tmp, name)
         w.append("shot", shot=p["shot"], role="sample", view_index=v, light_index=l, view_dir=views[v],
                  light_dir=lights[l], exposure_s=0.01, gain=1.0, bracket_index=0, target="sample",
@@ -105,3 +110,17 @@ def make_summary(path):
                "flags": []}
     path.write_text(json.dumps(summary))
     return path
+
+
+class SlowStandIn(StandInRawProcessor):
+    """The batch's stand-in processor, slowed down so a test can kill a batch half-way."""
+
+    def __init__(self, resolution: int = 16, delay_s: float = 0.08):
+        super().__init__(resolution)
+        self.delay_s = delay_s
+
+    def process_shot(self, run_dir, shot, calib):
+        import time
+
+        time.sleep(self.delay_s)
+        return super().process_shot(run_dir, shot, calib)

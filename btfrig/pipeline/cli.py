@@ -1,0 +1,82 @@
+"""Subcommands ``demo``, ``batch`` and ``report`` (registered by :mod:`btfrig.cli`)."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def _report(args) -> int:
+    from btfrig.pipeline.report import build_report
+
+    out = build_report(args.run, out=args.output, stack=args.stack, summary=args.summary,
+                       compressed=args.btf, trade=args.trade)
+    print(out)
+    return 0
+
+
+def _batch(args) -> int:
+    from btfrig.pipeline.batch import outcomes_json, run_batch
+
+    opts = {"resolution": args.resolution} if args.resolution else {}
+    outcomes = run_batch(args.runs, scheduler=args.scheduler, workers=args.workers,
+                         memory_limit=args.memory_limit, processor=args.processor, processor_options=opts,
+                         codec=args.codec, components=args.components)
+    for o in outcomes:
+        line = (f"{o.run}: {o.status}" + (f" ({o.reason})" if o.reason else "")
+                + (f"; shots redone {o.shots_redone}, reused {o.shots_reused}; slots redone {o.slots_redone}, "
+                   f"reused {o.slots_reused}" if o.status == "done" else ""))
+        print(line)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(outcomes_json(outcomes))
+    return 0 if all(o.status in ("done", "skipped") for o in outcomes) else 1
+
+
+def _demo(args) -> int:
+    from btfrig.pipeline.demo import run_demo
+
+    result = run_demo(out=args.out, sampling=args.sampling, resolution=args.resolution, material=args.material,
+                      full=args.full, config=args.config, seed=args.seed, spp=args.spp)
+    print(json.dumps({k: str(v) for k, v in result.items()}, indent=1))
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("report", help="write a self-contained HTML report of a run")
+    p.add_argument("run", help="run directory")
+    p.add_argument("-o", "--output", default=None, help="output HTML file (default RUN/report.html)")
+    p.add_argument("--stack", default=None, help="normtexture stack (default from RUN/artefacts.json)")
+    p.add_argument("--summary", default=None, help="postprocess summary JSON")
+    p.add_argument("--btf", default=None, help="compressed BTF file for the reconstruction section")
+    p.add_argument("--trade", default=None, help="codec trade table JSON")
+    p.set_defaults(func=_report)
+
+    p = subparsers.add_parser("batch", help="postprocess and compress many runs on Dask (resumable)")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run directories")
+    p.add_argument("--scheduler", default=None, help="existing Dask scheduler, tcp://HOST:PORT "
+                   "(default: a local cluster on 127.0.0.1)")
+    p.add_argument("--workers", type=int, default=None, help="local cluster workers (default: cores that fit)")
+    p.add_argument("--memory-limit", default="1.5GiB", help="memory limit per local worker (default 1.5GiB)")
+    p.add_argument("--processor", default="auto", help="shot processor: auto (postprocessing), standin, "
+                   "or module:attr")
+    p.add_argument("--resolution", type=int, default=None, help="normtexture side in texels (processor option)")
+    p.add_argument("--codec", default="pvpca", help="pvpca (split by view slot) or fullpca (Dask out of core)")
+    p.add_argument("--components", type=int, default=16, help="PCA components (default 16)")
+    p.add_argument("--json", default=None, help="also write the per-run outcomes as JSON here")
+    p.set_defaults(func=_batch)
+
+    p = subparsers.add_parser("demo", help="a complete simulated measurement: measure, postprocess, "
+                              "compress, export .btf, report")
+    p.add_argument("--out", default="demo-out", help="output root; each demo gets a new subdirectory")
+    p.add_argument("--sampling", default=None, help="sampling scheme (default: a reduced scheme; --full: h2)")
+    p.add_argument("--resolution", type=int, default=None, help="normtexture side (default 64; --full: 256)")
+    p.add_argument("--material", default=None, help="simulated material (configs/materials/)")
+    p.add_argument("--config", default="configs/sim-rig.yaml", help="rig config (default configs/sim-rig.yaml)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel")
+    p.add_argument("--full", action="store_true", help="the full 81x81 H2 measurement at 256x256")
+    p.set_defaults(func=_demo)
+

@@ -1,0 +1,153 @@
+"""Tests for btfrig.pipeline.batch / shotwork / compressout: Dask batches on synthetic runs.
+
+The shot processor is the named stand-in (tests/pipeline_synth.py frames are the texture),
+so these test the batch machinery: splitting, markers, resumption, failure isolation.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from btfrig.pipeline import shotwork
+from btfrig.pipeline.batch import WORK, run_batch
+from btfrig.stackformat import open_stack
+from pipeline_synth import lambert, make_run
+
+TESTS = Path(__file__).parent
+BTFRIG = [sys.executable, "-m", "btfrig.cli"]
+
+
+def _env():
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+
+
+def _batch_cmd(runs, *extra):
+    return [*BTFRIG, "batch", *map(str, runs), "--workers", "2", "--memory-limit", "1GiB",
+            "--components", "4", *extra]
+
+
+def _decoded(run):
+    out = json.loads((run / "artefacts.json").read_text())
+    path = run / out["compressed"]
+    if path.suffix == ".npz":
+        from btfrig.pipeline.compressout import read_interim
+
+        return read_interim(path).arrays
+    import btfrig
+
+    return btfrig.open(path)
+
+
+def _markers(runs):
+    return {r: len(list((r / WORK / "shots").glob("*.json"))) if (r / WORK / "shots").exists() else 0
+            for r in runs}
+
+
+def _assert_same_outputs(a, b):
+    sa, sb = open_stack(a / "normtextures.zarr", require_complete=True), open_stack(b / "normtextures.zarr")
+    np.testing.assert_array_equal(sa.normtex[...], sb.normtex[...])
+    np.testing.assert_array_equal(sa.valid[...], sb.valid[...])
+    np.testing.assert_array_equal(sa.shot_ok[...], sb.shot_ok[...])
+    np.testing.assert_array_equal(sa.light_dir[...], sb.light_dir[...])
+    da, db = _decoded(a), _decoded(b)
+    if isinstance(da, dict):
+        assert da.keys() == db.keys()
+        for k in da:
+            np.testing.assert_array_equal(da[k], db[k], err_msg=k)
+    else:
+        for v, l in ((0, 0), (3, 2)):
+            np.testing.assert_array_equal(da.texture(v, l), db.texture(v, l))
+
+
+@pytest.mark.slow
+def test_kill_and_restart_redoes_only_unfinished(tmp_path):
+    runs = [make_run(tmp_path / f"run{i}")[0] for i in range(2)]
+    refs = []
+    for r in runs:
+        refs.append(tmp_path / "ref" / r.name)
+        shutil.copytree(r, refs[-1])
+    ref = subprocess.run(_batch_cmd(refs, "--processor", "standin"), capture_output=True, text=True,
+                         env=_env(), timeout=300)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+
+    proc = subprocess.Popen(_batch_cmd(runs, "--processor", "pipeline_synth:SlowStandIn"), env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    t0 = time.monotonic()
+    try:
+        while sum(_markers(runs).values()) < 30:
+            assert proc.poll() is None, "batch ended before it could be killed"
+            assert time.monotonic() - t0 < 240, "batch made no progress"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the batch process and its local workers
+        proc.wait()
+    time.sleep(0.5)
+    at_kill = _markers(runs)
+    assert 30 <= sum(at_kill.values()) < 110
+    for r in runs:
+        assert not (r / "normtextures.zarr").exists()  # no half-written output under the final name
+
+    res = subprocess.run(_batch_cmd(runs, "--processor", "standin", "--json", str(tmp_path / "o.json")),
+                         capture_output=True, text=True, env=_env(), timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    outcomes = {Path(o["run"]): o for o in json.loads((tmp_path / "o.json").read_text())}
+    for r in runs:
+        o = outcomes[r]
+        assert o["status"] == "done"
+        assert o["shots_reused"] == at_kill[r] and o["shots_redone"] == 55 - at_kill[r]
+    for r, rr in zip(runs, refs):
+        _assert_same_outputs(r, rr)
+
+    again = subprocess.run(_batch_cmd(runs, "--processor", "standin", "--json", str(tmp_path / "p.json")),
+                           capture_output=True, text=True, env=_env(), timeout=300)
+    assert again.returncode == 0
+    assert {o["status"] for o in json.loads((tmp_path / "p.json").read_text())} == {"skipped"}
+
+
+@pytest.mark.slow
+def test_failing_run_is_reported_and_others_finish(tmp_path):
+    good = make_run(tmp_path / "good")[0]
+    bad = make_run(tmp_path / "bad", corrupt=[(2, 1)])[0]
+    outcomes = run_batch([good, bad, tmp_path / "absent"], processor="standin", workers=2, components=4,
+                         memory_limit="1GiB")
+    by = {Path(o.run).name: o for o in outcomes}
+    assert by["good"].status == "done" and by["good"].shots_redone == 55 and by["good"].slots_redone == 11
+    assert by["bad"].status == "failed" and "RawDecodeError" in by["bad"].reason and "000" in by["bad"].reason
+    assert by["absent"].status == "failed" and "absent" in by["absent"].reason
+    st = open_stack(good / "normtextures.zarr", require_complete=True)
+    assert st.shot_ok[...].all()
+    # the stand-in's texture is the frame itself; bilinear demosaicing of the blue gradient costs ~3e-3
+    assert np.median(np.abs(st.normtex[0, 1] - lambert(16, st.nominal_light_dir[1]))) < 5e-3
+    assert not (bad / "normtextures.zarr").exists()
+
+
+def test_shot_marker_detects_a_changed_chunk(tmp_path):
+    from btfrig.pipeline.batch import _sample_shots
+    from btfrig.runformat import read_run
+    from btfrig.stackformat import create_stack
+
+    run = make_run(tmp_path / "run")[0]
+    r = read_run(run)
+    st = create_stack(tmp_path / "s.zarr", nominal_view_dir=r.sampling.view_dirs,
+                      nominal_light_dir=r.sampling.light_dirs, resolution=16, pixels_per_mm=0.16)
+    proc = shotwork.get_processor("standin")
+    shot = _sample_shots(r)[7]
+    m = shotwork.run_shot(proc, str(run), shot, proc.prepare(run), str(tmp_path / "s.zarr"), tmp_path / "w")
+    v, l = m["view_index"], m["light_index"]
+    assert shotwork.verify_shot(st, tmp_path / "w", v, l) == m
+    st.normtex[v, l] = np.zeros((16, 16, 3), np.float32)
+    assert shotwork.verify_shot(st, tmp_path / "w", v, l) is None
+    assert shotwork.verify_shot(st, tmp_path / "w", 0, 0) is None  # no marker
+
+
+def test_unknown_processor_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown shot processor"):
+        shotwork.get_processor("nope")

@@ -75,7 +75,6 @@ ACQUISITION = Section({
     "exposure": EXPOSURE,
     "calibration": CALIBRATION,
     "schedule": SCHEDULE,
-    "settle_s": Field(float, default=0.3, range=(0.0, 60.0), doc="wait after each move before exposing, s"),
     "move_timeout_s": Field(float, default=60.0, range=(0.1, 3600.0),
                             doc="a move not finished this long after its predicted time is a fault, s"),
     "capture_retries": Field(int, default=2, range=(0, 10), doc="retries of a failed capture"),

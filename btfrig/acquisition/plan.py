@@ -1,0 +1,226 @@
+"""The measurement plan as data: which shots to take, and the small steps that take them.
+
+Two layers, after bluesky's plans-are-data:
+
+1. :func:`build_shots` lists every shot (sample pairs plus calibration shots, each tagged
+   with its ``role``) with the axis positions that realize it, in *groups* that share a
+   target and lamp state. :mod:`btfrig.acquisition.schedule` orders each group; the ordered
+   list, numbered 0..N-1, is the journal's ``plan`` record.
+2. :func:`plan_steps` turns the ordered shots into messages (:class:`Step`): ``set_target``,
+   ``lamp``, ``move``, ``settle``, ``capture``, ``checkpoint``, skipping frames that are
+   already verified. The engine executes them; ``--dry-run`` only walks them.
+
+Calibration shots (see :mod:`btfrig.acquisition.schema`): ``white`` "cross" takes the white
+target at every view with the light nearest the normal and at the frontal view with every
+light (2V-1 configurations). That is enough to fit a separable lamp model (irradiance as a
+function of light direction x camera response/vignetting per view) but not to divide per
+configuration; ``white: all`` takes every (view, light) pair for per-configuration division.
+``chart``: the colour chart, frontal view, light at ``chart_light_theta_deg``. ``geocal``: the
+chessboard at ``geocal_poses`` views spread over theta <= ``geocal_max_theta_deg`` on a golden
+spiral, lit from 30 deg at 90 deg azimuth from the view (never specular). ``dark``: lamp off,
+taken last at the last pose (one frame per exposure, like every shot).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+from btfrig.frames import angles_from_dir, dir_from_angles
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Step", "ShotGroup", "PlanShots", "build_shots", "plan_steps", "frame_count", "ROLE_TARGET"]
+
+#: The target in the holder for each role (dark frames leave whatever is there).
+ROLE_TARGET = {"sample": "sample", "white": "white", "chart": "chart", "geocal": "geocal", "dark": None}
+
+
+@dataclass(frozen=True)
+class Step:
+    """One message of a plan: ``kind`` plus its arguments.
+
+    Kinds: ``set_target`` (target), ``lamp`` (on), ``move`` (shot, positions),
+    ``settle`` (seconds), ``capture`` (shot, bracket_index), ``checkpoint`` (shot).
+    """
+
+    kind: str
+    args: dict = field(default_factory=dict)
+
+
+@dataclass
+class ShotGroup:
+    """Shots that share target and lamp state; ``shots`` are dicts (see :func:`build_shots`)."""
+
+    name: str
+    target: str | None
+    lamp: bool
+    shots: list[dict]
+
+
+@dataclass
+class PlanShots:
+    groups: list[ShotGroup]
+    unreachable: list[tuple[int, int]]  # sample (view_index, light_index) pairs with no pose
+    notes: list[str]
+
+
+def _shot(role, view_dir, light_dir, positions, *, view_index=None, light_index=None, lamp=True):
+    return {"role": role, "target": ROLE_TARGET[role], "lamp": lamp,
+            "view_index": view_index, "light_index": light_index,
+            "view_dir": None if view_dir is None else [float(x) for x in view_dir],
+            "light_dir": None if light_dir is None else [float(x) for x in light_dir],
+            "positions": None if positions is None else {k: float(v) for k, v in positions.items()}}
+
+
+def _first_reachable(solve, candidates):
+    for view_dir, light_dir in candidates:
+        pos = solve(view_dir, light_dir)
+        if pos is not None:
+            return view_dir, light_dir, pos
+    return None
+
+
+def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_dirs=None) -> PlanShots:
+    """Every shot of a run, grouped by target, with its axis positions.
+
+    Parameters
+    ----------
+    dirs : ndarray (n, 3) float64
+        Sampling directions, sample-local unit vectors; used for views and (unless
+        ``light_dirs``) lights.
+    solve : callable
+        ``solve(view_dir, light_dir) -> dict[str, float] | None``: axis positions
+        (axis units) of a pose realizing the pair, or None when unreachable.
+    calibration : dict
+        The ``acquisition.calibration`` config section.
+
+    Returns
+    -------
+    PlanShots
+        Groups ``sample``, ``white``, ``chart``, ``geocal``, ``dark`` (empty ones dropped).
+    """
+    views = np.asarray(dirs, dtype=np.float64)
+    lights = views if light_dirs is None else np.asarray(light_dirs, dtype=np.float64)
+    notes: list[str] = []
+    sample, unreachable = [], []
+    pose = {}
+    for v, vd in enumerate(views):
+        for li, ld in enumerate(lights):
+            pos = solve(vd, ld)
+            pose[v, li] = pos
+            if pos is None:
+                unreachable.append((v, li))
+            else:
+                sample.append(_shot("sample", vd, ld, pos, view_index=v, light_index=li))
+    groups = [ShotGroup("sample", "sample", True, sample)]
+
+    by_z_light = np.argsort(-lights[:, 2], kind="stable")
+    frontal_v = int(np.argmax(views[:, 2]))
+    white = []
+    mode = calibration.get("white", "cross")
+    if mode == "all":
+        pairs = [(v, li) for v in range(len(views)) for li in range(len(lights))]
+    elif mode == "cross":
+        pairs = [(frontal_v, li) for li in range(len(lights))]
+        for v in range(len(views)):
+            if v == frontal_v:
+                continue
+            li = next((int(li) for li in by_z_light if pose[v, li] is not None), None)
+            if li is None:
+                notes.append(f"white: no reachable light for view {v}")
+            else:
+                pairs.append((v, li))
+    else:
+        pairs = []
+    for v, li in pairs:
+        if pose[v, li] is not None:
+            white.append(_shot("white", views[v], lights[li], pose[v, li], view_index=v, light_index=li))
+    groups.append(ShotGroup("white", "white", True, white))
+
+    if calibration.get("chart", True):
+        th = np.radians(calibration.get("chart_light_theta_deg", 40.0))
+        cands = [(np.array([0.0, 0.0, 1.0]), dir_from_angles(th, np.radians(p))) for p in range(0, 360, 15)]
+        hit = _first_reachable(solve, cands)
+        if hit is None:
+            notes.append("chart: no reachable frontal pose")
+        else:
+            groups.append(ShotGroup("chart", "chart", True, [_shot("chart", *hit)]))
+
+    n_geo = int(calibration.get("geocal_poses", 12))
+    geo = []
+    max_th = np.radians(calibration.get("geocal_max_theta_deg", 60.0))
+    golden = np.pi * (3.0 - np.sqrt(5.0))
+    for k in range(n_geo):
+        th_v = max_th * np.sqrt((k + 0.5) / n_geo)
+        ph_v = (k * golden) % (2 * np.pi)
+        vd = dir_from_angles(th_v, ph_v)
+        cands = [(vd, dir_from_angles(np.radians(t), ph_v + s * np.pi / 2)) for t in (30, 45, 15, 60) for s in (1, -1)]
+        hit = _first_reachable(solve, cands)
+        if hit is None:
+            notes.append(f"geocal: pose {k} (theta {np.degrees(th_v):.0f} deg) unreachable")
+        else:
+            geo.append(_shot("geocal", *hit))
+    if n_geo and len(geo) < 10:
+        notes.append(f"geocal: only {len(geo)} reachable poses (Zhang calibration wants >= 10)")
+    groups.append(ShotGroup("geocal", "geocal", True, geo))
+
+    if calibration.get("dark", True):
+        groups.append(ShotGroup("dark", None, False, [_shot("dark", None, None, None, lamp=False)]))
+    for n in notes:
+        log.warning("plan: %s", n)
+    return PlanShots([g for g in groups if g.shots], unreachable, notes)
+
+
+def frame_count(shots: list[dict], n_brackets: int) -> int:
+    """Frames a plan takes: one per exposure of each shot."""
+    return len(shots) * int(n_brackets)
+
+
+def plan_steps(shots: list[dict], n_brackets: int, *, settle_s: float, done=frozenset()) -> Iterator[Step]:
+    """The messages that take ``shots`` (ordered, each with its ``shot`` number).
+
+    Parameters
+    ----------
+    shots : list of dict
+        The plan record's shots, in capture order.
+    n_brackets : int
+        Exposures per shot (from the ``exposure`` decision).
+    settle_s : float or callable
+        Wait after a move, seconds, or ``settle_s(prev_positions, positions) -> seconds``
+        (``prev_positions`` None for the first move); no wait when a shot needs no move.
+    done : set of (shot, bracket_index)
+        Frames already verified; they are not captured again. Target and lamp state
+        are (re)established before the first frame that is taken.
+    """
+    target, lamp, last_pos = object(), None, None
+    for s in shots:
+        todo = [b for b in range(n_brackets) if (s["shot"], b) not in done]
+        if not todo:
+            continue
+        if s["target"] is not None and s["target"] != target:
+            yield Step("set_target", {"target": s["target"]})
+            target = s["target"]
+        if s["lamp"] != lamp:
+            yield Step("lamp", {"on": s["lamp"]})
+            lamp = s["lamp"]
+        if s["positions"] is not None and s["positions"] != last_pos:
+            yield Step("move", {"shot": s["shot"], "positions": s["positions"]})
+            wait = settle_s(last_pos, s["positions"]) if callable(settle_s) else settle_s
+            if wait > 0:
+                yield Step("settle", {"seconds": float(wait)})
+            last_pos = s["positions"]
+        for b in todo:
+            yield Step("capture", {"shot": s["shot"], "bracket_index": b})
+        yield Step("checkpoint", {"shot": s["shot"]})
+
+
+def describe_dirs(view_dir, light_dir) -> str:
+    """``view (theta, phi) deg / light (theta, phi) deg`` for messages."""
+    tv, pv = angles_from_dir(view_dir)
+    tl, pl = angles_from_dir(light_dir)
+    return (f"view ({np.degrees(tv):.0f}, {np.degrees(pv):.0f}) deg / "
+            f"light ({np.degrees(tl):.0f}, {np.degrees(pl):.0f}) deg")

@@ -1,0 +1,102 @@
+"""Tests for btfrig.acquisition.plan: shot lists with calibration roles, and plan steps."""
+
+import numpy as np
+import pytest
+
+from btfrig.acquisition.plan import build_shots, plan_steps
+from btfrig.acquisition.sampling import get_sampling
+from btfrig.config import Config, load_config
+from btfrig.rig.kinematics import RigModel, Unreachable
+
+CAL = Config.from_dict({"acquisition": {}}).section("acquisition")["calibration"]
+
+
+def toy_solve(view_dir, light_dir):
+    """Stand-in solver: unreachable when view and light are within 5 deg, positions = the angles."""
+    if np.dot(view_dir, light_dir) > np.cos(np.radians(5)):
+        return None
+    return {"a": float(np.degrees(np.arccos(view_dir[2]))), "b": float(np.degrees(np.arccos(light_dir[2])))}
+
+
+def test_build_shots_roles_and_counts():
+    s = get_sampling("h1")
+    dirs = s.dirs[:10]
+    ps = build_shots(dirs, toy_solve, calibration=CAL)
+    groups = {g.name: g for g in ps.groups}
+    assert list(groups) == ["sample", "white", "chart", "geocal", "dark"]
+    assert ps.unreachable == [(i, i) for i in range(10)]
+    assert len(groups["sample"].shots) == 100 - 10
+    # white "cross": frontal view with every reachable light + every other view with one light
+    assert len(groups["white"].shots) == 9 + 9
+    assert len(groups["geocal"].shots) == 12 and len(groups["chart"].shots) == 1
+    assert groups["dark"].shots[0]["lamp"] is False and groups["dark"].shots[0]["positions"] is None
+    for g in ps.groups:
+        assert all(sh["role"] == g.name for sh in g.shots)
+    chart = groups["chart"].shots[0]
+    assert chart["view_dir"] == [0.0, 0.0, 1.0]
+    assert np.degrees(np.arccos(chart["light_dir"][2])) == pytest.approx(40.0)
+    geo_theta = [np.degrees(np.arccos(sh["view_dir"][2])) for sh in groups["geocal"].shots]
+    assert max(geo_theta) <= 60.0 and np.ptp(geo_theta) > 30.0  # varied poses
+
+
+def test_white_modes():
+    dirs = get_sampling("h1").dirs[:6]
+    cal = {**CAL, "white": "all"}
+    g = {x.name: x for x in build_shots(dirs, toy_solve, calibration=cal).groups}
+    assert len(g["white"].shots) == 36 - 6
+    g = {x.name: x for x in build_shots(dirs, toy_solve, calibration={**CAL, "white": "none"}).groups}
+    assert "white" not in g
+
+
+def test_geocal_warns_when_too_few_poses():
+    ps = build_shots(get_sampling("h1").dirs[:3], lambda v, l: None, calibration=CAL)
+    assert any("Zhang" in n for n in ps.notes)
+    assert [g.name for g in ps.groups] == ["dark"]
+
+
+def _shots():
+    return [
+        {"shot": 0, "role": "sample", "target": "sample", "lamp": True, "positions": {"a": 1.0}},
+        {"shot": 1, "role": "sample", "target": "sample", "lamp": True, "positions": {"a": 2.0}},
+        {"shot": 2, "role": "white", "target": "white", "lamp": True, "positions": {"a": 2.0}},
+        {"shot": 3, "role": "dark", "target": None, "lamp": False, "positions": None},
+    ]
+
+
+def test_plan_steps_sequence():
+    kinds = [(s.kind, s.args.get("shot", s.args.get("target", s.args.get("on")))) for s in
+             plan_steps(_shots(), 2, settle_s=0.0)]
+    assert kinds == [
+        ("set_target", "sample"), ("lamp", True), ("move", 0), ("capture", 0), ("capture", 0), ("checkpoint", 0),
+        ("move", 1), ("capture", 1), ("capture", 1), ("checkpoint", 1),
+        ("set_target", "white"), ("capture", 2), ("capture", 2), ("checkpoint", 2),  # same pose: no move
+        ("lamp", False), ("capture", 3), ("capture", 3), ("checkpoint", 3),
+    ]
+
+
+def test_plan_steps_skips_done_frames_and_restores_state():
+    done = {(0, 0), (0, 1), (1, 0), (2, 0), (2, 1)}
+    steps = list(plan_steps(_shots(), 2, settle_s=0.5, done=done))
+    kinds = [s.kind for s in steps]
+    assert kinds == ["set_target", "lamp", "move", "settle", "capture", "checkpoint",
+                     "lamp", "capture", "capture", "checkpoint"]
+    assert steps[4].args == {"shot": 1, "bracket_index": 1}
+    assert steps[0].args == {"target": "sample"}
+
+
+def test_real_rig_h1_plan_is_complete():
+    cfg = load_config("configs/sim-rig.yaml")
+    rig = RigModel.from_config(cfg)
+
+    def solve(v, l):
+        try:
+            return rig.solve(v, l).positions
+        except Unreachable:
+            return None
+
+    dirs = get_sampling("h1").dirs[::8]
+    ps = build_shots(dirs, solve, calibration=CAL)
+    g = {x.name: x for x in ps.groups}
+    assert len(g["geocal"].shots) >= 10
+    assert "chart" in g and "white" in g
+    assert len(g["sample"].shots) + len(ps.unreachable) == len(dirs) ** 2

@@ -41,6 +41,8 @@ HW_ERRORS = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "elect
 _RESULT_ERRORS = {1: "result fail", 2: "instruction error", 3: "CRC error", 4: "data range error",
                   5: "data length error", 6: "data limit error", 7: "access error"}
 READ_RETRIES = 2
+#: Model numbers of common X-series servos.
+MODEL_NAMES = {1020: "XM430-W350", 1030: "XM430-W210", 1060: "XL430-W250"}
 
 
 def decode_hw_error(bits: int) -> list[str]:
@@ -328,7 +330,8 @@ class DynamixelAxis:
                 "hardware_error": decode_hw_error(hw)}
 
     def describe(self) -> dict:
-        return {"model": f"Dynamixel model {self.model}" if self.model is not None else None,
+        model = None if self.model is None else f"Dynamixel {MODEL_NAMES.get(self.model, f'model {self.model}')}"
+        return {"model": model,
                 "model_number": self.model, "firmware": self.firmware, "units": "deg",
                 "limits": self.limits.as_dict(), "id": self.id, "port": self.bus.port_name}
 

@@ -1,0 +1,104 @@
+"""``btfrig check CONFIG``: connect to every device of a rig and print its state.
+
+Devices marked ``simulate: true`` are started as a :class:`btfrig.sim.rig.SimRig` first, so the
+same command checks a real rig and the simulated one. Exit status 0 when every device answered
+and reports no fault, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+from btfrig.rig.device import DeviceError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["check_rig", "format_table", "register"]
+
+COLUMNS = ("device", "model", "firmware", "position", "limits", "error")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("check", help="connect to every device of a rig and print a status table",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("config", help="station config (YAML), e.g. configs/sim-rig.yaml")
+    p.add_argument("--seed", type=int, default=None, help="seed of the simulated devices (default sim.seed)")
+    p.add_argument("--time-scale", type=float, default=None, help="simulated time scale (default sim.time_scale)")
+    p.set_defaults(func=_run)
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    if isinstance(v, dict) and "low" in v:
+        return f"[{v['low']:g}, {v['high']:g}] {v.get('units', '')}".rstrip()
+    return str(v)
+
+
+def format_table(rows: list[dict]) -> str:
+    """Rows of :meth:`Station.check` as an aligned text table."""
+    cells = [[c for c in COLUMNS]] + [[_fmt(r.get(c)) if c != "error" else (r.get("error") or "ok")
+                                       for c in COLUMNS] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(COLUMNS))]
+    lines = ["  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip() for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def check_rig(config, *, seed: int | None = None, time_scale: float | None = None) -> list[dict]:
+    """Connect to every device of ``config`` (starting simulated ones) and return the check rows.
+
+    A device that cannot be connected gets a row with its error instead of stopping the check.
+    """
+    from btfrig.rig.station import Station
+
+    rig = config.section("rig")
+    sim_rig = None
+    try:
+        if any(d.get("simulate") for d in rig["devices"].values()):
+            from btfrig.sim.rig import SimRig
+
+            sim = config.data.get("sim") or {}
+            sim_rig = SimRig(config, seed=sim.get("seed", 0) if seed is None else seed, time_scale=time_scale)
+        station = Station.from_config(config, ports=sim_rig.ports if sim_rig else None,
+                                      camera=sim_rig.camera if sim_rig else None)
+        failed = {}
+        for name, dev in station.devices.items():
+            try:
+                dev.connect()
+            except DeviceError as exc:
+                failed[dev] = str(exc)
+        for name, ax in station.axes.items():
+            drv = getattr(ax, "bus", None) or getattr(ax, "ctl", None)
+            try:
+                if drv in failed:
+                    raise DeviceError(name, failed[drv])
+                ax.connect()
+            except DeviceError as exc:
+                failed[ax] = str(exc)
+        rows = station.check()
+        by_name = {**station.devices, **station.axes}
+        for row in rows:
+            if by_name.get(row["device"]) in failed:
+                row["error"] = failed[by_name[row["device"]]]
+        station.close()
+        return rows
+    finally:
+        if sim_rig is not None:
+            sim_rig.close()
+
+
+def _run(args) -> int:
+    from btfrig.config import load_config
+
+    config = load_config(args.config)
+    rows = check_rig(config, seed=args.seed, time_scale=args.time_scale)
+    print(format_table(rows))
+    bad = [r["device"] for r in rows if r.get("error")]
+    if bad:
+        print(f"btfrig check: {len(bad)} device(s) with errors: {', '.join(bad)}", file=sys.stderr)
+        return 1
+    return 0

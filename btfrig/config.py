@@ -132,7 +132,7 @@ class Field:
             out = [self._scalar(v, self.items, path, whole=value) for v in value] if self.items else list(value)
             if self.items in (int, float) and self.range is not None:
                 for v in out:
-                    self._check_range(v, path, whole=out)
+                    self._check_range(v, path, whole=value)
             return out
         if self.type is dict:
             if not isinstance(value, dict):

@@ -43,7 +43,7 @@ from btfrig.holder import DEFAULT_HOLDER
 from btfrig.rig.motion import axis_move_time
 
 __all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_x", "rot_y",
-           "rot_z", "look_at"]
+           "rot_z", "look_at", "cross3"]
 
 log = logging.getLogger(__name__)
 
@@ -151,12 +151,17 @@ def look_at(position, target=(0.0, 0.0, 0.0)) -> np.ndarray:
     z = np.asarray(target, dtype=np.float64) - p
     z /= np.linalg.norm(z)
     up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 1 - 1e-9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(z, up)
+    x = cross3(z, up)
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
+    y = cross3(z, x)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, p
     return m
+
+
+def cross3(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross is slow for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _unit(d, what: str) -> np.ndarray:
@@ -185,7 +190,7 @@ def separate(view_dir, light_dir, *, min_separation: float, max_theta: float):
     if min_separation <= 0 or ang >= min_separation:
         return l, None
     z = np.array([0.0, 0.0, 1.0])
-    if np.linalg.norm(np.cross(v, l)) > 1e-12:
+    if np.linalg.norm(cross3(v, l)) > 1e-12:
         new = _slerp_from(v, l, min_separation)
         how = "along the great circle through view and light"
     else:
@@ -256,6 +261,7 @@ class RigModel:
         self.rim_half_size = h["rim_half_size_mm"] / 1000.0
         self.max_hidden_fraction = h["max_hidden_fraction"]
         self.opening_half_size = DEFAULT_HOLDER.opening_size / 2
+        self._direction_cache: dict = {}
         self.topology = make_topology(rig["topology"], rig, self)
 
     @classmethod
@@ -288,6 +294,20 @@ class RigModel:
 
     def check_direction(self, d: np.ndarray, role: str) -> None:
         """Raise Unreachable when ``d`` is below the plate or the holder hides/shadows too much."""
+        key = (role, d[0], d[1], d[2])
+        why = self._direction_cache.get(key, False)
+        if why is False:
+            try:
+                self._check_direction(d, role)
+                why = None
+            except Unreachable as exc:
+                why = exc.reason
+            if len(self._direction_cache) < 100_000:
+                self._direction_cache[key] = why
+        if why is not None:
+            raise Unreachable(why)
+
+    def _check_direction(self, d: np.ndarray, role: str) -> None:
         theta = float(angles_from_dir(d)[0])
         if theta > self.max_theta:
             raise Unreachable(f"{role}_dir below the plate plane limit: theta {math.degrees(theta):.2f} deg "

@@ -27,8 +27,8 @@ log = logging.getLogger(__name__)
 def _check(max_speed, accel):
     if not (max_speed > 0 and math.isfinite(max_speed)):
         raise ValueError(f"trapezoid: max_speed must be positive and finite, got {max_speed}")
-    if not (accel > 0 and math.isfinite(accel)):
-        raise ValueError(f"trapezoid: accel must be positive and finite, got {accel}")
+    if not accel > 0:  # inf is allowed: the axis steps straight to max_speed (no ramps)
+        raise ValueError(f"trapezoid: accel must be positive (or inf), got {accel}")
 
 
 def trapezoid_time(distance: float, max_speed: float, accel: float) -> float:
@@ -41,10 +41,12 @@ def trapezoid_time(distance: float, max_speed: float, accel: float) -> float:
     max_speed : float
         Cruise speed, units/s (> 0).
     accel : float
-        Acceleration and deceleration, units/s^2 (> 0).
+        Acceleration and deceleration, units/s^2 (> 0; ``inf``: no ramps).
     """
     _check(max_speed, accel)
     d = abs(float(distance))
+    if math.isinf(accel):
+        return d / max_speed
     d_ramp = max_speed * max_speed / accel  # distance spent accelerating plus decelerating
     if d <= d_ramp:
         return 2.0 * math.sqrt(d / accel)
@@ -64,6 +66,8 @@ def trapezoid_position(t: float, start: float, end: float, max_speed: float, acc
         return float(start) if t <= 0 else float(end)
     if t >= total:
         return float(end)
+    if math.isinf(accel):
+        return float(start + sign * max_speed * t)
     v_peak = min(max_speed, math.sqrt(d * accel))
     t_ramp = v_peak / accel
     if t < t_ramp:

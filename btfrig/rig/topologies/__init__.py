@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from btfrig.rig.kinematics import cross3
+
 __all__ = ["Topology", "make_topology", "frame_from_pair", "wrap_deg"]
 
 
@@ -40,10 +42,10 @@ def frame_from_pair(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(e2)
     if n < 1e-12:
         ref = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        e2 = np.cross(a, ref)
+        e2 = cross3(a, ref)
         n = np.linalg.norm(e2)
     e2 = e2 / n
-    return np.stack([a, e2, np.cross(a, e2)], axis=1)
+    return np.stack([a, e2, cross3(a, e2)], axis=1)
 
 
 class Topology:

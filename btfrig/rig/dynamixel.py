@@ -325,9 +325,12 @@ class DynamixelAxis:
         return ticks_to_deg(t, self.zero_tick)
 
     def read(self) -> dict:
-        hw = self._call(self.bus.read_uint, self.id, ADDR["hardware_error_status"], 1, hw_check=False)
-        return {"value": self.position(), "moving": bool(self._call(self.bus.read_uint, self.id, ADDR["moving"], 1)),
-                "hardware_error": decode_hw_error(hw)}
+        """Present position (deg), moving, and the decoded Hardware Error Status (reported, not raised)."""
+        rd = self.bus.read_uint
+        hw = self._call(rd, self.id, ADDR["hardware_error_status"], 1, hw_check=False)
+        t = self._call(rd, self.id, ADDR["present_position"], 4, signed=True, hw_check=False)
+        moving = self._call(rd, self.id, ADDR["moving"], 1, hw_check=False)
+        return {"value": ticks_to_deg(t, self.zero_tick), "moving": bool(moving), "hardware_error": decode_hw_error(hw)}
 
     def describe(self) -> dict:
         model = None if self.model is None else f"Dynamixel {MODEL_NAMES.get(self.model, f'model {self.model}')}"

@@ -75,6 +75,9 @@ class SimServo:
         self.settle_ticks = settle_deg * TICKS_PER_DEG
         self.noise_ticks = noise_deg * TICKS_PER_DEG
         self.offset_ticks = float(rng.normal(0.0, offset_deg * TICKS_PER_DEG)) if offset_deg else 0.0
+        # read-back noise has its own stream: how often the driver polls must not change the
+        # positioning errors of later moves
+        self.noise_rng = np.random.default_rng(rng.integers(2**63))
         self.mem = bytearray(147)
         for name, (addr, size, default, _) in TABLE.items():
             self._put(addr, size, default, signed=name in _SIGNED)
@@ -147,7 +150,7 @@ class SimServo:
         with self._lock:
             now = self.clock.now()
             self.mem[122] = 1 if self.moving(now) else 0
-            noise = float(self.rng.normal(0.0, self.noise_ticks)) if self.noise_ticks else 0.0
+            noise = float(self.noise_rng.normal(0.0, self.noise_ticks)) if self.noise_ticks else 0.0
             self._put(132, 4, round(self._encoder(now) + noise), signed=True)
             return self.error_byte(), bytes(self.mem[addr:addr + length])
 

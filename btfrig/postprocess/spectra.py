@@ -47,12 +47,14 @@ def lamp_spectrum(name="D65") -> np.ndarray:
 
     ``name`` is a CIE illuminant known to colour-science (``"D65"``, ``"A"``, ...) or a
     correlated colour temperature in kelvin as a number or ``"5500K"`` (CIE daylight
-    for 4000-25000 K, Planckian otherwise).
+    for 4000-25000 K, Planckian otherwise), or ``"3200K-blackbody"`` (Planckian).
     """
     import colour
 
     if isinstance(name, str) and name in colour.SDS_ILLUMINANTS:
         sd = colour.SDS_ILLUMINANTS[name].copy()
+    elif isinstance(name, str) and name.endswith("-blackbody"):
+        sd = colour.sd_blackbody(float(name[:-len("-blackbody")].rstrip("Kk")))
     else:
         try:
             cct = float(str(name).rstrip("Kk"))

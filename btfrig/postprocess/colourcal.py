@@ -1,0 +1,161 @@
+"""Colour calibration: camera RGB (white-referenced) -> linear sRGB (D65) from the ColorChecker shot.
+
+The chart sits in the holder opening (``btfrig.holder.chart_patch_centres``); after
+registration and white referencing each patch's camera RGB is the mean over its central
+part. Reference values are the chart's spectral reflectances under the lamp's spectrum
+(from the run's ``sim.lamp`` section when present, else D65), via CIE 1931 XYZ and CAT02
+to D65, in linear sRGB (:func:`btfrig.postprocess.spectra.reference_srgb`).
+
+Candidate corrections (:data:`METHODS`, colour-science) are compared by leave-one-out
+cross-validation: each patch is predicted by a fit on the other 23 and scored with
+CIEDE2000; the candidate with the lowest mean held-out dE00 wins and is refitted on all
+patches. Only corrections homogeneous of degree 1 are candidates by default (linear
+3x3, root-polynomial), because normtexture values scale with cos(theta_l) and exposure:
+a correction that is not scale-invariant would give a colour shift that depends on
+the light direction.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chart_patch_centres
+
+log = logging.getLogger(__name__)
+
+__all__ = ["METHODS", "ColourCorrection", "fit_colour_correction", "delta_e00", "patch_means",
+           "chart_region"]
+
+#: name -> (colour-science method, kwargs, homogeneous of degree 1)
+METHODS = {
+    "cheung2004-3": ("Cheung 2004", {"terms": 3}, True),
+    "finlayson2015-rp2": ("Finlayson 2015", {"degree": 2, "root_polynomial_expansion": True}, True),
+    "finlayson2015-rp3": ("Finlayson 2015", {"degree": 3, "root_polynomial_expansion": True}, True),
+    "vandermonde-1": ("Vandermonde", {"degree": 1}, False),
+}
+
+
+def delta_e00(srgb_a, srgb_b) -> np.ndarray:
+    """CIEDE2000 between linear sRGB colours (..., 3) (D65, reflectance factor: white = 1)."""
+    import colour
+
+    def lab(c):
+        xyz = colour.RGB_to_XYZ(np.asarray(c, np.float64), "sRGB", apply_cctf_decoding=False)
+        return colour.XYZ_to_Lab(xyz, colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"])
+
+    return colour.delta_E(lab(srgb_a), lab(srgb_b), method="CIE 2000")
+
+
+@dataclass
+class ColourCorrection:
+    """A fitted correction. ``apply`` maps camera RGB (..., 3) to linear sRGB (D65)."""
+
+    method: str
+    matrix: np.ndarray
+    heldout_de00: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    candidates: dict = field(default_factory=dict)
+
+    def apply(self, rgb) -> np.ndarray:
+        import colour
+
+        name, kw, _ = METHODS[self.method]
+        rgb = np.asarray(rgb)
+        out = colour.characterisation.apply_matrix_colour_correction(
+            rgb.reshape(-1, 3).astype(np.float64), self.matrix, method=name, **kw)
+        return out.reshape(rgb.shape).astype(rgb.dtype if rgb.dtype.kind == "f" else np.float32)
+
+    def summary(self) -> dict:
+        d = self.heldout_de00
+        return {"method": self.method, "colour_space": "linear sRGB (D65)",
+                "heldout_de00_mean": float(d.mean()) if d.size else None,
+                "heldout_de00_max": float(d.max()) if d.size else None,
+                "heldout_de00_per_patch": [round(float(x), 4) for x in d],
+                "candidates": {k: {"mean": float(v.mean()), "max": float(v.max())} for k, v in self.candidates.items()},
+                "matrix": np.asarray(self.matrix).tolist()}
+
+
+def _fit(name, m_t, m_r):
+    import colour
+
+    meth, kw, _ = METHODS[name]
+    return colour.characterisation.matrix_colour_correction(m_t, m_r, method=meth, **kw)
+
+
+def _apply(name, ccm, rgb):
+    import colour
+
+    meth, kw, _ = METHODS[name]
+    return colour.characterisation.apply_matrix_colour_correction(rgb, ccm, method=meth, **kw)
+
+
+def fit_colour_correction(camera_rgb, reference_srgb, *, methods=None, homogeneous_only: bool = True,
+                          mask=None) -> ColourCorrection:
+    """Pick and fit the best correction by leave-one-out CIEDE2000.
+
+    Parameters
+    ----------
+    camera_rgb : ndarray (N, 3)
+        White-referenced camera RGB of the patches (perfect white about 1).
+    reference_srgb : ndarray (N, 3)
+        Their reference linear sRGB (D65).
+    methods : sequence of str, optional
+        Keys of :data:`METHODS` (default: all, homogeneous ones only unless told otherwise).
+    mask : ndarray (N,) bool, optional
+        Patches usable for fitting (e.g. unsaturated, found); the others are ignored.
+
+    Returns
+    -------
+    ColourCorrection with ``heldout_de00`` (per usable patch) of the chosen method.
+    """
+    m_t = np.asarray(camera_rgb, np.float64)
+    m_r = np.asarray(reference_srgb, np.float64)
+    if m_t.shape != m_r.shape or m_t.ndim != 2 or m_t.shape[1] != 3:
+        raise ValueError(f"colour calibration: camera_rgb {m_t.shape} and reference {m_r.shape} must be (N, 3)")
+    use = np.all(np.isfinite(m_t), axis=1) if mask is None else np.asarray(mask, bool) & np.all(np.isfinite(m_t), 1)
+    m_t, m_r = m_t[use], m_r[use]
+    n = len(m_t)
+    if n < 8:
+        raise ValueError(f"colour calibration: only {n} usable chart patches (need 8)")
+    names = list(methods) if methods else [k for k, v in METHODS.items() if v[2] or not homogeneous_only]
+    scores = {}
+    for name in names:
+        pred = np.empty_like(m_r)
+        for i in range(n):
+            keep = np.arange(n) != i
+            ccm = _fit(name, m_t[keep], m_r[keep])
+            pred[i] = _apply(name, ccm, m_t[i:i + 1])[0]
+        scores[name] = np.asarray(delta_e00(pred, m_r))
+        log.debug("colour %s: held-out dE00 mean %.3f max %.3f", name, scores[name].mean(), scores[name].max())
+    best = min(scores, key=lambda k: scores[k].mean())
+    return ColourCorrection(best, _fit(best, m_t, m_r), scores[best], scores)
+
+
+def chart_region(layout: HolderLayout = DEFAULT_HOLDER):
+    """The plane square (x0, y0, size) covering the chart (top-left corner, metres) for ``rectify``."""
+    c = chart_patch_centres(layout)
+    half = np.max(np.abs(c)) + layout.chart_patch
+    return (-half, half, 2 * half)
+
+
+def patch_means(texture, valid, region, *, layout: HolderLayout = DEFAULT_HOLDER, inner: float = 0.6):
+    """Mean RGB (24, 3) over the central ``inner`` fraction of each patch of a rectified chart image.
+
+    ``texture`` (R, R, 3) covers ``region`` (from :func:`chart_region`); patches with fewer
+    than 4 valid texels come back NaN.
+    """
+    x0, y0, size = region
+    res = texture.shape[0]
+    s = size / res
+    out = np.full((24, 3), np.nan)
+    hw = layout.chart_patch * inner / 2
+    for p, (px, py) in enumerate(chart_patch_centres(layout)):
+        j0, j1 = int(np.ceil((px - hw - x0) / s)), int(np.floor((px + hw - x0) / s))
+        i0, i1 = int(np.ceil((y0 - (py + hw)) / s)), int(np.floor((y0 - (py - hw)) / s))
+        t = texture[i0:i1, j0:j1].reshape(-1, 3)
+        v = valid[i0:i1, j0:j1].ravel()
+        if v.sum() >= 4:
+            out[p] = t[v].mean(axis=0)
+    return out

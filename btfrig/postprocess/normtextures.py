@@ -1,0 +1,84 @@
+"""Normtexture finishing: linear edge blending for tileability, and preview images.
+
+Edge blending (seed 5.3.3, "linear edgeblending is applied, which reduces the usual
+tiling artifacts"): each axis is cross-faded with a copy of itself shifted by half the
+texture, with a weight that ramps linearly from 0 at the edge to 1 at ``width`` texels
+in. At the edges the texture then shows the shifted copy's interior, which continues
+seamlessly across the wrap-around; the size stays the same.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["edge_blend", "write_preview", "encode_srgb"]
+
+
+def edge_blend(texture, valid=None, *, width: int):
+    """Linear edge blending over ``width`` texels on every edge (0: unchanged).
+
+    Parameters
+    ----------
+    texture : ndarray (H, W, C) float
+    valid : ndarray (H, W) bool, optional
+        A blended texel is valid when both texels it mixes are.
+    width : int
+        Blend band in texels, at most half the side.
+
+    Returns
+    -------
+    (texture, valid) of the same shapes and dtype.
+    """
+    tex = np.asarray(texture)
+    val = np.ones(tex.shape[:2], bool) if valid is None else np.asarray(valid, bool)
+    if width <= 0:
+        return tex, val
+    h, w = tex.shape[:2]
+    if width > min(h, w) // 2:
+        raise ValueError(f"edge_blend: width {width} > half the texture side {min(h, w) // 2}")
+    out = tex.astype(np.float64)
+    ok = val.copy()
+    for axis, n in ((0, h), (1, w)):
+        k = np.arange(n)
+        d = np.minimum(k + 0.5, n - 0.5 - k)  # distance of the texel centre from the nearest edge
+        a = np.clip(d / width, 0.0, 1.0)
+        shape = [1] * out.ndim
+        shape[axis] = n
+        a = a.reshape(shape)
+        shifted = np.roll(out, n // 2, axis=axis)
+        out = a * out + (1 - a) * shifted
+        mixed = (a.reshape(shape[:2]) < 1)
+        ok = ok & (np.roll(ok, n // 2, axis=axis) | ~mixed)
+    return out.astype(tex.dtype), ok
+
+
+def encode_srgb(linear) -> np.ndarray:
+    """sRGB transfer function of linear values, clipped to [0, 1]."""
+    x = np.clip(np.nan_to_num(np.asarray(linear, np.float64)), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+
+
+def write_preview(path, texture, *, exposure: float = 1.0) -> Path:
+    """Write a preview: ``.exr`` keeps linear float32, ``.png`` is sRGB-encoded 8-bit (OpenImageIO)."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    tex = np.asarray(texture, np.float32) * exposure
+    if path.suffix.lower() == ".exr":
+        data, fmt = tex, oiio.FLOAT
+    else:
+        data, fmt = np.round(encode_srgb(tex) * 255).astype(np.uint8), oiio.UINT8
+    spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2] if data.ndim == 3 else 1, fmt)
+    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None or not out.open(str(tmp), spec):
+        raise OSError(f"{path}: cannot write preview ({oiio.geterror()})")
+    out.write_image(np.ascontiguousarray(data))
+    out.close()
+    tmp.replace(path)
+    return path

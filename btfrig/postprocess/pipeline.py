@@ -1,0 +1,273 @@
+"""The whole postprocessing run: calibration, every sample shot into the normtexture stack, summary.
+
+Two entry points:
+
+* :func:`postprocess_run` -- what ``btfrig postprocess RUN`` calls: prints progress with an
+  ETA, optionally fans shots out to a Dask ``LocalCluster`` (one task writes one stack
+  chunk; the shared ``shot_ok`` / direction arrays are written by the client at the end),
+  writes the stack and a JSON summary (accuracy figures and every flag) next to it.
+* :class:`ShotProcessor` -- the ``prepare / grid / process_shot`` interface that
+  ``btfrig.pipeline.batch`` drives on its own cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.frames import angles_from_dir
+from btfrig.holder import DEFAULT_HOLDER
+from btfrig.postprocess.calibrate import group_shots, prepare_calibration
+from btfrig.postprocess.normtextures import edge_blend, write_preview
+from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ShotProcessor", "postprocess_run", "process_sample_shot", "resolve_settings", "summary_path",
+           "Progress"]
+
+
+def resolve_settings(config_data: dict | None = None, **overrides) -> dict:
+    """The ``postprocess`` section of a config (plain data) over the defaults, then non-None overrides."""
+    s = dict(DEFAULT_SETTINGS)
+    s.update(((config_data or {}).get("postprocess") or {}))
+    s.update({k: v for k, v in overrides.items() if v is not None})
+    unknown = set(s) - set(DEFAULT_SETTINGS)
+    if unknown:
+        raise ValueError(f"postprocess: unknown settings {sorted(unknown)}")
+    return s
+
+
+def process_sample_shot(shot: dict, cal, *, resolution: int, layout=DEFAULT_HOLDER):
+    """One sample shot to a finished normtexture: ``(texture, valid, view_dir, light_dir, ok, info)``.
+
+    A flagged shot comes back with ``ok`` False, zeros, no valid texel, the nominal
+    directions and ``info["reason"]``.
+    """
+    frames = shot["frames"]
+    nv, nl = np.asarray(frames[0]["view_dir"], float), np.asarray(frames[0]["light_dir"], float)
+    s = cal.settings
+    try:
+        m = measure_shot(frames, resolution=resolution, settings=s, darks=cal.darks, camera=cal.camera,
+                         layout=layout)
+        t0 = time.perf_counter()
+        E, how = cal.white.lookup(nv, nl, resolution=resolution)
+        tex = m.texture / E
+        if cal.colour is not None:
+            tex = cal.colour.apply(tex)
+        tex, valid = edge_blend(tex, m.valid, width=int(s["edge_blend_texels"]))
+        valid = valid & np.all(np.isfinite(tex), axis=-1)
+        tex = np.where(valid[..., None], tex, 0.0).astype(np.float32)
+        m.info["timing_s"]["calibrate"] = round(time.perf_counter() - t0, 4)
+        m.info.update(white_rule=how, valid_fraction=round(float(valid.mean()), 6))
+        return tex, valid, m.view_dir, m.light_dir, True, m.info
+    except (ShotFlag, ValueError) as exc:
+        r = resolution
+        return (np.zeros((r, r, 3), np.float32), np.zeros((r, r), bool), nv / np.linalg.norm(nv),
+                nl / np.linalg.norm(nl), False, {"reason": str(exc)})
+
+
+class ShotProcessor:
+    """The real postprocessing behind ``btfrig.pipeline.shotwork``'s processor interface."""
+
+    name = "postprocess"
+
+    def __init__(self, resolution: int | None = None, **settings):
+        self.overrides = {"resolution": resolution, **settings}
+
+    def prepare(self, run_dir):
+        from btfrig.runformat import read_run
+
+        run = read_run(run_dir)
+        settings = resolve_settings(run.config_data, **self.overrides)
+        return prepare_calibration(run, settings=settings, out_dir=None)
+
+    def grid(self, run_dir, calib) -> dict:
+        r = int(calib.settings["resolution"])
+        return {"resolution": (r, r), "pixels_per_mm": r / (DEFAULT_HOLDER.opening_size * 1000),
+                "colour_space": "linear sRGB (D65)"}
+
+    def process_shot(self, run_dir, shot, calib):
+        from btfrig.pipeline.shotwork import ShotResult
+
+        tex, valid, vd, ld, ok, info = process_sample_shot(shot, calib, resolution=int(calib.settings["resolution"]))
+        return ShotResult(tex, valid, vd, ld, ok=ok, info=info)
+
+
+class Progress:
+    """``label: done/total (pct), s/shot, ETA h:mm:ss`` on a stream, at most once a second."""
+
+    def __init__(self, label: str, total: int, *, stream=None):
+        self.label, self.total, self.done = label, max(int(total), 0), 0
+        self.stream = sys.stderr if stream is None else stream
+        self.t0 = time.monotonic()
+        self._last = 0.0
+
+    def advance(self, n: int = 1) -> None:
+        self.done += n
+        now = time.monotonic()
+        if now - self._last >= 1.0 or self.done >= self.total:
+            self._last = now
+            el = now - self.t0
+            per = el / self.done if self.done else float("nan")
+            eta = per * (self.total - self.done) if self.done else float("nan")
+            eta_s = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "?"
+            pct = 100.0 * self.done / self.total if self.total else 100.0
+            print(f"{self.label}: {self.done}/{self.total} shots ({pct:.1f} %), {per:.2f} s/shot, ETA {eta_s}",
+                  file=self.stream, flush=True)
+
+
+def summary_path(stack_path) -> Path:
+    """Where the JSON summary goes: ``RUN/postprocess.json`` beside the default stack, else ``STEM.postprocess.json``."""
+    p = Path(stack_path)
+    return p.parent / "postprocess.json" if p.name == "normtextures.zarr" else p.with_name(p.stem + ".postprocess.json")
+
+
+def _write_chunk(stack_path, v, l, tex, valid):
+    from btfrig.stackformat import open_stack
+
+    st = open_stack(stack_path, mode="r+")
+    st.normtex[v, l] = tex.astype(st.normtex.dtype)
+    st.valid[v, l] = valid
+
+
+def _task(shot, cal, resolution, stack_path):
+    tex, valid, vd, ld, ok, info = process_sample_shot(shot, cal, resolution=resolution)
+    _write_chunk(stack_path, int(shot["view_index"]), int(shot["light_index"]), tex, valid)
+    return int(shot["view_index"]), int(shot["light_index"]), vd, ld, ok, info, (tex if shot.get("_preview") else None)
+
+
+def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=None, previews: bool = False,
+                    progress_stream=None, **settings) -> dict:
+    """Turn a run directory into a normtexture stack plus a JSON summary; returns the summary.
+
+    Parameters
+    ----------
+    run_dir : path
+    out : path, optional
+        The stack (default ``RUN/normtextures.zarr``); an existing one is replaced.
+    resolution, dtype, workers : optional overrides of the ``postprocess`` section
+    previews : bool
+        Write PNG + EXR previews of a few shots into ``STACK_previews/``.
+    """
+    from btfrig.fileio import atomic_write_bytes
+    from btfrig.runformat import read_run
+    from btfrig.stackformat import create_stack, finalize_stack
+
+    t_start = time.perf_counter()
+    run = read_run(run_dir)
+    out = Path(out) if out is not None else run.path / "normtextures.zarr"
+    settings = resolve_settings(_cfg(run), resolution=resolution, dtype=dtype, workers=workers, **settings)
+    res = int(settings["resolution"])
+    if res < 1:
+        raise ValueError(f"postprocess: resolution must be >= 1, got {res}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cal = prepare_calibration(run, settings=settings, out_dir=out.parent)
+    t_cal = time.perf_counter() - t_start
+    vd, ld = run.sampling.view_dirs, run.sampling.light_dirs
+    if len(vd) == 0 or len(ld) == 0:
+        raise ValueError(f"{run.path}: the start record has no sampling directions")
+    stack = create_stack(out, nominal_view_dir=vd, nominal_light_dir=ld, resolution=res, dtype=settings["dtype"],
+                         pixels_per_mm=res / (DEFAULT_HOLDER.opening_size * 1000), overwrite=True,
+                         colour_space="linear sRGB (D65)",
+                         provenance={"run": str(run.path), "run_id": run.start.get("run_id"),
+                                     "software": "btfrig.postprocess", "colour_calibrated": cal.colour is not None})
+    shots = [s for s in group_shots(run, "sample") if s.get("view_index") is not None]
+    flags = list(cal.summary["flags"])
+    flags += [{"file": f, "role": "?", "reason": "file missing or failed its sha256 check"}
+              for f in run.status().bad_files]
+    preview_keys = set()
+    if previews and shots:
+        for i in np.unique(np.linspace(0, len(shots) - 1, min(4, len(shots))).astype(int)):
+            shots[i] = {**shots[i], "_preview": True}
+            preview_keys.add(i)
+    prog = Progress("postprocess", len(shots), stream=progress_stream)
+    results = []
+    nw = int(settings["workers"])
+    if nw > 1 and len(shots) > 1:
+        from distributed import Client, LocalCluster, as_completed
+
+        with LocalCluster(n_workers=nw, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
+                Client(cl) as client:
+            cal_f = client.scatter(cal, broadcast=True)
+            futs = [client.submit(_task, s, cal_f, res, str(out), pure=False) for s in shots]
+            for f in as_completed(futs):
+                results.append(f.result())
+                prog.advance()
+    else:
+        for s in shots:
+            results.append(_task(s, cal, res, str(out)))
+            prog.advance()
+    shot_ok = np.zeros((len(vd), len(ld)), bool)
+    vdir = np.broadcast_to(vd[:, None, :], (len(vd), len(ld), 3)).copy()
+    ldir = np.broadcast_to(ld[None, :, :], (len(vd), len(ld), 3)).copy()
+    per_shot = []
+    prev_dir = Path(str(out) + "_previews")
+    for v, l, a, b, ok, info, tex in results:
+        shot_ok[v, l], vdir[v, l], ldir[v, l] = ok, a, b
+        th = float(np.rad2deg(angles_from_dir(vd[v])[0]))
+        per_shot.append({"view_index": v, "light_index": l, "view_theta_deg": round(th, 3), "ok": ok, **info})
+        if not ok:
+            flags.append({"view_index": v, "light_index": l, "role": "sample", "reason": info["reason"]})
+        if tex is not None:
+            prev_dir.mkdir(exist_ok=True)
+            for ext in ("png", "exr"):
+                write_preview(prev_dir / f"v{v:03d}_l{l:03d}.{ext}", tex)
+    stack.group["shot_ok"][...] = shot_ok
+    stack.group["view_dir"][...] = vdir
+    stack.group["light_dir"][...] = ldir
+    summary = _summary(run, settings, cal, per_shot, flags, shot_ok, t_cal, time.perf_counter() - t_start, out)
+    finalize_stack(stack, postprocess={k: summary[k] for k in ("settings", "counts", "colour_chart")})
+    atomic_write_bytes(summary_path(out), json.dumps(summary, indent=1, default=_jsonable).encode())
+    return summary
+
+
+def _cfg(run):
+    try:
+        return run.config_data or {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _summary(run, settings, cal, per_shot, flags, shot_ok, t_cal, t_total, out) -> dict:
+    by_el: dict = {}
+    for e in per_shot:
+        d = by_el.setdefault(round(e["view_theta_deg"]), {"shots": 0, "ok": 0, "residual_px": [], "err": []})
+        d["shots"] += 1
+        d["ok"] += int(e["ok"])
+        if "residual_px" in e:
+            d["residual_px"].append(e["residual_px"])
+            d["err"].append(e["est_registration_error_texels"])
+    per_el = {str(k): {"shots": d["shots"], "ok": d["ok"],
+                       "rms_px": float(np.sqrt(np.mean(np.square(d["residual_px"])))) if d["residual_px"] else None,
+                       "est_registration_error_texels": float(np.mean(d["err"])) if d["err"] else None}
+              for k, d in sorted(by_el.items())}
+    stages: dict = {}
+    for e in per_shot:
+        for k, t in e.get("timing_s", {}).items():
+            stages.setdefault(k, []).append(t)
+    return {
+        "stack": str(out), "run": str(run.path), "settings": settings,
+        "counts": {"sample_shots": len(per_shot), "ok": int(sum(e["ok"] for e in per_shot)),
+                   "flagged": int(sum(not e["ok"] for e in per_shot)),
+                   "missing": int(shot_ok.size - len(per_shot))},
+        "camera": cal.summary.get("camera"), "white": cal.summary.get("white"),
+        "colour_chart": cal.summary.get("colour_chart"),
+        "registration_residuals": {"per_elevation": per_el},
+        "timing_s": {"calibration": round(t_cal, 3), "total": round(t_total, 3),
+                     "per_shot_stage_mean": {k: round(float(np.mean(v)), 4) for k, v in stages.items()}},
+        "flags": flags, "shots": per_shot,
+    }

@@ -1,0 +1,126 @@
+"""Radiometric calibration: dark subtraction and division by the white reference.
+
+Convention (docs/architecture.md): a normtexture value is a reflectance factor relative
+to a perfect white diffuser lit along the normal, so a Lambertian albedo ``a`` lit from
+``theta_l`` reads ``a cos(theta_l)``.
+
+The white target (reflectance :data:`btfrig.holder.WHITE_REFLECTANCE`, diffuse) is
+registered and rectified like a sample shot. Its rectified radiance ``W`` (DN/s, per
+texel and channel) divided by ``WHITE_REFLECTANCE * cos(theta_w)`` is the *normal
+irradiance map* ``E(view, light)``: everything a texel's reading is multiplied by
+besides the sample's reflectance (lamp power and spatial profile, vignetting,
+per-channel camera gain). A sample shot's normtexture is then ``S / E``.
+
+Which ``E`` for a sample shot at (view v, light l), in order of preference:
+
+1. ``exact``: a white shot at the same (v, l) (plan ``white: all``).
+2. ``separable``: the white plan ``cross`` (every view at one light l*, the frontal view
+   vf at every light): ``E(v, l) = E(vf, l) E(v, l*) / E(vf, l*)`` -- a lamp factor that
+   depends on the light and a camera factor (vignetting) that depends on the view.
+3. ``nearest``: the white shot nearest in (view, light) angle (logged; the shot's
+   summary says so).
+
+White maps are kept at a low resolution (irradiance and vignetting are smooth), which
+also averages the white shot's noise, and resized to the normtexture's resolution.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btfrig.frames import angle_between
+from btfrig.holder import WHITE_REFLECTANCE
+
+log = logging.getLogger(__name__)
+
+__all__ = ["WhiteReference", "normal_irradiance", "subtract_dark"]
+
+_SAME_RAD = np.deg2rad(0.75)
+
+
+def subtract_dark(rgb, dark) -> np.ndarray:
+    """Linear RGB minus a dark frame of the same exposure (both DN above black), float32."""
+    rgb = np.asarray(rgb, np.float32)
+    if dark is None:
+        return rgb
+    dark = np.asarray(dark, np.float32)
+    if dark.shape != rgb.shape:
+        raise ValueError(f"dark frame shape {dark.shape} != image shape {rgb.shape}")
+    return rgb - dark
+
+
+def normal_irradiance(white_radiance, light_dir) -> np.ndarray:
+    """``E = W / (WHITE_REFLECTANCE cos(theta_w))`` for a rectified white shot (R, R, 3)."""
+    ld = np.asarray(light_dir, np.float64)
+    cos_w = ld[2] / np.linalg.norm(ld)
+    if cos_w <= 0.05:
+        raise ValueError(f"white reference lit from theta = {np.rad2deg(np.arccos(cos_w)):.1f} deg: too grazing")
+    return (np.asarray(white_radiance, np.float64) / (WHITE_REFLECTANCE * cos_w)).astype(np.float32)
+
+
+@dataclass
+class _White:
+    view_dir: np.ndarray
+    light_dir: np.ndarray
+    E: np.ndarray
+
+
+@dataclass
+class WhiteReference:
+    """Normal irradiance maps of the white shots, looked up per sample shot (module docstring)."""
+
+    entries: list = field(default_factory=list)
+
+    def add(self, view_dir, light_dir, E) -> None:
+        E = np.asarray(E, np.float32)
+        if not np.all(np.isfinite(E)) or np.any(E <= 0):
+            bad = np.count_nonzero(~np.isfinite(E) | (E <= 0))
+            raise ValueError(f"white shot (view {np.round(view_dir, 3)}, light {np.round(light_dir, 3)}): "
+                             f"{bad} texels without signal")
+        self.entries.append(_White(np.asarray(view_dir, float), np.asarray(light_dir, float), E))
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def _find(self, view_dir, light_dir):
+        for e in self.entries:
+            if angle_between(e.view_dir, view_dir) < _SAME_RAD and angle_between(e.light_dir, light_dir) < _SAME_RAD:
+                return e
+        return None
+
+    def lookup(self, view_dir, light_dir, *, resolution: int):
+        """``(E, how)``: the normal irradiance (R, R, 3) float32 for a shot, and which rule gave it."""
+        import cv2
+
+        if not self.entries:
+            raise ValueError("no white reference shots in the run")
+        how = "exact"
+        e = self._find(view_dir, light_dir)
+        if e is not None:
+            E = e.E
+        else:
+            E = None
+            # separable: A at this light (any view), B at this view (any light), C at (A.view, B.light)
+            for a in sorted((x for x in self.entries if angle_between(x.light_dir, light_dir) < _SAME_RAD),
+                            key=lambda x: angle_between(x.view_dir, view_dir)):
+                for b in sorted((x for x in self.entries if angle_between(x.view_dir, view_dir) < _SAME_RAD),
+                                key=lambda x: angle_between(x.light_dir, light_dir)):
+                    c = self._find(a.view_dir, b.light_dir)
+                    if c is not None:
+                        E = a.E * (b.E / c.E)
+                        how = "separable"
+                        break
+                if E is not None:
+                    break
+            if E is None:
+                d = [angle_between(x.view_dir, view_dir) + angle_between(x.light_dir, light_dir) for x in self.entries]
+                E = self.entries[int(np.argmin(d))].E
+                how = "nearest"
+                log.info("white reference for view %s light %s: nearest white shot (%.1f deg away)",
+                         np.round(view_dir, 3), np.round(light_dir, 3), np.rad2deg(min(d)))
+        if E.shape[0] != resolution or E.shape[1] != resolution:
+            E = cv2.resize(E, (resolution, resolution), interpolation=cv2.INTER_LINEAR)
+        return E.astype(np.float32), how

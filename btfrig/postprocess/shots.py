@@ -1,0 +1,149 @@
+"""One shot, raw frames to a registered radiance texture: decode, dark, HDR, markers, pose, resample.
+
+:func:`measure_shot` is the common path of sample, white and chart shots; it raises
+:class:`ShotFlag` (with a one-line reason) for anything that makes the shot unusable, so
+the caller records ``shot_ok = False`` with that reason instead of using it silently.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btfrig.frames import angle_between
+from btfrig.holder import DEFAULT_HOLDER
+from btfrig.postprocess.hdr import merge_exposures
+from btfrig.postprocess.markers import detect_markers
+from btfrig.postprocess.raw import RawDecodeError, decode_raw
+from btfrig.postprocess.registration import (RegistrationError, corrected_directions, estimate_registration,
+                                             rectify, texel_footprint_px)
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ShotFlag", "Measured", "measure_shot", "DEFAULT_SETTINGS"]
+
+#: Defaults of the ``postprocess`` config section (see :mod:`btfrig.postprocess.schema`).
+DEFAULT_SETTINGS = {
+    "resolution": 256,
+    "dtype": "float32",
+    "demosaic": "bilinear",
+    "white_resolution": 64,
+    "chart_resolution": 256,
+    "min_markers": 3,
+    "max_pose_error_deg": 2.0,
+    "max_residual_px": 0.75,
+    "max_registration_error_texels": 0.5,
+    "max_samples": 8,
+    "noise_floor": 0.002,
+    "edge_blend_texels": 0,
+    "colour_methods": [],
+    "lamp_spectrum": None,
+    "chart_reflectances": "ColorChecker N Ohta",
+    "workers": 1,
+}
+
+
+class ShotFlag(Exception):
+    """A shot that must not be used; ``str(exc)`` is the reason."""
+
+
+@dataclass
+class Measured:
+    """A registered shot: radiance texture (R, R, 3) float32 in DN/s at unit gain, validity,
+    actual directions (sample-local, unit) and per-shot diagnostics."""
+
+    texture: np.ndarray
+    valid: np.ndarray
+    view_dir: np.ndarray
+    light_dir: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None = None, camera=None,
+                 layout=DEFAULT_HOLDER, check_pose: bool = True) -> Measured:
+    """Decode, merge, register and resample one shot.
+
+    Parameters
+    ----------
+    frames : list of dict
+        The shot's journal records (one per exposure) with absolute ``path``, ``exposure_s``,
+        ``gain``, ``view_dir``, ``light_dir`` (nominal, sample-local).
+    resolution : int
+        Output side in texels (the sample opening).
+    settings : dict
+        The ``postprocess`` section (:data:`DEFAULT_SETTINGS`).
+    darks : dict exposure_s -> ndarray (H, W) float32, optional
+        Dark frames (raw values above black) per exposure time.
+    camera : CameraModel, optional
+        Enables the pose, measured directions and the pose check.
+
+    Raises
+    ------
+    ShotFlag
+    """
+    t0 = time.perf_counter()
+    info: dict = {"timing_s": {}}
+    imgs, sats, exps, gains = [], [], [], []
+    full = None
+    for fr in sorted(frames, key=lambda r: r.get("bracket_index", 0)):
+        exp = float(fr.get("exposure_s") or 0.0)
+        dark = _dark_for(darks, exp)
+        try:
+            raw = decode_raw(fr["path"], demosaic=settings["demosaic"], dark_cfa=dark)
+        except (RawDecodeError, ValueError) as exc:
+            raise ShotFlag(f"decode: {exc}") from None
+        imgs.append(raw.rgb)
+        sats.append(raw.saturated)
+        exps.append(exp if exp > 0 else 1.0)
+        gains.append(float(fr.get("gain") or 1.0))
+        full = raw.full_scale
+    t1 = time.perf_counter()
+    rad, pix_valid = merge_exposures(imgs, exps, saturated=sats, gains=gains, full_scale=full,
+                                     noise_floor=settings["noise_floor"])
+    sat_frac = float(np.mean(np.logical_and.reduce(sats)))
+    t2 = time.perf_counter()
+    corners = detect_markers(rad, layout=layout)
+    try:
+        reg = estimate_registration(corners, layout=layout, camera=camera, min_markers=settings["min_markers"])
+    except RegistrationError as exc:
+        raise ShotFlag(f"markers: {exc}") from None
+    t3 = time.perf_counter()
+    nominal_v = np.asarray(frames[0]["view_dir"], float)
+    nominal_l = np.asarray(frames[0]["light_dir"], float)
+    view_dir, light_dir = corrected_directions(reg, nominal_v, nominal_l)
+    (fi, fj), (mi, mj) = texel_footprint_px(reg, resolution=resolution, layout=layout)
+    est_err = reg.residual_px * np.sqrt(8.0 / max(reg.n_corners, 1)) / max(min(mi, mj), 1e-9)
+    info.update({"markers": len(reg.marker_ids), "marker_ids": reg.marker_ids, "n_corners": reg.n_corners,
+                 "residual_px": round(reg.residual_px, 4), "est_registration_error_texels": round(float(est_err), 4),
+                 "texel_footprint_px": [round(float(min(mi, mj)), 4), round(float(max(fi, fj)), 4)],
+                 "saturated_fraction": round(sat_frac, 6)})
+    if reg.view_dir is not None:
+        info["pose_error_deg"] = round(float(np.rad2deg(angle_between(view_dir, nominal_v))), 4)
+        info["light_correction_deg"] = round(float(np.rad2deg(angle_between(light_dir, nominal_l))), 4)
+    if check_pose and "pose_error_deg" in info and info["pose_error_deg"] > settings["max_pose_error_deg"]:
+        raise ShotFlag(f"pose: measured view is {info['pose_error_deg']:.2f} deg from the commanded one "
+                       f"(limit {settings['max_pose_error_deg']})")
+    if reg.residual_px > settings["max_residual_px"]:
+        raise ShotFlag(f"registration: marker residual {reg.residual_px:.2f} px > {settings['max_residual_px']}")
+    if est_err > settings["max_registration_error_texels"]:
+        raise ShotFlag(f"registration: estimated error {est_err:.2f} texels > "
+                       f"{settings['max_registration_error_texels']} (grazing view)")
+    tex, valid = rectify(rad, reg, resolution=resolution, layout=layout, invalid=~pix_valid,
+                         max_samples=settings["max_samples"])
+    t4 = time.perf_counter()
+    info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t2 - t1, 4), "register": round(t3 - t2, 4),
+                        "resample": round(t4 - t3, 4)}
+    return Measured(tex, valid, view_dir, light_dir, info)
+
+
+def _dark_for(darks, exposure_s):
+    if not darks:
+        return None
+    best = min(darks, key=lambda e: abs(np.log(max(e, 1e-9) / max(exposure_s, 1e-9))))
+    if abs(best - exposure_s) > 0.02 * max(exposure_s, 1e-9):
+        log.debug("no dark frame at %.4g s; using %.4g s scaled", exposure_s, best)
+        return darks[best] * (exposure_s / best if best > 0 else 1.0)
+    return darks[best]

@@ -202,8 +202,9 @@ class RigScene:
         if rc["integrator"] == "path":
             integ["max_depth"] = int(rc["max_depth"])
         sensor = {"type": "perspective", "fov_axis": "x", "fov": float(np.degrees(2 * np.arctan(w / 2 / f))),
-                  "principal_point_offset_x": float(((cx + 0.5) - w / 2) / w),
-                  "principal_point_offset_y": float(((cy + 0.5) - h / 2) / h),
+                  # Mitsuba's offsets move the principal point opposite to OpenCV's (measured).
+                  "principal_point_offset_x": float((w / 2 - (cx + 0.5)) / w),
+                  "principal_point_offset_y": float((h / 2 - (cy + 0.5)) / h),
                   "near_clip": 1e-3, "far_clip": 100.0,
                   "to_world": mi.ScalarTransform4f(mi_camera_to_world(frontal_camera(1.0))),
                   "film": self._film(), "sampler": {"type": "independent", "sample_count": int(rc["spp"])}}

@@ -1,0 +1,209 @@
+"""``btfrig demo``: a complete simulated measurement on a fresh machine, end to end.
+
+Stages (each the project's own command, run as a child process so a crash or Mitsuba's
+memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
+
+1. ``btfrig measure``: the simulated rig (real wire protocols) with the Mitsuba camera;
+2. ``btfrig postprocess``: raw frames to the normtexture stack + summary JSON;
+3. ``btfrig compress --method pvpca --components 16``: the compressed BTF;
+4. ``btfrig export --format ubo2014``: the Bonn ``.btf`` file;
+5. the codec trade table (in process) and ``btfrig report``'s HTML report.
+
+Each demo writes a new directory ``OUT/demo-YYYYmmdd-HHMMSS[-N]`` (never reusing one), so
+running it twice keeps the earlier result. One progress line per stage with an ETA; the
+measure and postprocess ETAs come from their own progress on disk (journal, stack chunks).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from btfrig.fileio import atomic_write_bytes
+from btfrig.pipeline.progress import Progress, fmt_duration
+
+log = logging.getLogger(__name__)
+
+__all__ = ["run_demo", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed"]
+
+#: Default settings: finish well inside 15 minutes on 2 cores.
+DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0}
+#: ``--full``: the seed's full measurement, 81 x 81 H2 at 256 x 256.
+FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 16, "time_scale": 1000.0}
+
+#: The reduced demo scheme: 13 directions (pole, 6 at 30 deg, 6 at 60 deg) -> 169 sample shots.
+DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))
+
+
+class StageFailed(RuntimeError):
+    """A demo stage exited non-zero; the message names the stage and its log."""
+
+
+def demo_sampling_csv(path: Path, rings=DEMO_RINGS) -> Path:
+    """Write the reduced demo sampling as a ``theta_deg,phi_deg`` CSV and return its path."""
+    lines = ["# btfrig demo: reduced sampling (rings: theta_deg, count, phi offset)", "theta_deg,phi_deg"]
+    for th, n, off in rings:
+        lines += [f"{th:g},{(off + 360.0 * k / n) % 360:g}" for k in range(n)]
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return path
+
+
+def new_demo_dir(out_root) -> Path:
+    """A new, empty ``OUT/demo-<UTC time>[-N]`` directory (an existing one is never reused)."""
+    out_root = Path(out_root)
+    out_root.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("demo-%Y%m%d-%H%M%S")
+    for n in range(1000):
+        d = out_root / (stamp if n == 0 else f"{stamp}-{n}")
+        try:
+            d.mkdir()
+            return d
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{out_root}: cannot make a new demo directory")
+
+
+def _derive_config(src: Path, dest: Path, *, material: str, resolution: int, spp: int) -> Path:
+    """The rig config with the demo's material, render and postprocess settings."""
+    data = yaml.safe_load(src.read_text()) or {}
+    sim = data.setdefault("sim", {}) or {}
+    data["sim"] = sim
+    sim["material"] = material
+    sim.setdefault("renderer", "mitsuba")
+    sim.setdefault("render", {})["spp"] = int(spp)
+    data.setdefault("postprocess", {})["resolution"] = int(resolution)
+    atomic_write_bytes(dest, yaml.safe_dump(data, sort_keys=False).encode())
+    return dest
+
+
+def _btfrig_argv(*args) -> list[str]:
+    return [sys.executable, "-m", "btfrig.cli", *map(str, args)]
+
+
+def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="steps", eta_hint=None):
+    """Run one child command with a progress line; ``poll()`` -> (done, total) from disk."""
+    logs.mkdir(exist_ok=True)
+    log_path = logs / f"{stage}.log"
+    prog = Progress(stage, total, stream=stream, unit=unit, every_s=10.0)
+    with open(log_path, "w") as lf:
+        lf.write("$ " + " ".join(argv) + "\n")
+        lf.flush()
+        proc = subprocess.Popen(argv, stdout=lf, stderr=subprocess.STDOUT, env={**os.environ})
+        while proc.poll() is None:
+            time.sleep(1.0)
+            eta = None
+            if poll is not None:
+                try:
+                    done, tot = poll()
+                    prog.total = max(1, tot)
+                    prog.update(done)
+                    continue
+                except Exception:  # noqa: BLE001 - progress is best effort while the stage starts up
+                    pass
+            if eta_hint is not None:
+                eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
+            prog.update(0, eta_s=eta)
+    if proc.returncode != 0:
+        tail = log_path.read_text().splitlines()[-15:]
+        raise StageFailed(f"stage {stage} failed (exit {proc.returncode}); log {log_path}:\n  " + "\n  ".join(tail))
+    return prog.finish()
+
+
+def _measure_progress(run_dir):
+    def poll():
+        from btfrig.runformat import read_run
+
+        st = read_run(run_dir, verify=False).status()
+        return st.done, st.total
+    return poll
+
+
+def _stack_progress(stack_path, n_shots):
+    def poll():
+        chunks = Path(stack_path) / "normtex" / "c"
+        return (sum(1 for _ in chunks.rglob("*") if _.is_file()) if chunks.exists() else 0), n_shots
+    return poll
+
+
+def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, full=False,
+             config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, stream=None) -> dict:
+    """Run the whole simulated measurement; returns the paths of what it produced.
+
+    Parameters
+    ----------
+    out : path
+        Output root; the demo makes a new ``demo-...`` subdirectory in it.
+    sampling : str, optional
+        Sampling scheme for views and lights (``h1``, ``h2``, ``dome151`` or a CSV);
+        default the reduced 13-direction demo scheme, ``h2`` with ``full``.
+    resolution : int, optional
+        Normtexture side in texels (default 64; 256 with ``full``).
+    material : str, optional
+        Simulated material (``configs/materials/NAME.yaml``), default ``woven``.
+    full : bool
+        The full 81 x 81 H2 measurement at 256 x 256.
+    """
+    stream = stream if stream is not None else sys.stderr
+    base = dict(FULL if full else DEFAULTS)
+    for k, v in (("sampling", sampling), ("resolution", resolution), ("material", material), ("spp", spp),
+                 ("time_scale", time_scale)):
+        if v is not None:
+            base[k] = v
+    config = Path(config)
+    if not config.exists():
+        raise FileNotFoundError(f"{config}: rig config not found (run from the repository root or pass --config)")
+    d = new_demo_dir(out)
+    logs = d / "logs"
+    stream.write(f"btfrig demo: writing to {d}\n")
+    samp = str(demo_sampling_csv(d / "sampling.csv")) if base["sampling"] == "demo" else base["sampling"]
+    cfg = _derive_config(config, d / "rig.yaml", material=base["material"], resolution=base["resolution"],
+                         spp=base["spp"])
+    run = d / "run"
+    timings = {}
+    t0 = time.monotonic()
+    timings["measure"] = _run_stage(
+        "measure", _btfrig_argv("measure", cfg, "--out", run, "--sampling", samp, "--seed", seed,
+                                "--time-scale", base["time_scale"]),
+        logs=logs, stream=stream, poll=_measure_progress(run), unit="frames")
+    from btfrig.runformat import read_run
+
+    n_sample = len(read_run(run, verify=False).shots("sample"))
+    stack = run / "normtextures.zarr"
+    timings["postprocess"] = _run_stage("postprocess", _btfrig_argv("postprocess", run), logs=logs, stream=stream,
+                                        poll=_stack_progress(stack, n_sample), unit="shots")
+    compressed = d / "sample.btfz"
+    timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
+                                                              "--components", 16, "-o", compressed),
+                                     logs=logs, stream=stream)
+    exported = d / "sample.btf"
+    timings["export"] = _run_stage("export", _btfrig_argv("export", compressed, "--format", "ubo2014",
+                                                          "-o", exported), logs=logs, stream=stream)
+    prog = Progress("trade", 1, stream=stream, unit="tables")
+    from btfrig.pipeline.trade import codec_trade
+
+    trade = run / "codec_trade.json"
+    codec_trade(stack, out=trade)
+    timings["trade"] = prog.finish()
+    summary = next((p for p in (run / "postprocess.json", stack / "summary.json", run / "summary.json")
+                    if p.exists()), None)
+    manifest = {"stack": "normtextures.zarr", "compressed": str(compressed), "exported": str(exported),
+                "trade": "codec_trade.json", "summary": str(summary) if summary else None}
+    atomic_write_bytes(run / "artefacts.json", json.dumps(manifest, indent=1).encode())
+    report = d / "report.html"
+    timings["report"] = _run_stage("report", _btfrig_argv("report", run, "-o", report), logs=logs, stream=stream)
+    total = time.monotonic() - t0
+    result = {"dir": d, "run": run, "stack": stack, "compressed": compressed, "exported": exported,
+              "report": report, "seconds": round(total, 1)}
+    atomic_write_bytes(d / "demo.json", json.dumps(
+        {"settings": {**base, "sampling": samp}, "timings_s": timings, "total_s": total,
+         "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())
+    stream.write(f"btfrig demo: done in {fmt_duration(total)}; report: {report}\n")
+    return result

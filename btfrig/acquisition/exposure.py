@@ -14,7 +14,8 @@ shoots test frames there and picks
    ``max_brackets`` exposures from ``t_short`` to ``t_long``.
 
 Pixel statistics are read from the raw DNG (the CFA values, black level subtracted,
-normalized by ``white - black``) over the central ``roi_frac`` of the frame.
+normalized by ``white - black``) over the sample opening as the shot's geometry projects it
+(:func:`opening_mask`), or the central ``roi_frac`` of the frame when no geometry is known.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_raw", "frame_stats", "brightness_score", "test_configurations", "choose_exposure"]
+__all__ = ["read_raw", "frame_stats", "opening_mask", "run_test_shots", "brightness_score", "test_configurations", "choose_exposure"]
 
 
 def read_raw(path) -> tuple[np.ndarray, float, float]:
@@ -56,9 +57,45 @@ def read_raw(path) -> tuple[np.ndarray, float, float]:
     return img, black, white
 
 
+def opening_mask(geometry, camera: dict, *, shape, shrink: float = 0.8) -> np.ndarray:
+    """Pixels (bool (H, W)) where the sample opening appears in a shot.
+
+    Parameters
+    ----------
+    geometry : btfrig.frames.ShotGeometry
+        World poses of the shot (``RigModel.forward(positions)``).
+    camera : dict
+        The ``camera`` config section (pinhole ``intrinsics``; distortion is ignored, a
+        sub-pixel matter at the opening's scale).
+    shape : (H, W)
+        Raw frame shape.
+    shrink : float
+        Use the central ``shrink`` x ``shrink`` of the opening (keeps edges and rim out).
+    """
+    import cv2
+
+    from btfrig.holder import DEFAULT_HOLDER
+
+    h = DEFAULT_HOLDER.opening_size / 2 * shrink
+    corners = np.array([[-h, -h, 0, 1], [h, -h, 0, 1], [h, h, 0, 1], [-h, h, 0, 1]], dtype=np.float64)
+    world = corners @ np.asarray(geometry.sample_to_world).T
+    cam = world @ np.linalg.inv(np.asarray(geometry.camera_to_world)).T
+    k = camera["intrinsics"]
+    sx, sy = shape[1] / camera["width"], shape[0] / camera["height"]
+    u = (k["fx"] * cam[:, 0] / cam[:, 2] + k["cx"]) * sx
+    v = (k["fy"] * cam[:, 1] / cam[:, 2] + k["cy"]) * sy
+    mask = np.zeros(shape, np.uint8)
+    if np.all(cam[:, 2] > 0):
+        cv2.fillConvexPoly(mask, np.round(np.stack([u, v], 1) * 16).astype(np.int32), 1, shift=4)
+    return mask.astype(bool)
+
+
 def frame_stats(path, *, saturation_level: float, underexposed_level: float, roi_frac: float,
-                saturated_max_frac: float, underexposed_max_frac: float) -> dict:
+                saturated_max_frac: float, underexposed_max_frac: float, mask=None) -> dict:
     """Statistics of one raw frame, values as fractions of the raw range ``white - black``.
+
+    Pixels: ``mask`` (bool, frame shape; e.g. :func:`opening_mask`) when it selects at
+    least 64 pixels, else the central ``roi_frac`` x ``roi_frac`` of the frame.
 
     Returns
     -------
@@ -69,8 +106,11 @@ def frame_stats(path, *, saturation_level: float, underexposed_level: float, roi
     """
     img, black, white = read_raw(path)
     h, w = img.shape[:2]
-    dh, dw = int(round(h * (1 - roi_frac) / 2)), int(round(w * (1 - roi_frac) / 2))
-    roi = img[dh:h - dh or None, dw:w - dw or None]
+    if mask is not None and mask.shape == img.shape and mask.sum() >= 64:
+        roi = img[mask]
+    else:
+        dh, dw = int(round(h * (1 - roi_frac) / 2)), int(round(w * (1 - roi_frac) / 2))
+        roi = img[dh:h - dh or None, dw:w - dw or None]
     x = (roi - black) / max(white - black, 1.0)
     return {
         "saturated_frac": float(np.mean(x >= saturation_level)),
@@ -161,7 +201,7 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
             continue
         t_short = t
         want = t * policy["target_level"] / max(q_hi, 1e-6)
-        if q_hi >= 0.5 * policy["target_level"] or t >= hi or want <= t * 1.05:
+        if q_hi >= 0.75 * policy["target_level"] or t >= hi or want <= t * 1.05:
             break
         t = min(want, hi)
     if t_short is None:
@@ -200,3 +240,44 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
     return {"exposures": [{"exposure_s": float(e), "gain": gain} for e in exposures],
             "t_short": float(t_short), "t_long": float(t_long), "tests": tests, "warnings": warnings,
             "policy": "auto", "bright_configs": list(bright), "dark_configs": list(dark)}
+
+
+def run_test_shots(engine, policy: dict, *, rig_model=None, camera: dict | None = None) -> dict:
+    """The auto-exposure phase of a run, executed by the engine's ``auto_exposure`` step.
+
+    Puts the sample in, switches the lamp on, shoots test frames into ``RUN/exposure/``
+    (names numbered in shooting order, so a repeated phase reproduces them), journals the
+    ``exposure`` record and returns it. With ``rig_model`` (RigModel) and ``camera`` (the
+    config section) the statistics cover the sample opening only.
+    """
+    from btfrig.fileio import sha256_file
+
+    shots = engine.shots
+    bright, dark = test_configurations(shots, policy["test_configs"])
+    test_dir = engine.writer.run_dir / "exposure"
+    test_dir.mkdir(exist_ok=True)
+    files = []
+    stat_kw = {k: policy[k] for k in ("saturation_level", "underexposed_level", "roi_frac", "saturated_max_frac",
+                                      "underexposed_max_frac")}
+    if policy["policy"] == "auto" and bright:
+        engine.step("set_target", target="sample")
+        engine.step("lamp", on=True)
+
+    masks = {}
+
+    def shoot(config, exposure_s):
+        path = test_dir / f"test_{len(files):03d}.dng"
+        engine.test_capture(shots[config], exposure_s, policy["gain"], path)
+        files.append({"file": f"exposure/{path.name}", "sha256": sha256_file(path)})
+        if config not in masks and rig_model is not None:
+            shape = read_raw(path)[0].shape
+            masks[config] = opening_mask(rig_model.forward(shots[config]["positions"]), camera, shape=shape)
+        return frame_stats(path, **stat_kw, mask=masks.get(config))
+
+    cam = engine.rig.camera
+    lim = getattr(cam, "exposure_limits", None)
+    rng = (lim.low, lim.high) if lim is not None else (1e-5, 60.0)
+    decision = choose_exposure(shoot, bright, dark, policy=policy, exposure_range=rng)
+    for t, f in zip(decision["tests"], files):
+        t.update(f)
+    return engine.writer.append("exposure", **decision)

@@ -201,7 +201,7 @@ def _nearest_neighbour(model, p, start, tree):
 
 
 def schedule_order(model: AxisModel, positions: np.ndarray, *, transfer_s: float, exposures_s=(0.0,),
-                   neighbours: int = 10, budget_s: float = 5.0, start=None) -> Schedule:
+                   neighbours: int = 10, budget_s: float = 5.0, start=None, max_passes: int = 0) -> Schedule:
     """A short open tour through all ``positions`` (n, k) under the effective step cost.
 
     Parameters
@@ -214,6 +214,9 @@ def schedule_order(model: AxisModel, positions: np.ndarray, *, transfer_s: float
         Wall-clock seconds for the improvement phase.
     start : ndarray (k,), optional
         Positions the rig is at before the first shot (the first step is then charged).
+    max_passes : int
+        Stop after this many improvement passes (0: until no move improves). Within the
+        budget the result depends only on the input, so a plan is reproducible.
     """
     t0 = time.perf_counter()
     p = np.asarray(positions, dtype=np.float64)
@@ -227,14 +230,14 @@ def schedule_order(model: AxisModel, positions: np.ndarray, *, transfer_s: float
     tree = cKDTree(_scaled(model, p))
     tour = _nearest_neighbour(model, p, start, tree)
     nbr = _neighbours(model, p, neighbours, tree)
-    tour = _improve(model, p, tour, nbr, transfer_s, start, t0 + budget_s)
+    tour = _improve(model, p, tour, nbr, transfer_s, start, t0 + budget_s, max_passes)
     dt = time.perf_counter() - t0
     pred = predict_time(model, p, tour, exposures_s=exposures_s, transfer_s=transfer_s, start=start)
     log.info("schedule: %d shots, %.1f s predicted, %.2f s to optimize", n, pred, dt)
     return Schedule(tour, pred, dt)
 
 
-def _improve(model, p, tour, nbr, transfer_s, start, deadline):
+def _improve(model, p, tour, nbr, transfer_s, start, deadline, max_passes=0):
     """2-opt and Or-opt (segments of 1-3) on an open path, candidate lists ``nbr``."""
     vmax = [float(x) for x in model.max_speed]
     acc = [float(x) for x in model.accel]
@@ -265,13 +268,14 @@ def _improve(model, p, tour, nbr, transfer_s, start, deadline):
     n = len(tour)
     improved = True
     passes = 0
-    while improved and time.perf_counter() < deadline:
+    while improved and time.perf_counter() < deadline and (not max_passes or passes < max_passes):
         improved = False
         passes += 1
         pos = np.empty(n, dtype=np.int64)
         pos[np.array(path[1:-1])] = np.arange(1, n + 1)
         for a in tour.tolist():
             if time.perf_counter() >= deadline:
+                log.info("schedule: improvement budget spent after %d passes", passes)
                 break
             i = int(pos[a])
             for c in nbr[a]:

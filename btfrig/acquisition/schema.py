@@ -65,7 +65,10 @@ CALIBRATION = Section({
 SCHEDULE = Section({
     "order": Field(str, default="tour", choices=("tour", "lexicographic"),
                    doc="tour: nearest neighbour + 2-opt/Or-opt on move time; lexicographic: view-major"),
-    "budget_s": Field(float, default=5.0, range=(0.0, 600.0), doc="wall-clock seconds for tour improvement"),
+    "budget_s": Field(float, default=20.0, range=(0.0, 600.0),
+                      doc="wall-clock cap on tour improvement, s (a safety net; passes decide normally)"),
+    "max_passes": Field(int, default=1, range=(0, 1000),
+                        doc="2-opt/Or-opt passes (0: until none improves); fixed passes keep plans reproducible"),
     "neighbours": Field(int, default=10, range=(2, 50), doc="candidate neighbours per shot for 2-opt/Or-opt"),
 })
 

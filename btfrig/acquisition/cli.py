@@ -1,0 +1,370 @@
+"""Operator commands ``btfrig measure``, ``btfrig resume`` and ``btfrig status``.
+
+``measure CONFIG --out RUN`` validates the config, solves every pose, schedules the shots,
+creates the run directory (never an existing one), runs the auto-exposure, and executes
+the plan with :class:`btfrig.acquisition.engine.Engine`. ``--dry-run`` stops after the
+schedule and prints its summary: shots, unreachable pairs, and the predicted duration of
+the lexicographic order, of the scheduled order, and a lower bound. ``resume RUN`` continues
+a run from its journal (refusing a changed config, naming the fields). A config whose
+devices all say ``simulate: true`` runs on :class:`btfrig.sim.rig.SimRig`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.acquisition.engine import Engine, RigHandles
+from btfrig.acquisition.plan import build_shots, plan_steps
+from btfrig.acquisition.schedule import AxisModel, lexicographic_order, lower_bound, predict_time, schedule_order
+
+log = logging.getLogger(__name__)
+
+__all__ = ["register", "prepare_plan", "open_rig", "measure", "resume", "run_status"]
+
+
+class AcqError(ValueError):
+    """A refusal reported as one line (the CLI prints it without a traceback)."""
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+# -- planning ---------------------------------------------------------------------------------
+def prepare_plan(cfg, *, sampling=None) -> dict:
+    """Solve and schedule every shot of ``cfg``; nothing moves.
+
+    Returns
+    -------
+    dict
+        ``sampling`` (Sampling), ``shots`` (ordered, numbered), ``unreachable`` (list of
+        (view_index, light_index, reason)), ``notes``, ``model`` (AxisModel), ``rig`` (RigModel),
+        ``predicted`` ({"lexicographic_s", "scheduled_s", "lower_bound_s", "run_s"}: the first
+        three for the sample shots, the last for the whole plan).
+    """
+    from btfrig.acquisition.sampling import get_sampling
+    from btfrig.rig.kinematics import RigModel, Unreachable
+
+    acq = cfg.section("acquisition")
+    samp = get_sampling(sampling or acq["sampling"])
+    rig = RigModel.from_config(cfg)
+    model = AxisModel.from_rig(rig)
+    reasons = {}
+
+    def solve(v, l):
+        try:
+            return rig.solve(v, l).positions
+        except Unreachable as exc:
+            reasons[(tuple(np.round(v, 9)), tuple(np.round(l, 9)))] = exc.reason
+            return None
+
+    ps = build_shots(samp.dirs, solve, calibration=acq["calibration"])
+    cam = cfg.section("camera")
+    transfer = float(cam.get("transfer_time_s", 0.0))
+    ex = [acq["exposure"]["exposure_s"]]
+    home = np.array([rig.home()[n] for n in model.names])
+    order_cfg = acq["schedule"]
+    ordered, start, pred = [], home, {}
+    n_total = sum(len(g.shots) for g in ps.groups)
+    for g in ps.groups:
+        p = model.positions_array(g.shots, start=start)
+        if order_cfg["order"] == "tour" and g.shots[0]["positions"] is not None:
+            budget = order_cfg["budget_s"] * len(g.shots) / max(n_total, 1)
+            order = schedule_order(model, p, transfer_s=transfer, exposures_s=ex, neighbours=order_cfg["neighbours"],
+                                   budget_s=budget, start=start, max_passes=order_cfg["max_passes"]).order
+        else:
+            order = lexicographic_order(g.shots)
+        if g.name == "sample":
+            pred["lexicographic_s"] = predict_time(model, p, lexicographic_order(g.shots), exposures_s=ex,
+                                                   transfer_s=transfer, start=start)
+            pred["scheduled_s"] = predict_time(model, p, order, exposures_s=ex, transfer_s=transfer, start=start)
+            pred["lower_bound_s"] = lower_bound(model, p, exposures_s=ex, transfer_s=transfer)
+        ordered += [g.shots[i] for i in order]
+        start = p[order[-1]]
+    shots = [{"shot": i, **s} for i, s in enumerate(ordered)]
+    p_all = model.positions_array(shots, start=home)
+    pred["run_s"] = predict_time(model, p_all, np.arange(len(shots)), exposures_s=ex, transfer_s=transfer,
+                                 start=home)
+    unreachable = []
+    for v, li in ps.unreachable:
+        key = (tuple(np.round(samp.dirs[v], 9)), tuple(np.round(samp.dirs[li], 9)))
+        unreachable.append((v, li, reasons.get(key, "unreachable")))
+    return {"sampling": samp, "shots": shots, "unreachable": unreachable, "notes": ps.notes, "model": model,
+            "rig": rig, "predicted": pred, "exposures_guess": ex, "transfer_s": transfer}
+
+
+def settle_function(model: AxisModel):
+    """``settle(prev, pos) -> seconds``: the longest settle of the axes that move (all when prev is None)."""
+    names = model.names
+
+    def settle(prev, pos):
+        moved = [i for i, n in enumerate(names) if prev is None or prev.get(n) != pos.get(n)]
+        return float(max((model.settle[i] for i in moved), default=0.0))
+
+    return settle
+
+
+# -- the rig ----------------------------------------------------------------------------------
+def _all_simulated(cfg) -> bool:
+    devs = cfg.section("rig")["devices"].values()
+    return all(d.get("simulate") for d in devs)
+
+
+def open_rig(cfg, *, seed: int, time_scale: float | None = None, faults=None) -> RigHandles:
+    """Connect the station: on :class:`btfrig.sim.rig.SimRig` when every device is simulated."""
+    from btfrig.rig.station import Station
+
+    cam = cfg.section("camera")
+    latency = float(cam.get("trigger_latency_s", 0.0))
+    if _all_simulated(cfg):
+        from btfrig.sim.rig import SimRig
+
+        sim = SimRig(cfg, seed=seed, time_scale=time_scale, faults=faults)
+        try:
+            station = Station.from_config(cfg, ports=sim.ports, camera=sim.camera).connect()
+        except BaseException:
+            sim.close()
+            raise
+
+        def close():
+            try:
+                station.close()
+            finally:
+                sim.close()
+
+        return RigHandles(station, sim.camera, sim.set_target, sleep=sim.clock.sleep,
+                          time_scale=sim.clock.time_scale, trigger_latency_s=latency, close=close, sim=sim)
+    if any(d.get("simulate") for d in cfg.section("rig")["devices"].values()):
+        raise AcqError(f"{cfg.path}: rig.devices: mixing simulated and real devices is not supported")
+    station = Station.from_config(cfg).connect()
+
+    def operator_target(name):
+        print(f"btfrig: put the {name!r} target in the holder, then press Enter", file=sys.stderr)
+        input()
+
+    return RigHandles(station, station.camera, operator_target, trigger_latency_s=latency, close=station.close)
+
+
+# -- commands ---------------------------------------------------------------------------------
+def _load(config_path, *, sampling=None, seed=None):
+    from btfrig.config import Config, load_config
+
+    cfg = load_config(config_path)
+    data = cfg.data
+    if sampling is not None:
+        data["acquisition"]["sampling"] = str(sampling)
+    if seed is not None:
+        data["acquisition"]["seed"] = int(seed)
+        if "sim" in data:
+            data["sim"]["seed"] = int(seed)
+    return Config.from_dict(data, str(config_path))
+
+
+def _dry_run(cfg, plan) -> int:
+    pred, shots = plan["predicted"], plan["shots"]
+    roles = {}
+    for s in shots:
+        roles[s["role"]] = roles.get(s["role"], 0) + 1
+    print(f"config: {cfg.path}  sampling: {plan['sampling'].name} ({len(plan['sampling'].dirs)} directions)")
+    print("shots: " + ", ".join(f"{k} {v}" for k, v in roles.items()) + f" (total {len(shots)})")
+    print(f"unreachable sample pairs: {len(plan['unreachable'])}")
+    for v, li, why in plan["unreachable"][:50]:
+        print(f"  view {v} light {li}: {why}")
+    for n in plan["notes"]:
+        print(f"note: {n}")
+    print(f"predicted duration of the sample shots at {plan['exposures_guess'][0]:g} s exposure, "
+          f"{plan['transfer_s']:g} s transfer:")
+    print(f"  lexicographic order  {pred['lexicographic_s']:10.0f} s  {_hms(pred['lexicographic_s'])}")
+    print(f"  scheduled order      {pred['scheduled_s']:10.0f} s  {_hms(pred['scheduled_s'])}")
+    print(f"  lower bound          {pred['lower_bound_s']:10.0f} s  {_hms(pred['lower_bound_s'])}")
+    print(f"whole plan (scheduled, calibration included): {pred['run_s']:.0f} s  {_hms(pred['run_s'])}")
+    return 0
+
+
+def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True) -> int:
+    """``btfrig measure``; returns the process exit code."""
+    from btfrig.runformat import RunWriter, software_versions
+
+    cfg = _load(config_path, sampling=sampling, seed=seed)
+    if not dry_run and Path(out).exists():
+        raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
+    plan = prepare_plan(cfg)
+    if dry_run:
+        return _dry_run(cfg, plan)
+    acq = cfg.section("acquisition")
+    writer = RunWriter.create(out, config_text=cfg.to_yaml())
+    samp = plan["sampling"]
+    writer.append("start", run_id=f"{Path(out).name}-{int(time.time())}", config_fingerprint=cfg.fingerprint(),
+                  config=cfg.data, config_source=str(config_path), software=software_versions(),
+                  seed=acq["seed"], sampling={"name": samp.name, "view_dirs": samp.dirs, "light_dirs": samp.dirs})
+    writer.append("plan", shots=plan["shots"], unreachable=[list(u) for u in plan["unreachable"]],
+                  notes=plan["notes"], predicted=plan["predicted"], axes=list(plan["model"].names))
+    return _execute(cfg, writer, plan["shots"], None, set(), time_scale=time_scale, faults=None, progress=progress)
+
+
+def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress) -> int:
+    from btfrig.acquisition.plan import Step
+    from btfrig.rig.kinematics import RigModel
+
+    acq = cfg.section("acquisition")
+    rig_model = RigModel.from_config(cfg)
+    settle = settle_function(AxisModel.from_rig(rig_model))
+    debug = _debug_log(writer.run_dir)
+    rig = None
+    try:
+        rig = open_rig(cfg, seed=acq["seed"], time_scale=time_scale, faults=faults)
+        engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle)
+        if exposure_rec is not None:
+            engine.exposures = exposure_rec["exposures"]
+        engine.total_frames = len(shots) * max(len(engine.exposures), 1)
+        engine.done_frames = len(done)
+
+        def steps():
+            if exposure_rec is None:
+                yield Step("auto_exposure", {"policy": acq["exposure"], "rig_model": rig_model,
+                                             "camera": cfg.section("camera")})
+            yield from plan_steps(shots, len(engine.exposures), settle_s=settle, done=done)
+
+        engine.run(steps())
+        return _report(engine, writer)
+    finally:
+        if rig is not None:
+            rig.close()
+        writer.close()
+        _close_debug_log(debug)
+
+
+def _report(engine, writer) -> int:
+    st = engine.exit_status
+    if st == "paused":
+        print(f"btfrig: paused: {engine.message}; fix it, then run: btfrig resume {writer.run_dir}", file=sys.stderr)
+    elif st != "success":
+        print(f"btfrig: run {st}: {engine.message}; continue with: btfrig resume {writer.run_dir}", file=sys.stderr)
+    return engine.exit_code()
+
+
+class _Forward(logging.Handler):
+    """Pass records on to the root handlers at the root's level (the debug log takes everything)."""
+
+    def emit(self, record):
+        root = logging.getLogger()
+        if record.levelno >= root.getEffectiveLevel():
+            for h in root.handlers:
+                if record.levelno >= h.level:
+                    h.handle(record)
+
+
+def _debug_log(run_dir):
+    """Log ``btfrig.rig`` (raw device traffic included) at DEBUG to ``RUN/debug.log`` during a run."""
+    h = logging.FileHandler(Path(run_dir) / "debug.log")
+    h.setLevel(logging.DEBUG)
+    h.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    lg = logging.getLogger("btfrig.rig")
+    fwd = _Forward()
+    h.saved = (lg.level, lg.propagate, fwd)
+    lg.addHandler(h)
+    lg.addHandler(fwd)
+    lg.setLevel(logging.DEBUG)
+    lg.propagate = False
+    return h
+
+
+def _close_debug_log(h):
+    lg = logging.getLogger("btfrig.rig")
+    level, propagate, fwd = h.saved
+    lg.removeHandler(h)
+    lg.removeHandler(fwd)
+    lg.setLevel(level)
+    lg.propagate = propagate
+    h.close()
+
+
+def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
+    """``btfrig resume``: continue from the first frame without a verified ``shot`` record."""
+    from btfrig.config import Config, load_config
+    from btfrig.runformat import CONFIG, RunWriter, read_run
+
+    run_dir = Path(run_dir)
+    writer = RunWriter.reopen(run_dir)  # cuts off a truncated last line before reading
+    run = read_run(run_dir)
+    started = Config(run.start["config"], f"{run_dir}/journal.jsonl (start record)")
+    snap = load_config(run_dir / CONFIG)
+    for other in [snap] + ([load_config(config_path)] if config_path else []):
+        if other.fingerprint() != run.start["config_fingerprint"]:
+            fields = started.diff(other) or ["(defaults of this btfrig version)"]
+            writer.close()
+            raise AcqError(f"{other.path}: config differs from the run's start: {', '.join(fields)}; refused")
+    st = run.status()
+    if st.done == st.total and st.total > 0 and run.exposure is not None:
+        writer.close()
+        print(f"btfrig: {run_dir}: complete ({st.done}/{st.total} frames); nothing to resume", file=sys.stderr)
+        return 0
+    done = {k for k in run.frame_keys() if run.is_verified(*k)}
+    writer.append("resume", frames_done=len(done), frames_total=st.total, bad_files=st.bad_files,
+                  keep_faults=keep_faults)
+    faults = None if keep_faults else []
+    return _execute(snap, writer, run.plan, run.exposure, done, time_scale=time_scale, faults=faults,
+                    progress=progress)
+
+
+def run_status(run_dir) -> dict:
+    """``btfrig status`` as a dict (what ``--json`` prints)."""
+    from btfrig.runformat import read_run
+
+    run = read_run(run_dir)
+    st = run.status()
+    d = st.as_dict()
+    d["missing"] = len(st.missing)
+    d["first_missing"] = list(st.missing[0]) if st.missing else None
+    d["faults"] = [{k: f.get(k) for k in ("device", "kind", "message", "shot")} for f in st.faults]
+    d["exposures"] = run.exposure["exposures"] if run.exposure else None
+    d["run_dir"] = str(run.path)
+    return d
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("measure", help="plan and run a BTF measurement")
+    p.add_argument("config", help="station config (YAML)")
+    p.add_argument("--out", required=True, help="new run directory (never an existing one)")
+    p.add_argument("--sampling", help="h1 | h2 | dome151 | CSV file (default: acquisition.sampling)")
+    p.add_argument("--seed", type=int, help="seed of the simulator and test shots (default: acquisition.seed)")
+    p.add_argument("--time-scale", type=float, help="simulated rig: simulated seconds per wall-clock second")
+    p.add_argument("--dry-run", action="store_true", help="validate, solve, schedule and summarize; move nothing")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=lambda a: measure(a.config, a.out, sampling=a.sampling, seed=a.seed,
+                                          time_scale=a.time_scale, dry_run=a.dry_run, progress=not a.quiet))
+    r = subparsers.add_parser("resume", help="continue an interrupted or paused run")
+    r.add_argument("run", help="run directory")
+    r.add_argument("--config", help="refuse unless this config equals the run's")
+    r.add_argument("--time-scale", type=float, help="simulated rig: time scale")
+    r.add_argument("--keep-faults", action="store_true", help="simulated rig: keep the sim.faults plan")
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.set_defaults(func=lambda a: resume(a.run, config_path=a.config, time_scale=a.time_scale,
+                                         keep_faults=a.keep_faults, progress=not a.quiet))
+    s = subparsers.add_parser("status", help="progress and faults of a run")
+    s.add_argument("run", help="run directory")
+    s.add_argument("--json", action="store_true", help="machine-readable output")
+    s.set_defaults(func=_status_cmd)
+
+
+def _status_cmd(args) -> int:
+    d = run_status(args.run)
+    if args.json:
+        print(json.dumps(d, indent=1))
+        return 0
+    print(f"{d['run_dir']}: {d['done']}/{d['total']} frames, {d['missing']} missing, "
+          f"{len(d['faults'])} faults, {d['n_resumes']} resumes, exit status {d['exit_status'] or 'none (running or crashed)'}")
+    if d["first_missing"]:
+        print(f"  resume starts at shot {d['first_missing'][0]} bracket {d['first_missing'][1]}")
+    for f in d["faults"][-5:]:
+        print(f"  fault at shot {f['shot']}: {f['message']}")
+    if d["bad_files"]:
+        print(f"  files failing verification: {', '.join(d['bad_files'][:10])}")
+    return 0

@@ -1,0 +1,447 @@
+"""The run engine: executes a plan's steps on a station, journals every frame, always cleans up.
+
+State machine (after bluesky's RunEngine)::
+
+    idle --run()--> running --(all steps)--------------------> idle  stop: success
+                       |--(device fault, retries exhausted)--> paused -> idle  stop: paused
+                       |--(SIGINT / SIGTERM)-----------------> aborting -> idle  stop: aborted
+                       '--(unexpected exception)-------------> aborting -> idle  stop: error
+
+Whatever happens, the cleanup runs: axes stopped (on abort/error), the pending camera
+download finished and journaled if it succeeded, lamp off, servo torque per
+``acquisition.torque_off_at_end``, and the ``stop`` record written. A ``paused`` run is
+continued by ``btfrig resume RUN`` (:mod:`btfrig.acquisition.cli`).
+
+Overlap: a capture returns once the exposure is over (trigger latency + exposure, on the
+rig's clock); the download then continues while the next move runs, and the frame's
+``shot`` record is written when the download has finished, the file is renamed into place
+and it parses as a TIFF/DNG. The camera is single-buffered: a capture waits for the
+previous download.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from btfrig.acquisition.plan import Step
+from btfrig.fileio import sha256_file
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Engine", "RigHandles", "PauseRun", "EXIT_CODES"]
+
+#: Process exit codes by exit status (SIGINT/SIGTERM use 130/143).
+EXIT_CODES = {"success": 0, "error": 1, "paused": 3, "aborted": 130}
+
+
+class PauseRun(Exception):
+    """A fault the operator must fix; the run stops with exit status ``paused``."""
+
+    def __init__(self, message: str, *, device: str = "", kind: str = "fault", shot: int | None = None):
+        super().__init__(message)
+        self.message, self.device, self.kind, self.shot = message, device, kind, shot
+
+
+class _Abort(BaseException):
+    """Raised inside the engine when SIGINT/SIGTERM arrived."""
+
+
+@dataclass
+class RigHandles:
+    """What the engine drives. ``sleep(seconds)`` waits on the rig's clock (simulated or real);
+    ``exposure_done_s(exposure_s)`` is how long after trigger the rig may move again (rig clock);
+    ``set_target(name)`` puts a target in the holder (operator, or ``SimRig.set_target``)."""
+
+    station: object
+    camera: object
+    set_target: Callable[[str], None]
+    sleep: Callable[[float], None] = time.sleep
+    time_scale: float = 1.0
+    trigger_latency_s: float = 0.0
+    close: Callable[[], None] = lambda: None
+    sim: object = None
+
+
+def _fault_kind(exc: BaseException) -> str:
+    name = type(exc).__name__
+    return {"DeviceTimeout": "timeout", "DeviceFault": "device_fault", "CaptureFailed": "capture_failed",
+            "DiskFull": "disk_full", "LimitError": "limit"}.get(name, "device_error")
+
+
+def _check_frame(path) -> None:
+    """Raise ValueError unless ``path`` parses as a TIFF/DNG with image data."""
+    import tifffile
+
+    with tifffile.TiffFile(str(path)) as tif:
+        page = tif.pages[0]
+        if not page.shape or page.dataoffsets[0] + sum(page.databytecounts) > path.stat().st_size:
+            raise ValueError("truncated image data")
+
+
+@dataclass
+class _Pending:
+    shot: dict
+    bracket_index: int
+    exposure: dict
+    status: object
+    file: str
+    commanded: dict | None
+    readback: dict | None
+    attempt: int = 0
+
+
+@dataclass
+class Engine:
+    """Execute steps for one run.
+
+    Parameters
+    ----------
+    writer : btfrig.runformat.RunWriter
+    shots : list of dict
+        The plan's shots by shot number (``shots[i]["shot"] == i``).
+    exposures : list of dict
+        ``{"exposure_s", "gain"}`` per bracket index.
+    rig : RigHandles
+    acq : dict
+        The ``acquisition`` config section (retries, tolerance, torque policy, progress).
+    total_frames, done_frames : int
+        For the progress line (frames already verified count as done).
+    settle_for : callable
+        ``settle_for(prev_positions, positions) -> seconds`` after a move (rig clock).
+    """
+
+    writer: object
+    shots: list
+    exposures: list
+    rig: RigHandles
+    acq: dict
+    total_frames: int = 0
+    done_frames: int = 0
+    progress: bool = True
+    settle_for: Callable = lambda prev, pos: 0.0
+    state: str = "idle"
+    _prev_pos: dict | None = None
+    _pending: _Pending | None = None
+    _pos: dict | None = None
+    _readback: dict | None = None
+    _lamp: bool | None = None
+    _abort_sig: int | None = None
+    _t0: float = 0.0
+    _n0: int = 0
+    _last_progress: float = 0.0
+    _stopped: bool = False
+    exit_status: str | None = None
+    message: str = ""
+    _old_handlers: dict = field(default_factory=dict)
+
+    # -- signals -----------------------------------------------------------------------------
+    def _on_signal(self, signum, frame):
+        self._abort_sig = signum
+        self.state = "aborting"
+
+    def _install_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+
+    def _restore_signals(self):
+        for sig, h in self._old_handlers.items():
+            signal.signal(sig, h)
+        self._old_handlers.clear()
+
+    def _check_abort(self):
+        if self._abort_sig is not None:
+            raise _Abort()
+
+    def _wait(self, status, timeout: float | None, what: str):
+        """Wait for a Status in short slices so that a signal aborts promptly."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not status.done:
+            self._check_abort()
+            if deadline is not None and time.monotonic() > deadline:
+                raise DeviceTimeout(getattr(status, "device", "") or what, f"{what} not finished within {timeout:g} s")
+            status._event.wait(0.05) if hasattr(status, "_event") else time.sleep(0.01)
+        return status.wait(0)
+
+    # -- running -----------------------------------------------------------------------------
+    def run(self, steps) -> str:
+        """Execute ``steps`` (an iterable of :class:`Step`); return the exit status."""
+        self.state = "running"
+        self._t0, self._n0 = time.monotonic(), self.done_frames
+        self._install_signals()
+        try:
+            for step in steps:
+                self._check_abort()
+                getattr(self, f"_do_{step.kind}")(step.args)
+                self._report_progress()
+            self._finish_pending()
+            self.exit_status = "success"
+        except PauseRun as exc:
+            self.state = "paused"
+            self.exit_status = "paused"
+            self.message = exc.message
+            self._safe(self._finish_pending_quietly)
+            self.writer.append("pause", reason=exc.message, device=exc.device, kind=exc.kind, shot=exc.shot)
+        except _Abort:
+            self.exit_status = "aborted"
+            self.message = f"aborted by signal {signal.Signals(self._abort_sig).name}"
+            self._safe(self.rig.station.stop_all)
+            self._safe(self._finish_pending_quietly)
+        except Exception as exc:  # noqa: BLE001 - every failure must still close the run
+            log.exception("run failed")
+            self.exit_status = "error"
+            self.message = f"{type(exc).__name__}: {exc}"
+            self._safe(self.rig.station.stop_all)
+            self._safe(self._finish_pending_quietly)
+        finally:
+            self._cleanup()
+            self._restore_signals()
+            self.state = "idle"
+        if self.progress:
+            self._report_progress(final=True)
+        return self.exit_status
+
+    def _safe(self, fn, *a):
+        try:
+            fn(*a)
+        except Exception as exc:  # noqa: BLE001 - cleanup goes on
+            log.warning("cleanup: %s failed: %s", getattr(fn, "__name__", fn), exc)
+
+    def _cleanup(self):
+        self._safe(self.rig.station.lamp_off)
+        if self.acq.get("torque_off_at_end"):
+            self._safe(self.rig.station.torque, False)
+        rec = {"exit_status": self.exit_status, "message": self.message, "frames_done": self.done_frames,
+               "frames_total": self.total_frames}
+        if self._abort_sig is not None:
+            rec["signal"] = signal.Signals(self._abort_sig).name
+        self.writer.append("stop", **rec)
+
+    def exit_code(self) -> int:
+        if self.exit_status == "aborted" and self._abort_sig == signal.SIGTERM:
+            return 143
+        return EXIT_CODES.get(self.exit_status, 1)
+
+    # -- steps -------------------------------------------------------------------------------
+    def _do_set_target(self, a):
+        self._finish_pending()
+        self.rig.set_target(a["target"])
+
+    def _do_lamp(self, a):
+        self._finish_pending()
+        if a["on"]:
+            try:
+                self._wait(self.rig.station.lamp_on(), None, "lamp warm-up")
+            except DeviceError as exc:
+                self._fault(exc, None)
+                raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc)) from exc
+        else:
+            self._finish_pending()
+            self.rig.station.lamp_off()
+        self._lamp = a["on"]
+
+    def _do_move(self, a):
+        self._move(a["positions"], a["shot"])
+
+    def _do_settle(self, a):
+        self.rig.sleep(a["seconds"])
+
+    def step(self, kind: str, **args):
+        """Execute one step now (used by phases such as the auto-exposure)."""
+        self._check_abort()
+        getattr(self, f"_do_{kind}")(args)
+
+    def _do_auto_exposure(self, a):
+        from btfrig.acquisition.exposure import run_test_shots
+
+        rec = run_test_shots(self, a["policy"], rig_model=a.get("rig_model"), camera=a.get("camera"))
+        self.exposures = rec["exposures"]
+        self.total_frames = len(self.shots) * len(self.exposures)
+
+    def test_capture(self, shot: dict, exposure_s: float, gain: float, path):
+        """One synchronous test frame at ``shot``'s pose (auto-exposure), with capture retries."""
+        self._finish_pending()
+        if shot["positions"] is not None and shot["positions"] != self._pos:
+            self._move(shot["positions"], shot["shot"])
+            self.rig.sleep(self._settle_for(shot["positions"]))
+        for attempt in range(self.acq["capture_retries"] + 1):
+            try:
+                self._wait(self.rig.camera.capture(exposure_s, gain, path), 60.0 + 10 * exposure_s, "test capture")
+                _check_frame(path)
+                return
+            except _Abort:
+                raise
+            except Exception as exc:  # noqa: BLE001
+                if not isinstance(exc, DeviceError):
+                    exc = DeviceError(getattr(self.rig.camera, "name", "camera"), f"bad test frame {path}: {exc}")
+                last = attempt >= self.acq["capture_retries"] or _fault_kind(exc) == "disk_full"
+                self._fault(exc, shot["shot"], retry=None if last else attempt + 1)
+                if last:
+                    raise PauseRun(f"{exc} (auto-exposure test shot)", device=exc.device, kind=_fault_kind(exc),
+                                   shot=shot["shot"]) from exc
+
+    def _do_checkpoint(self, a):
+        pass  # every frame is journaled as it completes; nothing else to save
+
+    def _do_capture(self, a):
+        shot = self.shots[a["shot"]]
+        if shot["positions"] is not None and shot["positions"] != self._pos:
+            self._move(shot["positions"], shot["shot"])  # e.g. after a retried capture moved us away
+            self.rig.sleep(self._settle_for(shot["positions"]))
+        self._finish_pending()
+        self._capture(shot, a["bracket_index"], attempt=0)
+
+    # -- motion ------------------------------------------------------------------------------
+    def _settle_for(self, positions):
+        return self.settle_for(self._prev_pos, positions)
+
+    def _move(self, positions: dict, shot: int):
+        st = self.rig.station
+        try:
+            status = st.move(positions)
+            timeout = self.acq["move_timeout_s"] + 2.0 * getattr(st, "predicted_move_s", lambda p: 0.0)(positions) \
+                / max(self.rig.time_scale, 1e-9)
+            readback = self._wait(status, timeout, "move")
+        except DeviceTimeout as exc:
+            # a late or lost reply: the move itself may be fine; read back (a safe retry) before giving up
+            self._fault(exc, shot)
+            readback = self._read_positions(shot, list(positions))
+            if not self._within(positions, readback):
+                raise PauseRun(f"{exc} (axes not at target: {self._offsets(positions, readback)})",
+                               device=exc.device, kind="timeout", shot=shot) from exc
+            log.warning("move for shot %d: %s; read-back shows the axes at target, going on", shot, exc)
+        except DeviceError as exc:
+            self._fault(exc, shot)
+            self._safe(st.stop_all)
+            raise PauseRun(str(exc), device=exc.device, kind=_fault_kind(exc), shot=shot) from exc
+        readback = dict(readback or {})
+        if not self._within(positions, readback):
+            err = DeviceFault("station", f"axes off target after move: {self._offsets(positions, readback)}")
+            self._fault(err, shot)
+            raise PauseRun(str(err), device="station", kind="position", shot=shot)
+        self._prev_pos, self._pos, self._readback = self._pos, dict(positions), readback
+
+    def _read_positions(self, shot, names):
+        last = None
+        for attempt in range(self.acq["read_retries"] + 1):
+            try:
+                return self.rig.station.read_positions(names)
+            except DeviceError as exc:
+                last = exc
+                self._fault(exc, shot, retry=attempt + 1)
+        raise PauseRun(f"{last} (after {self.acq['read_retries']} read retries)", device=last.device,
+                       kind=_fault_kind(last), shot=shot)
+
+    def _within(self, positions, readback) -> bool:
+        tol = self.acq["position_tolerance"]
+        return all(n in readback and abs(readback[n] - v) <= tol for n, v in positions.items())
+
+    @staticmethod
+    def _offsets(positions, readback) -> str:
+        return ", ".join(f"{n} {readback.get(n, float('nan')) - v:+.3f}" for n, v in positions.items())
+
+    # -- capture -----------------------------------------------------------------------------
+    def _capture(self, shot: dict, b: int, *, attempt: int):
+        from btfrig.runformat import frame_name
+
+        self._check_abort()
+        if shot["lamp"] and hasattr(self.rig.station, "lamp") and self.rig.station.lamp is not None:
+            try:
+                self.rig.station.lamp.check_lit()
+            except DeviceError as exc:
+                self._fault(exc, shot["shot"])
+                raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc), shot=shot["shot"]) from exc
+        exp = self.exposures[b]
+        name = frame_name(shot["shot"], b)
+        status = self.rig.camera.capture(exp["exposure_s"], exp["gain"], self.writer.run_dir / name)
+        self._pending = _Pending(shot, b, exp, status, name, self._pos, self._readback, attempt)
+        # the rig must hold still until the exposure is over; the download may overlap the next move
+        self.rig.sleep(self.rig.trigger_latency_s + exp["exposure_s"])
+        if status.done and not status.success:
+            self._finish_pending()
+
+    def _finish_pending_quietly(self):
+        """Journal the pending frame if its download succeeds; never retry (used while stopping)."""
+        p, self._pending = self._pending, None
+        if p is None:
+            return
+        try:
+            self._wait(p.status, 30.0 + 10 * p.exposure["exposure_s"], "capture")
+            self._journal(p)
+        except BaseException as exc:  # noqa: BLE001
+            log.info("pending frame %s not kept: %s", p.file, exc)
+
+    def _finish_pending(self):
+        p, self._pending = self._pending, None
+        if p is None:
+            return
+        sid = p.shot["shot"]
+        try:
+            self._wait(p.status, 60.0 + 10 * p.exposure["exposure_s"], "capture")
+            _check_frame(self.writer.run_dir / p.file)
+        except _Abort:
+            raise
+        except Exception as exc:  # noqa: BLE001 - CaptureFailed, DiskFull, DeviceTimeout, a corrupt file
+            if not isinstance(exc, DeviceError):
+                exc = DeviceError(getattr(self.rig.camera, "name", "camera"), f"bad frame {p.file}: {exc}")
+            kind = _fault_kind(exc)
+            retry = kind != "disk_full" and p.attempt < self.acq["capture_retries"]
+            self._fault(exc, sid, retry=p.attempt + 1 if retry else None)
+            if not retry:
+                extra = "" if kind == "disk_full" else f" (after {p.attempt} retries)"
+                raise PauseRun(f"{exc}{extra}", device=exc.device, kind=kind, shot=sid) from exc
+            if p.shot["positions"] is not None and p.shot["positions"] != self._pos:
+                self._move(p.shot["positions"], sid)
+                self.rig.sleep(self._settle_for(p.shot["positions"]))
+            self._capture(p.shot, p.bracket_index, attempt=p.attempt + 1)
+            self._finish_pending()
+            return
+        self._journal(p)
+
+    def _journal(self, p: _Pending):
+        s = p.shot
+        path = self.writer.run_dir / p.file
+        info = p.status.result or {}
+        sha = info.get("sha256") or sha256_file(path)
+        self.writer.append(
+            "shot", shot=s["shot"], role=s["role"], view_index=s["view_index"], light_index=s["light_index"],
+            view_dir=s["view_dir"], light_dir=s["light_dir"], exposure_s=p.exposure["exposure_s"],
+            gain=p.exposure["gain"], bracket_index=p.bracket_index, target=s["target"], lamp=s["lamp"],
+            file=p.file, sha256=sha, commanded=p.commanded, readback=p.readback, attempt=p.attempt)
+        self.done_frames += 1
+
+    def _fault(self, exc: BaseException, shot, *, retry=None):
+        rec = {"device": getattr(exc, "device", ""), "kind": _fault_kind(exc), "message": str(exc), "shot": shot}
+        if getattr(exc, "code", None) is not None:
+            rec["code"] = exc.code
+        if retry is not None:
+            rec["retry"] = retry
+        log.warning("fault at shot %s: %s%s", shot, exc, f" (retry {retry})" if retry else "")
+        self.writer.append("fault", **rec)
+
+    # -- progress ----------------------------------------------------------------------------
+    def _report_progress(self, final: bool = False):
+        if not self.progress:
+            return
+        now = time.monotonic()
+        if not final and now - self._last_progress < self.acq.get("progress_every_s", 2.0):
+            return
+        self._last_progress = now
+        n = self.done_frames - self._n0
+        rate = n / max(now - self._t0, 1e-9)
+        left = self.total_frames - self.done_frames
+        eta = left / rate if rate > 0 else float("inf")
+        eta_s = "?" if eta == float("inf") else time.strftime("%H:%M:%S", time.gmtime(eta))
+        pct = 100.0 * self.done_frames / max(self.total_frames, 1)
+        line = (f"btfrig: {self.done_frames}/{self.total_frames} frames ({pct:.1f}%), "
+                f"{rate:.1f} frames/s, ETA {eta_s}")
+        end = "\n" if final or not sys.stderr.isatty() else "\r"
+        print(line, file=sys.stderr, end=end, flush=True)

@@ -96,8 +96,8 @@ class GPhotoCamera(Camera):
         matches = [(n, addr) for n, addr in found if self.model is None or self.model.lower() in n.lower()]
         if not matches:
             seen = ", ".join(n for n, _ in found) or "none"
-            want = f"camera {self.model!r}" if self.model else "a camera"
-            raise DeviceError(self.name, f"no {want} found by gphoto2 (connected: {seen})")
+            want = f" matching {self.model!r}" if self.model else ""
+            raise DeviceError(self.name, f"no camera{want} found by gphoto2 (connected: {seen})")
         if len(matches) > 1 and self.model is None:
             raise DeviceError(self.name, f"several cameras connected ({[n for n, _ in matches]}): name one")
         model, addr = matches[0]

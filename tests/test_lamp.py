@@ -1,0 +1,106 @@
+"""The lamp driver against the simulated SCPI-like lamp on a pseudo-terminal."""
+
+import logging
+import time
+
+import pytest
+
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, LimitError, Limits
+from btfrig.rig.lamp import Lamp
+from btfrig.sim.clock import SimClock
+from btfrig.sim.faults import FaultPlan
+from btfrig.sim.lamp import SimLamp
+from btfrig.sim.pty import PtyEndpoint
+
+
+@pytest.fixture
+def make_lamp():
+    opened = []
+
+    def make(faults=None, *, time_scale=100.0, warmup_s=5.0, limits=(0.0, 250.0)):
+        clock = SimClock(time_scale)
+        plan = FaultPlan(faults)
+        sim = SimLamp(clock, name="lamp", faults=plan, warmup_s=warmup_s, max_power_w=250.0)
+        ep = PtyEndpoint(sim, name="lamp")
+        lamp = Lamp("lamp", ep.path, power_limits=Limits(*limits, "W"), timeout=0.3, warmup_timeout_s=5.0)
+        opened.append((ep, lamp))
+        return clock, plan, sim, lamp
+
+    yield make
+    for ep, lamp in opened:
+        lamp.close()
+        ep.close()
+
+
+def test_identify_power_and_off(make_lamp):
+    clock, plan, sim, lamp = make_lamp()
+    lamp.connect()
+    d = lamp.describe()
+    assert (d["model"], d["serial"], d["firmware"]) == ("BTFRIG SIM-LAMP-250W", "SIM0001", "1.0")
+    lamp.set_power(120.0)
+    assert lamp.read() == {"value": False, "state": "OFF", "power_w": 120.0}
+    assert lamp.set(False).wait(1.0) is False
+
+
+def test_warm_up_timing_and_progress(make_lamp):
+    clock, plan, sim, lamp = make_lamp(time_scale=100.0, warmup_s=20.0)  # 0.2 s of wall clock
+    lamp.connect()
+    progress = []
+    t0 = clock.now()
+    st = lamp.set(True)
+    st.add_progress_callback(progress.append)
+    time.sleep(0.05)
+    assert lamp.state() == "WARMUP" and not st.done
+    assert st.wait(5.0) is True
+    assert 20.0 <= clock.now() - t0 < 20.0 + 0.2 * 100.0
+    assert progress and all(0.0 <= p < 1.0 for p in progress)
+    lamp.check_lit()
+    lamp.stop()
+    assert lamp.state() == "OFF"
+    with pytest.raises(DeviceFault, match="lamp not ready"):
+        lamp.check_lit()
+
+
+def test_power_range_refused_by_driver_and_by_device(make_lamp):
+    clock, plan, sim, lamp = make_lamp(limits=(0.0, 400.0))
+    lamp.connect()
+    n = plan.commands("lamp")
+    strict = Lamp("lamp", lamp.port_name, power_limits=Limits(0.0, 200.0, "W"))
+    with pytest.raises(LimitError, match=r"lamp: power 300 W outside limits \[0, 200\] W"):
+        strict.set_power(300.0)  # refused before anything is sent (not even connected)
+    assert plan.commands("lamp") == n
+    with pytest.raises(DeviceError, match=r"'SOUR:POW 300.0' refused: -222 Data out of range"):
+        lamp.set_power(300.0)  # the driver allows it, the lamp does not
+
+
+def test_lamp_failure_during_warm_up(make_lamp):
+    clock, plan, sim, lamp = make_lamp([{"device": "lamp", "kind": "lamp_failure", "at": 6}], warmup_s=50.0)
+    lamp.connect()  # *IDN?, SYST:ERR?, SOUR:POW? ... stay below 6
+    with pytest.raises(DeviceFault, match=r"lamp: .*lamp failure.*replace the bulb") as e:
+        lamp.set(True).wait(5.0)
+    assert e.value.code in ("FAIL", -300)
+    assert lamp.state() == "FAIL" and not sim.is_lit()
+    with pytest.raises(DeviceFault, match="lamp failure"):
+        lamp.check_lit()
+
+
+def test_missing_reply_and_refused_command(make_lamp):
+    clock, plan, sim, lamp = make_lamp([{"device": "lamp", "kind": "missing_reply", "at": 3},
+                                        {"device": "lamp", "kind": "error", "at": 4}])
+    lamp.connect()  # commands 1, 2
+    with pytest.raises(DeviceTimeout, match=r"lamp: no reply to 'OUTP\?' within 0.3 s"):
+        lamp.query("OUTP?")
+    with pytest.raises(DeviceError, match=r"'OUTP ON' refused: -200 Execution error"):
+        lamp.command("OUTP ON")
+    assert lamp.query("OUTP?") == "0"
+
+
+def test_unknown_command_and_traffic_log(make_lamp, caplog):
+    clock, plan, sim, lamp = make_lamp()
+    lamp.connect()
+    with caplog.at_level(logging.DEBUG, logger="btfrig.rig.traffic"):
+        with pytest.raises(DeviceError, match="-113 Undefined header"):
+            lamp.command("LAMP:EXPLODE")
+    msgs = [r.getMessage() for r in caplog.records if r.name == "btfrig.rig.traffic"]
+    assert any(m.endswith("> 'LAMP:EXPLODE'") for m in msgs)
+    assert any(m.endswith("""< '-113,"Undefined header"'""") for m in msgs)

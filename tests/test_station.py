@@ -1,0 +1,145 @@
+"""Station (the real drivers) against SimRig (the simulated devices on ptys), from configs/sim-rig.yaml."""
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from btfrig.config import Config
+from btfrig.rig.device import DeviceError, DeviceFault, LimitError
+from btfrig.rig.dynamixel import DynamixelAxis
+from btfrig.rig.grbl import GrblAxis
+from btfrig.rig.station import Station
+from btfrig.sim.rig import SimRig
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "sim-rig.yaml"
+
+
+def rig_config(*, camera=False, faults=None, **sim):
+    data = yaml.safe_load(CONFIG.read_text())
+    if not camera:  # the Mitsuba camera is not needed here (and costs seconds to load)
+        data["rig"]["devices"] = {k: v for k, v in data["rig"]["devices"].items() if v["type"] != "camera"}
+    data.setdefault("sim", {}).update(sim)
+    data["sim"]["faults"] = faults or []
+    return Config.from_dict(copy.deepcopy(data), str(CONFIG))
+
+
+@pytest.fixture
+def rig():
+    opened = []
+
+    def make(*, seed=1, time_scale=200.0, **kw):
+        cfg = rig_config(**kw)
+        sim = SimRig(cfg, seed=seed, time_scale=time_scale)
+        st = Station.from_config(cfg, ports=sim.ports, camera=sim.camera)
+        opened.append((sim, st))
+        st.connect()
+        return cfg, sim, st
+
+    yield make
+    for sim, st in opened:
+        st.close()
+        sim.close()
+
+
+def test_build_from_config(rig):
+    cfg, sim, st = rig()
+    assert set(sim.ports) == {"rail_ctl", "servos", "lamp"}
+    assert all(p.startswith("/dev/pts/") for p in sim.ports.values())
+    assert isinstance(st["rail"], GrblAxis) and isinstance(st["tilt"], DynamixelAxis)
+    assert st["tilt"].limits.low == -10.0 and st["tilt"].id == 2 and st["rail"].letter == "X"
+    assert st.lamp is st["lamp"]
+
+
+def test_missing_port_is_a_clear_error():
+    with pytest.raises(DeviceError, match=r"rail_ctl: rig.devices.rail_ctl.port: no port .*ports=sim.ports"):
+        Station.from_config(rig_config())
+
+
+def test_check_rows(rig):
+    cfg, sim, st = rig()
+    rows = {r["device"]: r for r in st.check()}
+    assert set(rows) == {"rail", "yaw", "tilt", "roll", "lamp"}
+    assert rows["tilt"]["model"] == "Dynamixel XM430-W350" and rows["tilt"]["firmware"] == 48
+    assert rows["rail"]["firmware"].startswith("1.1h")
+    assert rows["tilt"]["limits"] == {"low": -10.0, "high": 180.0, "units": "deg"}
+    assert all(r["error"] is None for r in rows.values())
+    assert rows["yaw"]["position"] == pytest.approx(0.0, abs=0.3)
+
+
+def test_move_all_axes_concurrently(rig):
+    cfg, sim, st = rig(time_scale=50.0)
+    target = {"rail": 40.0, "yaw": 20.0, "tilt": 45.0, "roll": -30.0}
+    t0 = sim.clock.now()
+    got = st.move(target).wait(20.0)
+    took = sim.clock.now() - t0
+    for k, v in target.items():
+        assert got[k] == pytest.approx(v, abs=0.4)
+    assert st.read_positions() == pytest.approx(got, abs=0.2)
+    truth = sim.true_positions()
+    assert all(abs(truth[k] - v) < 1.0 for k, v in target.items())
+    # concurrent: the slowest axis (rail, 40 deg at 15 deg/s) decides, not the sum of all moves
+    from btfrig.rig.motion import trapezoid_time
+
+    rail = trapezoid_time(40.0, 15.0, 30.0)
+    servos = sum(trapezoid_time(abs(v), 60.0, 120.0) for k, v in target.items() if k != "rail")
+    assert rail <= took + 1e-3 < rail + servos
+    g = sim.geometry()
+    assert np.allclose(g.local_view_dir(), sim.model.forward(truth).local_view_dir())
+
+
+def test_move_refuses_any_out_of_limits_axis_before_sending(rig):
+    cfg, sim, st = rig()
+    before = {d: sim.faults.commands(d) for d in ("rail_ctl",)}
+    n_servo = sim.faults.commands("servos", id=2)
+    with pytest.raises(LimitError, match="tilt: goal -20 deg outside limits"):
+        st.move({"rail": 10.0, "tilt": -20.0}).wait(5.0)
+    assert sim.faults.commands("rail_ctl") == before["rail_ctl"]
+    assert sim.faults.commands("servos", id=2) == n_servo
+    with pytest.raises(DeviceError, match="unknown axes"):
+        st.move({"elbow": 1.0}).wait(1.0)
+
+
+def test_servo_fault_during_move_names_the_axis(rig):
+    cfg, sim, st = rig(faults=[{"device": "servos", "kind": "overheat", "id": 3, "at": 14}])
+    with pytest.raises(DeviceFault, match=r"roll \(dynamixel id 3 on servos\): hardware error: overheating"):
+        for k in range(10):
+            st.move({"roll": 5.0 * (k + 1), "yaw": 1.0}).wait(10.0)
+    rows = {r["device"]: r for r in st.check()}
+    assert rows["roll"]["error"] == "overheating" and rows["yaw"]["error"] is None
+
+
+def test_rail_alarm_in_move_and_check(rig):
+    cfg, sim, st = rig(faults=[{"device": "rail_ctl", "kind": "alarm", "at": 5}], time_scale=20.0)
+    with pytest.raises(DeviceFault, match="rail_ctl: ALARM:1 hard limit"):
+        st.move({"rail": 60.0, "yaw": 3.0}).wait(20.0)
+    rows = {r["device"]: r for r in st.check()}
+    assert rows["rail"]["error"] == "ALARM:1"
+
+
+def test_lamp_torque_stop(rig):
+    cfg, sim, st = rig(time_scale=1000.0)
+    assert not sim.lamp_lit()
+    st.lamp_on().wait(5.0)  # 60 s warm-up at 1000x
+    assert sim.lamp_lit()
+    st.lamp_off()
+    assert not sim.lamp_lit()
+    st.torque(True)
+    st.torque(False)
+    st.stop_all()
+    assert st.move({"yaw": 5.0}).wait(5.0)["yaw"] == pytest.approx(5.0, abs=0.3)  # torque comes back on
+
+
+def test_seeded_truth_reproducible(rig):
+    def run(seed):
+        cfg, sim, st = rig(seed=seed, time_scale=500.0)
+        for pose in ({"rail": 10.0, "yaw": 30.0, "tilt": 20.0, "roll": 5.0},
+                     {"rail": -15.0, "yaw": -30.0, "tilt": 60.0, "roll": 90.0}):
+            st.move(pose).wait(10.0)
+        return sim.true_positions()
+
+    a, b, c = run(11), run(11), run(12)
+    assert a == b
+    assert a != c

@@ -14,8 +14,8 @@ view == light (or closer than ``rig.min_separation_deg``)
     equal that circle is undefined, and the light moves along the view's meridian (the
     plane of incidence containing the normal), towards the normal when ``theta_v >= sep``,
     else away from it; a frontal view uses azimuth 0 (its ``phi`` by the frames convention).
-    Should the moved light fall below ``holder.max_theta_deg``, it is put on the other side
-    of the view on the same circle. Every move is written to ``Pose.notes``.
+    Should the moved light fall below ``holder.max_theta_deg`` or be shadowed by the holder,
+    it is put on the other side of the view on the same circle. Every move is written to ``Pose.notes``.
 below the plate / holder shadowing
     The holder is the plate plane plus a square rim of height ``rim_height_mm`` at
     ``rim_half_size_mm`` around the 100 x 100 mm opening (:data:`btfrig.holder.DEFAULT_HOLDER`).
@@ -179,11 +179,13 @@ def _slerp_from(v: np.ndarray, towards: np.ndarray, angle: float) -> np.ndarray:
     return math.cos(angle) * v + math.sin(angle) * w
 
 
-def separate(view_dir, light_dir, *, min_separation: float, max_theta: float):
+def separate(view_dir, light_dir, *, min_separation: float, max_theta: float, acceptable=None):
     """Move ``light_dir`` minimally so that it is at least ``min_separation`` rad from ``view_dir``.
 
     Returns ``(light_dir, note)``; ``note`` is None when nothing moved. See the module
-    docstring for the rule (great circle; meridian when equal; other side near the horizon).
+    docstring for the rule (great circle; meridian when equal). The moved light goes to the
+    other side of the view on the same circle when it would be beyond ``max_theta`` or when
+    ``acceptable(light_dir)`` (e.g. the holder check) is False for it.
     """
     v, l = _unit(view_dir, "view_dir"), _unit(light_dir, "light_dir")
     ang = float(angle_between(v, l))
@@ -200,9 +202,10 @@ def separate(view_dir, light_dir, *, min_separation: float, max_theta: float):
             new, how = _slerp_from(v, z, min_separation), "along the view's meridian towards the normal"
         else:
             new, how = _slerp_from(v, meridian, min_separation), "along the view's meridian away from the normal"
-    if angles_from_dir(new)[0] > max_theta:
+    if angles_from_dir(new)[0] > max_theta or (acceptable is not None and not acceptable(new)):
         new = 2 * np.dot(new, v) * v - new  # same circle, same angle, the other side of the view
-        how += ", then to the other side of the view (the first choice was beyond the horizon limit)"
+        how += (", then to the other side of the view (the first choice was beyond the horizon limit "
+                "or shadowed by the holder)")
     moved = math.degrees(float(angle_between(l, new)))
     note = (f"minimum separation applied: light moved {moved:.1f} deg away from view "
             f"({math.degrees(ang):.1f} -> {math.degrees(min_separation):.1f} deg, {how})")
@@ -307,6 +310,13 @@ class RigModel:
         if why is not None:
             raise Unreachable(why)
 
+    def _direction_ok(self, d: np.ndarray, role: str) -> bool:
+        try:
+            self.check_direction(d, role)
+        except Unreachable:
+            return False
+        return True
+
     def _check_direction(self, d: np.ndarray, role: str) -> None:
         theta = float(angles_from_dir(d)[0])
         if theta > self.max_theta:
@@ -336,7 +346,8 @@ class RigModel:
         v, l_req = _unit(view_dir, "view_dir"), _unit(light_dir, "light_dir")
         self.check_direction(v, "view")
         self.check_direction(l_req, "light")
-        l, note = separate(v, l_req, min_separation=self.min_separation, max_theta=self.max_theta)
+        l, note = separate(v, l_req, min_separation=self.min_separation, max_theta=self.max_theta,
+                           acceptable=lambda d: self._direction_ok(d, "light"))
         notes = [note] if note else []
         if note:
             self.check_direction(l, "light")
@@ -365,7 +376,7 @@ class RigModel:
             if ax.kind != "rotary":
                 out[n] = x
                 continue
-            opts = [x + k * 360.0 for k in (-1, 0, 1)]
-            ok = [o for o in opts if ax.violation(o) is None]
-            out[n] = min(ok or [x], key=lambda o: abs(o - prev[n]))
+            lo, hi = ax.lower - 1e-9, ax.upper + 1e-9
+            ok = [o for o in (x - 360.0, x, x + 360.0) if lo <= o <= hi]
+            out[n] = min(ok, key=lambda o: abs(o - prev[n])) if ok else x
         return out

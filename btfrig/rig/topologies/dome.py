@@ -44,14 +44,14 @@ class Dome(Topology):
         self.parallel_cameras = n
 
     def _match(self, d, role):
-        ang = angle_between(self.sampling.dirs, d[None, :])
-        i = int(np.argmin(ang))
-        if ang[i] > self.tol:
+        i = int(np.argmax(self.sampling.dirs @ d))
+        ang = float(angle_between(self.sampling.dirs[i], d))
+        if ang > self.tol:
             t, p = (math.degrees(x) for x in angles_from_dir(d))
             which = "view_dir" if role == "camera" else "light_dir"
             raise Unreachable(f"no dome {role} within {math.degrees(self.tol):g} deg of the {which} "
                               f"(theta {t:.2f}, phi {p:.2f} deg); nearest is {role} {i} at "
-                              f"{math.degrees(ang[i]):.2f} deg")
+                              f"{math.degrees(ang):.2f} deg")
         return i
 
     def candidates(self, view_dir, light_dir, previous):

@@ -1,5 +1,6 @@
 """Config loading: schemas, defaults, one-line errors naming file and field, fingerprint, diff."""
 
+from pathlib import Path
 import copy
 
 import pytest
@@ -8,12 +9,14 @@ import yaml
 from btfrig import config as cfgmod
 from btfrig.config import Config, ConfigError, Field, ListOf, MapOf, Section, load_config, register_section
 
+ROOT = Path(__file__).resolve().parents[1]
+
 CONFIGS = ["configs/sim-rig.yaml", "configs/koudelka-rig.yaml", "configs/dome-rig.yaml"]
 
 
 @pytest.fixture
 def sim_data():
-    with open("configs/sim-rig.yaml") as f:
+    with open(ROOT / "configs/sim-rig.yaml") as f:
         return yaml.safe_load(f)
 
 
@@ -27,26 +30,26 @@ def _err(data, path="configs/x.yaml"):
 
 @pytest.mark.parametrize("path", CONFIGS)
 def test_shipped_configs_load_and_simulate(path):
-    c = load_config(path)
-    assert c.path == path
+    c = load_config(ROOT / path)
+    assert c.path == str(ROOT / path)
     rig = c.section("rig")
     assert all(d["simulate"] and d["port"] is None for d in rig["devices"].values())
     assert c.section("camera")["width"] == 512 and c.section("camera")["height"] == 384
 
 
 def test_defaults_filled_and_other_kind_fields_dropped():
-    c = load_config("configs/sim-rig.yaml")
+    c = load_config(ROOT / "configs/sim-rig.yaml")
     rail = c.section("rig")["axes"]["rail"]
     assert rail["home_deg"] == 0.0 and "limits_mm" not in rail and "count" not in rail
     assert c.section("rig")["devices"]["cam"]["timeout_s"] == 0.5
     assert c.section("camera")["distortion"]["k3"] == 0.0
-    lamp = load_config("configs/dome-rig.yaml").section("rig")["axes"]["lamp"]
+    lamp = load_config(ROOT / "configs/dome-rig.yaml").section("rig")["axes"]["lamp"]
     assert lamp["home_index"] == 0 and "limits_deg" not in lamp
 
 
 def test_camera_focal_length_puts_plate_at_300_px():
-    cam = load_config("configs/sim-rig.yaml").section("camera")
-    radius = load_config("configs/sim-rig.yaml").section("rig")["reference"]["rail_radius_m"]
+    cam = load_config(ROOT / "configs/sim-rig.yaml").section("camera")
+    radius = load_config(ROOT / "configs/sim-rig.yaml").section("rig")["reference"]["rail_radius_m"]
     assert abs(cam["intrinsics"]["fx"] * 0.18 / radius - 300) < 1
 
 

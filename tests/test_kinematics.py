@@ -1,5 +1,6 @@
 """Rig kinematics: round trips over H1/H2/dome151 for all three topologies, and every extreme."""
 
+from pathlib import Path
 import copy
 import math
 
@@ -12,6 +13,8 @@ from btfrig.frames import angle_between, angles_from_dir, dir_from_angles
 from btfrig.rig.kinematics import RigModel, Unreachable, hidden_fraction, look_at, rot_y, rot_z, separate
 from btfrig.rig.topologies.reference import zyz_branches
 
+ROOT = Path(__file__).resolve().parents[1]
+
 TOL = 1e-9  # rad
 
 
@@ -20,7 +23,7 @@ def d(theta_deg, phi_deg):
 
 
 def data(path):
-    return copy.deepcopy(load_config(path).data)
+    return copy.deepcopy(load_config(ROOT / path).data)
 
 
 def rig_from(path, edit=None):
@@ -261,7 +264,7 @@ def test_axes_limits_and_forward_defaults():
     g = rig.forward({"rail": 90.0})  # others at home: sample normal up, camera on +y
     np.testing.assert_allclose(g.camera_to_world[:3, 3], [0, 1.0, 0], atol=1e-15)
     np.testing.assert_allclose(g.local_light_dir(), [1.0, 0, 0])
-    assert RigModel.from_config(load_config("configs/sim-rig.yaml").section("rig")).axes.keys() == rig.axes.keys()
+    assert RigModel.from_config(load_config(ROOT / "configs/sim-rig.yaml").section("rig")).axes.keys() == rig.axes.keys()
     assert rig.parallel_cameras == 1
 
 
@@ -270,3 +273,38 @@ def test_separate_leaves_distant_pairs_alone():
     out, note = separate(v, l, min_separation=math.radians(8), max_theta=math.radians(89))
     assert note is None and np.array_equal(out, l)
     assert angles_from_dir(separate(v, v, min_separation=0.0, max_theta=1.5)[0])[0] == pytest.approx(math.radians(30))
+
+
+def test_reference_general_geometry_roundtrip():
+    """Lamp above the rail plane and off +x, camera rail raised and its zero turned: the rail formula is general."""
+    def edit(r):
+        r["reference"].update(lamp_position_m=[0.3, 1.8, 0.6], rail_height_m=0.2, rail_zero_azimuth_deg=40.0,
+                              rail_radius_m=1.2)
+    rig = rig_from("configs/sim-rig.yaml", edit)
+    s = get_sampling("h2")
+    last, solved = None, 0
+    for v in s.dirs[::4]:
+        for l in s.dirs[::3]:
+            try:
+                p = rig.solve(v, l, previous=last)
+            except Unreachable as exc:
+                assert exc.reason.startswith(("no solution within joint limits", "the rail circle never"))
+                continue
+            solved += 1
+            last = p
+            assert angle_between(p.achieved_view_dir, v) < TOL
+            if not p.notes:
+                assert angle_between(p.achieved_light_dir, l) < TOL
+    assert solved > 0.8 * len(s.dirs[::4]) * len(s.dirs[::3])
+
+
+def test_rail_cannot_make_small_angles_when_lamp_is_high():
+    def edit(r):
+        r["reference"].update(lamp_position_m=[0.0, 0.0, 2.0])  # lamp on the rail's axis
+    with pytest.raises(Unreachable, match="lamp on the rail's axis"):
+        rig_from("configs/sim-rig.yaml", edit).solve(d(30, 0), d(30, 180))
+
+    def edit2(r):
+        r["reference"].update(lamp_position_m=[1.0, 0.0, 1.0])  # 45 deg up: the rail sees it at >= 45 deg
+    with pytest.raises(Unreachable, match="the rail circle never makes a view-light angle of 20.00 deg"):
+        rig_from("configs/sim-rig.yaml", edit2).solve(d(30, 0), d(50, 0))

@@ -1,5 +1,6 @@
 """Trapezoidal profiles: duration, position, limits on speed/acceleration, concurrent move time."""
 
+from pathlib import Path
 import math
 
 import numpy as np
@@ -8,6 +9,8 @@ import pytest
 from btfrig.config import load_config
 from btfrig.rig.kinematics import RigModel
 from btfrig.rig.motion import axis_move_time, move_time, trapezoid_position, trapezoid_time
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_trapezoid_and_triangle_times():
@@ -49,7 +52,7 @@ def test_bad_parameters_refused(v, a):
 
 
 def test_move_time_slowest_axis_plus_settle():
-    rig = RigModel.from_config(load_config("configs/sim-rig.yaml"))
+    rig = RigModel.from_config(load_config(ROOT / "configs/sim-rig.yaml"))
     a = {"rail": 0.0, "yaw": 0.0, "tilt": 0.0, "roll": 0.0}
     b = {"rail": 30.0, "yaw": 90.0, "tilt": 0.0, "roll": 10.0}
     rail = trapezoid_time(30.0, 15.0, 30.0) + 0.3
@@ -62,6 +65,14 @@ def test_move_time_slowest_axis_plus_settle():
 
 
 def test_selector_move_time():
-    rig = RigModel.from_config(load_config("configs/dome-rig.yaml"))
+    rig = RigModel.from_config(load_config(ROOT / "configs/dome-rig.yaml"))
     assert move_time(rig, {"camera": 0, "lamp": 0}, {"camera": 5, "lamp": 0}) == 0.0  # camera select: free
     assert move_time(rig, {"camera": 0, "lamp": 0}, {"camera": 0, "lamp": 7}) == pytest.approx(0.05)
+
+
+def test_docstring_examples():
+    import doctest
+
+    from btfrig.rig import motion
+
+    assert doctest.testmod(motion).failed == 0

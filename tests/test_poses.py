@@ -1,5 +1,6 @@
 """solve_all: every pair solved before anything moves; every unreachable pair reported with its reason."""
 
+from pathlib import Path
 import copy
 
 import numpy as np
@@ -12,10 +13,12 @@ from btfrig.frames import angle_between
 from btfrig.rig.kinematics import RigModel
 from btfrig.rig.motion import move_time
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 @pytest.fixture(scope="module")
 def rig():
-    return RigModel.from_config(load_config("configs/sim-rig.yaml"))
+    return RigModel.from_config(load_config(ROOT / "configs/sim-rig.yaml"))
 
 
 def test_all_h1_pairs_solve_in_view_major_order(rig):
@@ -31,7 +34,7 @@ def test_all_h1_pairs_solve_in_view_major_order(rig):
 
 
 def test_unreachable_pairs_all_reported_with_reasons():
-    c = copy.deepcopy(load_config("configs/sim-rig.yaml").data)
+    c = copy.deepcopy(load_config(ROOT / "configs/sim-rig.yaml").data)
     c["rig"]["axes"]["rail"]["limits_deg"] = [-130, 130]  # 68 + 68 deg opposite needs 136
     c["rig"]["holder"]["rim_height_mm"] = 6.0
     rig = RigModel.from_config(Config.from_dict(c))
@@ -66,3 +69,12 @@ def test_bad_arguments(rig):
         solve_all(rig, s.dirs, s.dirs, pairs=[(0, 99)])
     with pytest.raises(ValueError, match="light_dirs"):
         solve_all(rig, s.dirs, np.zeros((0, 3)))
+
+
+def test_docstring_examples(monkeypatch):
+    import doctest
+
+    from btfrig.acquisition import poses
+
+    monkeypatch.chdir(ROOT)
+    assert doctest.testmod(poses).failed == 0

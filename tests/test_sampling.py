@@ -1,10 +1,13 @@
 """Samplings: the thesis's H1/H2 tables, the Bonn dome's 151 directions, CSV files and their errors."""
 
+from pathlib import Path
 import numpy as np
 import pytest
 
 from btfrig.acquisition.sampling import Sampling, SamplingError, get_sampling, ring_sampling
 from btfrig.frames import angle_between, dir_from_angles
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TABLE_5_1 = {  # theta per ring, dphi per ring (Table 5.1 of the seed thesis)
     "h1": ([0, 17, 34, 51, 68, 85], [None, 60, 30, 20, 18, 15]),
@@ -56,7 +59,7 @@ def test_dome151_rings_and_known_angles():
 
 
 def test_csv_example_and_passthrough():
-    s = get_sampling("configs/sampling/example-12.csv")
+    s = get_sampling(str(ROOT / "configs/sampling/example-12.csv"))
     assert len(s) == 12 and s.theta_deg[1] == 30.0 and s.phi_deg[2] == 72.0
     assert get_sampling(s) is s
 
@@ -104,3 +107,11 @@ def test_from_angles_validates():
         Sampling.from_angles("x", [0, 95], [0, 0])
     with pytest.raises(SamplingError, match="duplicate"):
         ring_sampling("x", [(30.0, 4, 0.0), (30.0, 2, 180.0)])
+
+
+def test_docstring_examples():
+    import doctest
+
+    from btfrig.acquisition import sampling
+
+    assert doctest.testmod(sampling).failed == 0

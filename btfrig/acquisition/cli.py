@@ -19,9 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.acquisition.engine import Engine, RigHandles
+from btfrig.acquisition.engine import EXIT_CODES, Engine, RigHandles
 from btfrig.acquisition.plan import build_shots, plan_steps
 from btfrig.acquisition.schedule import AxisModel, lexicographic_order, lower_bound, predict_time, schedule_order
+from btfrig.rig.device import DeviceError
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +153,17 @@ def open_rig(cfg, *, seed: int, time_scale: float | None = None, faults=None) ->
     return RigHandles(station, station.camera, operator_target, trigger_latency_s=latency, close=station.close)
 
 
+def _connect(cfg, acq, *, time_scale, faults):
+    """:func:`open_rig`, retried ``read_retries`` times (connecting is idempotent)."""
+    for attempt in range(acq["read_retries"] + 1):
+        try:
+            return open_rig(cfg, seed=acq["seed"], time_scale=time_scale, faults=faults)
+        except DeviceError as exc:
+            if attempt == acq["read_retries"]:
+                raise
+            log.warning("connecting failed (%s); retrying", exc)
+
+
 # -- commands ---------------------------------------------------------------------------------
 def _load(config_path, *, sampling=None, seed=None):
     from btfrig.config import Config, load_config
@@ -219,7 +231,15 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
     debug = _debug_log(writer.run_dir)
     rig = None
     try:
-        rig = open_rig(cfg, seed=acq["seed"], time_scale=time_scale, faults=faults)
+        try:
+            rig = _connect(cfg, acq, time_scale=time_scale, faults=faults)
+        except DeviceError as exc:
+            writer.append("fault", device=exc.device, kind="connect", message=str(exc), shot=None)
+            writer.append("pause", reason=f"cannot connect: {exc}", device=exc.device, kind="connect", shot=None)
+            writer.append("stop", exit_status="paused", message=f"cannot connect: {exc}")
+            print(f"btfrig: paused: cannot connect: {exc}; fix it, then run: btfrig resume {writer.run_dir}",
+                  file=sys.stderr)
+            return EXIT_CODES["paused"]
         engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle)
         if exposure_rec is not None:
             engine.exposures = exposure_rec["exposures"]
@@ -289,11 +309,18 @@ def _close_debug_log(h):
 def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
     """``btfrig resume``: continue from the first frame without a verified ``shot`` record."""
     from btfrig.config import Config, load_config
-    from btfrig.runformat import CONFIG, RunWriter, read_run
+    from btfrig.runformat import CONFIG, RunFormatError, RunWriter, read_run
 
     run_dir = Path(run_dir)
     writer = RunWriter.reopen(run_dir)  # cuts off a truncated last line before reading
-    run = read_run(run_dir)
+    try:
+        run = read_run(run_dir)
+    except RunFormatError as exc:
+        writer.close()
+        raise AcqError(f"{exc} (the run died before it started: remove {run_dir} and measure again)") from None
+    for tmp in sorted((run_dir / "shots").glob(".*")) + sorted((run_dir / "exposure").glob(".*")):
+        log.info("resume: removing the stale temporary %s", tmp)  # left by a crash inside atomic_write
+        tmp.unlink()
     started = Config(run.start["config"], f"{run_dir}/journal.jsonl (start record)")
     snap = load_config(run_dir / CONFIG)
     for other in [snap] + ([load_config(config_path)] if config_path else []):

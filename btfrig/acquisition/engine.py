@@ -31,7 +31,7 @@ from typing import Callable
 
 from btfrig.acquisition.plan import Step
 from btfrig.fileio import sha256_file
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout
+from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
 
@@ -293,10 +293,10 @@ class Engine:
 
     def _do_capture(self, a):
         shot = self.shots[a["shot"]]
+        self._finish_pending()  # may retry the previous frame, moving back to its pose
         if shot["positions"] is not None and shot["positions"] != self._pos:
-            self._move(shot["positions"], shot["shot"])  # e.g. after a retried capture moved us away
+            self._move(shot["positions"], shot["shot"])
             self.rig.sleep(self._settle_for(shot["positions"]))
-        self._finish_pending()
         self._capture(shot, a["bracket_index"], attempt=0)
 
     # -- motion ------------------------------------------------------------------------------
@@ -304,41 +304,32 @@ class Engine:
         return self.settle_for(self._prev_pos, positions)
 
     def _move(self, positions: dict, shot: int):
+        """Move to absolute ``positions``; a timeout (late or lost reply) or a read-back off target
+        re-issues the same move, which is safe because the goals are absolute, at most
+        ``read_retries`` times."""
         st = self.rig.station
-        try:
-            status = st.move(positions)
-            timeout = self.acq["move_timeout_s"] + 2.0 * getattr(st, "predicted_move_s", lambda p: 0.0)(positions) \
-                / max(self.rig.time_scale, 1e-9)
-            readback = self._wait(status, timeout, "move")
-        except DeviceTimeout as exc:
-            # a late or lost reply: the move itself may be fine; read back (a safe retry) before giving up
-            self._fault(exc, shot)
-            readback = self._read_positions(shot, list(positions))
-            if not self._within(positions, readback):
-                raise PauseRun(f"{exc} (axes not at target: {self._offsets(positions, readback)})",
-                               device=exc.device, kind="timeout", shot=shot) from exc
-            log.warning("move for shot %d: %s; read-back shows the axes at target, going on", shot, exc)
-        except DeviceError as exc:
-            self._fault(exc, shot)
-            self._safe(st.stop_all)
-            raise PauseRun(str(exc), device=exc.device, kind=_fault_kind(exc), shot=shot) from exc
-        readback = dict(readback or {})
-        if not self._within(positions, readback):
-            err = DeviceFault("station", f"axes off target after move: {self._offsets(positions, readback)}")
-            self._fault(err, shot)
-            raise PauseRun(str(err), device="station", kind="position", shot=shot)
-        self._prev_pos, self._pos, self._readback = self._pos, dict(positions), readback
-
-    def _read_positions(self, shot, names):
-        last = None
-        for attempt in range(self.acq["read_retries"] + 1):
+        retries = self.acq["read_retries"]
+        for attempt in range(retries + 1):
             try:
-                return self.rig.station.read_positions(names)
+                status = st.move(positions)
+                predicted = getattr(st, "predicted_move_s", lambda p: 0.0)(positions)
+                timeout = self.acq["move_timeout_s"] + 2.0 * predicted / max(self.rig.time_scale, 1e-9)
+                readback = dict(self._wait(status, timeout, "move") or {})
+                if self._within(positions, readback):
+                    break
+                raise DeviceTimeout("station", f"axes off target after move: {self._offsets(positions, readback)}")
+            except DeviceTimeout as exc:
+                last = attempt == retries
+                self._fault(exc, shot, retry=None if last else attempt + 1)
+                if last:
+                    self._safe(st.stop_all)
+                    raise PauseRun(f"{exc} (after {retries} retries)", device=exc.device, kind="timeout",
+                                   shot=shot) from exc
             except DeviceError as exc:
-                last = exc
-                self._fault(exc, shot, retry=attempt + 1)
-        raise PauseRun(f"{last} (after {self.acq['read_retries']} read retries)", device=last.device,
-                       kind=_fault_kind(last), shot=shot)
+                self._fault(exc, shot)
+                self._safe(st.stop_all)
+                raise PauseRun(str(exc), device=exc.device, kind=_fault_kind(exc), shot=shot) from exc
+        self._prev_pos, self._pos, self._readback = self._pos, dict(positions), readback
 
     def _within(self, positions, readback) -> bool:
         tol = self.acq["position_tolerance"]

@@ -81,7 +81,7 @@ ACQUISITION = Section({
     "move_timeout_s": Field(float, default=60.0, range=(0.1, 3600.0),
                             doc="a move not finished this long after its predicted time is a fault, s"),
     "capture_retries": Field(int, default=2, range=(0, 10), doc="retries of a failed capture"),
-    "read_retries": Field(int, default=2, range=(0, 10), doc="retries of a failed position read-back"),
+    "read_retries": Field(int, default=2, range=(0, 10), doc="retries of a timed-out read-back or (absolute, so safe) move"),
     "position_tolerance": Field(float, default=0.5, range=(0.0, None),
                                 doc="largest allowed |commanded - read-back| per axis, axis units"),
     "torque_off_at_end": Field(bool, default=False,

@@ -1,0 +1,76 @@
+"""Crash safety for real: SIGKILL a simulated measurement at many seeded random points, resume
+each time, and compare with an uninterrupted run of the same seed."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from acq_testing import ROOT, btfrig_cmd, checksums, five_csv, run_btfrig, tiny_config
+from btfrig.runformat import JOURNAL, read_journal, read_run
+
+N_KILLS = 8
+
+
+def _journal_lines(run_dir):
+    p = run_dir / JOURNAL
+    return p.read_bytes().count(b"\n") if p.exists() else 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_sigkill_resume_equals_uninterrupted_run(tmp_path):
+    cfg = tiny_config(tmp_path)
+    csv = five_csv(tmp_path)
+    ref = tmp_path / "ref"
+    r = run_btfrig("measure", cfg, "--sampling", csv, "--out", ref, "--seed", 5, "--quiet")
+    assert r.returncode == 0, r.stderr
+    expect = checksums(ref)
+    assert read_run(ref).status().exit_status == "success"
+
+    run = tmp_path / "killed"
+    rng = np.random.default_rng(20261214)
+    kills, finished, args = 0, False, ["measure", cfg, "--sampling", csv, "--out", run, "--seed", 5, "--quiet"]
+    while kills < N_KILLS:
+        before = _journal_lines(run)
+        proc = subprocess.Popen(btfrig_cmd(*args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # kill at a random moment after this process has journaled something new (so each try progresses)
+        deadline = time.monotonic() + 60
+        while _journal_lines(run) <= before + (1 if before else 2) and proc.poll() is None:
+            assert time.monotonic() < deadline, "no progress"
+            time.sleep(0.01)
+        time.sleep(float(rng.uniform(0.0, 0.6)))
+        if proc.poll() is not None:
+            finished = True
+            break
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        kills += 1
+        if kills == 3:  # a crash while writing a journal line leaves a truncated last line
+            with open(run / JOURNAL, "ab") as f:
+                f.write(b'{"type": "shot", "seq": 99999, "shot": 3, "fi')
+        args = ["resume", run, "--quiet"]
+    if not finished:
+        r = run_btfrig("resume", run, "--quiet")
+        assert r.returncode == 0, r.stderr
+    assert kills >= N_KILLS or finished
+
+    run_rec = read_run(run)
+    st = run_rec.status()
+    assert st.exit_status == "success" and st.missing == [] and st.done == st.total == len(expect)
+    got = checksums(run)
+    assert got == expect  # same shot ids, identical files: nothing lost, nothing different
+    # no frame journaled twice, and the journal is whole (the truncated line was repaired)
+    shot_keys = [(x["shot"], x["bracket_index"]) for x in read_journal(run) if x["type"] == "shot"]
+    assert len(shot_keys) == len(set(shot_keys))
+    lines = (run / JOURNAL).read_bytes().split(b"\n")
+    assert lines[-1] == b"" and all(json.loads(x) for x in lines[:-1])
+    assert [x["seq"] for x in read_journal(run)] == list(range(len(lines) - 1))
+    # every resumed process journals a resume record (one killed after its stop record finds nothing to do)
+    assert sum(x["type"] == "resume" for x in read_journal(run)) >= kills - 1
+    assert not list((run / "shots").glob(".*"))  # no stale temporaries
+    assert sorted(p.name for p in (run / "shots").iterdir()) == sorted(p.name for p in (ref / "shots").iterdir())

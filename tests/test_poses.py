@@ -2,6 +2,7 @@
 
 from pathlib import Path
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -29,6 +30,8 @@ def test_all_h1_pairs_solve_in_view_major_order(rig):
     p = poses[(5, 40)]
     assert angle_between(p.view_dir, s.dirs[5]) < 1e-12 and angle_between(p.achieved_light_dir, s.dirs[40]) < 1e-9
     assert sum(bool(p.notes) for p in poses.values()) == 81  # exactly the view == light pairs
+    rec = json.loads(json.dumps(p.as_record()))
+    assert rec["positions"] == p.positions and rec["notes"] == [] and len(rec["achieved_light_dir"]) == 3
     steps = [move_time(rig, a, b) for a, b in zip(list(poses.values())[:-1], list(poses.values())[1:])]
     assert max(steps) < 30.0  # chained solutions: no move beyond a full sweep of the slowest axis
 

@@ -126,6 +126,15 @@ class Pose:
     camera_index: int = 0
     lamp_index: int = 0
 
+    def as_record(self) -> dict:
+        """Plain JSON-ready dict (lists for vectors), e.g. for the journal's plan."""
+        return {"positions": dict(self.positions), "view_dir": [float(x) for x in self.view_dir],
+                "light_dir": [float(x) for x in self.light_dir],
+                "achieved_view_dir": [float(x) for x in self.achieved_view_dir],
+                "achieved_light_dir": [float(x) for x in self.achieved_light_dir],
+                "notes": list(self.notes), "camera_index": int(self.camera_index),
+                "lamp_index": int(self.lamp_index)}
+
 
 def rot_x(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)

@@ -165,6 +165,10 @@ def _check_rig(data, fail):
         "koudelka": [("arm_axes", "rotary"), ("positioner_axes", "rotary")],
         "dome": [("camera_axis", "selector"), ("lamp_axis", "selector")],
     }[topo]
+    used = [a for field, _ in want for a in (geo[field] if isinstance(geo[field], list) else [geo[field]])]
+    dup = sorted({a for a in used if used.count(a) > 1})
+    if dup:
+        fail(topo, f"axis {dup[0]!r} used for two roles; each role needs its own axis")
     for field, kind in want:
         names = geo[field] if isinstance(geo[field], list) else [geo[field]]
         for i, ax_name in enumerate(names):

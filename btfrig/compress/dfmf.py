@@ -1,0 +1,116 @@
+"""Decorrelated full-matrix factorization (DFMF), the codec of Bonn's UBO2014 ``.btf`` files.
+
+RGB is converted to colour model 11 of ``btf.hh``: ``c0 = log(Y + eps)``,
+``c1 = (U - eps) / Y``, ``c2 = (V - eps) / Y`` with ``eps = 1e-5`` and YUV the
+(analogue PAL) transform whose inverse ``btf.hh`` hard-codes. Each channel is one
+(V*L) x (H*W) matrix (rows ``view * L + light``, columns ``row * W + col``) factorized
+by a truncated SVD without mean: ``C_ch ~ U_ch @ SxV_ch^T``.
+
+Readers of UBO2014 files clamp decoded RGB to [0, 1]; to keep HDR data intact the
+encoder divides the input by ``rgb_scale`` (the data maximum, at least 1) and the
+decoder multiplies it back. ``rgb_scale`` travels in the file header.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from btfrig.compress.codecs import Encoded, register_codec, texel_index
+from btfrig.compress.fullpca import IN_MEMORY_LIMIT, truncated_svd
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DFMF", "rgb_to_model11", "model11_to_rgb", "YUV_TO_RGB", "RGB_TO_YUV", "EPS"]
+
+EPS = 1e-5
+# btf.hh YUVToRGB rows (R, G, B) applied to (Y, U, V)
+YUV_TO_RGB = np.array([[1.0, 0.0, 1.13983], [1.0, -0.39465, -0.5806], [1.0, 2.03211, 0.0]])
+RGB_TO_YUV = np.linalg.inv(YUV_TO_RGB)
+
+
+def rgb_to_model11(rgb):
+    """(..., 3) linear RGB (already divided by ``rgb_scale``) -> (..., 3) colour model 11."""
+    rgb = np.asarray(rgb, np.float64)
+    yuv = rgb @ RGB_TO_YUV.T
+    y = np.clip(yuv[..., 0], 0.0, None)
+    den = np.maximum(y, EPS)  # black texels: chroma ratio of a grey (0) instead of a division by 0
+    return np.stack([np.log(y + EPS), (yuv[..., 1] - EPS) / den, (yuv[..., 2] - EPS) / den], axis=-1)
+
+
+def model11_to_rgb(c, *, clamp: bool = False):
+    """Inverse of :func:`rgb_to_model11`, as ``btf.hh`` does it (``clamp`` to [0, 1] like its reader)."""
+    c = np.asarray(c, np.float32)
+    y = np.exp(c[..., 0]) - np.float32(EPS)
+    yuv = np.stack([y, c[..., 1] * y + np.float32(EPS), c[..., 2] * y + np.float32(EPS)], axis=-1)
+    rgb = yuv @ YUV_TO_RGB.T.astype(np.float32)
+    return np.clip(rgb, 0.0, 1.0) if clamp else rgb
+
+
+@register_codec("dfmf")
+class DFMF:
+    """DFMF codec. Options: ``components`` (per channel, int or 3 ints), ``dtype``, ``out_of_core``."""
+
+    def encode(self, src, *, components=16, error_target=None, dtype="float16", out_of_core=None,
+               **_ignored) -> Encoded:
+        V, L, H, W = src.V, src.L, src.H, src.W
+        ks = [int(components)] * 3 if np.isscalar(components) else [int(k) for k in components]
+        if len(ks) != 3:
+            raise ValueError(f"dfmf: components must be one int or three, not {components!r}")
+        if out_of_core is None:
+            out_of_core = V * L * H * W * 3 > IN_MEMORY_LIMIT
+        if out_of_core:
+            src.check_finite()
+            arr = src.dask()
+            scale = float(max(1.0, arr.max().compute()))
+            c11 = arr.map_blocks(lambda b: rgb_to_model11(b / scale).astype(np.float32), dtype=np.float32)
+        else:
+            c11 = np.empty((V, L, H, W, 3), np.float32)
+            scale = 1.0
+            for v in range(V):
+                c11[v] = src.view_slot(v)
+                scale = max(scale, float(c11[v].max()))
+            for v in range(V):
+                c11[v] = rgb_to_model11(c11[v] / scale)
+        arrays = {}
+        for ch in range(3):
+            X = c11[..., ch].reshape(V * L, H * W)
+            _, US, Vt = truncated_svd(X, components=ks[ch], error_target=None, center=False,
+                                      out_of_core=out_of_core)
+            # UBO2014 stores U (unit columns), the singular values S and S*V
+            S = np.linalg.norm(US, axis=0)
+            U = US / np.where(S > 0, S, 1)
+            SxV = Vt.T * S
+            if dtype == "float16" and (np.abs(SxV).max(initial=0) > 6e4 or np.abs(U).max(initial=0) > 6e4):
+                raise ValueError("dfmf: factors overflow float16; use dtype='float32'")
+            sd = np.float16 if dtype == "float16" else np.float32
+            arrays[f"u{ch}"] = U.astype(sd)
+            arrays[f"s{ch}"] = S.astype(np.float32)
+            arrays[f"sxv{ch}"] = SxV.astype(sd)
+        return Encoded("dfmf", (V, L, H, W), arrays,
+                       {"dtype": dtype, "components": ks, "rgb_scale": scale, "colour_model": 11})
+
+    class Decoder:
+        def __init__(self, enc: Encoded):
+            self.shape = V, L, H, W = tuple(enc.shape)
+            self.scale = np.float32(enc.params.get("rgb_scale", 1.0))
+            self.u = [np.asarray(enc.arrays[f"u{c}"], np.float32) for c in range(3)]
+            self.sxv = [np.asarray(enc.arrays[f"sxv{c}"], np.float32) for c in range(3)]
+            for c in range(3):
+                if self.u[c].shape[0] != V * L or self.sxv[c].shape[0] != H * W \
+                        or self.u[c].shape[1] != self.sxv[c].shape[1]:
+                    raise ValueError(f"dfmf: channel {c} factors have shapes {self.u[c].shape}, "
+                                     f"{self.sxv[c].shape} for a {V}x{L}x{H}x{W} BTF")
+
+        def texture(self, v: int, l: int) -> np.ndarray:
+            V, L, H, W = self.shape
+            c = np.stack([self.sxv[ch] @ self.u[ch][v * L + l] for ch in range(3)], axis=-1)
+            return (model11_to_rgb(c) * self.scale).reshape(H, W, 3)
+
+        def texels(self, v, l, t) -> np.ndarray:
+            V, L, H, W = self.shape
+            t = texel_index(t, H, W)
+            row = np.asarray(v, np.int64) * L + np.asarray(l, np.int64)
+            c = np.stack([np.einsum("nk,nk->n", self.u[ch][row], self.sxv[ch][t]) for ch in range(3)], -1)
+            return model11_to_rgb(c) * self.scale

@@ -1,0 +1,143 @@
+"""Per-view PCA (seed eq. 5.1): one PCA per view slot over its L light images, mean included.
+
+For view slot ``v`` with data matrix ``X_v`` (L x D, D = H*W*3) the codec stores the
+mean image ``m_v`` (D), ``c_v`` orthonormal eigen-textures ``C_v`` (c_v x D) and the
+weights ``W_v = (X_v - m_v) C_v^T`` (L x c_v); a shot is ``m_v + W_v[l] @ C_v``.
+
+The PCA is computed from the L x L Gram matrix of the centred slot, accumulated in
+float64 (HDR data spans many decades), diagonalized with ``eigh`` and back-projected
+to the texel space, which is about 30x faster than an SVD of the L x D matrix and
+gives the same subspace (tests compare with ``numpy.linalg.svd``).
+
+Options: ``components`` (max count), ``error_target`` (RMSE per value, reflectance
+units, per slot: "model only what the data requires"), ``dtype`` ("float16" |
+"float32" storage; float16 is scaled per row so it cannot overflow) and
+``transform`` ("linear" | "log": PCA of ``log(x + eps)``, for HDR data spanning
+decades, where relative error matters).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from btfrig.compress.codecs import Encoded, choose_components, load, register_codec, store, texel_index
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PerViewPCA", "slot_pca", "slot_pca_svd"]
+
+LOG_EPS = 1e-5
+_BLOCK = 1 << 16  # columns per float64 Gram block (bounds the float64 copy to L*64k values)
+
+
+def slot_pca(X, *, components=None, error_target=None):
+    """PCA of one slot ``X`` (L, D) float32 via the float64 Gram matrix.
+
+    Returns
+    -------
+    mean : (D,) float32
+    comps : (c, D) float32, orthonormal rows (eigen-textures)
+    weights : (L, c) float32
+    eigvals : (L,) float64, descending (energies of the centred data)
+    """
+    X = np.asarray(X, np.float32)
+    L, D = X.shape
+    mean = X.mean(axis=0, dtype=np.float64)
+    Xc = X - mean.astype(np.float32)
+    G = np.zeros((L, L), np.float64)
+    for j in range(0, D, _BLOCK):
+        b = Xc[:, j:j + _BLOCK].astype(np.float64)
+        G += b @ b.T
+    ev, E = np.linalg.eigh(G)
+    ev, E = ev[::-1], E[:, ::-1]
+    c = choose_components(ev, n_values=L * D, components=components, error_target=error_target)
+    if c == 0:
+        return mean.astype(np.float32), np.zeros((0, D), np.float32), np.zeros((L, 0), np.float32), ev
+    P = (E[:, :c].T.astype(np.float32) @ Xc)  # (c, D), rows have norm sqrt(ev)
+    norms = np.linalg.norm(P, axis=1, keepdims=True)
+    keep = norms[:, 0] > 0
+    comps = (P[keep] / norms[keep]).astype(np.float32)
+    weights = (Xc @ comps.T).astype(np.float32)  # exact projection onto the kept subspace
+    return mean.astype(np.float32), comps, weights, ev
+
+
+def slot_pca_svd(X, *, components):
+    """Reference: the same PCA with a plain full ``numpy.linalg.svd`` (slow; tests and benchmarks)."""
+    X = np.asarray(X, np.float32)
+    mean = X.mean(axis=0)
+    U, S, Vt = np.linalg.svd(X - mean, full_matrices=False)
+    c = min(int(components), int(np.sum(S > 1e-6 * S[0])) if S[0] > 0 else 0)
+    return mean, Vt[:c], U[:, :c] * S[:c], S ** 2
+
+
+@register_codec("pvpca")
+class PerViewPCA:
+    """Per-view PCA codec (see module docstring)."""
+
+    def encode(self, src, *, components=16, error_target=None, dtype="float16", transform="linear",
+               **_ignored) -> Encoded:
+        if transform not in ("linear", "log"):
+            raise ValueError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
+        V, L, H, W = src.V, src.L, src.H, src.W
+        means, comps, weights, ncomp = [], [], [], []
+        for v in range(V):
+            X = src.view_slot(v).reshape(L, -1)
+            if transform == "log":
+                X = np.log(np.clip(X, 0, None) + LOG_EPS)
+            m, C, Wt, _ = slot_pca(X, components=components, error_target=error_target)
+            means.append(m)
+            comps.append(C)
+            weights.append(Wt)
+            ncomp.append(len(C))
+        ncomp = np.asarray(ncomp, np.int32)
+        arrays = {"ncomp": ncomp}
+        store(arrays, "mean", np.stack(means), dtype, axis=1)
+        allc = np.concatenate(comps) if ncomp.sum() else np.zeros((0, H * W * 3), np.float32)
+        allw = np.concatenate(weights, axis=1) if ncomp.sum() else np.zeros((L, 0), np.float32)
+        store(arrays, "comps", allc, dtype, axis=1)
+        store(arrays, "weights", allw, dtype, axis=0)
+        log.info("pvpca: %d slots, components per slot %d..%d", V, ncomp.min(), ncomp.max())
+        return Encoded("pvpca", (V, L, H, W), arrays,
+                       {"dtype": dtype, "transform": transform, "components": components,
+                        "error_target": error_target})
+
+    class Decoder:
+        def __init__(self, enc: Encoded):
+            self.shape = V, L, H, W = tuple(enc.shape)
+            a = enc.arrays
+            self.ncomp = np.asarray(a["ncomp"], np.int64)
+            if self.ncomp.shape != (V,):
+                raise ValueError(f"pvpca: ncomp has shape {self.ncomp.shape}, expected ({V},)")
+            self.offs = np.concatenate([[0], np.cumsum(self.ncomp)])
+            self.mean = load(a, "mean").reshape(V, H * W, 3)
+            self.comps = load(a, "comps").reshape(-1, H * W, 3)
+            self.weights = load(a, "weights")
+            if len(self.comps) != self.offs[-1] or self.weights.shape != (L, self.offs[-1]):
+                raise ValueError("pvpca: component arrays do not match ncomp")
+            self.log = enc.params.get("transform") == "log"
+
+        def _out(self, x):
+            return np.exp(x) - LOG_EPS if self.log else x
+
+        def texture(self, v: int, l: int) -> np.ndarray:
+            V, L, H, W = self.shape
+            o0, o1 = self.offs[v], self.offs[v + 1]
+            x = self.mean[v] + np.tensordot(self.weights[l, o0:o1], self.comps[o0:o1], axes=1)
+            return self._out(x).reshape(H, W, 3).astype(np.float32)
+
+        def texels(self, v, l, t) -> np.ndarray:
+            v = np.asarray(v, np.int64)
+            l = np.asarray(l, np.int64)
+            t = texel_index(t, self.shape[2], self.shape[3])
+            cmax = int(self.ncomp.max()) if len(self.ncomp) else 0
+            out = self.mean[v, t]
+            if cmax:
+                k = np.arange(cmax)
+                idx = self.offs[v][:, None] + k
+                mask = k < self.ncomp[v][:, None]
+                idx = np.where(mask, idx, 0)
+                w = np.where(mask, self.weights[l[:, None], idx], 0.0)
+                out = out + np.einsum("nk,nkc->nc", w, self.comps[idx, t[:, None]])
+            return self._out(out).astype(np.float32)

@@ -1,7 +1,7 @@
 """Config loading: schemas, defaults, one-line errors naming file and field, fingerprint, diff."""
 
-from pathlib import Path
 import copy
+from pathlib import Path
 
 import pytest
 import yaml

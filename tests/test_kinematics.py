@@ -1,8 +1,8 @@
 """Rig kinematics: round trips over H1/H2/dome151 for all three topologies, and every extreme."""
 
-from pathlib import Path
 import copy
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest

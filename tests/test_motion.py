@@ -1,7 +1,7 @@
 """Trapezoidal profiles: duration, position, limits on speed/acceleration, concurrent move time."""
 
-from pathlib import Path
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest

@@ -1,8 +1,8 @@
 """solve_all: every pair solved before anything moves; every unreachable pair reported with its reason."""
 
-from pathlib import Path
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest

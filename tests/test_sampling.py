@@ -1,6 +1,7 @@
 """Samplings: the thesis's H1/H2 tables, the Bonn dome's 151 directions, CSV files and their errors."""
 
 from pathlib import Path
+
 import numpy as np
 import pytest
 

@@ -175,6 +175,8 @@ class Field:
         if typ is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise _Fail(path, f"expected a number, got {shown}")
+            if value != value:
+                raise _Fail(path, f"expected a number, got NaN in {shown}")
             return float(value)
         if typ is str:
             if not isinstance(value, str):

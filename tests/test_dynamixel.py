@@ -13,22 +13,26 @@ from btfrig.rig.dynamixel import (ACC_UNIT_DEG_S2, ADDR, READ_RETRIES, VEL_UNIT_
 from btfrig.sim.clock import SimClock
 from btfrig.sim.faults import FaultPlan
 from btfrig.sim.pty import PtyEndpoint
-from btfrig.sim.servo import SimServo, SimServoBus
+from btfrig.sim.servo import LATE_REPLY_S, SimServo, SimServoBus
 
 IDS = (1, 2, 3)
+# Longer than the SDK's own 34 ms: the simulator shares a loaded 2-core host with the driver here.
+TIMEOUT_S = 0.15
 
 
 @pytest.fixture
 def make_bus():
     opened = []
 
-    def make(faults=None, *, time_scale=50.0, seed=0, noise_deg=0.02, operating_mode=4, **servo_kw):
+    def make(faults=None, *, time_scale=50.0, seed=0, noise_deg=0.02, operating_mode=4, timeout_s=TIMEOUT_S,
+             **servo_kw):
         clock = SimClock(time_scale)
         plan = FaultPlan(faults, seed=seed)
         servos = {i: SimServo(i, clock, rng=np.random.default_rng([seed, i]), noise_deg=noise_deg, **servo_kw)
                   for i in IDS}
-        ep = PtyEndpoint(SimServoBus(servos, name="servos", faults=plan), name="servos")
-        bus = DynamixelBus(ep.path, name="servos")
+        late = LATE_REPLY_S if timeout_s is None else 1.5 * timeout_s
+        ep = PtyEndpoint(SimServoBus(servos, name="servos", faults=plan, late_reply_s=late), name="servos")
+        bus = DynamixelBus(ep.path, name="servos", timeout_s=timeout_s)
         axes = {i: DynamixelAxis(f"pos{i}", bus, i, limits=Limits(-170.0, 170.0, "deg"),
                                  operating_mode=operating_mode) for i in IDS}
         opened.append((ep, bus))
@@ -156,8 +160,10 @@ def test_hardware_error_surfaces_as_fault_then_reboot(make_bus, kind, name):
     assert ax.set(5.0).wait(5.0) == pytest.approx(5.0, abs=0.3)
 
 
-def test_late_reply_to_write_times_out_and_bus_recovers(make_bus, caplog):
-    clock, plan, servos, bus, axes = make_bus([{"device": "servos", "kind": "late_reply", "id": 1, "at": 4}])
+@pytest.mark.parametrize("timeout_s", [None, TIMEOUT_S])  # None: the SDK's own ~34 ms
+def test_late_reply_to_write_times_out_and_bus_recovers(make_bus, timeout_s):
+    clock, plan, servos, bus, axes = make_bus([{"device": "servos", "kind": "late_reply", "id": 1, "at": 4}],
+                                              timeout_s=timeout_s)
     bus.connect()
     for _ in range(3):
         bus.read_uint(1, 65, 1)
@@ -165,7 +171,7 @@ def test_late_reply_to_write_times_out_and_bus_recovers(make_bus, caplog):
     with pytest.raises(DeviceTimeout, match="servos: id 1: no status packet for write of address 65 "
                                             r"\(late or missing reply\)"):
         bus.write_uint(1, 65, 1, 1)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 1.5
     assert bus.read_uint(1, 65, 1) == 1  # the late packet was dropped, not mistaken for this reply
     assert bus.read_uint(1, ADDR["model_number"], 2) == 1020
 
@@ -184,6 +190,9 @@ def test_missing_replies_exhaust_bounded_retries(make_bus):
     bus.connect()
     with pytest.raises(DeviceTimeout, match="id 1: no status packet for read of address 132"):
         bus.read_uint(1, ADDR["present_position"], 4)
+    deadline = time.monotonic() + 2.0
+    while plan.commands("servos", id=1) < READ_RETRIES + 1 and time.monotonic() < deadline:
+        time.sleep(0.005)  # the simulator may not have read the last attempt yet
     assert plan.commands("servos", id=1) == READ_RETRIES + 1
     with pytest.raises(DeviceTimeout, match="sync read"):
         bus.sync_read(ADDR["present_position"], 4, IDS)

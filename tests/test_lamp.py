@@ -22,7 +22,7 @@ def make_lamp():
         plan = FaultPlan(faults)
         sim = SimLamp(clock, name="lamp", faults=plan, warmup_s=warmup_s, max_power_w=250.0)
         ep = PtyEndpoint(sim, name="lamp")
-        lamp = Lamp("lamp", ep.path, power_limits=Limits(*limits, "W"), timeout=0.3, warmup_timeout_s=5.0)
+        lamp = Lamp("lamp", ep.path, power_limits=Limits(*limits, "W"), timeout=0.5, warmup_timeout_s=5.0)
         opened.append((ep, lamp))
         return clock, plan, sim, lamp
 
@@ -88,7 +88,7 @@ def test_missing_reply_and_refused_command(make_lamp):
     clock, plan, sim, lamp = make_lamp([{"device": "lamp", "kind": "missing_reply", "at": 3},
                                         {"device": "lamp", "kind": "error", "at": 4}])
     lamp.connect()  # commands 1, 2
-    with pytest.raises(DeviceTimeout, match=r"lamp: no reply to 'OUTP\?' within 0.3 s"):
+    with pytest.raises(DeviceTimeout, match=r"lamp: no reply to 'OUTP\?' within 0.5 s"):
         lamp.query("OUTP?")
     with pytest.raises(DeviceError, match=r"'OUTP ON' refused: -200 Execution error"):
         lamp.command("OUTP ON")

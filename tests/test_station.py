@@ -111,6 +111,16 @@ def test_servo_fault_during_move_names_the_axis(rig):
     assert rows["roll"]["error"] == "overheating" and rows["yaw"]["error"] is None
 
 
+def test_late_servo_reply_in_move_is_retried(rig, caplog):
+    # servo 1's 11th command is the first poll of the move (connect: 7, torque: write + read back,
+    # goal: 1): a sync read, retried
+    cfg, sim, st = rig(faults=[{"device": "servos", "kind": "late_reply", "id": 1, "at": 11}])
+    got = st.move({"yaw": 10.0, "tilt": 10.0, "roll": 10.0}).wait(10.0)
+    assert got == pytest.approx({"yaw": 10.0, "tilt": 10.0, "roll": 10.0}, abs=0.3)
+    assert sim.faults.history[0]["kind"] == "late_reply"
+    assert "sync read timed out, retrying" in caplog.text
+
+
 def test_rail_alarm_in_move_and_check(rig):
     cfg, sim, st = rig(faults=[{"device": "rail_ctl", "kind": "alarm", "at": 5}], time_scale=20.0)
     with pytest.raises(DeviceFault, match="rail_ctl: ALARM:1 hard limit"):

@@ -35,6 +35,7 @@ __all__ = [
     "LimitError",
     "Limits",
     "Status",
+    "poll_intervals",
     "traffic_log",
     "wait_all",
 ]
@@ -265,6 +266,18 @@ def wait_all(statuses, timeout: float | None = None) -> list:
     if first_exc is not None:
         raise first_exc
     return results
+
+
+def poll_intervals(first: float = 0.0005, longest: float = 0.01):
+    """Sleep times (s) for polling a device until done: ``first``, doubling up to ``longest``.
+
+    Short moves (a fast simulated clock, a small step) are seen done within a millisecond or
+    two, long ones are polled at ``longest`` without loading the bus.
+    """
+    t = first
+    while True:
+        yield t
+        t = min(2.0 * t, longest)
 
 
 @runtime_checkable

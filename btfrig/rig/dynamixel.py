@@ -23,7 +23,7 @@ import struct
 import threading
 import time
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, traffic_log
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, poll_intervals, traffic_log
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +75,14 @@ def _logging_port_class():
                 traffic_log.debug("%s > %s", self.port_name, bytes(packet).hex(" "))
             return super().writePort(packet)
 
+        timeout_ms = None  # None: the SDK's own status timeout (2 x LATENCY_TIMER + 2 ms = 34 ms)
+
+        def setPacketTimeout(self, packet_length):
+            if self.timeout_ms is None:
+                return super().setPacketTimeout(packet_length)
+            self.packet_start_time = self.getCurrentTime()
+            self.packet_timeout = self.tx_time_per_byte * packet_length + self.timeout_ms
+
         def readPort(self, length):
             data = super().readPort(length)
             if data and traffic_log.isEnabledFor(logging.DEBUG):
@@ -95,10 +103,15 @@ class DynamixelBus:
         One of the SDK's baud rates (default 1 000 000).
     name : str
         Device name used in error messages.
+    timeout_s : float or None
+        How long to wait for a status packet (plus its transmission time). None: the SDK's own
+        timeout, about 34 ms. A longer one suits a loaded host (the simulated rig shares its CPU).
     """
 
-    def __init__(self, port: str, *, baudrate: int = 1_000_000, name: str = "servos"):
+    def __init__(self, port: str, *, baudrate: int = 1_000_000, name: str = "servos",
+                 timeout_s: float | None = None):
         self.port_name, self.baudrate, self.name = port, int(baudrate), name
+        self.timeout_s = None if timeout_s is None else float(timeout_s)
         self._lock = threading.RLock()
         self._port = None
         self._ph = None
@@ -108,6 +121,7 @@ class DynamixelBus:
             return
         sdk = _sdk()
         port = _logging_port_class()(self.port_name)
+        port.timeout_ms = None if self.timeout_s is None else 1000.0 * self.timeout_s
         try:
             ok = port.openPort()
         except Exception as exc:  # serial.SerialException, OSError
@@ -144,8 +158,9 @@ class DynamixelBus:
                                          "(torque is off; reboot the servo)", code=names)
 
     def _settle_after_timeout(self) -> None:
-        # a late status packet may still arrive; let it land, then drop it
-        time.sleep(0.1)
+        # a late status packet may still arrive: give it one more timeout window, then drop it,
+        # so it is not taken for the reply to the next instruction
+        time.sleep(max(0.1, self.timeout_s or 0.0))
         self._port.clearPort()
 
     def ping(self, dxl_id: int) -> tuple[int, int]:
@@ -351,8 +366,9 @@ class DynamixelAxis:
 
         def work(status):
             self._call(self.bus.write_uint, self.id, ADDR["goal_position"], 4, ticks)
+            sleeps = poll_intervals(longest=self.poll_s)
             while self._call(self.bus.read_uint, self.id, ADDR["moving"], 1):
-                time.sleep(self.poll_s)
+                time.sleep(next(sleeps))
             return self.position()
 
         return Status.run_in_thread(self.name, work, timeout=timeout or 60.0)

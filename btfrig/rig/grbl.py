@@ -15,7 +15,7 @@ import re
 import threading
 import time
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, traffic_log
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, poll_intervals, traffic_log
 
 log = logging.getLogger(__name__)
 
@@ -243,13 +243,15 @@ class GrblAxis:
         return f"G1 {self.letter}{v:.3f} F{self.velocity_deg_s * 60.0:.1f}"
 
     def wait_idle(self, status: Status | None = None) -> float:
+        """Poll ``?`` until Idle; return the position (deg). An Alarm raises :class:`DeviceFault`."""
+        sleeps = poll_intervals(longest=self.poll_s)
         while True:
             st = self.ctl.status()
             if st["state"] == "Alarm":
                 raise self.ctl._alarm_fault(self.ctl.alarm or 0)
             if st["state"] == "Idle":
                 return st["mpos"][self._index]
-            time.sleep(self.poll_s)
+            time.sleep(next(sleeps))
 
     def set(self, value: float, *, timeout: float | None = None) -> Status:
         """Move to ``value`` degrees; the Status finishes when the controller is Idle again."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import time
 
-from btfrig.rig.device import DeviceError, Limits, Status
+from btfrig.rig.device import DeviceError, Limits, Status, poll_intervals
 from btfrig.rig.dynamixel import ADDR, DynamixelAxis, DynamixelBus, ticks_to_deg
 from btfrig.rig.grbl import GrblAxis, GrblController
 from btfrig.rig.lamp import Lamp
@@ -83,7 +83,7 @@ class Station:
             baud = dev.get("baudrate")
             timeout = float(dev.get("timeout_s") or 0.5)
             if kind == "dynamixel":
-                devices[name] = DynamixelBus(port, baudrate=baud or 1_000_000, name=name)
+                devices[name] = DynamixelBus(port, baudrate=baud or 1_000_000, name=name, timeout_s=timeout)
             elif kind == "grbl":
                 devices[name] = GrblController(port, baudrate=baud or 115200, name=name, timeout=max(timeout, 1.0))
             elif kind == "lamp":
@@ -192,6 +192,7 @@ class Station:
                 ax.ctl.command(goals[ax.name])
             pending_bus = self._by_bus(names)
             pending_grbl = list(grbl)
+            sleeps = poll_intervals()
             while pending_bus or pending_grbl:
                 for bus, axes in list(pending_bus.items()):
                     data = bus.sync_read(ADDR["moving"], 1, [a.id for a in axes])
@@ -204,7 +205,7 @@ class Station:
                     if st["state"] == "Idle":
                         pending_grbl.remove(ax)
                 if pending_bus or pending_grbl:
-                    time.sleep(0.005)
+                    time.sleep(next(sleeps))
             return self.read_positions(names)
 
         return Status.run_in_thread("station", work, timeout=timeout)

@@ -95,7 +95,10 @@ class SimRig:
                 axes = {n: a for n, a in rig["axes"].items() if a["device"] == name}
                 opts = dict(dev.get("options") or {})
                 if dev["type"] == "dynamixel":
-                    self._start(name, self._servo_bus(name, axes, perr, opts))
+                    bus = self._servo_bus(name, axes, perr, opts)
+                    # a late reply must come after the driver gave up (Station uses timeout_s)
+                    bus.late_reply_s = 1.5 * float(dev.get("timeout_s") or 0.034) + 0.02
+                    self._start(name, bus)
                 elif dev["type"] == "grbl":
                     self._start(name, self._grbl(name, axes, perr))
                 elif dev["type"] == "lamp":

@@ -17,8 +17,8 @@ Motion and the truth (per servo, seeded):
 
 Faults (``btfrig.sim.faults``, device = the bus's device name, optional ``id``): overload,
 overheat, input_voltage, electrical_shock, encoder (set the Hardware Error Status bit, drop
-torque, freeze), late_reply (status sent after :data:`LATE_REPLY_S`, beyond the SDK's ~34 ms
-timeout), missing_reply, corrupt_reply (bad CRC).
+torque, freeze), late_reply (status sent after ``late_reply_s``, beyond the driver's timeout: the
+SDK's own ~34 ms, or the configured ``timeout_s``), missing_reply, corrupt_reply (bad CRC).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 __all__ = ["HW_ERROR_BITS", "LATE_REPLY_S", "TABLE", "SimServo", "SimServoBus", "TICKS_PER_DEG"]
 
 TICKS_PER_DEG = 4096.0 / 360.0
-LATE_REPLY_S = 0.08  # wall-clock; dynamixel_sdk gives up after ~34 ms
+LATE_REPLY_S = 0.08  # wall-clock; dynamixel_sdk's own timeout is ~34 ms
 VEL_UNIT_DEG_S = 0.229 * 360.0 / 60.0  # Profile Velocity unit
 ACC_UNIT_DEG_S2 = 214.577 * 360.0 / 3600.0  # Profile Acceleration unit
 
@@ -189,9 +189,13 @@ class SimServoBus:
     name : str
         The bus's device name (for the fault plan and logs).
     faults : FaultPlan, optional
+    late_reply_s : float
+        Wall-clock delay of a ``late_reply`` status packet; must exceed the driver's timeout.
     """
 
-    def __init__(self, servos: dict[int, SimServo], *, name: str = "servos", faults: FaultPlan | None = None):
+    def __init__(self, servos: dict[int, SimServo], *, name: str = "servos", faults: FaultPlan | None = None,
+                 late_reply_s: float = LATE_REPLY_S):
+        self.late_reply_s = float(late_reply_s)
         self.servos = dict(servos)
         self.name = name
         self.faults = faults or FaultPlan()
@@ -208,7 +212,7 @@ class SimServoBus:
         if "corrupt_reply" in kinds:
             pkt = pkt[:-1] + bytes([pkt[-1] ^ 0xFF])
         if "late_reply" in kinds:
-            endpoint.send_later(pkt, LATE_REPLY_S)
+            endpoint.send_later(pkt, self.late_reply_s)
         else:
             endpoint.send(pkt)
 

@@ -1,0 +1,106 @@
+"""Latency of driver transactions against the simulated devices, and predicted vs simulated move times.
+
+Runs the real drivers (Station) against SimRig on pseudo-terminals, from configs/sim-rig.yaml
+without the camera. Prints two tables:
+
+1. round-trip latency (wall clock, ms) per transaction kind;
+2. per time scale, for random poses: the planner's prediction (``btfrig.rig.motion.move_time``
+   without settle times) vs the simulated duration the Station observed (sim clock) and the
+   wall-clock time.
+
+Usage: ``.venv/bin/python benchmarks/rig_sim_timing.py [--n 200] [--moves 8]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from btfrig.config import Config
+from btfrig.rig.dynamixel import ADDR
+from btfrig.rig.kinematics import RigModel
+from btfrig.rig.motion import trapezoid_time
+from btfrig.rig.station import Station
+from btfrig.sim.rig import SimRig
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "sim-rig.yaml"
+
+
+def config() -> Config:
+    data = yaml.safe_load(CONFIG.read_text())
+    data["rig"]["devices"] = {k: v for k, v in data["rig"]["devices"].items() if v["type"] != "camera"}
+    return Config.from_dict(copy.deepcopy(data), str(CONFIG))
+
+
+def timed(fn, n):
+    out = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def latency_table(n: int) -> None:
+    cfg = config()
+    with SimRig(cfg, seed=0, time_scale=1.0) as sim, Station.from_config(cfg, ports=sim.ports) as st:
+        bus, ids = st["yaw"].bus, [st[a].id for a in ("yaw", "tilt", "roll")]
+        rows = [
+            ("dynamixel read 4 B (present position)", lambda: bus.read_uint(1, ADDR["present_position"], 4)),
+            ("dynamixel write 1 B (LED)", lambda: bus.write_uint(1, 65, 1, 0)),
+            ("dynamixel sync read 3 ids x 4 B", lambda: bus.sync_read(ADDR["present_position"], 4, ids)),
+            ("Station.read_positions (sync read + GRBL ?)", st.read_positions),
+            ("GRBL status report ?", st["rail"].ctl.status),
+            ("lamp query STAT:LAMP?", st.lamp.state),
+            ("lamp command + SYST:ERR?", lambda: st.lamp.command("SOUR:POW 150")),
+        ]
+        print(f"\nround trip, wall clock, {n} each (ms)")
+        print(f"{'transaction':46s} {'median':>8s} {'p95':>8s} {'max':>8s}")
+        for name, fn in rows:
+            ms = sorted(timed(fn, n))
+            print(f"{name:46s} {statistics.median(ms):8.3f} {ms[int(0.95 * len(ms)) - 1]:8.3f} {ms[-1]:8.3f}")
+
+
+def move_table(scales, moves: int) -> None:
+    cfg = config()
+    model = RigModel.from_config(cfg)
+    rng = np.random.default_rng(1)
+    print(f"\nmoves: planner prediction vs simulated duration ({moves} random poses per scale)")
+    print(f"{'time_scale':>10s} {'predicted s':>12s} {'simulated s':>12s} {'excess s':>9s} {'excess %':>9s} "
+          f"{'wall s':>8s}")
+    for scale in scales:
+        with SimRig(cfg, seed=0, time_scale=scale) as sim, Station.from_config(cfg, ports=sim.ports) as st:
+            st.torque(True)
+            cur = st.read_positions()
+            pred = simd = wall = 0.0
+            for _ in range(moves):
+                pose = {"rail": rng.uniform(-30, 30), "yaw": rng.uniform(-90, 90), "tilt": rng.uniform(0, 75),
+                        "roll": rng.uniform(-90, 90)}
+                pred += max(trapezoid_time(pose[k] - cur[k], model.axes[k].max_speed, model.axes[k].accel)
+                            for k in pose)
+                t0, w0 = sim.clock.now(), time.perf_counter()
+                cur = st.move(pose).wait(600.0)
+                simd += sim.clock.now() - t0
+                wall += time.perf_counter() - w0
+            print(f"{scale:10g} {pred:12.3f} {simd:12.3f} {simd - pred:9.3f} {100 * (simd - pred) / pred:9.2f} "
+                  f"{wall:8.3f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=200, help="transactions per kind")
+    ap.add_argument("--moves", type=int, default=5, help="random poses per time scale")
+    ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 10.0, 100.0, 1000.0])
+    args = ap.parse_args()
+    latency_table(args.n)
+    move_table(args.scales, args.moves)
+
+
+if __name__ == "__main__":
+    main()

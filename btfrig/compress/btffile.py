@@ -1,0 +1,225 @@
+"""The native BTF file (``.btfz``): one self-describing binary file; see docs/btf-format.md.
+
+Layout: an 8-byte magic, the header length (uint64 LE), the SHA-256 of the header, a
+UTF-8 JSON header, then the codec's arrays (little-endian, 64-byte aligned), each
+listed in the header with dtype, shape, offset, byte count and SHA-256.
+
+Reading never trusts the header: the header length is bounded by the file size,
+every array's offset and size are checked against the file before anything is
+allocated, arrays may not overlap, and every checksum is verified. A damaged file
+raises :class:`BTFFileError` (a ``ValueError``) with one line naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.compress.codecs import Encoded, decoder
+from btfrig.fileio import atomic_write
+
+log = logging.getLogger(__name__)
+
+__all__ = ["MAGIC", "BTFFileError", "write_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
+
+MAGIC = b"BTFRIG\x00\x01"
+FORMAT = "btfrig-btf"
+VERSION = 1
+_PREFIX = struct.Struct("<8sQ32s")  # magic, header length, sha256(header)
+_ALIGN = 64
+MAX_HEADER = 64 * 2**20
+_DTYPES = {"float16", "float32", "float64", "int8", "uint8", "uint16", "int32", "int64"}
+
+
+class BTFFileError(ValueError):
+    """A BTF file is damaged, truncated or not a BTF file (message: one line naming the file)."""
+
+
+def _meta_from_attrs(attrs: dict) -> dict:
+    keys = ("colour_space", "units", "pixels_per_mm", "size_mm", "provenance", "material")
+    return {k: attrs[k] for k in keys if k in attrs}
+
+
+def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
+    """Write ``encoded`` (with ``meta``: colour space, units, pixels_per_mm, provenance) atomically.
+
+    The sampling (``view_dir``, ``light_dir``: sample-local unit vectors) comes from
+    ``encoded.params``. Returns the path.
+    """
+    from btfrig import __version__  # noqa: PLC0415
+
+    path = Path(path)
+    params = dict(encoded.params)
+    sampling = {"frame": "sample-local (btfrig.frames)", "view_dir": params.pop("view_dir", None),
+                "light_dir": params.pop("light_dir", None)}
+    meta = json.loads(json.dumps(meta or {}))
+    meta.setdefault("units", "reflectance factor")
+    meta.setdefault("colour_space", "linear sRGB (D65)")
+    table, blobs = [], []
+    for name, arr in encoded.arrays.items():
+        a = np.ascontiguousarray(arr)
+        if a.dtype.name not in _DTYPES:
+            raise ValueError(f"{path}: array {name!r} has unsupported dtype {a.dtype}")
+        b = a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+        table.append({"name": name, "dtype": a.dtype.name, "shape": list(a.shape), "nbytes": len(b),
+                      "sha256": hashlib.sha256(b).hexdigest()})
+        blobs.append(b)
+    header = {"format": FORMAT, "version": VERSION, "method": encoded.method,
+              "shape": [int(s) for s in encoded.shape], "params": params, "sampling": sampling,
+              "software": {"btfrig": __version__}, **meta, "arrays": table}
+
+    # offsets depend on the header length, which depends on the offsets: iterate to a fixed point
+    hlen = 0
+    for _ in range(10):
+        off = _align(_PREFIX.size + hlen)
+        for entry in table:
+            entry["offset"] = off
+            off = _align(off + entry["nbytes"])
+        header["file_size"] = table[-1]["offset"] + table[-1]["nbytes"] if table else _PREFIX.size + hlen
+        hbytes = json.dumps(header, separators=(",", ":")).encode()
+        if len(hbytes) == hlen:
+            break
+        hlen = len(hbytes)
+    with atomic_write(path, "wb") as f:
+        f.write(_PREFIX.pack(MAGIC, len(hbytes), hashlib.sha256(hbytes).digest()))
+        f.write(hbytes)
+        for entry, b in zip(table, blobs):
+            f.write(b"\0" * (entry["offset"] - f.tell()))
+            f.write(b)
+    log.info("wrote %s (%s, %d bytes)", path, encoded.method, header["file_size"])
+    return path
+
+
+def _align(n: int) -> int:
+    return (n + _ALIGN - 1) // _ALIGN * _ALIGN
+
+
+def read_btf(path) -> tuple[Encoded, dict]:
+    """Read and verify a native BTF file; returns ``(encoded, header)``."""
+    path = Path(path)
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as f:
+            return _read(f, size, str(path))
+    except BTFFileError:
+        raise
+    except OSError as exc:
+        raise BTFFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+def _fail(name, msg):
+    raise BTFFileError(f"{name}: {msg}")
+
+
+def _read(f: io.BufferedReader, size: int, name: str):
+    if size < _PREFIX.size:
+        _fail(name, f"truncated: {size} bytes, shorter than the {_PREFIX.size}-byte prefix")
+    magic, hlen, hsha = _PREFIX.unpack(f.read(_PREFIX.size))
+    if magic != MAGIC:
+        _fail(name, "not a btfrig BTF file (bad magic)")
+    if hlen > min(size - _PREFIX.size, MAX_HEADER):
+        _fail(name, f"header length {hlen} exceeds the file ({size} bytes) - truncated or damaged")
+    hbytes = f.read(hlen)
+    if hashlib.sha256(hbytes).digest() != hsha:
+        _fail(name, "header checksum mismatch (damaged header)")
+    try:
+        header = json.loads(hbytes)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        _fail(name, f"header is not valid JSON ({exc})")
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        _fail(name, f"not a btfrig BTF file (format={header.get('format') if isinstance(header, dict) else None!r})")
+    if header.get("version") != VERSION:
+        _fail(name, f"unsupported version {header.get('version')!r} (this reader knows {VERSION})")
+    if header.get("file_size") != size:
+        _fail(name, f"file has {size} bytes, header says {header.get('file_size')} - truncated or extended")
+    shape = header.get("shape")
+    if not (isinstance(shape, list) and len(shape) == 4 and all(isinstance(s, int) and 0 < s < 2**31 for s in shape)):
+        _fail(name, f"bad shape {shape!r} in header")
+    table = header.get("arrays")
+    if not isinstance(table, list):
+        _fail(name, "header has no array table")
+    spans = []
+    for e in table:
+        _check_entry(name, e, size)
+        spans.append((e["offset"], e["offset"] + e["nbytes"], e["name"]))
+    spans.sort()
+    if spans and spans[0][0] < _PREFIX.size + hlen:
+        _fail(name, f"array {spans[0][2]!r} overlaps the header")
+    for (a0, a1, an), (b0, b1, bn) in zip(spans, spans[1:]):
+        if b0 < a1:
+            _fail(name, f"arrays {an!r} and {bn!r} overlap")
+    arrays = {}
+    for e in table:
+        f.seek(e["offset"])
+        b = f.read(e["nbytes"])
+        if len(b) != e["nbytes"]:
+            _fail(name, f"array {e['name']!r} is truncated")
+        if hashlib.sha256(b).hexdigest() != e["sha256"]:
+            _fail(name, f"array {e['name']!r} checksum mismatch (damaged data)")
+        arrays[e["name"]] = np.frombuffer(b, dtype=np.dtype(e["dtype"]).newbyteorder("<")).reshape(e["shape"])
+    sampling = header.get("sampling") or {}
+    params = dict(header.get("params") or {})
+    V, L = shape[:2]
+    for key, n in (("view_dir", V), ("light_dir", L)):
+        try:
+            d = np.asarray(sampling.get(key), np.float64)
+        except (TypeError, ValueError):
+            d = np.zeros(0)
+        if d.shape != (n, 3) or not np.all(np.isfinite(d)):
+            _fail(name, f"sampling.{key} must be {n} finite 3-vectors")
+        params[key] = d.tolist()
+    enc = Encoded(str(header.get("method")), tuple(shape), arrays, params)
+    try:
+        decoder(enc)  # shape consistency of the codec's arrays
+    except BTFFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any inconsistency in a damaged file is one clear error
+        _fail(name, f"inconsistent {header.get('method')!r} data ({type(exc).__name__}: {exc})")
+    return enc, header
+
+
+def _check_entry(name, e, size):
+    if not isinstance(e, dict) or not isinstance(e.get("name"), str):
+        _fail(name, f"bad array entry {str(e)[:80]!r}")
+    an = e["name"]
+    if e.get("dtype") not in _DTYPES:
+        _fail(name, f"array {an!r}: unsupported dtype {e.get('dtype')!r}")
+    shp = e.get("shape")
+    if not (isinstance(shp, list) and all(isinstance(s, int) and 0 <= s < 2**40 for s in shp)):
+        _fail(name, f"array {an!r}: bad shape {shp!r}")
+    off, nb = e.get("offset"), e.get("nbytes")
+    if not (isinstance(off, int) and isinstance(nb, int) and off >= 0 and nb >= 0):
+        _fail(name, f"array {an!r}: bad offset/size")
+    if math.prod(shp) * np.dtype(e["dtype"]).itemsize != nb:
+        _fail(name, f"array {an!r}: {nb} bytes do not match shape {shp} of {e['dtype']}")
+    if off + nb > size:
+        _fail(name, f"array {an!r} ends at byte {off + nb}, past the end of the file ({size}) - truncated")
+    if not isinstance(e.get("sha256"), str):
+        _fail(name, f"array {an!r}: missing checksum")
+
+
+def open_btf(path):
+    """Open a native ``.btfz`` or a Bonn UBO2014 ``.btf`` file as a :class:`~btfrig.compress.evaluate.BTF`."""
+    from btfrig.compress.evaluate import BTF  # noqa: PLC0415
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such BTF file")
+    with open(path, "rb") as f:
+        first = f.read(1)
+    if first == b"!":
+        from btfrig.compress.ubo2014 import read_ubo2014  # noqa: PLC0415
+
+        enc, meta = read_ubo2014(path)
+        return BTF(enc, meta=meta, path=path)
+    enc, header = read_btf(path)
+    meta = {k: v for k, v in header.items() if k not in ("arrays", "params", "sampling")}
+    return BTF(enc, meta=meta, path=path)

@@ -175,3 +175,20 @@ def test_traffic_is_logged(make_rail, caplog):
     msgs = [r.getMessage() for r in caplog.records if r.name == "btfrig.rig.traffic"]
     assert any(m.endswith("> b'$I\\n'") for m in msgs)
     assert any(m.endswith("< '[VER:1.1h.20190825:btfrig-sim]'") for m in msgs)
+
+
+def test_relative_moves_home_on_connect_and_stall(make_rail):
+    clock, plan, sim, ctl, ax = make_rail([{"device": "rail", "kind": "stall", "at": 6}], time_scale=200.0)
+    ctl.home_on_connect = True
+    ax.connect()  # soft reset, $I, $$, $H (homes instead of $X), G90
+    assert ctl.alarm is None and sim.state == "Idle"
+    ctl.command("G91")
+    ctl.command("G1 X10 F600")  # command 6: the carriage stalls half way, the steps complete
+    assert ax.wait_idle() == 10.0
+    assert sim.true_positions()["X"] == pytest.approx(5.0)
+    ctl.command("G1 X-4 F600")
+    assert ax.wait_idle() == 6.0
+    assert sim.true_positions()["X"] == pytest.approx(1.0)  # lost steps stay lost
+    ctl.command("G90")
+    ctl.home()
+    assert sim.true_positions()["X"] == 0.0  # until homing

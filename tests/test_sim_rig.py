@@ -40,6 +40,9 @@ def test_faults_argument_overrides_config():
         assert len(sim.faults.rules) == 1
     with pytest.raises(ValueError, match="unknown fault kind"):
         SimRig(cfg, seed=0, faults=[{"device": "lamp", "kind": "smoke", "at": 1}])
+    with pytest.raises(ValueError, match=r"sim.faults\[0\].device: 'servo' is not a device of rig.devices "
+                                         r"\(did you mean 'servos'\?\)"):
+        SimRig(cfg, seed=0, faults=[{"device": "servo", "kind": "overload", "at": 1}])
 
 
 def test_standin_camera_writes_valid_dng_on_sim_time(tmp_path):
@@ -69,8 +72,8 @@ def test_standin_camera_writes_valid_dng_on_sim_time(tmp_path):
 
 
 def test_standin_camera_faults(tmp_path):
-    cfg = rig_config(faults=[{"device": "cam", "kind": "capture_error", "at": 1},
-                             {"device": "cam", "kind": "disk_full", "at": 2}])
+    cfg = rig_config(faults=[{"device": "camera", "kind": "capture_error", "at": 1},
+                             {"device": "camera", "kind": "disk_full", "at": 2}])
     with SimRig(cfg, seed=0, time_scale=1000.0) as sim:
         cam = StandInCamera(cfg, sim_rig=sim, clock=sim.clock, faults=sim.faults, name="cam")
         with pytest.raises(CaptureFailed, match="cam: camera reported a capture error"):

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from btfrig.config import Config
-from btfrig.rig.device import DeviceError, DeviceFault, LimitError
+from btfrig.rig.device import Device, DeviceError, DeviceFault, LimitError
 from btfrig.rig.dynamixel import DynamixelAxis
 from btfrig.rig.grbl import GrblAxis
 from btfrig.rig.station import Station
@@ -51,6 +51,8 @@ def test_build_from_config(rig):
     assert isinstance(st["rail"], GrblAxis) and isinstance(st["tilt"], DynamixelAxis)
     assert st["tilt"].limits.low == -10.0 and st["tilt"].id == 2 and st["rail"].letter == "X"
     assert st.lamp is st["lamp"]
+    for name in ("rail", "yaw", "tilt", "roll", "lamp"):
+        assert isinstance(st[name], Device)  # the one interface code above the drivers sees
 
 
 def test_missing_port_is_a_clear_error():

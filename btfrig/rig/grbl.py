@@ -52,10 +52,15 @@ class GrblController:
         Device name in messages.
     timeout : float
         Seconds to wait for the reply to one line.
+    home_on_connect : bool
+        Home (``$H``) on connect instead of only unlocking (``$X``) an alarm; the right choice
+        after a hard-limit alarm or a reset while moving, when the position is lost.
     """
 
-    def __init__(self, port: str, *, baudrate: int = 115200, name: str = "rail", timeout: float = 2.0):
+    def __init__(self, port: str, *, baudrate: int = 115200, name: str = "rail", timeout: float = 2.0,
+                 home_on_connect: bool = False):
         self.port_name, self.baudrate, self.name, self.timeout = port, int(baudrate), name, float(timeout)
+        self.home_on_connect = bool(home_on_connect)
         self._ser = None
         self._lock = threading.RLock()
         self.build_info: list[str] = []
@@ -63,7 +68,7 @@ class GrblController:
         self.alarm: int | None = None
 
     # -- line I/O ----------------------------------------------------------------------------
-    def connect(self, *, home: bool = False) -> None:
+    def connect(self, *, home: bool | None = None) -> None:
         if self._ser is not None:
             return
         import serial
@@ -75,7 +80,7 @@ class GrblController:
         self.soft_reset()
         self.build_info = self.command("$I")
         self.settings = {k: float(v) for k, v in (ln.split("=", 1) for ln in self.command("$$") if "=" in ln)}
-        if home:
+        if self.home_on_connect if home is None else home:
             self.home()
 
     def close(self) -> None:

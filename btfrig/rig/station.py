@@ -85,7 +85,8 @@ class Station:
             if kind == "dynamixel":
                 devices[name] = DynamixelBus(port, baudrate=baud or 1_000_000, name=name, timeout_s=timeout)
             elif kind == "grbl":
-                devices[name] = GrblController(port, baudrate=baud or 115200, name=name, timeout=max(timeout, 1.0))
+                devices[name] = GrblController(port, baudrate=baud or 115200, name=name, timeout=max(timeout, 1.0),
+                                               home_on_connect=bool(opts.get("home_on_connect", False)))
             elif kind == "lamp":
                 kw = {k: opts[k] for k in ("power_w", "warmup_timeout_s") if k in opts}
                 if "max_power_w" in opts:

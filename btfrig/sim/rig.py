@@ -19,6 +19,7 @@ The ``sim`` config section fields read here: ``time_scale`` (default 1.0), ``see
 
 from __future__ import annotations
 
+import difflib
 import logging
 import zlib
 
@@ -47,6 +48,15 @@ def _section(config, name) -> dict:
         return config.section(name) if hasattr(config, "section") else (config.get(name) or {})
     except ValueError:  # ConfigError: no such section
         return {}
+
+
+def _check_fault_devices(plan: FaultPlan, rig: dict) -> None:
+    names = set(rig["devices"]) | {"camera"}  # camera faults use the device name "camera"
+    for i, rule in enumerate(plan.rules):
+        if rule.device not in names:
+            hint = difflib.get_close_matches(rule.device, sorted(names), n=1)
+            more = f" (did you mean {hint[0]!r}?)" if hint else ""
+            raise ValueError(f"sim.faults[{i}].device: {rule.device!r} is not a device of rig.devices{more}")
 
 
 class SimRig:
@@ -79,6 +89,7 @@ class SimRig:
         self.seed = int(seed)
         self.clock = SimClock(time_scale or sim.get("time_scale") or 1.0)
         self.faults = FaultPlan.coerce(sim.get("faults") if faults is None else faults, seed=self.seed)
+        _check_fault_devices(self.faults, rig)
         perr = {**DEFAULT_POSITIONING_ERROR, **(sim.get("positioning_error") or {})}
         self.model = RigModel.from_config(config)
         self.target = "sample"

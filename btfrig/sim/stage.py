@@ -12,7 +12,7 @@ differs by a seeded positioning error (``N(0, error_deg)`` per move plus a fixed
 Faults (``btfrig.sim.faults``, device = this controller's device name): ``alarm`` (a limit switch
 trips during the next motion: ``ALARM:1``, position lost), ``error`` (the line is answered
 ``error:1``), ``missing_reply`` (the line is never answered), ``stall`` (the carriage stops half
-way while the steps complete: silent truth error).
+way while the steps complete: a silent truth error that persists until homing).
 """
 
 from __future__ import annotations
@@ -59,6 +59,7 @@ class SimGrbl:
         self.axes = {k: dict(v) for k, v in axes.items()}
         self.pos = {k: float(v.get("home", 0.0)) for k, v in axes.items()}  # commanded (steps)
         self.err = {k: 0.0 for k in axes}
+        self.lost = {k: 0.0 for k in axes}  # steps lost by stalls: persist until homing
         self.offset = {k: float(self.rng.normal(0.0, v.get("offset_deg", 0.0))) if v.get("offset_deg") else 0.0
                        for k, v in axes.items()}
         self.state = "Alarm" if homing_required else "Idle"
@@ -79,6 +80,7 @@ class SimGrbl:
             seg = self.segments.pop(0)
             self.pos[seg["axis"]] = seg["to"]
             self.err[seg["axis"]] = seg["err"]
+            self.lost[seg["axis"]] += seg["lost"]
         if self.state in ("Run", "Home") and not self.segments:
             self.state = "Idle"
 
@@ -99,10 +101,9 @@ class SimGrbl:
         t0 = max(self.clock.now(), self.segments[-1]["end"] if self.segments else 0.0)
         dur = trapezoid_time(target - start_pos, v, a)
         e = float(self.rng.normal(0.0, spec.get("error_deg", 0.0))) if spec.get("error_deg") else 0.0
-        if stall:
-            e = (start_pos - target) / 2.0
+        lost = (start_pos - target) / 2.0 if stall else 0.0
         self.segments.append({"axis": axis, "from": start_pos, "to": target, "start": t0, "end": t0 + dur,
-                              "v": v, "a": a, "err": e})
+                              "v": v, "a": a, "err": e, "lost": lost})
         self.state = "Run"
 
     def _last_target(self, axis):
@@ -119,7 +120,7 @@ class SimGrbl:
             for k in self.letters:
                 cur = self._current(k)
                 moving = any(s["axis"] == k for s in self.segments)
-                out[k] = cur + (0.0 if moving else self.err[k]) - self.offset[k]
+                out[k] = cur + (0.0 if moving else self.err[k]) + self.lost[k] - self.offset[k]
             return out
 
     # -- wire --------------------------------------------------------------------------------
@@ -292,6 +293,7 @@ class SimGrbl:
             with self._lock:
                 self._update()
                 self.state, self.alarm = "Idle", None
+                self.lost = {k: 0.0 for k in self.letters}  # the home switch re-references the axis
             endpoint.send(b"ok\r\n")
 
         t = threading.Timer(max(delay, 0.0), done)  # GRBL answers $H only when homing is done

@@ -54,7 +54,7 @@ class StandInCamera(Camera):
     clock : SimClock
         Exposure plus ``camera.transfer_time_s`` are slept on this clock.
     faults : FaultPlan
-        Kinds ``capture_error``, ``disk_full``, ``timeout``, ``corrupt_file`` for device ``name``.
+        Kinds ``capture_error``, ``disk_full``, ``timeout``, ``corrupt_file`` for device ``camera``.
     """
 
     def __init__(self, config, *, sim_rig, clock, faults, name: str = "camera", width: int = 64, height: int = 48):
@@ -78,7 +78,7 @@ class StandInCamera(Camera):
                 "limits": {"exposure_s": self.exposure_limits.as_dict(), "gain": self.gain_limits.as_dict()}}
 
     def capture(self, exposure_s, gain, dest_path, *, timeout=None) -> Status:
-        kinds = self.faults.tick(self.name)
+        kinds = self.faults.tick("camera")  # camera faults name the device "camera" (as SimCamera)
         if "capture_error" in kinds:
             return Status.failed(self.name, CaptureFailed(self.name, "camera reported a capture error (injected)"))
         if "disk_full" in kinds:

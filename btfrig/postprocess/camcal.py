@@ -102,8 +102,13 @@ def _orient(c, n):
 
 
 def calibrate_camera(images, *, layout: HolderLayout = DEFAULT_HOLDER, image_size=None,
-                     fix_k3: bool = True) -> CameraModel:
+                     distortion: str = "k1") -> CameraModel:
     """Zhang calibration from linear images (or precomputed (N, 2) corner arrays) of the chessboard.
+
+    ``distortion`` picks the distortion terms fitted: ``"k1"`` (default), ``"k1k2"``,
+    ``"full"`` (k1, k2, p1, p2; k3 stays 0) or ``"none"``. The board fills only the centre
+    of a narrow-angle rig camera, where higher terms are unobservable (a free k2 runs off
+    to large values that fit the board and nothing else), so the default is k1 only.
 
     Raises ValueError when fewer than 3 boards are found.
     """
@@ -121,7 +126,9 @@ def calibrate_camera(images, *, layout: HolderLayout = DEFAULT_HOLDER, image_siz
             img_pts.append(c.reshape(-1, 1, 2))
     if len(img_pts) < 3:
         raise ValueError(f"camera calibration: only {len(img_pts)} chessboards found (need 3)")
-    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    flags = {"none": cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+             "k1": cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+             "k1k2": cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST, "full": cv2.CALIB_FIX_K3}[distortion]
     rms, K, dist, _, _ = cv2.calibrateCamera([obj.reshape(-1, 1, 3)] * len(img_pts), img_pts, tuple(size), None,
                                              None, flags=flags)
     log.info("camera calibration: %d boards, RMS reprojection %.3f px", len(img_pts), rms)

@@ -202,24 +202,56 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     ni = int(np.clip(np.ceil(fi), 1, max_samples))
     nj = int(np.clip(np.ceil(fj), 1, max_samples))
     t = np.arange(resolution, dtype=np.float64)
-    acc = np.zeros((resolution, resolution, img.shape[2]), np.float64)
+    acc = np.zeros((resolution, resolution, img.shape[2]), np.float32)
     badacc = np.zeros((resolution, resolution), np.float32)
     badf = bad.astype(np.float32)
     for a in range(ni):
         yy = y0 - (t + (a + 0.5) / ni) * s
         for b in range(nj):
             xx = x0 + (t + (b + 0.5) / nj) * s
-            X, Y = np.meshgrid(xx, yy)
-            uv = plane_to_image(reg, np.stack([X, Y], -1)).astype(np.float32)
-            mx, my = uv[..., 0], uv[..., 1]
+            mx, my = _grid_to_image(reg, xx, yy)
             out = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1) | ~np.isfinite(mx) | ~np.isfinite(my)
             smp = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             acc += smp.reshape(acc.shape)
             badacc += cv2.remap(badf, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
             badacc[out] += 1.0
-    tex = (acc / (ni * nj)).astype(np.float32)
+    tex = acc / np.float32(ni * nj)
     valid = (badacc <= 1e-6) & np.all(np.isfinite(tex), axis=-1)
     return (tex[..., 0] if squeeze else tex), valid
+
+
+def _grid_to_image(reg: Registration, xx, yy):
+    """Image maps (float32 (len(yy), len(xx)) each) of the plane grid x = xx (columns), y = yy (rows).
+
+    Same model as :func:`plane_to_image`, evaluated by broadcasting (no per-point OpenCV
+    call), so a 4096 x 4096 grid costs well under a second.
+    """
+    x, y = np.asarray(xx, np.float64)[None, :], np.asarray(yy, np.float64)[:, None]
+    if reg.R is None:
+        H = reg.H
+        w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+        return (((H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w).astype(np.float32),
+                ((H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w).astype(np.float32))
+    R, t = reg.R, reg.t
+    K = np.asarray(reg.camera.K, float)
+    X = R[0, 0] * x + R[0, 1] * y + t[0]
+    Y = R[1, 0] * x + R[1, 1] * y + t[1]
+    Z = R[2, 0] * x + R[2, 1] * y + t[2]
+    a, b = X / Z, Y / Z
+    d = np.zeros(5)
+    dd = np.asarray(reg.camera.dist, float).ravel()
+    d[:min(5, dd.size)] = dd[:5]
+    if dd.size > 5 and np.any(dd[5:]):
+        uv = plane_to_image(reg, np.stack(np.broadcast_arrays(x, y), -1))
+        return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
+    if np.any(d):
+        k1, k2, p1, p2, k3 = d
+        r2 = a * a + b * b
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        a, b = (a * radial + 2 * p1 * a * b + p2 * (r2 + 2 * a * a),
+                b * radial + p1 * (r2 + 2 * b * b) + 2 * p2 * a * b)
+    return ((K[0, 0] * a + K[0, 1] * b + K[0, 2]).astype(np.float32),
+            (K[1, 1] * b + K[1, 2]).astype(np.float32))
 
 
 class _Scaled:

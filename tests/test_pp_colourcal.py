@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from btfrig.holder import DEFAULT_HOLDER as L
+from btfrig.holder import chart_patch_centres
+from btfrig.postprocess import spectra
+from btfrig.postprocess.colourcal import delta_e00, fit_colour_correction, patch_means
+
+#: NOTES.md, computed noise-free (D65, ColorChecker N Ohta, Nikon 5100, leave-one-out):
+#: root-polynomial degree 2 mean/max dE00 = 1.00/2.99, Cheung 3 terms 1.13/3.14.
+TOL = 0.02
+
+
+def _chart():
+    r = spectra.chart_reflectances()
+    return spectra.camera_rgb(r) / spectra.camera_rgb(np.ones(31)), spectra.reference_srgb(r)
+
+
+def test_loo_reproduces_the_noise_free_baseline():
+    cam, ref = _chart()
+    cc = fit_colour_correction(cam, ref)
+    assert cc.method == "finlayson2015-rp2"
+    assert abs(cc.heldout_de00.mean() - 1.00) < TOL and abs(cc.heldout_de00.max() - 2.99) < TOL
+    c3 = cc.candidates["cheung2004-3"]
+    assert abs(c3.mean() - 1.13) < TOL and abs(c3.max() - 3.14) < TOL
+    assert "vandermonde-1" not in cc.candidates  # not scale-invariant: excluded by default
+    # applied to the chart itself (in-sample) the error is small, and scale-invariant
+    out = cc.apply(cam)
+    assert np.mean(delta_e00(out, ref)) < 1.0
+    np.testing.assert_allclose(cc.apply(0.3 * cam), 0.3 * out, rtol=1e-6)
+    assert cc.apply(cam.astype(np.float32)).dtype == np.float32
+
+
+def test_reference_white_and_lamps():
+    np.testing.assert_allclose(spectra.reference_srgb(np.ones(31)), 1.0, atol=5e-4)
+    for lamp in ("A", "5000K", "3200K-blackbody"):
+        np.testing.assert_allclose(spectra.reference_srgb(np.ones(31), lamp=lamp), 1.0, atol=5e-3)
+    with pytest.raises(ValueError, match="lamp"):
+        spectra.lamp_spectrum("sodium")
+
+
+def test_masked_and_nan_patches():
+    cam, ref = _chart()
+    cam = cam.copy()
+    cam[3] = np.nan
+    cc = fit_colour_correction(cam, ref)
+    assert cc.heldout_de00.size == 23
+    with pytest.raises(ValueError, match="usable"):
+        fit_colour_correction(cam, ref, mask=np.arange(24) < 5)
+
+
+def test_patch_means_reads_each_patch():
+    res = 200
+    h = L.opening_size / 2
+    xy = L.texel_centres(res)
+    tex = np.zeros((res, res, 3))
+    for p, (px, py) in enumerate(chart_patch_centres()):
+        m = (np.abs(xy[..., 0] - px) <= L.chart_patch / 2) & (np.abs(xy[..., 1] - py) <= L.chart_patch / 2)
+        tex[m] = p
+    got = patch_means(tex, np.ones((res, res), bool), (-h, h, L.opening_size))
+    np.testing.assert_allclose(got[:, 0], np.arange(24))

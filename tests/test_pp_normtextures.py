@@ -1,0 +1,42 @@
+import numpy as np
+import pytest
+
+from btfrig.postprocess.normtextures import edge_blend, encode_srgb, write_preview
+
+
+def test_edge_blend_makes_the_texture_wrap_seamlessly():
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:64, 0:64] / 64.0
+    tex = np.stack([x + 0.1 * rng.random((64, 64)), y, x * y], -1).astype(np.float32)  # a ramp: jumps at the wrap
+    jump_before = np.abs(tex[:, 0] - tex[:, -1]).mean()
+    out, valid = edge_blend(tex, width=8)
+    assert out.dtype == np.float32 and out.shape == tex.shape and valid.all()
+    jump_after = np.abs(out[:, 0] - out[:, -1]).mean()
+    inner_step = np.abs(np.diff(out, axis=1)).mean()
+    assert jump_after < 0.2 * jump_before and jump_after < 3 * inner_step
+    np.testing.assert_array_equal(out[8:-8, 8:-8], tex[8:-8, 8:-8])  # interior untouched
+    same, _ = edge_blend(tex, width=0)
+    assert same is tex
+    with pytest.raises(ValueError, match="half"):
+        edge_blend(tex, width=40)
+
+
+def test_edge_blend_propagates_invalid_texels():
+    tex = np.ones((16, 16, 3))
+    valid = np.ones((16, 16), bool)
+    valid[8, 8] = False  # the half-shifted copy brings it to the corner band
+    _, v = edge_blend(tex, valid, width=2)
+    assert set(zip(*np.nonzero(~v))) == {(8, 8), (0, 8), (8, 0), (0, 0)}
+
+
+def test_previews_png_and_exr(tmp_path):
+    import OpenImageIO as oiio
+
+    tex = np.linspace(0, 1, 16 * 16 * 3, dtype=np.float32).reshape(16, 16, 3)
+    for ext in ("png", "exr"):
+        p = write_preview(tmp_path / f"p.{ext}", tex)
+        buf = oiio.ImageBuf(str(p))
+        px = buf.get_pixels(oiio.FLOAT)
+        assert px.shape == (16, 16, 3)
+        want = tex if ext == "exr" else np.round(encode_srgb(tex) * 255) / 255
+        np.testing.assert_allclose(px, want, atol=1e-6)

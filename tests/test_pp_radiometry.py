@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+
+from btfrig.frames import dir_from_angles
+from btfrig.holder import WHITE_REFLECTANCE
+from btfrig.postprocess.radiometry import WhiteReference, normal_irradiance, subtract_dark
+
+V = [dir_from_angles(np.deg2rad(t), 0.3) for t in (0, 30, 60)]
+LGT = [dir_from_angles(np.deg2rad(t), 1.0) for t in (0, 40, 70)]
+
+
+def _E(v, l, n=8):
+    """A separable truth: lamp factor (light index l) x vignetting (view index v), smooth."""
+    y, x = np.mgrid[0:n, 0:n] / n
+    lamp = (1 + l * 0.1) * (1 - 0.2 * x)
+    vig = (1 - 0.1 * v) * (1 - 0.3 * y)
+    return np.stack([lamp * vig * g for g in (0.6, 1.0, 0.8)], -1).astype(np.float32)
+
+
+def test_normal_irradiance_divides_reflectance_and_cosine():
+    W = np.full((4, 4, 3), 0.5, np.float32)
+    E = normal_irradiance(W, dir_from_angles(np.deg2rad(60), 0))
+    np.testing.assert_allclose(E, 0.5 / (WHITE_REFLECTANCE * 0.5), rtol=1e-6)
+    with pytest.raises(ValueError, match="grazing"):
+        normal_irradiance(W, [1, 0, 0.01])
+
+
+def test_lookup_exact_separable_nearest():
+    wr = WhiteReference()
+    # the "cross" plan: every view at light 0, the frontal view at every light
+    pairs = {(v, 0) for v in range(3)} | {(0, l) for l in range(3)}
+    for v, l in sorted(pairs):
+        wr.add(V[v], LGT[l], _E(v, l))
+    E, how = wr.lookup(V[2], LGT[0], resolution=8)
+    assert how == "exact"
+    np.testing.assert_allclose(E, _E(2, 0), rtol=1e-6)
+    E, how = wr.lookup(V[2], LGT[2], resolution=8)
+    assert how == "separable"
+    np.testing.assert_allclose(E, _E(2, 2), rtol=1e-5)
+    E, how = wr.lookup(V[2], dir_from_angles(np.deg2rad(45), 2.0), resolution=16)
+    assert how == "nearest" and E.shape == (16, 16, 3)
+
+
+def test_bad_white_and_dark():
+    wr = WhiteReference()
+    with pytest.raises(ValueError, match="without signal"):
+        wr.add(V[0], LGT[0], np.zeros((4, 4, 3)))
+    with pytest.raises(ValueError, match="no white"):
+        wr.lookup(V[0], LGT[0], resolution=4)
+    np.testing.assert_array_equal(subtract_dark(np.ones((2, 2, 3)), np.full((2, 2, 3), 0.25)), 0.75)
+    with pytest.raises(ValueError, match="shape"):
+        subtract_dark(np.ones((2, 2, 3)), np.ones((3, 3, 3)))

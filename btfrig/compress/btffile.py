@@ -28,7 +28,7 @@ from btfrig.fileio import atomic_write
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAGIC", "BTFFileError", "write_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
+__all__ = ["MAGIC", "BTFFileError", "write_btf", "save_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
 
 MAGIC = b"BTFRIG\x00\x01"
 FORMAT = "btfrig-btf"
@@ -96,6 +96,15 @@ def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
             f.write(b)
     log.info("wrote %s (%s, %d bytes)", path, encoded.method, header["file_size"])
     return path
+
+
+def save_btf(encoded: Encoded, path, *, attrs: dict | None = None) -> Path:
+    """:func:`write_btf` with the stack's attributes (``NormtextureStack.attrs``) as metadata.
+
+    Keeps colour space, units, pixels_per_mm, size_mm, material and provenance (rig config
+    fingerprint, calibration results, software versions as the stack recorded them).
+    """
+    return write_btf(path, encoded, meta=_meta_from_attrs(attrs or {}))
 
 
 def _align(n: int) -> int:

@@ -23,7 +23,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["METHODS", "Encoded", "Source", "as_source", "encode", "decoder", "register_codec",
+__all__ = ["METHODS", "Encoded", "Source", "DecodedSource", "as_source", "encode", "decoder", "register_codec",
            "quantize", "dequantize", "choose_components"]
 
 METHODS: dict = {}
@@ -103,13 +103,34 @@ class Source:
 
         if self.stack is not None:
             arr = da.from_zarr(self.stack.normtex).rechunk((1, self.L, self.H, self.W, 3))
-        else:
+        elif self.data is not None:
             arr = da.from_array(np.asarray(self.data), chunks=(1, self.L, self.H, self.W, 3))
+        else:  # a computed source (e.g. a decoder): one delayed view slot per chunk
+            import dask  # noqa: PLC0415
+
+            slots = [da.from_delayed(dask.delayed(self.view_slot)(v), (self.L, self.H, self.W, 3), np.float32)
+                     for v in range(self.V)]
+            arr = da.stack(slots)
         return arr.astype(np.float32)
 
     def check_finite(self) -> None:
         for v in range(self.V):
             self.view_slot(v)
+
+
+class DecodedSource(Source):
+    """A :class:`Source` whose view slots are reconstructed by a decoder (for transcoding)."""
+
+    def __init__(self, dec, *, view_dir, light_dir, name="decoded", attrs=None):
+        self.stack, self.data, self.dec = None, None, dec
+        self.shape5 = (*dec.shape, 3)
+        self.V, self.L, self.H, self.W = dec.shape
+        self.view_dir = _dirs(view_dir, self.V, f"{name}: view_dir")
+        self.light_dir = _dirs(light_dir, self.L, f"{name}: light_dir")
+        self.name, self.attrs = name, dict(attrs or {})
+
+    def view_slot(self, v: int) -> np.ndarray:
+        return np.stack([self.dec.texture(v, l) for l in range(self.L)]).astype(np.float32)
 
 
 def _dirs(d, n, what):

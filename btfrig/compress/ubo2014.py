@@ -86,6 +86,8 @@ def write_ubo2014(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
         U = np.asarray(encoded.arrays[f"u{c}"])
         SxV = np.asarray(encoded.arrays[f"sxv{c}"]).reshape(H, W, -1)[::-1].reshape(H * W, -1)  # bottom-up
         S = np.asarray(encoded.arrays[f"s{c}"])
+        if esize == 2:  # informational only (readers do not use them); keep them finite in half
+            S = np.clip(S, -65504, 65504)
         out += struct.pack("<BIII", esize, U.shape[1], L * L, W * H)
         out += S.astype(et).tobytes() + U.astype(et).tobytes() + np.ascontiguousarray(SxV).astype(et).tobytes()
     with atomic_write(path, "wb") as f:

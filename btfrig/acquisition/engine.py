@@ -164,12 +164,17 @@ class Engine:
     def _wait(self, status, timeout: float | None, what: str):
         """Wait for a Status in short slices so that a signal aborts promptly."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not status.done:
+        while True:
             self._check_abort()
+            if status.done:
+                return status.wait(0)
             if deadline is not None and time.monotonic() > deadline:
                 raise DeviceTimeout(getattr(status, "device", "") or what, f"{what} not finished within {timeout:g} s")
-            status._event.wait(0.05) if hasattr(status, "_event") else time.sleep(0.01)
-        return status.wait(0)
+            try:
+                return status.wait(0.05)
+            except DeviceTimeout:
+                if status.done:
+                    raise  # the operation itself timed out
 
     # -- running -----------------------------------------------------------------------------
     def run(self, steps) -> str:

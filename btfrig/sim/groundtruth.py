@@ -92,7 +92,7 @@ class GroundTruthRenderer:
         self.scene = mi.load_dict({
             "type": "scene", "integrator": integ,
             "sensor": {"type": "orthographic", "to_world": mi.ScalarTransform4f(ortho_to_world([0, 0, 1], size=size)),
-                       "film": film, "sampler": {"type": "independent", "sample_count": self.spp}},
+                       "film": film, "sampler": {"type": "multijitter", "sample_count": self.spp}},
             "light": {"type": "directional", "irradiance": spectral.mi_spectrum(self.lamp_spd),
                       "to_world": mi.ScalarTransform4f().look_at([0, 0, 0], [0, 0, -1], [0, 1, 0])},
             **shapes})

@@ -207,7 +207,7 @@ class RigScene:
                   "principal_point_offset_y": float((h / 2 - (cy + 0.5)) / h),
                   "near_clip": 1e-3, "far_clip": 100.0,
                   "to_world": mi.ScalarTransform4f(mi_camera_to_world(frontal_camera(1.0))),
-                  "film": self._film(), "sampler": {"type": "independent", "sample_count": int(rc["spp"])}}
+                  "film": self._film(), "sampler": {"type": rc.get("sampler", "multijitter"), "sample_count": int(rc["spp"])}}
         i0 = self._intensity
         lamp = {"type": "spot", "cutoff_angle": float(self.lamp_cfg["cutoff_deg"]),
                 "beam_width": float(self.lamp_cfg["beam_deg"]),

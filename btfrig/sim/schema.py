@@ -26,11 +26,13 @@ __all__ = ["SIM_SECTION", "sim_defaults", "CAMERA_DEFAULTS"]
 RENDER = Section({
     "spectral": Field(bool, default=True, doc="spectral variant + camera sensitivities (false: RGB variant)"),
     "spp": Field(int, default=16, range=(1, 65536), doc="samples per pixel"),
+    "sampler": Field(str, default="multijitter", choices=("independent", "stratified", "multijitter", "ldsampler"),
+                     doc="Mitsuba sampler (multijitter: stratified pixel area and wavelengths)"),
     "max_depth": Field(int, default=3, range=(2, 64), doc="path depth (2 = direct light only)"),
     "integrator": Field(str, default="path", choices=("path", "direct")),
     "resolution_scale": Field(float, default=1.0, range=(0.25, 8.0),
                               doc="render at this multiple of the camera resolution, then resample"),
-    "mesh_texels_per_mm": Field(float, default=2.0, range=(0.1, 40.0), doc="heightfield mesh density"),
+    "mesh_texels_per_mm": Field(float, default=4.0, range=(0.1, 40.0), doc="heightfield mesh density"),
     "margin_px": Field(int, default=24, range=(0, 1024), doc="undistorted border rendered for the distortion remap"),
     "plate_texels_per_mm": Field(float, default=4.0, range=(0.5, 32.0), doc="holder/marker texture density"),
 }, doc="Mitsuba render knobs.")

@@ -128,11 +128,12 @@ def mi_spectrum(values, *, scale: float = 1.0) -> dict:
 @functools.lru_cache(maxsize=4)
 def srgb_to_camera_matrix(model: str = "Nikon 5100 (NPL)", kind: str = "D65",
                           temperature_k: float = 6000.0) -> np.ndarray:
-    """3x3 matrix M with ``camera_rgb ~= M @ linear_srgb`` (least squares over the 24 patches).
+    """3x3 matrix M with ``camera radiance ~= M @ linear-sRGB radiance`` (fit over the 24 patches).
 
     Used by the RGB render variant, which cannot apply spectral sensitivities: it renders
-    linear sRGB reflectance and converts here, at the colour error stated by the benchmark.
-    Scaled so that a white diffuser (sRGB 1,1,1) maps exactly to its spectral camera RGB.
+    linear sRGB (reflectances in sRGB, the lamp as RGB white) and converts here, at the
+    colour error stated by ``benchmarks/sim_knobs.py``. Scaled so that white is exact:
+    RGB radiance (1, 1, 1) maps to the camera RGB of radiance shaped like the lamp's spectrum.
     """
     lamp = lamp_spectrum(kind, temperature_k)
     sens = camera_sensitivities(model)
@@ -142,6 +143,8 @@ def srgb_to_camera_matrix(model: str = "Nikon 5100 (NPL)", kind: str = "D65",
     srgb = xyz @ XYZ_TO_LINEAR_SRGB.T
     m, *_ = np.linalg.lstsq(srgb, cam, rcond=None)
     m = m.T
-    white = camera_rgb(1.0, lamp=lamp, sensitivities=sens)
+    # Radiance sRGB (1, 1, 1) is radiance with the lamp's spectrum S (unit luminance weight):
+    # camera value sum S s_k dlambda = pi x the white diffuser's camera RGB at unit irradiance.
+    white = np.pi * camera_rgb(1.0, lamp=lamp, sensitivities=sens)
     m *= (white / (m @ np.ones(3)))[:, None]
     return m

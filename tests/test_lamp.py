@@ -6,7 +6,7 @@ import time
 import pytest
 
 from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, LimitError, Limits
-from btfrig.rig.lamp import Lamp
+from btfrig.rig.lamp import Lamp, LampSelector
 from btfrig.sim.clock import SimClock
 from btfrig.sim.faults import FaultPlan
 from btfrig.sim.lamp import SimLamp
@@ -104,3 +104,22 @@ def test_unknown_command_and_traffic_log(make_lamp, caplog):
     msgs = [r.getMessage() for r in caplog.records if r.name == "btfrig.rig.traffic"]
     assert any(m.endswith("> 'LAMP:EXPLODE'") for m in msgs)
     assert any(m.endswith("""< '-113,"Undefined header"'""") for m in msgs)
+
+
+def test_lamp_selector_of_a_multi_lamp_unit(make_lamp):
+    clock, plan, sim, lamp = make_lamp()
+    sim.count = 4
+    sel = LampSelector("flash", lamp, 4)
+    sel.connect()
+    assert sel.read() == {"value": 0}
+    assert sel.set(3).wait(1.0) == 3 and sim.selected == 3 and sel.position() == 3
+    n = plan.commands("lamp")
+    with pytest.raises(LimitError, match=r"flash: index 4 outside limits \[0, 3\]"):
+        sel.set(4).wait(1.0)
+    with pytest.raises(LimitError, match="flash: index 1.5 is not an integer"):
+        sel.set(1.5).wait(1.0)
+    assert plan.commands("lamp") == n  # nothing sent
+    wide = LampSelector("flash", lamp, 8)  # a config that claims more lamps than the unit has
+    with pytest.raises(DeviceError, match=r"'SOUR:SEL 6' refused: -222 Data out of range"):
+        wide.set(6).wait(1.0)
+    assert sel.describe()["limits"] == {"low": 0.0, "high": 3.0, "units": ""}

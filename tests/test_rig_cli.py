@@ -41,3 +41,16 @@ def test_check_fault_exits_nonzero(tmp_path, capsys):
     assert rows["yaw"].endswith("ok") and rows["rail"].endswith("ok")
     assert "no reply to '*IDN?'" in rows["lamp"]
     assert "2 device(s) with errors: tilt, lamp" in captured.err
+
+
+def test_check_without_ports_is_one_line_error(tmp_path, capsys):
+    data = yaml.safe_load(CONFIG.read_text())
+    data["rig"]["devices"]["servos"]["simulate"] = False
+    data["rig"]["devices"]["servos"]["port"] = "/dev/does-not-exist"
+    data["rig"]["devices"] = {k: v for k, v in data["rig"]["devices"].items() if v["type"] != "camera"}
+    path = tmp_path / "real.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["check", str(path)]) == 1
+    out = capsys.readouterr()
+    rows = {ln.split()[0]: ln for ln in out.out.splitlines()[2:]}
+    assert "cannot open /dev/does-not-exist" in rows["yaw"] and rows["rail"].endswith("ok")

@@ -155,3 +155,20 @@ def test_seeded_truth_reproducible(rig):
     a, b, c = run(11), run(11), run(12)
     assert a == b
     assert a != c
+
+
+def test_dome_selectors_pick_camera_and_flash():
+    data = yaml.safe_load((CONFIG.parent / "dome-rig.yaml").read_text())
+    data.setdefault("sim", {})["renderer"] = "planar"  # the cheap camera: no Mitsuba scene to load
+    cfg = Config.from_dict(data, "dome-rig.yaml")
+    with SimRig(cfg, seed=0, time_scale=1000.0) as sim, \
+            Station.from_config(cfg, ports=sim.ports, camera=sim.camera) as st:
+        assert st.move({"camera": 17, "lamp": 40}).wait(5.0) == {"camera": 17, "lamp": 40}
+        assert sim.true_positions() == {"camera": 17, "lamp": 40}
+        g = sim.geometry()
+        assert (g.camera_index, g.lamp_index) == (17, 40)
+        with pytest.raises(LimitError, match=r"camera: index 151 outside limits \[0, 150\]"):
+            st.move({"camera": 151, "lamp": 0}).wait(1.0)
+        assert sim.true_positions() == {"camera": 17, "lamp": 40}  # refused as a whole
+        rows = {r["device"]: r for r in st.check()}
+        assert rows["camera"]["position"] == 17 and rows["lamp"]["position"] == 40

@@ -16,11 +16,11 @@ import time
 from pathlib import Path
 
 from btfrig.fileio import atomic_write, sha256_file
-from btfrig.rig.device import DeviceError, Limits, Status
+from btfrig.rig.device import DeviceError, LimitError, Limits, Status
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Camera", "CaptureFailed", "DiskFull", "finish_frame", "write_frame"]
+__all__ = ["Camera", "CameraSelector", "CaptureFailed", "DiskFull", "finish_frame", "write_frame"]
 
 
 class CaptureFailed(DeviceError):
@@ -76,6 +76,12 @@ class Camera:
     name = "camera"
     exposure_limits = Limits(1e-5, 60.0, "s")
     gain_limits = Limits(1.0, 64.0, "x")
+    #: Which of several cameras captures (multi-camera rigs such as a dome; 0 otherwise).
+    selected_index = 0
+
+    def select(self, index: int) -> None:
+        """Make camera ``index`` the one that captures (multi-camera backends override this)."""
+        self.selected_index = int(index)
 
     def connect(self) -> None:
         """Open the connection to the camera (no-op by default)."""
@@ -140,3 +146,57 @@ class Camera:
 
         return Status.run_in_thread(self.name, work, timeout=timeout or exposure_s + 60.0)
 
+
+
+class CameraSelector:
+    """A selector axis choosing which camera of a multi-camera backend captures (a Device).
+
+    Parameters
+    ----------
+    name : str
+        Axis name.
+    camera : Camera
+    count : int
+        Number of cameras; positions are 0..count-1.
+    """
+
+    def __init__(self, name: str, camera: Camera, count: int):
+        self.name, self.camera, self.count = name, camera, int(count)
+        self.limits = Limits(0.0, float(self.count - 1))
+
+    def check_index(self, value) -> int:
+        """``value`` as an index, or :class:`LimitError` (nothing is selected)."""
+        v = self.limits.check(value, device=self.name, what="index")
+        if v != int(v):
+            raise LimitError(self.name, f"index {v:g} is not an integer")
+        return int(v)
+
+    def connect(self) -> None:
+        """The camera is connected by its owner (the Station)."""
+
+    def close(self) -> None:
+        pass
+
+    def position(self) -> int:
+        return int(self.camera.selected_index)
+
+    def read(self) -> dict:
+        return {"value": self.position()}
+
+    def describe(self) -> dict:
+        d = self.camera.describe()
+        return {"model": d.get("model"), "firmware": d.get("firmware"), "units": "index",
+                "limits": self.limits.as_dict(), "count": self.count}
+
+    def set(self, value) -> Status:
+        try:
+            self.camera.select(self.check_index(value))
+        except DeviceError as exc:
+            return Status.failed(self.name, exc)
+        return Status.finished(self.name, self.position())
+
+    def trigger(self) -> Status:
+        return Status.finished(self.name, self.read())
+
+    def stop(self) -> None:
+        pass

@@ -95,7 +95,11 @@ def _run(args) -> int:
     from btfrig.config import load_config
 
     config = load_config(args.config)
-    rows = check_rig(config, seed=args.seed, time_scale=args.time_scale)
+    try:
+        rows = check_rig(config, seed=args.seed, time_scale=args.time_scale)
+    except DeviceError as exc:  # the station cannot even be built (e.g. no port for a real device)
+        print(f"btfrig check: error: {exc}", file=sys.stderr)
+        return 1
     print(format_table(rows))
     bad = [r["device"] for r in rows if r.get("error")]
     if bad:

@@ -108,9 +108,8 @@ class Limits:
         """Return ``value`` as float, or raise :class:`LimitError` when outside (or not finite)."""
         v = float(value)
         if not math.isfinite(v) or v < self.low or v > self.high:
-            raise LimitError(
-                device, f"{what} {v:g} {self.units} outside limits [{self.low:g}, {self.high:g}] {self.units}"
-            )
+            u = f" {self.units}" if self.units else ""
+            raise LimitError(device, f"{what} {v:g}{u} outside limits [{self.low:g}, {self.high:g}]{u}")
         return v
 
     def as_dict(self) -> dict:

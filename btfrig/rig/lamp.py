@@ -11,11 +11,11 @@ import logging
 import threading
 import time
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, traffic_log
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, LimitError, Limits, Status, traffic_log
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Lamp"]
+__all__ = ["Lamp", "LampSelector"]
 
 
 class Lamp:
@@ -162,3 +162,51 @@ class Lamp:
             self.command("OUTP OFF")
         except DeviceError as exc:
             log.warning("%s: switching off failed: %s", self.name, exc)
+
+
+class LampSelector:
+    """A selector axis choosing which lamp of a multi-lamp unit (e.g. a dome's flashes) fires.
+
+    ``SOUR:SEL <n>`` / ``SOUR:SEL?`` on the :class:`Lamp`'s line; positions 0..count-1.
+    """
+
+    def __init__(self, name: str, lamp: Lamp, count: int):
+        self.name, self.lamp, self.count = name, lamp, int(count)
+        self.limits = Limits(0.0, float(self.count - 1))
+
+    def check_index(self, value) -> int:
+        """``value`` as an index, or :class:`LimitError` (nothing is sent)."""
+        v = self.limits.check(value, device=self.name, what="index")
+        if v != int(v):
+            raise LimitError(self.name, f"index {v:g} is not an integer")
+        return int(v)
+
+    def connect(self) -> None:
+        self.lamp.connect()
+
+    def close(self) -> None:
+        """The lamp is closed by its owner (the Station)."""
+
+    def position(self) -> int:
+        return int(self.lamp.query("SOUR:SEL?"))
+
+    def read(self) -> dict:
+        return {"value": self.position()}
+
+    def describe(self) -> dict:
+        d = self.lamp.describe()
+        return {**d, "units": "index", "limits": self.limits.as_dict(), "count": self.count}
+
+    def set(self, value) -> Status:
+        try:
+            index = self.check_index(value)
+            self.lamp.command(f"SOUR:SEL {index}")
+        except DeviceError as exc:
+            return Status.failed(self.name, exc)
+        return Status.finished(self.name, index)
+
+    def trigger(self) -> Status:
+        return Status.finished(self.name, self.read())
+
+    def stop(self) -> None:
+        pass

@@ -21,7 +21,8 @@ import time
 from btfrig.rig.device import DeviceError, Limits, Status, poll_intervals
 from btfrig.rig.dynamixel import ADDR, DynamixelAxis, DynamixelBus, ticks_to_deg
 from btfrig.rig.grbl import GrblAxis, GrblController
-from btfrig.rig.lamp import Lamp
+from btfrig.rig.camera import CameraSelector
+from btfrig.rig.lamp import Lamp, LampSelector
 from btfrig.rig.motion import trapezoid_time
 
 log = logging.getLogger(__name__)
@@ -96,9 +97,17 @@ class Station:
                 raise DeviceError(name, f"rig.devices.{name}.type: unknown device type {kind!r}")
         axes = {}
         for name, ax in rig["axes"].items():
+            drv = devices.get(ax["device"])
+            if ax["kind"] == "selector":
+                if isinstance(drv, Lamp):
+                    axes[name] = LampSelector(name, drv, ax["count"])
+                elif drv is not None and drv is camera:
+                    axes[name] = CameraSelector(name, camera, ax["count"])
+                else:
+                    raise DeviceError(name, f"rig.axes.{name}.device: {ax['device']!r} cannot drive a selector")
+                continue
             if ax["kind"] != "rotary":
                 raise DeviceError(name, f"rig.axes.{name}.kind: {ax['kind']} axes have no driver yet")
-            drv = devices.get(ax["device"])
             limits = Limits(float(ax["limits_deg"][0]), float(ax["limits_deg"][1]), "deg")
             opts = dict(rig["devices"][ax["device"]].get("options") or {})
             if isinstance(drv, DynamixelBus):
@@ -153,7 +162,7 @@ class Station:
         t = 0.0
         for n, v in pose_positions.items():
             ax, start = self.axes[n], getattr(self.axes[n], "_last", None)
-            if start is not None:
+            if start is not None and hasattr(ax, "velocity_deg_s"):
                 t = max(t, trapezoid_time(v - start, ax.velocity_deg_s, ax.accel_deg_s2))
         return t
 
@@ -171,7 +180,12 @@ class Station:
             goals = {}
             for n, v in pose_positions.items():
                 ax = self.axes[n]
-                goals[n] = ax.goal_ticks(v) if isinstance(ax, DynamixelAxis) else ax.move_line(v)
+                if isinstance(ax, DynamixelAxis):
+                    goals[n] = ax.goal_ticks(v)
+                elif isinstance(ax, GrblAxis):
+                    goals[n] = ax.move_line(v)
+                else:
+                    goals[n] = ax.check_index(v)  # selectors
         except DeviceError as exc:
             return Status.failed("station", exc)
         names = list(pose_positions)
@@ -191,6 +205,8 @@ class Station:
             grbl = [self.axes[n] for n in names if isinstance(self.axes[n], GrblAxis)]
             for ax in grbl:
                 ax.ctl.command(goals[ax.name])
+            selectors = [self.axes[n].set(goals[n]) for n in names
+                         if not isinstance(self.axes[n], (DynamixelAxis, GrblAxis))]
             pending_bus = self._by_bus(names)
             pending_grbl = list(grbl)
             sleeps = poll_intervals()
@@ -207,6 +223,8 @@ class Station:
                         pending_grbl.remove(ax)
                 if pending_bus or pending_grbl:
                     time.sleep(next(sleeps))
+            for st in selectors:
+                st.wait()
             return self.read_positions(names)
 
         return Status.run_in_thread("station", work, timeout=timeout)

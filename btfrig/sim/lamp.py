@@ -1,7 +1,8 @@
 """A simulated lamp power supply speaking the SCPI-like line protocol of docs/protocols.md.
 
 Commands (one per line, ``\\n`` terminated, case-insensitive): ``*IDN?``, ``*RST``, ``OUTP ON|OFF``,
-``OUTP?``, ``SOUR:POW <W>``, ``SOUR:POW?``, ``STAT:LAMP?`` (``OFF`` | ``WARMUP`` | ``READY`` |
+``OUTP?``, ``SOUR:POW <W>``, ``SOUR:POW?``, ``SOUR:SEL <n>`` / ``SOUR:SEL?`` (which lamp of a
+multi-lamp unit fires, 0..count-1), ``STAT:LAMP?`` (``OFF`` | ``WARMUP`` | ``READY`` |
 ``FAIL``), ``SYST:ERR?`` (``0,"No error"`` or the oldest queued error). Setting commands give no
 reply; errors go to the error queue, as in SCPI. After ``OUTP ON`` the lamp is ``WARMUP`` for
 ``warmup_s`` simulated seconds, then ``READY``.
@@ -38,10 +39,12 @@ class SimLamp:
     """
 
     def __init__(self, clock, *, name: str = "lamp", faults: FaultPlan | None = None, max_power_w: float = 250.0,
-                 warmup_s: float = 60.0, power_w: float = 150.0, serial: str = "SIM0001"):
+                 warmup_s: float = 60.0, power_w: float = 150.0, serial: str = "SIM0001", count: int = 1):
         self.clock, self.name = clock, name
         self.faults = faults or FaultPlan()
         self.max_power_w, self.warmup_s, self.power_w, self.serial = max_power_w, warmup_s, power_w, serial
+        self.count, self.selected = int(count), 0  # multi-lamp units (a dome's flashes): which one fires
+        self.count, self.selected = int(count), 0  # multi-lamp units (a dome's flashes): which one fires
         self.output = False
         self.failed = False
         self._on_since = 0.0
@@ -123,6 +126,19 @@ class SimLamp:
             else:
                 self.power_w = w
             return None
+        if head in ("SOUR:SEL", "SOURCE:SELECT") and not query:
+            try:
+                n = int(arg)
+            except ValueError:
+                self._error(-104, "Data type error")
+                return None
+            if 0 <= n < self.count:
+                self.selected = n
+            else:
+                self._error(-222, "Data out of range")
+            return None
+        if head in ("SOUR:SEL?", "SOURCE:SELECT?"):
+            return str(self.selected)
         if head in ("SOUR:POW?", "SOURCE:POWER?"):
             return f"{self.power_w:.1f}"
         if head in ("STAT:LAMP?", "STATUS:LAMP?"):

@@ -98,6 +98,7 @@ class SimRig:
         self._servo_axes: dict[str, tuple[SimServo, int]] = {}
         self._grbl_axes: dict[str, tuple[SimGrbl, str]] = {}
         self.lamp: SimLamp | None = None
+        self._selectors: dict[str, tuple[str, int]] = {}  # selector axis -> (which device, unused)
         self.camera = None
         try:
             for name, dev in rig["devices"].items():
@@ -113,12 +114,16 @@ class SimRig:
                 elif dev["type"] == "grbl":
                     self._start(name, self._grbl(name, axes, perr))
                 elif dev["type"] == "lamp":
+                    sel = {n: a for n, a in axes.items() if a["kind"] == "selector"}
                     self.lamp = SimLamp(self.clock, name=name, faults=self.faults,
                                         warmup_s=float(opts.get("warmup_s", 60.0)),
-                                        max_power_w=float(opts.get("max_power_w", 250.0)))
+                                        max_power_w=float(opts.get("max_power_w", 250.0)),
+                                        count=max([a["count"] for a in sel.values()] or [1]))
+                    self._selectors.update({n: ("lamp", 0) for n in sel})
                     self._start(name, self.lamp)
                 elif dev["type"] == "camera":
                     self.camera = self._camera(name)
+                    self._selectors.update({n: ("camera", 0) for n, a in axes.items() if a["kind"] == "selector"})
         except BaseException:
             self.close()
             raise
@@ -176,12 +181,15 @@ class SimRig:
 
     # -- truth -------------------------------------------------------------------------------
     def true_positions(self) -> dict[str, float]:
-        """The physical position of every simulated axis, degrees (with the positioning error)."""
+        """The physical position of every simulated axis: degrees (with the positioning error), or the
+        index of a selector (which flash / camera of a dome is selected)."""
         out = {}
         for axis, (servo, zero) in self._servo_axes.items():
             out[axis] = (servo.true_ticks() - zero) / TICKS_PER_DEG
         for axis, (ctl, letter) in self._grbl_axes.items():
             out[axis] = ctl.true_positions()[letter]
+        for axis, (which, _) in self._selectors.items():
+            out[axis] = int(self.lamp.selected if which == "lamp" else getattr(self.camera, "selected_index", 0))
         return out
 
     def geometry(self):

@@ -67,9 +67,10 @@ class _Interpolator:
         if method == "nearest4" or self.M < 3:
             k = min(4, self.M)
             idx = np.argsort(-cosang, axis=1)[:, :k]
-            ang = np.arccos(np.take_along_axis(cosang, idx, axis=1))
+            nd = self.dirs[idx]  # (N, k, 3); the chord formula is accurate near 0 (arccos is not)
+            ang = 2 * np.arctan2(np.linalg.norm(nd - q[:, None], axis=2), np.linalg.norm(nd + q[:, None], axis=2))
             w = 1.0 / np.maximum(ang, 1e-9)
-            exact = ang[:, 0] < 1e-9
+            exact = ang[:, 0] < 1e-7
             w[exact] = 0
             w[exact, 0] = 1
             return idx, w / w.sum(axis=1, keepdims=True)

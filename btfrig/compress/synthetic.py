@@ -193,14 +193,14 @@ class WovenMaterial:
 
 
 def write_synthetic_stack(path, *, resolution: int = 64, sampling: str = "h2", dtype: str = "float32",
-                          overwrite: bool = True, **material):
+                          overwrite: bool = True, directions=None, **material):
     """Render the woven material into a normtexture stack at ``path`` and return the open stack.
 
-    Both view and light directions are the 81 directions of ``sampling``.
+    Both view and light directions are the 81 directions of ``sampling`` (or ``directions``, (n, 3)).
     """
     from btfrig.stackformat import create_stack, finalize_stack  # noqa: PLC0415
 
-    dirs = sampling_directions(sampling)
+    dirs = sampling_directions(sampling) if directions is None else np.asarray(directions, np.float64)
     mat = WovenMaterial(resolution=resolution, **material)
     stack = create_stack(path, nominal_view_dir=dirs, nominal_light_dir=dirs, resolution=resolution,
                          dtype=dtype, pixels_per_mm=resolution / 20.0, overwrite=overwrite,

@@ -1,0 +1,48 @@
+"""Full-matrix PCA: the out-of-core Dask path (from a zarr stack) agrees with the in-memory one."""
+
+import numpy as np
+
+from btfrig.compress.codecs import decoder, encode
+from btfrig.compress.fullpca import truncated_svd
+from btfrig.stackformat import create_stack, open_stack
+from compress_helpers import small_btf
+
+
+def _err(x, enc):
+    dec = decoder(enc)
+    rec = np.stack([np.stack([dec.texture(v, l) for l in range(x.shape[1])]) for v in range(x.shape[0])])
+    return float(np.sqrt(np.mean((rec - x) ** 2)))
+
+
+def test_out_of_core_from_zarr_matches_exact(tmp_path):
+    x, d = small_btf()
+    st = create_stack(tmp_path / "s.zarr", nominal_view_dir=d, nominal_light_dir=d, resolution=x.shape[2],
+                      pixels_per_mm=1.0)
+    st.group["normtex"][...] = x
+    st = open_stack(tmp_path / "s.zarr")
+    e_ooc = _err(x, encode(st, method="fullpca", components=10, dtype="float32", out_of_core=True))
+    e_mem = _err(x, encode(x, method="fullpca", view_dir=d, light_dir=d, components=10, dtype="float32",
+                           out_of_core=False))
+    assert e_mem > 0
+    assert e_ooc <= e_mem * 1.02  # randomized SVD with power iterations: within 2% of optimal
+
+
+def test_truncated_svd_paths_agree_with_numpy_svd():
+    rng = np.random.default_rng(0)
+    X = (rng.standard_normal((300, 6)) @ rng.standard_normal((6, 400)) + 0.01 * rng.standard_normal((300, 400)))
+    X = X.astype(np.float32)
+    Xc = X - X.mean(0)
+    S = np.linalg.svd(Xc, compute_uv=False)
+    best = np.sqrt(np.sum(S[6:] ** 2))
+    for ooc in (False, True):
+        m, US, Vt = truncated_svd(X, components=6, out_of_core=ooc)
+        assert np.linalg.norm(Xc - US @ Vt) <= best * 1.01
+
+
+def test_randomized_in_memory_path():
+    from btfrig.compress.fullpca import _randomized
+
+    rng = np.random.default_rng(1)
+    X = (rng.standard_normal((200, 5)) @ rng.standard_normal((5, 300))).astype(np.float32)
+    m, US, Vt = _randomized(X, components=5, error_target=None, center=True)
+    np.testing.assert_allclose(m + US @ Vt, X, atol=1e-3)

@@ -54,26 +54,32 @@ def main(argv=None) -> int:
     n_total = len(h2) ** 2
     print(f"# {os.cpu_count()} CPUs, H2 ({len(h2)} x {len(h2)} = {n_total} shots), material {args.material}, "
           f"{len(geoms)} timed shots per row, sim section: {cfg.section('sim')['render']}")
-    print(f"{'what':<44}{'s/shot':>9}{'81x81 min':>11}")
+    print(f"# load average before: {os.getloadavg()[0]:.1f} (the 2 cores are shared: wall times inflate with load;"
+          f" 'cpu s' is this process's CPU time per shot, all threads)")
+    print(f"{'what':<44}{'s/shot':>9}{'cpu s':>8}{'81x81 min':>11}")
     with tempfile.TemporaryDirectory() as tmp:
         for renderer in ("planar", "mitsuba"):
             rig = _StillRig(geoms[0][2], "sample")
             cam = SimCamera(cfg, sim_rig=rig, renderer=renderer)
             cam.capture(0.01, 1.0, Path(tmp) / "warm.dng").wait(600)  # scene load + JIT outside
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for i, (_, _, g) in enumerate(geoms):
                 rig._g = g
                 cam.capture(0.01, 1.0, Path(tmp) / f"{i:06d}.dng").wait(600)
             dt = (time.perf_counter() - t0) / len(geoms)
-            print(f"{'SimCamera ' + renderer + ' shot (render+sensor+DNG)':<44}{dt:>9.3f}{dt * n_total / 60:>11.1f}")
+            dc = (time.process_time() - c0) / len(geoms)
+            name = f"SimCamera {renderer} shot (render+sensor+DNG)"
+            print(f"{name:<44}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
     r = GroundTruthRenderer(args.material, resolution=args.resolution, spp=args.gt_spp)
     r.render(h2.dirs[0], h2.dirs[1])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for v, l, _ in geoms:
         r.render(h2.dirs[v], h2.dirs[l])
     dt = (time.perf_counter() - t0) / len(geoms)
+    dc = (time.process_time() - c0) / len(geoms)
     name = f"ground truth {args.resolution}^2, {args.gt_spp} spp, depth 4"
-    print(f"{name:<44}{dt:>9.3f}{dt * n_total / 60:>11.1f}")
+    print(f"{name:<44}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
+    print(f"# load average after: {os.getloadavg()[0]:.1f}")
     return 0
 
 

@@ -41,3 +41,12 @@ def test_groundtruth_writes_a_complete_stack(tmp_path):
     tex = st.view_slot(0)
     assert np.isfinite(tex).all() and tex[0].mean() > tex[1].mean() > 0  # 60 deg light is dimmer
     assert np.allclose(st.nominal_view_dir, views)
+
+
+@pytest.mark.slow
+def test_dask_workers_give_the_same_stack(tmp_path):
+    views = dir_from_angles(np.radians([0.0, 45.0]), np.radians([0.0, 90.0]))
+    lights = dir_from_angles(np.radians([20.0]), np.radians([0.0]))
+    a = groundtruth("flat", views, lights, 8, dest=tmp_path / "a.zarr", spp=4, seed=3)
+    b = groundtruth("flat", views, lights, 8, dest=tmp_path / "b.zarr", spp=4, seed=3, workers=2)
+    assert np.array_equal(open_stack(a).view_slot(1), open_stack(b).view_slot(1))

@@ -42,6 +42,8 @@ class PlanarRenderer:
         self.patch_rgb = spectral.camera_rgb(refl, lamp=lamp_spd, sensitivities=sens)
         self.tpm = float(plate_texels_per_mm)
         self.plate = geo.plate_bitmap(texels_per_mm=self.tpm, layout=layout)
+        self.white_rgb = self.white_rgb.astype(np.float32)
+        self.patch_rgb = self.patch_rgb.astype(np.float32)
         self.board = geo.chessboard_bitmap(layout=layout)
         self._intensity = None
         # Undistorted normalised ray directions of the sub-pixel samples (fixed per camera).
@@ -51,13 +53,14 @@ class PlanarRenderer:
         v = (np.arange(camera.height)[:, None, None, None] + off[None, None, :, None])
         u, v = np.broadcast_arrays(u, v)
         x, y = camera.undistort_normalized((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy)
-        self._rays = np.stack([x, y, np.ones_like(x)], axis=-1)  # (H, W, s, s, 3)
+        # float32: ray-plane hits to ~1e-7 relative (well below a texel); twice as fast as float64.
+        self._rays = np.stack([x, y, np.ones_like(x)], axis=-1).astype(np.float32)  # (H, W, s, s, 3)
 
     def albedo_rgb(self, x, y, *, target: str) -> np.ndarray:
         """Camera-RGB radiance per unit irradiance of plane points (..., 3) (Lambertian / pi)."""
         L = self.layout
         P, h = L.plate_size / 2, L.opening_size / 2
-        out = np.zeros(np.shape(x) + (3,))
+        out = np.zeros(np.shape(x) + (3,), np.float32)
         on_plate = (np.abs(x) <= P) & (np.abs(y) <= P)
         col = np.clip(((x + P) * 1e3 * self.tpm).astype(int), 0, self.plate.shape[1] - 1)
         row = np.clip(((P - y) * 1e3 * self.tpm).astype(int), 0, self.plate.shape[0] - 1)
@@ -93,16 +96,16 @@ class PlanarRenderer:
         aim = (to_local @ np.append(geometry.lamp_aim_world, 1.0))[:3]
         if self._intensity is None:
             self._intensity = float(self.lamp_cfg["irradiance"]) * float(np.sum((lamp - aim) ** 2))
-        d = self._rays @ cam[:3, :3].T  # ray directions, sample-local
-        o = cam[:3, 3]
+        d = self._rays @ cam[:3, :3].T.astype(np.float32)  # ray directions, sample-local
+        o = cam[:3, 3].astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = -o[2] / d[..., 2]
         hit = np.isfinite(t) & (t > 0)
-        p = o + np.where(hit, t, 0.0)[..., None] * d
+        p = o + np.where(hit, t, np.float32(0))[..., None] * d
         to_lamp = lamp - p
         r2 = np.sum(to_lamp ** 2, axis=-1)
         cos_l = np.clip(to_lamp[..., 2] / np.sqrt(r2), 0.0, None)
         lit = hit & (o[2] > 0) & (lamp[2] > 0)  # the plate is seen and lit from its front only
-        irr = np.where(lit, self._intensity * cos_l / r2, 0.0)
+        irr = np.where(lit, np.float32(self._intensity) * cos_l / r2, np.float32(0))
         rgb = self.albedo_rgb(p[..., 0], p[..., 1], target=target) * irr[..., None]
         return rgb.mean(axis=(2, 3)).astype(np.float32)

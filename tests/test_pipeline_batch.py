@@ -37,10 +37,6 @@ def _batch_cmd(runs, *extra):
 def _decoded(run):
     out = json.loads((run / "artefacts.json").read_text())
     path = run / out["compressed"]
-    if path.suffix == ".npz":
-        from btfrig.pipeline.compressout import read_interim
-
-        return read_interim(path).arrays
     import btfrig
 
     return btfrig.open(path)
@@ -58,13 +54,9 @@ def _assert_same_outputs(a, b):
     np.testing.assert_array_equal(sa.shot_ok[...], sb.shot_ok[...])
     np.testing.assert_array_equal(sa.light_dir[...], sb.light_dir[...])
     da, db = _decoded(a), _decoded(b)
-    if isinstance(da, dict):
-        assert da.keys() == db.keys()
-        for k in da:
-            np.testing.assert_array_equal(da[k], db[k], err_msg=k)
-    else:
-        for v, l in ((0, 0), (3, 2)):
-            np.testing.assert_array_equal(da.texture(v, l), db.texture(v, l))
+    assert da.encoded.arrays.keys() == db.encoded.arrays.keys()
+    for k in da.encoded.arrays:
+        np.testing.assert_array_equal(da.encoded.arrays[k], db.encoded.arrays[k], err_msg=k)
 
 
 @pytest.mark.slow

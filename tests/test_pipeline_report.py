@@ -41,7 +41,7 @@ def test_status_distinguishes_measured_flagged_missing(run):
 def test_timeline_reads_plan_predictions(run):
     tl = timeline(read_journal(run))
     assert tl["predicted_total_s"] == pytest.approx(110.0)
-    assert len(tl["predicted_t_s"]) == 55 and len(tl["actual_t_s"]) == 54
+    assert len(tl["predicted_t_s"]) == 55 and len(tl["actual_t_s"]) == 54 and not tl["predicted_is_even"]
     assert tl["exit_status"] == "success" and tl["actual_total_s"] >= 0
 
 
@@ -70,6 +70,8 @@ def test_report_all_sections_with_inputs(run):
     imgs = _images(text)
     assert len(imgs) == 6 and all(i.startswith(PNG) for i in imgs)  # no BTF: recon shows originals
     assert "no compressed BTF file" in text and "no codec trade table" in text
+    assert "per-view PCA, c=4" not in text  # only as a PNG; the note names the comparison
+    assert "Per-view PCA columns" in text
     assert "<h2>Colour chart: CIEDE2000 per patch</h2>" in text
 
 
@@ -96,3 +98,30 @@ def test_difference_image_is_green_at_zero_error():
     assert np.all(e == 0) and np.all(img[..., 1] == 255) and np.all(img[..., 0] == 0)
     img, e = plots.difference_image(a, np.zeros_like(a))
     assert np.all(img[..., 0] > 0) and e.max() > 0
+
+
+def test_summary_parsers_read_the_postprocess_schema():
+    # the layout btfrig.postprocess.pipeline writes (RUN/postprocess.json)
+    s = {"registration_residuals": {"per_elevation": {"0": {"shots": 5, "ok": 5, "rms_px": 0.21},
+                                                      "30": {"shots": 5, "ok": 0, "rms_px": None},
+                                                      "60": {"shots": 5, "ok": 5, "rms_px": 0.43}}},
+         "colour_chart": {"method": "x", "heldout_de00_mean": 1.0, "heldout_de00_per_patch": [1.0] * 24}}
+    th, r = registration_residuals(s)
+    assert th.tolist() == [0.0, 60.0] and r.tolist() == [0.21, 0.43]
+    de, _ = chart_delta_e(s)
+    assert de.shape == (24,)
+
+
+def test_timeline_spreads_a_total_only_prediction(tmp_path):
+    from btfrig.runformat import RunWriter
+
+    w = RunWriter.create(tmp_path / "r", config_text="{}\n")
+    w.append("start", run_id="x", sampling={"name": "t", "view_dirs": [[0, 0, 1]], "light_dirs": [[0, 0, 1]]})
+    w.append("plan", shots=[{"shot": 0, "role": "sample", "view_index": 0, "light_index": 0}],
+             predicted={"run_s": 30.0, "scheduled_s": 20.0})
+    w.append("exposure", exposures=[{"exposure_s": 0.01}, {"exposure_s": 0.1}])
+    w.append("stop", exit_status="success", frames_total=2)
+    w.close()
+    tl = timeline(read_journal(tmp_path / "r"))
+    assert tl["predicted_is_even"] and tl["predicted_t_s"].tolist() == [15.0, 30.0]
+    assert tl["predicted_named_s"]["scheduled_s"] == 20.0 and tl["n_frames_planned"] == 2

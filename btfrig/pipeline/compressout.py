@@ -8,19 +8,15 @@ its decoder are the compression part's own.
 
 from __future__ import annotations
 
-import importlib
-import io
-import json
 import logging
 from pathlib import Path
 
 import numpy as np
 
-from btfrig.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
-__all__ = ["assemble_pvpca", "write_compressed", "read_interim"]
+__all__ = ["assemble_pvpca", "write_compressed"]
 
 
 def assemble_pvpca(stack, work_dir, *, components: int, transform: str = "linear",
@@ -50,43 +46,12 @@ def assemble_pvpca(stack, work_dir, *, components: int, transform: str = "linear
     return Encoded("pvpca", (V, L, H, W), arrays, params)
 
 
-def _btffile():
-    try:
-        return importlib.import_module("btfrig.compress.btffile")
-    except ModuleNotFoundError:
-        return None
-
-
 def write_compressed(enc, out_dir, *, stem: str, attrs: dict | None = None) -> str:
-    """Write ``enc`` as ``OUT_DIR/STEM.btfz`` via ``btfrig.compress.btffile`` (atomically:
-    temporary name, then rename); returns the file name relative to ``out_dir``.
+    """Write ``enc`` as ``OUT_DIR/STEM.btfz`` (``btfrig.compress.btffile.save_btf``: temporary
+    name, fsync, rename, so a crash never leaves a half-written file under the final name);
+    returns the file name relative to ``out_dir``."""
+    from btfrig.compress.btffile import save_btf
 
-    Until the BTF file module exists, an interim ``STEM.npz`` (arrays + ``params`` JSON)
-    is written instead and a warning says so.
-    """
-    out_dir = Path(out_dir)
-    mod = _btffile()
-    writer = next((getattr(mod, n) for n in ("save_btf", "write_btf", "save") if mod and hasattr(mod, n)), None)
-    if writer is not None:
-        final = out_dir / f"{stem}.btfz"
-        tmp = out_dir / f".{stem}.btfz.tmp"
-        writer(enc, tmp, **({"attrs": attrs} if attrs else {}))
-        tmp.replace(final)
-        return final.name
-    log.warning("btfrig.compress.btffile not available: writing an interim .npz container")
-    buf = io.BytesIO()
-    np.savez(buf, __method__=np.array(enc.method), __shape__=np.asarray(enc.shape),
-             __params__=np.array(json.dumps(enc.params)), **enc.arrays)
-    atomic_write_bytes(out_dir / f"{stem}.npz", buf.getvalue())
-    return f"{stem}.npz"
-
-
-def read_interim(path):
-    """Read an interim ``.npz`` written by :func:`write_compressed` back into an ``Encoded``."""
-    from btfrig.compress.codecs import Encoded
-
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files if not k.startswith("__")}
-        return Encoded(str(z["__method__"]), tuple(int(x) for x in z["__shape__"]), arrays,
-                       json.loads(str(z["__params__"])))
-
+    final = Path(out_dir) / f"{stem}.btfz"
+    save_btf(enc, final, attrs=attrs)
+    return final.name

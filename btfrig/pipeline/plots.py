@@ -194,18 +194,23 @@ def difference_image(original, reconstructed) -> tuple[np.ndarray, np.ndarray]:
 def plot_reconstruction(rows) -> bytes:
     """Original / reconstructed / difference images for chosen directions (Fig. 5.7).
 
-    ``rows`` is a list of ``(label, original (H, W, 3), reconstructed (H, W, 3) or None)``.
+    ``rows`` is a list of ``(label, original (H, W, 3), [(name, reconstructed (H, W, 3)), ...])``.
+    Per direction: top row the original and each reconstruction, bottom row the difference
+    image under each reconstruction (green 0 ... red 255 of the 8-bit RGB error length).
     """
-    fig = Figure(figsize=(9, 3.0 * max(1, len(rows))))
-    for r, (label, orig, rec) in enumerate(rows):
-        panels = [("original", to_srgb8(orig))]
-        if rec is not None:
+    ncol = 1 + max((len(r[2]) for r in rows), default=0)
+    fig = Figure(figsize=(2.4 * ncol, 4.8 * max(1, len(rows))))
+    grid = fig.add_gridspec(2 * max(1, len(rows)), ncol)
+    for r, (label, orig, recs) in enumerate(rows):
+        ax = fig.add_subplot(grid[2 * r, 0])
+        ax.imshow(to_srgb8(orig), interpolation="nearest")
+        ax.set_title(f"{label}\noriginal", fontsize=7)
+        ax.set_axis_off()
+        for c, (name, rec) in enumerate(recs, start=1):
             diff, e = difference_image(orig, rec)
-            panels += [("reconstructed", to_srgb8(rec)), (f"difference (mean {e.mean():.1f}/255)", diff)]
-        for c, (name, img) in enumerate(panels):
-            ax = fig.add_subplot(len(rows), 3, 3 * r + c + 1)
-            ax.imshow(img, interpolation="nearest")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            ax.set_title(f"{label}\n{name}" if c == 0 else name, fontsize=8)
+            for k, (img, title) in enumerate(((to_srgb8(rec), name), (diff, f"difference, mean {e.mean():.1f}/255"))):
+                ax = fig.add_subplot(grid[2 * r + k, c])
+                ax.imshow(img, interpolation="nearest")
+                ax.set_title(title, fontsize=7)
+                ax.set_axis_off()
     return png_bytes(fig)

@@ -106,10 +106,16 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
         if not len(tl["actual_t_s"]):
             return _absent("the journal has no shot records yet")
         txt = (f"<p>Actual duration (journal, wall clock): {_fmt_s(tl['actual_total_s'])}; predicted rig time "
-               f"(plan): {_fmt_s(tl['predicted_total_s'])}")
+               f"(plan, whole run incl. calibration): {_fmt_s(tl['predicted_total_s'])}")
+        named = {k: v for k, v in tl["predicted_named_s"].items() if k != "run_s"}
+        if named:
+            txt += " (sample shots: " + ", ".join(f"{k.replace('_s', '')} {_fmt_s(v)}" for k, v in named.items()) + ")"
         if tl["time_scale"]:
             txt += f"; simulated with time scale {tl['time_scale']} (rig time = wall time x scale)"
-        txt += f". {len(tl['actual_t_s'])} frames written.</p>"
+        txt += (f". {len(tl['actual_t_s'])} of {tl['n_frames_planned']} planned frames written. A simulated run "
+                "with a time scale is bound by rendering, not by the rig, so its wall time is not the rig time.</p>")
+        if tl["predicted_is_even"]:
+            txt += "<p>The plan gives only the total predicted time: the dashed line spreads it evenly.</p>"
         return txt + _img(plots.plot_timeline(tl["actual_t_s"], predicted_t_s=tl["predicted_t_s"],
                                               events=tl["events"]), "timeline")
 
@@ -138,8 +144,9 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
     def recon():
         if st is None:
             return _absent("no normtexture stack")
+        from btfrig.compress.pvpca import slot_pca
+
         btf = None
-        why = "no compressed BTF file"
         if art.compressed is not None:
             import btfrig
 
@@ -151,13 +158,24 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
             ld = st.nominal_light_dir[ls]
             l_idx = int(ls[np.argmin(np.abs(np.degrees(angles_from_dir(ld)[0]) - 40))])
             vdir, ldir = np.asarray(st.view_dir[v, l_idx]), np.asarray(st.light_dir[v, l_idx])
-            orig = np.asarray(st.normtex[v, l_idx], np.float32)
-            rec = np.asarray(btf.texture(vdir, ldir), np.float32) if btf is not None else None
+            slot = st.view_slot(v)
+            orig = slot[l_idx]
+            recs = []
+            if btf is not None:  # the file's reconstruction of this very shot, not an interpolation
+                rec = btf.slot_texture(v, l_idx) if hasattr(btf, "slot_texture") else btf.texture(vdir, ldir)
+                recs.append((f"{btf.method} file ({art.compressed.name})", np.asarray(rec, np.float32)))
+            for c in (8, 4, 2):
+                if c < st.shape[1]:
+                    mean, comps, weights, _ = slot_pca(slot.reshape(st.shape[1], -1), components=c)
+                    recs.append((f"per-view PCA, c={len(comps)}", (mean + weights[l_idx] @ comps).reshape(orig.shape)))
             tv, pv = np.degrees(angles_from_dir(vdir))
             tl_, pl = np.degrees(angles_from_dir(ldir))
-            rows.append((f"view {v} ({tv:.0f},{pv:.0f}) light {l_idx} ({tl_:.0f},{pl:.0f})", orig, rec))
-        note = "" if btf is not None else _absent(f"{why}: showing originals only")
-        return note + _img(plots.plot_reconstruction(rows), "original reconstructed difference")
+            rows.append((f"view {v} ({tv:.0f},{pv:.0f}) light {l_idx} ({tl_:.0f},{pl:.0f})", orig, recs))
+        note = ("" if btf is not None else _absent("no compressed BTF file: showing per-view PCA reconstructions "
+                                                    "computed here only"))
+        return (note + "<p>Per-view PCA columns are computed here from the stack for comparison (seed Fig. 5.7: "
+                "16, 10, 5 components); with c at or above the number of lights the PCA is exact.</p>"
+                + _img(plots.plot_reconstruction(rows), "original reconstructed difference"))
 
     def trade_table():
         if art.trade is None:

@@ -99,45 +99,55 @@ def shot_status(records, *, shot_ok=None):
 
 
 def _plan_predictions(plan):
-    """Predicted per-shot completion times (s since start) and total, from a plan record."""
+    """Predicted total rig time (s), per-shot predicted times if the plan has them, and the
+    plan's named predictions (``plan["predicted"]``: e.g. run_s, scheduled_s, lower_bound_s)."""
     if plan is None:
-        return None, None
-    total = None
-    for key in ("predicted_duration_s", "predicted_s", "eta_s", "duration_s", "predicted_rig_time_s"):
-        if isinstance(plan.get(key), (int, float)):
+        return None, None, {}
+    named = {k: float(v) for k, v in (plan.get("predicted") or {}).items() if isinstance(v, (int, float))}
+    total = named.get("run_s")
+    for key in ("predicted_duration_s", "predicted_s", "eta_s", "duration_s"):
+        if total is None and isinstance(plan.get(key), (int, float)):
             total = float(plan[key])
-            break
     per_shot = None
-    shots = plan.get("shots") or plan.get("plan") or []
-    for key in ("t_end_s", "predicted_t_s", "t_s", "eta_s", "t"):
+    shots = plan.get("shots") or []
+    for key in ("t_end_s", "predicted_t_s", "t_s"):
         if shots and isinstance(shots[0], dict) and key in shots[0]:
             per_shot = np.asarray([s.get(key, np.nan) for s in shots], np.float64)
             break
-    if per_shot is None and total is not None and shots:
-        per_shot = np.linspace(total / len(shots), total, len(shots))  # evenly spread: only the total is known
     if total is None and per_shot is not None and len(per_shot):
         total = float(np.nanmax(per_shot))
-    return per_shot, total
+    return per_shot, total, named
 
 
 def timeline(records) -> dict:
-    """Actual shot times, predicted times, events and durations from the journal (seconds)."""
+    """Actual frame times, predicted times, events and durations from the journal (seconds).
+
+    Without per-shot predictions in the plan, the predicted curve is the plan's total rig
+    time spread evenly over the planned frames (``predicted_is_even``).
+    """
     start, _, _ = _sampling(records)
     t0 = float(start["time"])
     shots = [r for r in records if r.get("type") == "shot"]
     actual = np.asarray([float(r["time"]) - t0 for r in shots], np.float64)
-    plan = next((r for r in records if r.get("type") == "plan"), None)
-    predicted, predicted_total = _plan_predictions(plan)
+    plan = next((r for r in reversed(records) if r.get("type") == "plan"), None)
+    predicted, predicted_total, named = _plan_predictions(plan)
+    stop = next((r for r in reversed(records) if r.get("type") == "stop"), None)
+    exposure = next((r for r in reversed(records) if r.get("type") == "exposure"), None)
+    n_brackets = len((exposure or {}).get("exposures") or [None])
+    n_frames = (stop or {}).get("frames_total") or len((plan or {}).get("shots") or []) * n_brackets
+    even = predicted is None and predicted_total is not None and n_frames
+    if even:
+        predicted = np.linspace(predicted_total / n_frames, predicted_total, int(n_frames))
     events = [(float(r["time"]) - t0, r["type"] + (f": {r.get('kind') or r.get('reason') or ''}"
                                                    if r["type"] == "fault" else ""))
               for r in records if r.get("type") in ("fault", "pause", "resume")]
-    stop = next((r for r in reversed(records) if r.get("type") == "stop"), None)
     end = float(stop["time"]) if stop else float(records[-1]["time"])
     return {"actual_t_s": actual, "predicted_t_s": predicted, "predicted_total_s": predicted_total,
-            "actual_total_s": end - t0, "events": events,
+            "predicted_named_s": named, "predicted_is_even": bool(even),
+            "actual_total_s": end - t0, "events": events, "n_frames_planned": int(n_frames or 0),
             "exit_status": stop.get("exit_status") if stop else "(no stop record: running or crashed)",
-            "time_scale": start.get("time_scale") or (start.get("sim") or {}).get("time_scale"),
-            "n_planned": len((plan or {}).get("shots") or []) or None, "run_id": start.get("run_id")}
+            "time_scale": start.get("time_scale") or ((start.get("config") or {}).get("sim") or {}).get("time_scale"),
+            "run_id": start.get("run_id")}
 
 
 def _walk(obj, names):
@@ -175,9 +185,10 @@ def registration_residuals(summary: dict):
         try:
             items = [(float(k), v if not isinstance(v, dict) else _walk(v, ("rms_px", "median_px", "mean_px")))
                      for k, v in reg.items()]
-            return np.array([t for t, _ in items]), np.array([float(r) for _, r in items])
+            items = [(t, float(r)) for t, r in items if r is not None]  # None: no shot registered there
         except (TypeError, ValueError):
             return None
+        return (np.array([t for t, _ in items]), np.array([r for _, r in items])) if items else None
     th, rs = [], []
     for e in reg:
         if not isinstance(e, dict):
@@ -194,7 +205,7 @@ def chart_delta_e(summary: dict):
     """(delta_e00 per patch, patch names or None) from a postprocess summary, or None."""
     ch = _walk(summary, ("colour_chart", "color_chart", "chart"))
     src = ch if ch is not None else summary
-    de = _walk(src, ("delta_e00", "ciede2000", "delta_e", "dE00", "per_patch"))
+    de = _walk(src, ("heldout_de00_per_patch", "delta_e00", "ciede2000", "delta_e", "dE00", "per_patch"))
     if de is None:
         return None
     if isinstance(de, dict):

@@ -71,3 +71,13 @@ def test_errors_pickle_and_format():
         back = pickle.loads(pickle.dumps(exc))
         assert type(back) is type(exc) and str(back) == str(exc)
     assert pickle.loads(pickle.dumps(DeviceFault("lamp", "f", code=-300))).code == -300
+
+
+def test_docstring_examples():
+    import doctest
+
+    from btfrig.rig import device
+    from btfrig.sim import clock, profile, servo_packet
+
+    for mod in (device, clock, profile, servo_packet):
+        assert doctest.testmod(mod).failed == 0, mod.__name__

@@ -5,12 +5,13 @@ GRBL controller, lamp) for the devices in ``rig.devices`` and one axis Device pe
 ``rig.axes``. With the simulated rig the drivers are the same; only the ports differ
 (``ports=sim_rig.ports``) and the camera is the simulator's.
 
->>> # doctest: +SKIP
->>> with SimRig(cfg, seed=1, time_scale=1000) as sim, Station.from_config(cfg, ports=sim.ports,
-...                                                                       camera=sim.camera) as st:
-...     st.torque(True)
-...     st.move({"rail": 30.0, "yaw": 10.0, "tilt": 45.0, "roll": 0.0}).wait()
-...     st.read_positions()
+Example (``cfg = btfrig.config.load_config("configs/sim-rig.yaml")``)::
+
+    with SimRig(cfg, seed=1, time_scale=1000) as sim, \
+            Station.from_config(cfg, ports=sim.ports, camera=sim.camera) as st:
+        st.move({"rail": 30.0, "yaw": 10.0, "tilt": 45.0, "roll": 0.0}).wait()  # torque goes on
+        st.read_positions()      # {"yaw": 10.02, ...}: what the encoders say
+        sim.true_positions()     # the truth, with the positioning error
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from __future__ import annotations
 import logging
 import time
 
+from btfrig.rig.camera import CameraSelector
 from btfrig.rig.device import DeviceError, Limits, Status, poll_intervals
 from btfrig.rig.dynamixel import ADDR, DynamixelAxis, DynamixelBus, ticks_to_deg
 from btfrig.rig.grbl import GrblAxis, GrblController
-from btfrig.rig.camera import CameraSelector
 from btfrig.rig.lamp import Lamp, LampSelector
 from btfrig.rig.motion import trapezoid_time
 

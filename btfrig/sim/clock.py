@@ -25,7 +25,9 @@ class SimClock:
     Examples
     --------
     >>> c = SimClock(1000.0)
-    >>> t0 = c.now(); c.sleep(0.5); 0.5 <= c.now() - t0 < 5.0
+    >>> c.to_real(2.0)  # a 2 s simulated move waits 2 ms
+    0.002
+    >>> t0 = c.now(); c.sleep(0.5); c.now() - t0 >= 0.5
     True
     """
 

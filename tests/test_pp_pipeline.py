@@ -39,7 +39,7 @@ def test_run_to_stack_matches_truth(run, tmp_path):
     by_vl = {(t["view_index"], t["light_index"]): t for t in truth["shots"].values() if t["role"] == "sample"}
     for (v, l), t in by_vl.items():
         valid = np.asarray(st.valid[v, l])
-        assert valid.mean() > 0.99
+        assert valid.mean() > 0.9 and valid[2:-2, 2:-2].all()  # edge band: plate mixed in
         gt = sample_truth(64, t["light_dir"])
         assert _psnr(np.asarray(st.normtex[v, l]), gt, valid) > 30
         # measured directions replace the nominal ones and are closer to the truth

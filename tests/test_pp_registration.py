@@ -75,7 +75,7 @@ def test_rectify_reproduces_a_smooth_image_and_masks_invalid():
     reg = _frontal_reg()
     yy, xx = np.mgrid[0:240, 0:240].astype(np.float32)
     img = np.stack([xx, yy, xx * 0 + 1], -1)
-    tex, valid = rectify(img, reg, resolution=100)
+    tex, valid = rectify(img, reg, resolution=100, edge_margin_px=0)
     # texel (i, j) centre sits at x = -0.05 + (j + .5) mm -> u = 119.5 + 2 * (x mm)
     j = np.arange(100)
     np.testing.assert_allclose(tex[0, :, 0], 119.5 + 2 * (-50 + j + 0.5), atol=0.05)
@@ -83,12 +83,15 @@ def test_rectify_reproduces_a_smooth_image_and_masks_invalid():
     assert valid.all() and tex.dtype == np.float32
     bad = np.zeros((240, 240), bool)
     bad[119:121, 119:121] = True
-    _, valid = rectify(img, reg, resolution=100, invalid=bad)
+    _, valid = rectify(img, reg, resolution=100, invalid=bad, edge_margin_px=0)
     assert 1 <= (~valid).sum() <= 9
     img2 = img.copy()
     img2[0:5] = np.inf
-    _, valid2 = rectify(img2, reg, resolution=100)
+    _, valid2 = rectify(img2, reg, resolution=100, edge_margin_px=0)
     assert valid2.all()  # the opening does not reach the top rows
+    # by default the band where interpolation reaches across the opening's edge is invalid
+    _, valid3 = rectify(img, reg, resolution=100)
+    assert not valid3[0].any() and not valid3[:, -1].any() and valid3[1:-1, 1:-1].all()
 
 
 def test_rectify_antialiases_fine_detail():
@@ -103,7 +106,7 @@ def test_rectify_antialiases_fine_detail():
 def test_rectify_extreme_resolutions(res):
     reg = _frontal_reg()
     img = np.full((240, 240, 3), 0.25, np.float32)
-    tex, valid = rectify(img, reg, resolution=res, max_samples=8 if res == 1 else 1)
+    tex, valid = rectify(img, reg, resolution=res, max_samples=8 if res == 1 else 1, edge_margin_px=0)
     assert tex.shape == (res, res, 3) and valid.all()
     np.testing.assert_allclose(tex, 0.25, atol=1e-6)
     with pytest.raises(ValueError):

@@ -135,8 +135,9 @@ def prepare_calibration(run, *, settings: dict, out_dir=None, layout=DEFAULT_HOL
         try:
             m = measure_shot(shot["frames"], resolution=settings["white_resolution"], settings=settings,
                              darks=cal.darks, camera=cal.camera, layout=layout, check_pose=False)
-            if not m.valid.all():
-                raise ShotFlag(f"white: {np.count_nonzero(~m.valid)} invalid texels (saturated or outside)")
+            if m.valid.mean() < 0.5:
+                raise ShotFlag(f"white: {np.count_nonzero(~m.valid)} of {m.valid.size} texels invalid (saturated?)")
+            m.texture = _fill_invalid(m.texture, m.valid)
             f0 = shot["frames"][0]  # keyed by the nominal directions, which sample shots look up
             cal.white.add(f0["view_dir"], f0["light_dir"], normal_irradiance(m.texture, m.light_dir))
             n_white += 1
@@ -173,6 +174,19 @@ def _colour(run, cal, cfg, layout, flags, summary):
     summary["colour_chart"] = None
     log.warning("no usable colour chart shot: output stays in white-balanced camera RGB")
     return None
+
+
+def _fill_invalid(tex, valid):
+    """Invalid texels (the opening's edge band, saturated spots) take their nearest valid neighbour's value.
+
+    The white's irradiance map is smooth, so this extrapolation costs little accuracy.
+    """
+    if valid.all():
+        return tex
+    from scipy.ndimage import distance_transform_edt
+
+    _, (ii, jj) = distance_transform_edt(~valid, return_indices=True)
+    return tex[ii, jj]
 
 
 def _config_data(run) -> dict:

@@ -158,7 +158,7 @@ def texel_footprint_px(reg: Registration, *, resolution: int, layout: HolderLayo
 
 
 def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout = DEFAULT_HOLDER,
-            invalid=None, max_samples: int = 8, region=None):
+            invalid=None, max_samples: int = 8, region=None, edge_margin_px: float = 2.0):
     """Resample an image onto the frontal normtexture grid, anti-aliased.
 
     Parameters
@@ -174,6 +174,9 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     region : (x0, y0, size), optional
         Square region of the plane (metres; top-left corner x0, y0 and side) to resample
         instead of the sample opening (used for the colour chart and the plate).
+    edge_margin_px : float
+        Texels of the opening closer than this many image pixels to its edge are invalid:
+        demosaicing and interpolation reach about 2 px, so they mix in the plate.
 
     Returns
     -------
@@ -198,7 +201,7 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     else:
         x0, y0, size = region
     s = size / resolution
-    (fi, fj), _ = texel_footprint_px(reg, resolution=resolution, layout=_Scaled(layout, size))
+    (fi, fj), (mi, mj) = texel_footprint_px(reg, resolution=resolution, layout=_Scaled(layout, size))
     ni = int(np.clip(np.ceil(fi), 1, max_samples))
     nj = int(np.clip(np.ceil(fj), 1, max_samples))
     t = np.arange(resolution, dtype=np.float64)
@@ -217,6 +220,13 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
             badacc[out] += 1.0
     tex = acc / np.float32(ni * nj)
     valid = (badacc <= 1e-6) & np.all(np.isfinite(tex), axis=-1)
+    if region is None and edge_margin_px > 0:
+        bi = min(int(np.ceil(edge_margin_px / max(mi, 1e-9) - 0.5)), (resolution - 1) // 2)
+        bj = min(int(np.ceil(edge_margin_px / max(mj, 1e-9) - 0.5)), (resolution - 1) // 2)
+        if bi > 0:
+            valid[:bi] = valid[-bi:] = False
+        if bj > 0:
+            valid[:, :bj] = valid[:, -bj:] = False
     return (tex[..., 0] if squeeze else tex), valid
 
 

@@ -63,7 +63,7 @@ class Measured:
 
 
 def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None = None, camera=None,
-                 layout=DEFAULT_HOLDER, check_pose: bool = True) -> Measured:
+                 layout=DEFAULT_HOLDER, check_pose: bool = True, registration=None) -> Measured:
     """Decode, merge, register and resample one shot.
 
     Parameters
@@ -79,6 +79,8 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
         Dark frames (raw values above black) per exposure time.
     camera : CameraModel, optional
         Enables the pose, measured directions and the pose check.
+    registration : Registration, optional
+        Use this instead of detecting the markers (benchmarks: the true pose).
 
     Raises
     ------
@@ -105,11 +107,14 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
                                      noise_floor=settings["noise_floor"])
     sat_frac = float(np.mean(np.logical_and.reduce(sats)))
     t2 = time.perf_counter()
-    corners = detect_markers(rad, layout=layout)
-    try:
-        reg = estimate_registration(corners, layout=layout, camera=camera, min_markers=settings["min_markers"])
-    except RegistrationError as exc:
-        raise ShotFlag(f"markers: {exc}") from None
+    if registration is not None:
+        reg = registration
+    else:
+        corners = detect_markers(rad, layout=layout)
+        try:
+            reg = estimate_registration(corners, layout=layout, camera=camera, min_markers=settings["min_markers"])
+        except RegistrationError as exc:
+            raise ShotFlag(f"markers: {exc}") from None
     t3 = time.perf_counter()
     nominal_v = np.asarray(frames[0]["view_dir"], float)
     nominal_l = np.asarray(frames[0]["light_dir"], float)

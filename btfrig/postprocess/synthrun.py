@@ -55,7 +55,8 @@ def make_synthetic_run(run_dir, *, cam: SynthCamera | None = None, view_dirs=Non
     cam = cam or SynthCamera().scaled(0.25)
     vd = small_sampling() if view_dirs is None else np.asarray(view_dirs, float)
     ld = small_sampling() if light_dirs is None else np.asarray(light_dirs, float)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seed)  # poses
+    rng_noise = np.random.default_rng(seed + 7919)  # noise: a noise-free twin run has the same poses
     cfg = {"camera": {"model": "btfrig synthetic", "width": cam.width, "height": cam.height,
                       "intrinsics": {"fx": cam.f_px, "fy": cam.f_px, "cx": float(cam.K[0, 2]), "cy": float(cam.K[1, 2])},
                       "distortion": dict(zip(("k1", "k2", "p1", "p2", "k3"), map(float, cam.dist)))},
@@ -99,7 +100,7 @@ def make_synthetic_run(run_dir, *, cam: SynthCamera | None = None, view_dirs=Non
             v_act, l_act = _actual_dirs(R, t, lamp_cam)
             truth[p["shot"]] = {"R": R, "t": t, "view_dir": v_act, "light_dir": l_act, **p}
             for b, e in enumerate(exps):
-                cfa = render_cfa(cam, R, t, target=p["target"], light_dir=l_act, rng=rng, supersample=supersample,
+                cfa = render_cfa(cam, R, t, target=p["target"], light_dir=l_act, rng=rng_noise, supersample=supersample,
                                  exposure=exposure_scale * e / exposure_s, lamp=lamp, lamp_on=p["role"] != "dark",
                                  noise=noise)
                 name = frame_name(p["shot"], b)

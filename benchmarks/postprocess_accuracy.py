@@ -1,0 +1,182 @@
+"""Postprocessing accuracy against exact ground truth (synthetic stand-in renders).
+
+Prints three tables:
+
+1. Registration: RMS geometric error of the rectified texture in normtexture pixels
+   (true image position of each texel centre mapped back through the estimated pose),
+   per view elevation, with the marker count, the pose error, and whether the shot
+   would be flagged (postprocess thresholds).
+2. Colour: held-out (leave-one-out) CIEDE2000 of the chart, noise-free spectral
+   baseline and through the whole pipeline (rendered chart + white reference).
+3. Radiometry: per-shot PSNR (linear, data range 1.0 = perfect white) of the normtexture
+   against the truth, split into the parts due to noise (noisy vs noise-free twin
+   run), registration (estimated vs true pose, noise-free), and colour (the fitted
+   correction applied to the exact camera RGB of the sample).
+
+Usage: ``python benchmarks/postprocess_accuracy.py [--scale 1.0] [--resolution 1024]``
+(scale 1.0 = the seed's raw size 3032 x 2008).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.frames import angle_between, dir_from_angles
+from btfrig.holder import DEFAULT_HOLDER as L
+from btfrig.postprocess import spectra
+from btfrig.postprocess.camcal import CameraModel
+from btfrig.postprocess.colourcal import fit_colour_correction
+from btfrig.postprocess.markers import detect_markers
+from btfrig.postprocess.pipeline import postprocess_run, process_sample_shot
+from btfrig.postprocess.raw import decode_raw
+from btfrig.postprocess.registration import Registration, RegistrationError, estimate_registration, image_to_plane
+from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
+from btfrig.postprocess.synthetic import (SAMPLE_PATCHES, SynthCamera, look_at_pose, perturb_pose, project_points,
+                                          render_cfa, sample_truth, sample_weights, write_dng)
+
+
+def registration_table(cam, res, thetas, n_phi, tmp):
+    s = DEFAULT_SETTINGS
+    camm = CameraModel(cam.K, np.asarray(cam.dist, float), (cam.width, cam.height))
+    xy = L.texel_centres(res).reshape(-1, 2)[::97]
+    print(f"\n## Registration: RMS error of the rectified geometry, normtexture px ({res}x{res}), "
+          f"raw {cam.width}x{cam.height}")
+    print(f"{'theta_v':>7} {'shots':>5} {'markers':>7} {'pose rms':>9} {'H rms':>8} {'max':>7} "
+          f"{'view err deg':>12} {'flagged':>7}")
+    for th in thetas:
+        errs, herrs, nm, verr, flagged = [], [], [], [], 0
+        for k in range(n_phi):
+            rng = np.random.default_rng(1000 * th + k)
+            R, t = look_at_pose(dir_from_angles(np.deg2rad(th), 0.4 + 2 * np.pi * k / n_phi), cam.distance)
+            R, t = perturb_pose(R, t, rng, rot_deg=0.3, trans_m=0.0005)
+            cfa = render_cfa(cam, R, t, target="sample", light_dir=[0, 0, 1], exposure=1.0, rng=rng, supersample=2)
+            write_dng(tmp / "r.dng", cfa, black_level=cam.black_level, white_level=cam.white_level)
+            rgb = decode_raw(tmp / "r.dng").rgb
+            corners = detect_markers(rgb)
+            nm.append(len(corners))
+            try:
+                reg = estimate_registration(corners, camera=camm, min_markers=s["min_markers"])
+                hreg = estimate_registration(corners, min_markers=s["min_markers"])
+            except RegistrationError:
+                flagged += 1
+                continue
+            uv = project_points(np.c_[xy, np.zeros(len(xy))], R, t, cam)
+            for r, acc in ((reg, errs), (hreg, herrs)):
+                e = (image_to_plane(r, uv) - xy) / (L.opening_size / res)
+                acc.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))))
+            verr.append(float(np.rad2deg(angle_between(reg.view_dir, -R.T @ t))))
+            from btfrig.postprocess.registration import texel_footprint_px
+
+            _, (mi, mj) = texel_footprint_px(reg, resolution=res)
+            est = reg.residual_px * np.sqrt(8.0 / reg.n_corners) / min(mi, mj)
+            flagged += int(reg.residual_px > s["max_residual_px"] or est > s["max_registration_error_texels"])
+
+        def f(v, agg):
+            return f"{agg(v):.3f}" if v else "-"
+
+        print(f"{th:>7} {n_phi:>5} {np.mean(nm):>7.1f} {f(errs, lambda v: np.sqrt(np.mean(np.square(v)))):>9} "
+              f"{f(herrs, lambda v: np.sqrt(np.mean(np.square(v)))):>8} {f(errs, max):>7} "
+              f"{f(verr, np.mean):>12} {flagged:>7}")
+
+
+def colour_baseline():
+    r = spectra.chart_reflectances()
+    cam = spectra.camera_rgb(r) / spectra.camera_rgb(np.ones(31))
+    return fit_colour_correction(cam, spectra.reference_srgb(r), homogeneous_only=False)
+
+
+def psnr(a, b, valid):
+    mse = float(np.mean((np.asarray(a, np.float64)[valid] - np.asarray(b, np.float64)[valid]) ** 2))
+    return 10 * np.log10(1.0 / mse) if mse > 0 else float("inf")
+
+
+def radiometry(cam, res, tmp, thetas):
+    from btfrig.postprocess.calibrate import group_shots, prepare_calibration
+    from btfrig.runformat import read_run
+
+    vd = np.array([dir_from_angles(np.deg2rad(t), 0.4) for t in thetas])
+    ld = np.array([dir_from_angles(0, 0), dir_from_angles(np.deg2rad(45), 3.0)])
+    runs = {}
+    for noise in (True, False):
+        d = tmp / f"run_noise{int(noise)}"
+        t0 = time.perf_counter()
+        from btfrig.postprocess.synthrun import make_synthetic_run
+
+        truth = make_synthetic_run(d, cam=cam, view_dirs=vd, light_dirs=ld, white="all", seed=5, noise=noise)
+        print(f"(rendered {'noisy' if noise else 'noise-free'} run in {time.perf_counter() - t0:.0f} s)", flush=True)
+        run = read_run(d)
+        settings = {**DEFAULT_SETTINGS, "resolution": res}
+        cal = prepare_calibration(run, settings=settings)
+        runs[noise] = (run, cal, truth)
+    cc_summary = runs[True][1].summary["colour_chart"]
+    # colour part: the fitted correction applied to the exact white-referenced camera RGB of the sample
+    cal_clean = runs[False][1]
+    xy = L.texel_centres(res)
+    w = sample_weights(xy, box=L.opening_size / res)
+    refl = spectra.chart_reflectances()[list(SAMPLE_PATCHES)]
+    cam_rgb = w @ (spectra.camera_rgb(refl) / spectra.camera_rgb(np.ones(31)))
+    colour_only = cal_clean.colour.apply(cam_rgb.astype(np.float32))
+    truth_n = sample_truth(res, [0, 0, 1])
+    psnr_colour = psnr(colour_only, truth_n, np.ones((res, res), bool))
+    print(f"\n## Radiometry: PSNR (dB, linear, data range 1.0) of the {res}x{res} normtexture vs truth")
+    print(f"{'theta_v':>7} {'theta_l':>7} {'total':>7} {'noise':>7} {'registr.':>8} {'colour':>7} "
+          f"{'true pose, no noise':>20}")
+    for shot_n, shot_c in zip(group_shots(runs[True][0], "sample"), group_shots(runs[False][0], "sample")):
+        t = runs[False][2]["shots"][shot_c["shot"]]
+        gt = sample_truth(res, t["light_dir"])
+        tex_n, val_n, *_ = process_sample_shot(shot_n, runs[True][1], resolution=res)
+        tex_c, val_c, *_ = process_sample_shot(shot_c, cal_clean, resolution=res)
+        reg_true = Registration(H=np.eye(3), camera=cal_clean.camera, R=t["R"], t=t["t"])
+        try:
+            m = measure_shot(shot_c["frames"], resolution=res, settings=cal_clean.settings, darks=cal_clean.darks,
+                             camera=cal_clean.camera, registration=reg_true)
+        except ShotFlag as exc:
+            print(f"{shot_c['shot']}: {exc}")
+            continue
+        E, _ = cal_clean.white.lookup(shot_c["frames"][0]["view_dir"], shot_c["frames"][0]["light_dir"],
+                                      resolution=res)
+        tex_t = cal_clean.colour.apply(m.texture / E)
+        v = val_n & val_c & m.valid
+        if not v.any():
+            print(f"{np.rad2deg(np.arccos(t['view_dir'][2])):>7.0f}  flagged")
+            continue
+        print(f"{np.rad2deg(np.arccos(t['view_dir'][2])):>7.0f} {np.rad2deg(np.arccos(t['light_dir'][2])):>7.0f} "
+              f"{psnr(tex_n, gt, v):>7.2f} {psnr(tex_n, tex_c, v):>7.2f} {psnr(tex_c, tex_t, v):>8.2f} "
+              f"{psnr_colour:>7.2f} {psnr(tex_t, gt, v):>20.2f}")
+    return cc_summary
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", type=float, default=1.0, help="raw size as a fraction of 3032 x 2008")
+    ap.add_argument("--resolution", type=int, default=1024)
+    ap.add_argument("--azimuths", type=int, default=2)
+    ap.add_argument("--skip-radiometry", action="store_true")
+    args = ap.parse_args(argv)
+    cam = SynthCamera().scaled(args.scale)
+    tmp = Path(tempfile.mkdtemp(prefix="pp_acc_"))
+    try:
+        registration_table(cam, args.resolution, [0, 15, 30, 45, 60, 70, 75, 80, 85], args.azimuths, tmp)
+        base = colour_baseline()
+        print("\n## Colour: held-out (leave-one-out) CIEDE2000 on the 24 ColorChecker patches")
+        print(f"{'source':<42} {'method':<18} {'mean':>6} {'max':>6}")
+        for name, sc in base.candidates.items():
+            print(f"{'noise-free spectra (Nikon 5100, D65)':<42} {name:<18} {sc.mean():>6.2f} {sc.max():>6.2f}")
+        if not args.skip_radiometry:
+            cc = radiometry(cam, args.resolution, tmp, [0, 30, 60, 75])
+            if cc:
+                for name, sc in cc["candidates"].items():
+                    print(f"{'pipeline: rendered chart, noisy':<42} {name:<18} {sc['mean']:>6.2f} {sc['max']:>6.2f}")
+                print(f"chosen: {cc['method']} (white rule {cc['white_rule']})")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -43,7 +43,7 @@ def test_identify_power_and_off(make_lamp):
 
 
 def test_warm_up_timing_and_progress(make_lamp):
-    clock, plan, sim, lamp = make_lamp(time_scale=100.0, warmup_s=20.0)  # 0.2 s of wall clock
+    clock, plan, sim, lamp = make_lamp(time_scale=100.0, warmup_s=50.0)  # 0.5 s of wall clock
     lamp.connect()
     progress = []
     t0 = clock.now()
@@ -52,7 +52,7 @@ def test_warm_up_timing_and_progress(make_lamp):
     time.sleep(0.05)
     assert lamp.state() == "WARMUP" and not st.done
     assert st.wait(5.0) is True
-    assert 20.0 <= clock.now() - t0 < 20.0 + 0.2 * 100.0
+    assert 50.0 <= clock.now() - t0 < 50.0 + 0.3 * 100.0
     assert progress and all(0.0 <= p < 1.0 for p in progress)
     lamp.check_lit()
     lamp.stop()

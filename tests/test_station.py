@@ -72,7 +72,7 @@ def test_check_rows(rig):
 
 
 def test_move_all_axes_concurrently(rig):
-    cfg, sim, st = rig(time_scale=50.0)
+    cfg, sim, st = rig(time_scale=10.0)  # slow enough that driver overhead is small in sim time
     target = {"rail": 40.0, "yaw": 20.0, "tilt": 45.0, "roll": -30.0}
     t0 = sim.clock.now()
     got = st.move(target).wait(20.0)

@@ -50,3 +50,25 @@ def test_dask_workers_give_the_same_stack(tmp_path):
     a = groundtruth("flat", views, lights, 8, dest=tmp_path / "a.zarr", spp=4, seed=3)
     b = groundtruth("flat", views, lights, 8, dest=tmp_path / "b.zarr", spp=4, seed=3, workers=2)
     assert np.array_equal(open_stack(a).view_slot(1), open_stack(b).view_slot(1))
+
+
+def test_texels_see_their_own_point_of_the_relief():
+    # Plaster holes are dark under a steep light: the texel image must correlate with the
+    # heightfield sampled at the texel centres in the holder's orientation, not a mirrored one.
+    from btfrig.holder import DEFAULT_HOLDER
+    from btfrig.sim.materials import heightfield, load_material
+
+    res = 48
+    r = GroundTruthRenderer("plaster", resolution=res, spp=8, max_depth=2)
+    lum = r.render([0, 0, 1], dir_from_angles(np.radians(10.0), 0.0))[..., 1]
+    x, y, z, _ = heightfield(load_material("plaster"), texels_per_mm=2.0)
+    tc = DEFAULT_HOLDER.texel_centres(res)
+    j = np.clip(np.round((tc[..., 0] - x[0]) / (x[1] - x[0])).astype(int), 0, len(x) - 1)
+    i = np.clip(np.round((y[0] - tc[..., 1]) / (y[0] - y[1])).astype(int), 0, len(y) - 1)
+    zt = z[i, j]
+
+    def corr(a):
+        return np.corrcoef(a.ravel(), lum.ravel())[0, 1]
+
+    right = corr(zt)
+    assert right > 0.3 and right > corr(zt[::-1]) + 0.2 and right > corr(zt[:, ::-1]) + 0.2

@@ -192,3 +192,12 @@ def test_relative_moves_home_on_connect_and_stall(make_rail):
     ctl.command("G90")
     ctl.home()
     assert sim.true_positions()["X"] == 0.0  # until homing
+
+
+def test_settings_that_break_the_plan_are_warned(make_rail, caplog):
+    clock, plan, sim, ctl, ax = make_rail()
+    ax.velocity_deg_s, ax.accel_deg_s2 = 45.0, 100.0  # the controller has $110=1800 (30 deg/s), $120=60
+    with caplog.at_level(logging.WARNING, logger="btfrig.rig.grbl"):
+        ax.connect()
+    assert "max rate $110=1800 deg/min caps the configured 45 deg/s" in caplog.text
+    assert "acceleration $120=60 deg/s^2 differs from the configured 100" in caplog.text

@@ -222,6 +222,14 @@ class GrblAxis:
         if self.ctl.alarm is not None:
             self.ctl.unlock()
         self.ctl.command("G90")
+        rate, accel = self.ctl.settings.get(f"$11{self._index}"), self.ctl.settings.get(f"$12{self._index}")
+        if rate is not None and rate / 60.0 < self.velocity_deg_s - 1e-9:
+            log.warning("%s: controller max rate $11%d=%g deg/min caps the configured %g deg/s: moves take longer "
+                        "than planned", self.name, self._index, rate, self.velocity_deg_s)
+        want = getattr(self, "accel_deg_s2", None)
+        if accel is not None and want is not None and abs(accel - want) > 1e-6 * max(1.0, want):
+            log.warning("%s: controller acceleration $12%d=%g deg/s^2 differs from the configured %g: planned move "
+                        "times will be off", self.name, self._index, accel, want)
 
     def close(self) -> None:
         """The controller is closed by its owner (the Station)."""

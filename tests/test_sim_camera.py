@@ -58,3 +58,14 @@ def test_mitsuba_capture_follows_the_target(tmp_path):
     chart = read_dng_raw(cam.capture(0.01, 1.0, tmp_path / "c.dng").wait(60)["path"]).astype(float)
     centre = np.s_[150:230, 200:310]
     assert white[centre].mean() > chart[centre].mean() + 200
+
+
+def test_lamp_power_scales_the_frame(tmp_path):
+    class Lamp:
+        power_w = 75.0
+
+    rig = FakeRig(shot(0.0), target="white")
+    cam = SimCamera(CFG, sim_rig=rig, renderer="planar")
+    full = cam.render_radiance(name="a")
+    rig.lamp = Lamp()
+    assert np.allclose(cam.render_radiance(name="a"), 0.5 * full)

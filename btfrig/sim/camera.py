@@ -62,6 +62,13 @@ def _rig_target(sim_rig) -> str:
     return "sample"
 
 
+def _lamp_power_factor(sim_rig, nominal_power_w: float) -> float:
+    """Lamp output relative to the nominal power (1 when the rig has no power set-point)."""
+    lamp = getattr(sim_rig, "lamp", None)
+    power = getattr(lamp, "power_w", None)
+    return 1.0 if not isinstance(power, (int, float)) else float(power) / nominal_power_w
+
+
 def _lamp_lit(sim_rig) -> bool:
     for attr in ("lamp_lit", "lamp_is_lit"):
         f = getattr(sim_rig, attr, None)
@@ -108,6 +115,7 @@ class SimCamera(Camera):
         er, gr = cam.get("exposure_range_s", [1e-4, 30.0]), cam.get("gain_range", [1.0, 16.0])
         self.exposure_limits = Limits(float(er[0]), float(er[1]), "s")
         self.gain_limits = Limits(float(gr[0]), float(gr[1]), "x")
+        self.nominal_power_w = float(sim["lamp"]["nominal_power_w"])
         self.renderer_name = renderer or sim["renderer"]
         self.renderer = make_renderer(config, renderer=self.renderer_name)
         self.model = camera_model_from_config(config)
@@ -123,7 +131,10 @@ class SimCamera(Camera):
         if not _lamp_lit(self.sim_rig):
             return np.zeros((self.model.height, self.model.width, 3), np.float32)
         geometry = self.sim_rig.geometry()
-        return self.renderer.render(geometry, target=_rig_target(self.sim_rig), seed=shot_seed(self.seed, "r" + name))
+        img = self.renderer.render(geometry, target=_rig_target(self.sim_rig), seed=shot_seed(self.seed, "r" + name))
+        # Rendering is linear in the lamp's intensity, so the set power scales the result exactly.
+        k = _lamp_power_factor(self.sim_rig, self.nominal_power_w)
+        return img if k == 1.0 else img * np.float32(k)
 
     def capture(self, exposure_s: float, gain: float, dest_path, *, timeout: float | None = None) -> Status:
         """Render, expose, write ``dest_path`` atomically; see :meth:`btfrig.rig.camera.Camera.capture`."""
@@ -136,7 +147,8 @@ class SimCamera(Camera):
         if not dest.parent.is_dir():
             return Status.failed(self.name, CaptureFailed(self.name, f"directory {dest.parent} does not exist"))
         kinds = self.faults.tick("camera") if self.faults is not None else set()
-        # Render now (the rig holds still during the exposure), transfer in the background.
+        # Render now, in the caller's thread (the exposure: the rig must hold still), then
+        # let the transfer time pass in the background; the Status completes after the write.
         try:
             data = self._frame_bytes(exposure_s, gain, dest.name, kinds)
         except Exception as exc:

@@ -42,6 +42,8 @@ LAMP = Section({
     "temperature_k": Field(float, default=6000.0, range=(1000.0, 20000.0), doc="blackbody temperature"),
     "irradiance": Field(float, default=1.0, range=(0.0, 1e6),
                         doc="irradiance at the aim point, spectrum normalised to unit luminance weight"),
+    "nominal_power_w": Field(float, default=150.0, range=(1e-3, 1e6),
+                             doc="lamp power at which `irradiance` holds; output scales with the set power"),
     "cutoff_deg": Field(float, default=30.0, range=(1.0, 89.0), doc="spot cone half angle"),
     "beam_deg": Field(float, default=25.0, range=(1.0, 89.0), doc="spot full-intensity half angle"),
 }, doc="The lamp (a spot aimed at ShotGeometry.lamp_aim_world).")

@@ -46,3 +46,14 @@ def test_randomized_in_memory_path():
     X = (rng.standard_normal((200, 5)) @ rng.standard_normal((5, 300))).astype(np.float32)
     m, US, Vt = _randomized(X, components=5, error_target=None, center=True)
     np.testing.assert_allclose(m + US @ Vt, X, atol=1e-3)
+
+
+def test_transcoding_a_decoder_out_of_core():
+    from btfrig.compress.codecs import DecodedSource
+
+    x, d = small_btf()
+    pv = decoder(encode(x, method="pvpca", view_dir=d, light_dir=d, components=12, dtype="float32"))
+    src = DecodedSource(pv, view_dir=d, light_dir=d)
+    e_ooc = _err(x, encode(src, method="fullpca", components=10, dtype="float32", out_of_core=True))
+    e_mem = _err(x, encode(x, method="fullpca", view_dir=d, light_dir=d, components=10, dtype="float32"))
+    assert e_ooc <= e_mem * 1.05

@@ -1,1 +1,13 @@
-"""btfrig.compress."""
+"""btfrig.compress: BTF codecs, BTF files and evaluation (knows nothing of hardware).
+
+- :mod:`~btfrig.compress.codecs`: ``encode(stack_or_array, method=..., **options) -> Encoded``,
+  ``decoder(encoded)`` (``texture(v, l)``, ``texels(v, l, t)``), the ``METHODS`` registry:
+  ``pvpca`` (per-view PCA), ``fullpca`` (full-matrix PCA, Dask out of core), ``clusterpca``
+  (per-cluster PCA of ABRDFs), ``pvcluster`` (per-view clustered PCA), ``dfmf`` (Bonn DFMF).
+- :mod:`~btfrig.compress.btffile`: native ``.btfz`` files (``write_btf``, ``save_btf``,
+  ``read_btf``, ``open_btf``); :mod:`~btfrig.compress.ubo2014`: Bonn ``.btf`` export/import.
+- :mod:`~btfrig.compress.evaluate`: the :class:`BTF` object (``texture``, ``eval`` with
+  ``interp="nearest" | "nearest4" | "barycentric"``); ``btfrig.open(path)`` returns one.
+- :mod:`~btfrig.compress.metrics`: RMSE, PSNR (explicit data range), SSIM on tone-mapped images.
+- :mod:`~btfrig.compress.synthetic`: the hard woven test material.
+"""

@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     rows += [(f"spp={s}", {"spp": s}) for s in spps]
     rows += [(f"max_depth={d}", {"max_depth": d}) for d in ([2, 4] if args.quick else [2, 4, 8])]
     rows += [(f"mesh_texels_per_mm={m:g}", {"mesh_texels_per_mm": m}) for m in ([1, 4] if args.quick else [1, 4, 8])]
-    rows += [("resolution_scale=2", {"resolution_scale": 2.0}), ("integrator=direct", {"integrator": "direct"}),
+    rows += [("resolution_scale=2", {"resolution_scale": 2}), ("integrator=direct", {"integrator": "direct"}),
              ("spectral=false (RGB)", {"spectral": False}),
              ("RGB + direct", {"spectral": False, "integrator": "direct"}),
              ("RGB + direct + spp=64", {"spectral": False, "integrator": "direct", "spp": 64})]

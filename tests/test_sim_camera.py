@@ -25,6 +25,11 @@ def test_planar_capture_writes_a_deterministic_dng(tmp_path):
     c = read_dng_raw(tmp_path / "000002_b0.dng")
     assert a.shape == (384, 512) and np.array_equal(a, b) and not np.array_equal(a, c)
     assert 256 < np.median(a) < 4095  # a sensible exposure at 10 ms
+    import rawpy
+
+    with rawpy.imread(str(info["path"])) as r:  # AsShotNeutral (camera RGB of the lamp's white)
+        wb = np.array(r.camera_whitebalance[:3])
+    assert np.allclose(1 / wb, cam.colour_tags[1], rtol=1e-3) and cam.colour_tags[1][1] == 1.0
 
 
 def test_exposure_saturates_and_lamp_off_gives_a_dark_frame(tmp_path):

@@ -18,6 +18,7 @@ import numpy as np
 
 from btfrig.rig.camera import Camera, CaptureFailed, DiskFull, write_frame
 from btfrig.rig.device import DeviceTimeout, Limits, Status
+from btfrig.sim import spectral
 from btfrig.sim.cameramodel import camera_model_from_config
 from btfrig.sim.dng import dng_bytes
 from btfrig.sim.materials import load_material
@@ -116,6 +117,8 @@ class SimCamera(Camera):
         self.exposure_limits = Limits(float(er[0]), float(er[1]), "s")
         self.gain_limits = Limits(float(gr[0]), float(gr[1]), "x")
         self.nominal_power_w = float(sim["lamp"]["nominal_power_w"])
+        self.colour_tags = spectral.dng_colour_tags(self.sensor["camera_model"], sim["lamp"]["spectrum"],
+                                                    float(sim["lamp"]["temperature_k"]))
         self.renderer_name = renderer or sim["renderer"]
         self.renderer = make_renderer(config, renderer=self.renderer_name)
         self.model = camera_model_from_config(config)
@@ -176,7 +179,8 @@ class SimCamera(Camera):
         raw = expose(radiance, exposure_s=exposure_s, gain=gain, sensor=self.sensor,
                      seed=shot_seed(self.seed, name))
         data = dng_bytes(raw, black_level=self.black, white_level=self.white,
-                         model=f"btfrig SimCamera {self.sensor['camera_model']}")
+                         model=f"btfrig SimCamera {self.sensor['camera_model']}",
+                         color_matrix=self.colour_tags[0], as_shot_neutral=self.colour_tags[1])
         if "corrupt_file" in kinds:
             data = data[: len(data) // 3]
         return data

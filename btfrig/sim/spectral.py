@@ -22,7 +22,7 @@ import numpy as np
 __all__ = [
     "WAVELENGTHS", "DLAMBDA", "camera_sensitivities", "lamp_spectrum", "cie_xyz_cmfs",
     "colorchecker_reflectances", "camera_rgb", "xyz_white_scale", "XYZ_TO_LINEAR_SRGB",
-    "mi_spectrum", "srgb_to_camera_matrix",
+    "mi_spectrum", "srgb_to_camera_matrix", "dng_colour_tags",
 ]
 
 WAVELENGTHS = np.arange(380.0, 781.0, 5.0)
@@ -148,3 +148,24 @@ def srgb_to_camera_matrix(model: str = "Nikon 5100 (NPL)", kind: str = "D65",
     white = np.pi * camera_rgb(1.0, lamp=lamp, sensitivities=sens)
     m *= (white / (m @ np.ones(3)))[:, None]
     return m
+
+
+@functools.lru_cache(maxsize=4)
+def dng_colour_tags(model: str = "Nikon 5100 (NPL)", kind: str = "D65", temperature_k: float = 6000.0):
+    """(ColorMatrix1, AsShotNeutral) for the DNG: XYZ -> camera RGB fitted on the 24 patches.
+
+    ColorMatrix1 is scaled so the D65 white maps to camera RGB with maximum 1 (DNG
+    convention); AsShotNeutral is the camera RGB of the lamp's white, maximum 1.
+    Informative for other raw readers only: btfrig calibrates colour from the chart.
+    """
+    lamp = lamp_spectrum(kind, temperature_k)
+    sens = camera_sensitivities(model)
+    refl = colorchecker_reflectances()
+    cam = camera_rgb(refl, lamp=lamp, sensitivities=sens)
+    xyz = np.einsum("pn,n,nk->pk", refl, lamp, cie_xyz_cmfs()) * DLAMBDA / np.pi
+    m, *_ = np.linalg.lstsq(xyz, cam, rcond=None)
+    m = m.T
+    d65 = np.array([0.95047, 1.0, 1.08883])
+    m /= (m @ d65).max()
+    white = camera_rgb(1.0, lamp=lamp, sensitivities=sens)
+    return m, tuple(float(v) for v in white / white.max())

@@ -132,6 +132,7 @@ class Engine:
     _pos: dict | None = None
     _readback: dict | None = None
     _lamp: bool | None = None
+    _target: str | None = None
     _abort_sig: int | None = None
     _t0: float = 0.0
     _n0: int = 0
@@ -173,8 +174,7 @@ class Engine:
             try:
                 return status.wait(0.05)
             except DeviceTimeout:
-                if status.done:
-                    raise  # the operation itself timed out
+                pass  # either not done yet, or done with its own timeout: the loop's next turn tells
 
     # -- running -----------------------------------------------------------------------------
     def run(self, steps) -> str:
@@ -237,10 +237,15 @@ class Engine:
 
     # -- steps -------------------------------------------------------------------------------
     def _do_set_target(self, a):
+        if a["target"] == self._target:
+            return
         self._finish_pending()
         self.rig.set_target(a["target"])
+        self._target = a["target"]
 
     def _do_lamp(self, a):
+        if a["on"] == self._lamp:
+            return  # e.g. already on since the auto-exposure (a second ON would restart an HMI warm-up)
         self._finish_pending()
         if a["on"]:
             try:
@@ -249,7 +254,6 @@ class Engine:
                 self._fault(exc, None)
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc)) from exc
         else:
-            self._finish_pending()
             self.rig.station.lamp_off()
         self._lamp = a["on"]
 

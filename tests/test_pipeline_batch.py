@@ -119,6 +119,16 @@ def test_failing_run_is_reported_and_others_finish(tmp_path):
     # the stand-in's texture is the frame itself; bilinear demosaicing of the blue gradient costs ~3e-3
     assert np.median(np.abs(st.normtex[0, 1] - lambert(16, st.nominal_light_dir[1]))) < 5e-3
     assert not (bad / "normtextures.zarr").exists()
+    # the slot-split per-view PCA assembles to exactly what the codec computes in one process
+    from btfrig.compress.codecs import encode
+
+    import btfrig
+
+    ref = encode(st, method="pvpca", components=4)
+    got = btfrig.open(good / "sample.pvpca.btfz").encoded
+    assert ref.arrays.keys() == got.arrays.keys()
+    for k in ref.arrays:
+        np.testing.assert_array_equal(ref.arrays[k], got.arrays[k], err_msg=k)
 
 
 def test_shot_marker_detects_a_changed_chunk(tmp_path):
@@ -143,3 +153,26 @@ def test_shot_marker_detects_a_changed_chunk(tmp_path):
 def test_unknown_processor_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown shot processor"):
         shotwork.get_processor("nope")
+
+
+@pytest.mark.slow
+def test_existing_scheduler_and_full_matrix_codec(tmp_path):
+    """``--scheduler`` path: a cluster started elsewhere; the full-matrix codec runs as Dask arrays on it."""
+    from distributed import LocalCluster
+
+    from btfrig.compress.codecs import decoder, encode
+
+    run = make_run(tmp_path / "run")[0]
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                      processes=True) as cluster:
+        (o,) = run_batch([run], scheduler=cluster.scheduler_address, processor="standin", codec="fullpca",
+                         components=4)
+    assert o.status == "done", o.reason
+    assert o.outputs["compressed"] == "sample.fullpca.btfz" and o.slots_redone == 0
+    import btfrig
+
+    btf = btfrig.open(run / o.outputs["compressed"])
+    st = open_stack(run / "normtextures.zarr")
+    ref = decoder(encode(st, method="fullpca", components=4, out_of_core=False))
+    assert btf.method == "fullpca"
+    assert np.abs(btf.slot_texture(2, 3) - ref.texture(2, 3)).max() < 0.02

@@ -39,7 +39,8 @@ def _demo(args) -> int:
     from btfrig.pipeline.demo import run_demo
 
     result = run_demo(out=args.out, sampling=args.sampling, resolution=args.resolution, material=args.material,
-                      full=args.full, config=args.config, seed=args.seed, spp=args.spp)
+                      full=args.full, config=args.config, seed=args.seed, spp=args.spp,
+                      time_scale=args.time_scale, brackets=args.brackets)
     print(json.dumps({k: str(v) for k, v in result.items()}, indent=1))
     return 0
 
@@ -77,6 +78,9 @@ def register(subparsers) -> None:
     p.add_argument("--config", default="configs/sim-rig.yaml", help="rig config (default configs/sim-rig.yaml)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel")
+    p.add_argument("--time-scale", type=float, default=None, help="simulated rig speed-up (default 1000)")
+    p.add_argument("--brackets", type=int, default=None, choices=(1, 2, 3),
+                   help="most exposures per shot (auto exposure; default 3)")
     p.add_argument("--full", action="store_true", help="the full 81x81 H2 measurement at 256x256")
     p.set_defaults(func=_demo)
 

@@ -35,9 +35,10 @@ log = logging.getLogger(__name__)
 __all__ = ["run_demo", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed"]
 
 #: Default settings: finish well inside 15 minutes on 2 cores.
-DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0}
+DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0,
+            "brackets": 3}
 #: ``--full``: the seed's full measurement, 81 x 81 H2 at 256 x 256.
-FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 16, "time_scale": 1000.0}
+FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 16, "time_scale": 1000.0, "brackets": 3}
 
 #: The reduced demo scheme: 13 directions (pole, 6 at 30 deg, 6 at 60 deg) -> 169 sample shots.
 DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))
@@ -71,8 +72,8 @@ def new_demo_dir(out_root) -> Path:
     raise FileExistsError(f"{out_root}: cannot make a new demo directory")
 
 
-def _derive_config(src: Path, dest: Path, *, material: str, resolution: int, spp: int) -> Path:
-    """The rig config with the demo's material, render and postprocess settings."""
+def _derive_config(src: Path, dest: Path, *, material: str, resolution: int, spp: int, brackets: int) -> Path:
+    """The rig config with the demo's material, render, exposure and postprocess settings."""
     data = yaml.safe_load(src.read_text()) or {}
     sim = data.setdefault("sim", {}) or {}
     data["sim"] = sim
@@ -80,6 +81,9 @@ def _derive_config(src: Path, dest: Path, *, material: str, resolution: int, spp
     sim.setdefault("renderer", "mitsuba")
     sim.setdefault("render", {})["spp"] = int(spp)
     data.setdefault("postprocess", {})["resolution"] = int(resolution)
+    acq = data.setdefault("acquisition", {}) or {}
+    data["acquisition"] = acq
+    acq.setdefault("exposure", {})["max_brackets"] = int(brackets)
     atomic_write_bytes(dest, yaml.safe_dump(data, sort_keys=False).encode())
     return dest
 
@@ -134,7 +138,8 @@ def _stack_progress(stack_path, n_shots):
 
 
 def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, full=False,
-             config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, stream=None) -> dict:
+             config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, brackets=None,
+             stream=None) -> dict:
     """Run the whole simulated measurement; returns the paths of what it produced.
 
     Parameters
@@ -154,7 +159,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     stream = stream if stream is not None else sys.stderr
     base = dict(FULL if full else DEFAULTS)
     for k, v in (("sampling", sampling), ("resolution", resolution), ("material", material), ("spp", spp),
-                 ("time_scale", time_scale)):
+                 ("time_scale", time_scale), ("brackets", brackets)):
         if v is not None:
             base[k] = v
     config = Path(config)
@@ -165,7 +170,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     stream.write(f"btfrig demo: writing to {d}\n")
     samp = str(demo_sampling_csv(d / "sampling.csv")) if base["sampling"] == "demo" else base["sampling"]
     cfg = _derive_config(config, d / "rig.yaml", material=base["material"], resolution=base["resolution"],
-                         spp=base["spp"])
+                         spp=base["spp"], brackets=base["brackets"])
     run = d / "run"
     timings = {}
     t0 = time.monotonic()

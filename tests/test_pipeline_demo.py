@@ -1,0 +1,78 @@
+"""Tests for btfrig.pipeline.demo: output directories, config derivation, and one tiny real demo."""
+
+import base64
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+from btfrig.pipeline import demo
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "sim-rig.yaml"
+
+
+def test_new_demo_dir_never_reuses_an_existing_one(tmp_path):
+    a = demo.new_demo_dir(tmp_path)
+    (a / "keep.txt").write_text("earlier result")
+    b = demo.new_demo_dir(tmp_path)
+    assert a != b and b.parent == a.parent and not any(b.iterdir())
+    assert (a / "keep.txt").read_text() == "earlier result"
+
+
+def test_demo_sampling_csv_is_a_valid_scheme(tmp_path):
+    from btfrig.acquisition.sampling import get_sampling
+
+    s = get_sampling(str(demo.demo_sampling_csv(tmp_path / "s.csv")))
+    assert len(s.dirs) == 13
+    assert sorted(set(round(t) for t in s.theta_deg)) == [0, 30, 60]
+
+
+@pytest.mark.skipif(not CONFIG.exists(), reason="configs/sim-rig.yaml not present")
+def test_derived_config_validates(tmp_path):
+    from btfrig.config import load_config
+
+    p = demo._derive_config(CONFIG, tmp_path / "rig.yaml", material="plaster", resolution=32, spp=2, brackets=1)
+    cfg = load_config(p)
+    assert cfg.section("sim")["material"] == "plaster" and cfg.section("sim")["render"]["spp"] == 2
+    assert cfg.section("acquisition")["exposure"]["max_brackets"] == 1
+    assert cfg.data["postprocess"]["resolution"] == 32
+
+
+def test_missing_config_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="rig config not found"):
+        demo.run_demo(out=tmp_path, config=tmp_path / "nope.yaml")
+    assert not any(tmp_path.iterdir())  # nothing created for a demo that cannot start
+
+
+@pytest.mark.slow
+@pytest.mark.mitsuba
+@pytest.mark.skipif(not CONFIG.exists(), reason="configs/sim-rig.yaml not present")
+def test_tiny_demo_end_to_end(tmp_path, monkeypatch):
+    """The real chain (simulated rig + Mitsuba, postprocess, pvpca, UBO2014 export, report), tiny."""
+    monkeypatch.chdir(ROOT)
+    csv = tmp_path / "tiny.csv"
+    csv.write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n40,240\n")
+    log = tmp_path / "progress.txt"
+    with open(log, "w") as stream:
+        res = demo.run_demo(out=tmp_path / "out", sampling=str(csv), resolution=16, spp=2, brackets=1,
+                            material="plaster", config=CONFIG, stream=stream)
+    progress = log.read_text()
+    for stage in ("measure", "postprocess", "compress", "export", "trade", "report"):
+        assert f"[{stage}] done" in progress, progress
+    for k in ("stack", "compressed", "exported", "report"):
+        assert Path(res[k]).exists(), k
+    import btfrig
+
+    btf = btfrig.open(res["compressed"])
+    assert btf.shape[:2] == (4, 4) and btf.resolution == (16, 16)
+    html = Path(res["report"]).read_text()
+    imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', html)
+    assert len(imgs) >= 6 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in imgs)
+    info = json.loads((Path(res["dir"]) / "demo.json").read_text())
+    assert set(info["timings_s"]) >= {"measure", "postprocess", "compress", "export", "report"}
+    trade = json.loads((Path(res["run"]) / "codec_trade.json").read_text())
+    assert any(r["codec"] == "pvpca" and "rmse" in r for r in trade["rows"])
+    print(f"tiny demo: {info['total_s']:.0f} s", file=sys.stderr)

@@ -38,6 +38,8 @@ def main(argv=None) -> int:
     ap.add_argument("--shots", type=int, default=24)
     ap.add_argument("--resolution", type=int, default=256)
     ap.add_argument("--gt-spp", type=int, default=16)
+    ap.add_argument("--dask-views", type=int, default=4)
+    ap.add_argument("--dask-lights", type=int, default=6)
     args = ap.parse_args(argv)
 
     cfg = load_config(args.config)
@@ -79,6 +81,18 @@ def main(argv=None) -> int:
     dc = (time.process_time() - c0) / len(geoms)
     name = f"ground truth {args.resolution}^2, {args.gt_spp} spp, depth 4"
     print(f"{name:<44}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
+    # In-process (llvm already threads over every core) vs a Dask local cluster, one view slot per task.
+    from btfrig.sim.groundtruth import groundtruth
+
+    views, lights = h2.dirs[: args.dask_views], h2.dirs[: args.dask_lights]
+    for workers in (0, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            groundtruth(args.material, views, lights, args.resolution, dest=Path(tmp) / "gt.zarr",
+                        spp=args.gt_spp, workers=workers)
+            dt = (time.perf_counter() - t0) / (len(views) * len(lights))
+        name = f"groundtruth() {len(views)}x{len(lights)}, workers={workers} (incl. start)"
+        print(f"{name:<44}{dt:>9.3f}{'':>8}{dt * n_total / 60:>11.1f}")
     print(f"# load average after: {os.getloadavg()[0]:.1f}")
     return 0
 

@@ -112,3 +112,22 @@ def test_saturating_even_at_minimum_warns(tmp_path):
     d = choose_exposure(scene, [0], [1], policy=p, exposure_range=(1e-4, 30.0))
     assert d["exposures"][0]["exposure_s"] == pytest.approx(0.001)
     assert any("saturate" in w for w in d["warnings"])
+
+
+def test_opening_mask_follows_the_geometry():
+    from btfrig.acquisition.exposure import opening_mask
+    from btfrig.config import load_config
+    from btfrig.rig.kinematics import RigModel
+
+    cfg = load_config("configs/sim-rig.yaml")
+    rig = RigModel.from_config(cfg)
+    cam = cfg.section("camera")
+    shape = (cam["height"], cam["width"])
+    frontal = opening_mask(rig.forward(rig.solve([0, 0, 1], dir_from_angles(np.radians(40), 0.0)).positions),
+                           cam, shape=shape)
+    oblique = opening_mask(rig.forward(rig.solve(dir_from_angles(np.radians(60), 0.0), [0, 0, 1]).positions),
+                           cam, shape=shape)
+    # 80 mm of the 100 mm opening at 1 m with f = 1666.7 px: about 133 px square when frontal
+    assert frontal.sum() == pytest.approx(133.3 ** 2, rel=0.05)
+    assert frontal[shape[0] // 2, shape[1] // 2]
+    assert oblique.sum() == pytest.approx(0.5 * frontal.sum(), rel=0.08)  # foreshortened by cos 60

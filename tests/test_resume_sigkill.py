@@ -43,7 +43,7 @@ def test_sigkill_resume_equals_uninterrupted_run(tmp_path):
         while _journal_lines(run) <= before + (1 if before else 2) and proc.poll() is None:
             assert time.monotonic() < deadline, "no progress"
             time.sleep(0.01)
-        time.sleep(float(rng.uniform(0.0, 0.6)))
+        time.sleep(float(rng.uniform(0.0, 0.3)))
         if proc.poll() is not None:
             finished = True
             break
@@ -57,7 +57,7 @@ def test_sigkill_resume_equals_uninterrupted_run(tmp_path):
     if not finished:
         r = run_btfrig("resume", run, "--quiet")
         assert r.returncode == 0, r.stderr
-    assert kills >= N_KILLS or finished
+    assert kills >= N_KILLS, f"the run finished after only {kills} kills"
 
     run_rec = read_run(run)
     st = run_rec.status()

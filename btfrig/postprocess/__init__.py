@@ -1,1 +1,24 @@
-"""btfrig.postprocess."""
+"""btfrig.postprocess: raw shots of a run -> registered, colour-calibrated normtextures.
+
+Reads the run directory only (``btfrig.runformat.read_run``); knows nothing of hardware.
+Stages, each a plain function over arrays:
+
+=====================  ==========================================================
+:mod:`.raw`            DNG -> linear camera RGB (DN above black), saturation mask
+:mod:`.hdr`            exposure bracket -> radiance (DN/s), validity
+:mod:`.markers`        ArUco corners, refined as intersections of sub-pixel edges
+:mod:`.registration`   pose / homography, anti-aliased resampling, actual directions
+:mod:`.camcal`         Zhang calibration from the chessboard shots
+:mod:`.radiometry`     dark frames, white reference (exact / separable / nearest)
+:mod:`.colourcal`      chart -> colour correction picked by leave-one-out CIEDE2000
+:mod:`.normtextures`   edge blending (tileability), previews
+:mod:`.shots`          one shot through decode, HDR, registration, resampling
+:mod:`.calibrate`      the run's calibration (darks, camera, white, colour)
+:mod:`.pipeline`       the whole run: stack + JSON summary, progress/ETA, Dask option
+:mod:`.synthetic`,     a stand-in renderer and run writer with exact truth (tests,
+:mod:`.synthrun`       benchmarks); not the rig simulator
+=====================  ==========================================================
+
+Entry points: ``btfrig postprocess RUN`` (:mod:`.cli`), :func:`.pipeline.postprocess_run`,
+and :class:`.pipeline.ShotProcessor` for ``btfrig batch``.
+"""

@@ -29,7 +29,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from btfrig.acquisition.plan import Step
 from btfrig.fileio import sha256_file
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
@@ -178,7 +177,7 @@ class Engine:
 
     # -- running -----------------------------------------------------------------------------
     def run(self, steps) -> str:
-        """Execute ``steps`` (an iterable of :class:`Step`); return the exit status."""
+        """Execute ``steps`` (an iterable of :class:`btfrig.acquisition.plan.Step`); return the exit status."""
         self.state = "running"
         self._t0, self._n0 = time.monotonic(), self.done_frames
         self._install_signals()

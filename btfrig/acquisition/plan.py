@@ -9,6 +9,8 @@ Two layers, after bluesky's plans-are-data:
 2. :func:`plan_steps` turns the ordered shots into messages (:class:`Step`): ``set_target``,
    ``lamp``, ``move``, ``settle``, ``capture``, ``checkpoint``, skipping frames that are
    already verified. The engine executes them; ``--dry-run`` only walks them.
+3. :func:`prepare_plan` does both for a config: solve every pose, build, schedule, number,
+   and predict the duration (lexicographic, scheduled, lower bound).
 
 Calibration shots (see :mod:`btfrig.acquisition.schema`): ``white`` "cross" takes the white
 target at every view with the light nearest the normal and at the frontal view with every
@@ -29,11 +31,13 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from btfrig.acquisition.schedule import AxisModel, lexicographic_order, lower_bound, predict_time, schedule_order
 from btfrig.frames import angles_from_dir, dir_from_angles
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Step", "ShotGroup", "PlanShots", "build_shots", "plan_steps", "frame_count", "ROLE_TARGET"]
+__all__ = ["Step", "ShotGroup", "PlanShots", "build_shots", "plan_steps", "frame_count", "prepare_plan",
+           "settle_function", "ROLE_TARGET"]
 
 #: The target in the holder for each role (dark frames leave whatever is there).
 ROLE_TARGET = {"sample": "sample", "white": "white", "chart": "chart", "geocal": "geocal", "dark": None}
@@ -224,3 +228,76 @@ def describe_dirs(view_dir, light_dir) -> str:
     tl, pl = angles_from_dir(light_dir)
     return (f"view ({np.degrees(tv):.0f}, {np.degrees(pv):.0f}) deg / "
             f"light ({np.degrees(tl):.0f}, {np.degrees(pl):.0f}) deg")
+
+
+def prepare_plan(cfg, *, sampling=None) -> dict:
+    """Solve and schedule every shot of ``cfg``; nothing moves.
+
+    Returns
+    -------
+    dict
+        ``sampling`` (Sampling), ``shots`` (ordered, numbered), ``unreachable`` (list of
+        (view_index, light_index, reason)), ``notes``, ``model`` (AxisModel), ``rig`` (RigModel),
+        ``predicted`` ({"lexicographic_s", "scheduled_s", "lower_bound_s", "run_s"}: the first
+        three for the sample shots, the last for the whole plan).
+    """
+    from btfrig.acquisition.sampling import get_sampling
+    from btfrig.rig.kinematics import RigModel, Unreachable
+
+    acq = cfg.section("acquisition")
+    samp = get_sampling(sampling or acq["sampling"])
+    rig = RigModel.from_config(cfg)
+    model = AxisModel.from_rig(rig)
+    reasons = {}
+
+    def solve(v, l):
+        try:
+            return rig.solve(v, l).positions
+        except Unreachable as exc:
+            reasons[(tuple(np.round(v, 9)), tuple(np.round(l, 9)))] = exc.reason
+            return None
+
+    ps = build_shots(samp.dirs, solve, calibration=acq["calibration"])
+    cam = cfg.section("camera")
+    transfer = float(cam.get("transfer_time_s", 0.0))
+    ex = [acq["exposure"]["exposure_s"]]
+    home = np.array([rig.home()[n] for n in model.names])
+    order_cfg = acq["schedule"]
+    ordered, start, pred = [], home, {}
+    n_total = sum(len(g.shots) for g in ps.groups)
+    for g in ps.groups:
+        p = model.positions_array(g.shots, start=start)
+        if order_cfg["order"] == "tour" and g.shots[0]["positions"] is not None:
+            budget = order_cfg["budget_s"] * len(g.shots) / max(n_total, 1)
+            order = schedule_order(model, p, transfer_s=transfer, exposures_s=ex, neighbours=order_cfg["neighbours"],
+                                   budget_s=budget, start=start, max_passes=order_cfg["max_passes"]).order
+        else:
+            order = lexicographic_order(g.shots)
+        if g.name == "sample":
+            pred["lexicographic_s"] = predict_time(model, p, lexicographic_order(g.shots), exposures_s=ex,
+                                                   transfer_s=transfer, start=start)
+            pred["scheduled_s"] = predict_time(model, p, order, exposures_s=ex, transfer_s=transfer, start=start)
+            pred["lower_bound_s"] = lower_bound(model, p, exposures_s=ex, transfer_s=transfer)
+        ordered += [g.shots[i] for i in order]
+        start = p[order[-1]]
+    shots = [{"shot": i, **s} for i, s in enumerate(ordered)]
+    p_all = model.positions_array(shots, start=home)
+    pred["run_s"] = predict_time(model, p_all, np.arange(len(shots)), exposures_s=ex, transfer_s=transfer,
+                                 start=home)
+    unreachable = []
+    for v, li in ps.unreachable:
+        key = (tuple(np.round(samp.dirs[v], 9)), tuple(np.round(samp.dirs[li], 9)))
+        unreachable.append((v, li, reasons.get(key, "unreachable")))
+    return {"sampling": samp, "shots": shots, "unreachable": unreachable, "notes": ps.notes, "model": model,
+            "rig": rig, "predicted": pred, "exposures_guess": ex, "transfer_s": transfer}
+
+
+def settle_function(model: AxisModel):
+    """``settle(prev, pos) -> seconds``: the longest settle of the axes that move (all when prev is None)."""
+    names = model.names
+
+    def settle(prev, pos):
+        moved = [i for i, n in enumerate(names) if prev is None or prev.get(n) != pos.get(n)]
+        return float(max((model.settle[i] for i in moved), default=0.0))
+
+    return settle

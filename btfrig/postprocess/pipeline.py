@@ -66,10 +66,12 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=DEFAULT_HOLD
         m.info["timing_s"]["calibrate"] = round(time.perf_counter() - t0, 4)
         m.info.update(white_rule=how, valid_fraction=round(float(valid.mean()), 6))
         return tex, valid, m.view_dir, m.light_dir, True, m.info
-    except (ShotFlag, ValueError) as exc:
+    except Exception as exc:  # noqa: BLE001 - one bad shot is flagged, never fatal, never used
         r = resolution
+        reason = str(exc) if isinstance(exc, (ShotFlag, ValueError)) else f"{type(exc).__name__}: {exc}"
+        log.debug("shot %s flagged: %s", shot.get("shot"), reason, exc_info=not isinstance(exc, ShotFlag))
         return (np.zeros((r, r, 3), np.float32), np.zeros((r, r), bool), nv / np.linalg.norm(nv),
-                nl / np.linalg.norm(nl), False, {"reason": str(exc)})
+                nl / np.linalg.norm(nl), False, {"reason": reason})
 
 
 class ShotProcessor:

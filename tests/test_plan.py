@@ -100,3 +100,16 @@ def test_real_rig_h1_plan_is_complete():
     assert len(g["geocal"].shots) >= 10
     assert "chart" in g and "white" in g
     assert len(g["sample"].shots) + len(ps.unreachable) == len(dirs) ** 2
+
+
+def test_shots_carry_achieved_and_requested_directions():
+    cfg = load_config("configs/sim-rig.yaml")
+    rig = RigModel.from_config(cfg)
+    dirs = get_sampling("h1").dirs[[0, 20]]
+    ps = build_shots(dirs, lambda v, l: rig.solve(v, l), calibration={**CAL, "geocal_poses": 0})
+    same = [s for s in ps.groups[0].shots if s["view_index"] == s["light_index"]]
+    assert len(same) == 2
+    for s in same:  # view == light: the solver moves the light by the minimum separation
+        sep = np.degrees(np.arccos(np.clip(np.dot(s["view_dir"], s["light_dir"]), -1, 1)))
+        assert sep == pytest.approx(cfg.section("rig")["min_separation_deg"], abs=0.01)
+        assert s["requested_light_dir"] == s["requested_view_dir"] and s["pose_notes"]

@@ -414,7 +414,8 @@ class Engine:
             "shot", shot=s["shot"], role=s["role"], view_index=s["view_index"], light_index=s["light_index"],
             view_dir=s["view_dir"], light_dir=s["light_dir"], exposure_s=p.exposure["exposure_s"],
             gain=p.exposure["gain"], bracket_index=p.bracket_index, target=s["target"], lamp=s["lamp"],
-            file=p.file, sha256=sha, commanded=p.commanded, readback=p.readback, attempt=p.attempt)
+            file=p.file, sha256=sha, commanded=p.commanded, readback=p.readback, attempt=p.attempt,
+            **{k: s[k] for k in ("requested_view_dir", "requested_light_dir", "pose_notes") if k in s})
         self.done_frames += 1
 
     def _fault(self, exc: BaseException, shot, *, retry=None):

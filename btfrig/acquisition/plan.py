@@ -72,12 +72,26 @@ class PlanShots:
     notes: list[str]
 
 
-def _shot(role, view_dir, light_dir, positions, *, view_index=None, light_index=None, lamp=True):
-    return {"role": role, "target": ROLE_TARGET[role], "lamp": lamp,
-            "view_index": view_index, "light_index": light_index,
-            "view_dir": None if view_dir is None else [float(x) for x in view_dir],
-            "light_dir": None if light_dir is None else [float(x) for x in light_dir],
-            "positions": None if positions is None else {k: float(v) for k, v in positions.items()}}
+def _vec(d):
+    return None if d is None else [float(x) for x in np.asarray(d, dtype=np.float64)]
+
+
+def _shot(role, view_dir, light_dir, pose, *, view_index=None, light_index=None, lamp=True):
+    """A shot dict. ``pose``: None, a positions dict, or a Pose-like object (``positions``,
+    ``achieved_view_dir``, ``achieved_light_dir``, ``notes``). ``view_dir``/``light_dir`` of the
+    shot are what the commanded pose achieves (the solver may move the light away from the view,
+    see :mod:`btfrig.rig.kinematics`); the requested ones are kept as ``requested_*``."""
+    positions = getattr(pose, "positions", pose)
+    out = {"role": role, "target": ROLE_TARGET[role], "lamp": lamp,
+           "view_index": view_index, "light_index": light_index,
+           "view_dir": _vec(getattr(pose, "achieved_view_dir", view_dir)),
+           "light_dir": _vec(getattr(pose, "achieved_light_dir", light_dir)),
+           "positions": None if positions is None else {k: float(v) for k, v in positions.items()}}
+    if view_dir is not None:
+        out["requested_view_dir"], out["requested_light_dir"] = _vec(view_dir), _vec(light_dir)
+    if getattr(pose, "notes", None):
+        out["pose_notes"] = list(pose.notes)
+    return out
 
 
 def _first_reachable(solve, candidates):
@@ -97,8 +111,9 @@ def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_d
         Sampling directions, sample-local unit vectors; used for views and (unless
         ``light_dirs``) lights.
     solve : callable
-        ``solve(view_dir, light_dir) -> dict[str, float] | None``: axis positions
-        (axis units) of a pose realizing the pair, or None when unreachable.
+        ``solve(view_dir, light_dir) -> Pose | dict[str, float] | None``: the pose
+        (:class:`btfrig.rig.kinematics.Pose`, or just its axis positions) realizing the pair,
+        or None when unreachable.
     calibration : dict
         The ``acquisition.calibration`` config section.
 
@@ -252,7 +267,7 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
 
     def solve(v, l):
         try:
-            return rig.solve(v, l).positions
+            return rig.solve(v, l)
         except Unreachable as exc:
             reasons[(tuple(np.round(v, 9)), tuple(np.round(l, 9)))] = exc.reason
             return None

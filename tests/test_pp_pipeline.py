@@ -109,3 +109,17 @@ def test_dask_workers_give_the_same_stack(run, tmp_path):
     a, b = open_stack(tmp_path / "a.zarr"), open_stack(tmp_path / "b.zarr")
     np.testing.assert_array_equal(np.asarray(a.normtex[...]), np.asarray(b.normtex[...]))
     np.testing.assert_array_equal(np.asarray(a.view_dir[...]), np.asarray(b.view_dir[...]))
+
+
+def test_shot_processor_for_batch(run):
+    from btfrig.pipeline.shotwork import get_processor
+    from btfrig.postprocess.calibrate import group_shots
+    from btfrig.runformat import read_run
+
+    d, _ = run
+    proc = get_processor("auto", resolution=16)
+    calib = proc.prepare(str(d))
+    assert proc.grid(str(d), calib)["resolution"] == (16, 16)
+    shot = group_shots(read_run(d), "sample")[0]
+    res = proc.process_shot(str(d), shot, calib)
+    assert res.ok and res.texture.shape == (16, 16, 3) and res.info["markers"] == 8

@@ -27,7 +27,7 @@ from btfrig.compress.synthetic import WovenMaterial, h2_directions
 
 SETTINGS = [
     ("pvpca", {"components": 4}), ("pvpca", {"components": 8}), ("pvpca", {"components": 16}),
-    ("pvpca", {"components": 32}),
+    ("pvpca", {"components": 32}), ("pvpca", {"components": 32, "error_target": 0.019}),
     ("fullpca", {"components": 16}), ("fullpca", {"components": 32}), ("fullpca", {"components": 64}),
     ("clusterpca", {"clusters": 8, "components": 4}), ("clusterpca", {"clusters": 16, "components": 8}),
     ("dfmf", {"components": 16}), ("dfmf", {"components": 64}),
@@ -67,7 +67,7 @@ def evaluate(name, x, dirs, method, opts, *, truth=None, tmp: Path):
 
 
 def fmt_table(rows):
-    cols = ["material", "method", "components", "clusters", "bytes", "ratio", "encode_s", "decode_ms_per_texture",
+    cols = ["material", "method", "components", "clusters", "error_target", "bytes", "ratio", "encode_s", "decode_ms_per_texture",
             "decode_s_per_Mquery_nearest", "rmse", "psnr_db", "ssim"]
     if any("psnr_vs_truth_db" in r for r in rows):
         cols.append("psnr_vs_truth_db")
@@ -106,22 +106,34 @@ def main(argv=None):
     ap.add_argument("--out", default="benchmarks/out")
     ap.add_argument("--stack", nargs="*", default=[], help="ground-truth normtexture stacks to include")
     ap.add_argument("--quick", action="store_true", help="pvpca c=16 and pvcluster only")
+    ap.add_argument("--skip-woven", action="store_true", help="only the --stack materials")
+    ap.add_argument("--noise", type=float, default=0.0,
+                    help="also run each --stack with Gaussian noise (sigma = NOISE x data range) as input, "
+                         "scored against the clean stack as ground truth")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     dirs = h2_directions()
     materials = []
-    t0 = time.perf_counter()
-    x = WovenMaterial(resolution=args.res).render(dirs, dirs)
-    print(f"woven {args.res}x{args.res}, 81x81: rendered in {time.perf_counter() - t0:.1f} s, "
-          f"data range (99.9th pct) {data_range(x):.4f}", flush=True)
-    materials.append(("woven", x, dirs, None))
+    if not args.skip_woven:
+        t0 = time.perf_counter()
+        x = WovenMaterial(resolution=args.res).render(dirs, dirs)
+        print(f"woven {args.res}x{args.res}, 81x81: rendered in {time.perf_counter() - t0:.1f} s, "
+              f"data range (99.9th pct) {data_range(x):.4f}", flush=True)
+        materials.append(("woven", x, dirs, None))
     for sp in args.stack:
         from btfrig.stackformat import open_stack  # noqa: PLC0415
 
         st = open_stack(sp)
         xs = np.stack([st.view_slot(v) for v in range(st.shape[0])])
-        materials.append((Path(sp).stem, xs, np.asarray(st.nominal_view_dir), None))
+        if not np.allclose(st.nominal_view_dir, st.nominal_light_dir):
+            raise SystemExit(f"{sp}: the benchmark expects the same view and light sampling")
+        name = f"{Path(sp).stem} ({xs.shape[0]}x{xs.shape[1]} dirs, {xs.shape[2]}^2)"
+        materials.append((name, xs, np.asarray(st.nominal_view_dir), None))
+        if args.noise > 0:
+            rs = np.random.default_rng(0)
+            noisy = (xs + rs.normal(0, args.noise * data_range(xs), xs.shape)).astype(np.float32)
+            materials.append((name + f" +noise {args.noise:g}", noisy, np.asarray(st.nominal_view_dir), xs))
     settings = SETTINGS if not args.quick else [s for s in SETTINGS if s[0] in ("pvcluster",)
                                                  or s == ("pvpca", {"components": 16})]
     rows = []

@@ -61,12 +61,14 @@ class _Interpolator:
         q = _unit(q, "query directions").reshape(-1, 3)
         if method not in INTERPOLATIONS:
             raise ValueError(f"interp must be one of {INTERPOLATIONS}, not {method!r}")
-        cosang = np.clip(q @ self.dirs.T, -1, 1)
+        cosang = q @ self.dirs.T  # only compared (argmax/argsort); no clip needed
         if method == "nearest" or self.M == 1:
             return np.argmax(cosang, axis=1)[:, None], np.ones((len(q), 1))
         if method == "nearest4" or self.M < 3:
             k = min(4, self.M)
-            idx = np.argsort(-cosang, axis=1)[:, :k]
+            idx = np.argpartition(-cosang, k - 1, axis=1)[:, :k] if self.M > k else np.tile(np.arange(k), (len(q), 1))
+            order = np.argsort(-np.take_along_axis(cosang, idx, axis=1), axis=1)
+            idx = np.take_along_axis(idx, order, axis=1)
             nd = self.dirs[idx]  # (N, k, 3); the chord formula is accurate near 0 (arccos is not)
             ang = 2 * np.arctan2(np.linalg.norm(nd - q[:, None], axis=2), np.linalg.norm(nd + q[:, None], axis=2))
             w = 1.0 / np.maximum(ang, 1e-9)

@@ -112,10 +112,18 @@ class PerViewPCA:
                 raise ValueError(f"pvpca: ncomp has shape {self.ncomp.shape}, expected ({V},)")
             self.offs = np.concatenate([[0], np.cumsum(self.ncomp)])
             self.mean = load(a, "mean").reshape(V, H * W, 3)
-            self.comps = load(a, "comps").reshape(-1, H * W, 3)
-            self.weights = load(a, "weights")
-            if len(self.comps) != self.offs[-1] or self.weights.shape != (L, self.offs[-1]):
-                raise ValueError("pvpca: component arrays do not match ncomp")
+            C = np.asarray(a["comps"])
+            if C.shape != (self.offs[-1], H * W * 3):
+                raise ValueError(f"pvpca: comps have shape {C.shape}, expected ({self.offs[-1]}, {H * W * 3})")
+            # texel-major (H*W, components, 3), kept in the stored dtype: a texel query reads one
+            # contiguous run, and float16 files stay half the size in memory; the per-component
+            # storage scale is folded into the weights instead
+            self.comps_t = np.ascontiguousarray(C.reshape(-1, H * W, 3).transpose(1, 0, 2))
+            sc = a.get("comps.scale")
+            self.cscale = np.ones(len(C), np.float32) if sc is None else np.asarray(sc, np.float32).reshape(-1)
+            self.weights = load(a, "weights") * self.cscale[None, :]
+            if self.weights.shape != (L, self.offs[-1]):
+                raise ValueError("pvpca: weights do not match ncomp")
             self.log = enc.params.get("transform") == "log"
 
         def _out(self, x):
@@ -124,7 +132,8 @@ class PerViewPCA:
         def texture(self, v: int, l: int) -> np.ndarray:
             V, L, H, W = self.shape
             o0, o1 = self.offs[v], self.offs[v + 1]
-            x = self.mean[v] + np.tensordot(self.weights[l, o0:o1], self.comps[o0:o1], axes=1)
+            x = self.mean[v] + np.einsum("k,tkc->tc", self.weights[l, o0:o1],
+                                         self.comps_t[:, o0:o1].astype(np.float32))
             return self._out(x).reshape(H, W, 3).astype(np.float32)
 
         def texels(self, v, l, t) -> np.ndarray:
@@ -139,5 +148,5 @@ class PerViewPCA:
                 mask = k < self.ncomp[v][:, None]
                 idx = np.where(mask, idx, 0)
                 w = np.where(mask, self.weights[l[:, None], idx], 0.0)
-                out = out + np.einsum("nk,nkc->nc", w, self.comps[idx, t[:, None]])
+                out = out + np.einsum("nk,nkc->nc", w, self.comps_t[t[:, None], idx].astype(np.float32))
             return self._out(out).astype(np.float32)

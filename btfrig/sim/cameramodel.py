@@ -36,7 +36,7 @@ class CameraModel:
     cx: float
     cy: float
     dist: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
-    margin_px: int = 24
+    margin_px: int = 2
 
     @property
     def K(self) -> np.ndarray:
@@ -126,7 +126,7 @@ class CameraModel:
         return np.stack(chans, axis=-1)
 
 
-def camera_model_from_config(config=None, *, margin_px: int = 24) -> CameraModel:
+def camera_model_from_config(config=None, *, margin_px: int = 2) -> CameraModel:
     """The camera model from the config's ``camera`` section, else :data:`CAMERA_DEFAULTS`.
 
     Reads ``width``, ``height``, ``camera.intrinsics`` (``fx, fy, cx, cy``) and

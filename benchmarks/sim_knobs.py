@@ -12,7 +12,9 @@ Errors are taken over the pixels that see the sample opening. The noise floor is
 electrons per radiance-second. A setting whose render MSE is below MSE_noise
 (PSNR above the floor) is invisible under the camera's own noise.
 
-The RGB row also reports the colour error of the RGB variant on the chart: CIEDE2000
+RGB variants: "camera RGB" renders band-averaged camera-channel reflectances (the
+spectral variant's own material spectra), "sRGB" renders sRGB and converts with a 3 x 3
+matrix. The last lines report their colour error on the chart: CIEDE2000
 between the 24 patches' colours from the RGB and the spectral render, both mapped to XYZ
 with one 3 x 3 camera-RGB -> XYZ matrix fitted on the exact spectral values.
 
@@ -134,9 +136,12 @@ def main(argv=None) -> int:
     rows += [(f"max_depth={d}", {"max_depth": d}) for d in ([2, 4] if args.quick else [2, 4, 8])]
     rows += [(f"mesh_texels_per_mm={m:g}", {"mesh_texels_per_mm": m}) for m in ([1, 4] if args.quick else [1, 4, 8])]
     rows += [("resolution_scale=2", {"resolution_scale": 2}), ("integrator=direct", {"integrator": "direct"}),
-             ("spectral=false (RGB)", {"spectral": False}),
-             ("RGB + direct", {"spectral": False, "integrator": "direct"}),
-             ("RGB + direct + spp=64", {"spectral": False, "integrator": "direct", "spp": 64})]
+             ("camera RGB", {"spectral": False, "rgb_mode": "camera"}),
+             ("camera RGB + spp=8", {"spectral": False, "rgb_mode": "camera", "spp": 8}),
+             ("camera RGB + spp=32", {"spectral": False, "rgb_mode": "camera", "spp": 32}),
+             ("camera RGB + mesh 2/mm", {"spectral": False, "rgb_mode": "camera", "mesh_texels_per_mm": 2.0}),
+             ("sRGB + 3x3 matrix", {"spectral": False, "rgb_mode": "srgb"}),
+             ("sRGB + direct + spp=64", {"spectral": False, "rgb_mode": "srgb", "integrator": "direct", "spp": 64})]
     if not args.quick:
         rows += [("spp=128", {"spp": 128}), ("direct + spp=64", {"integrator": "direct", "spp": 64})]
     print(f"{'setting':<26}{'s/image':>9}{'PSNR dB':>9}{'vs floor':>10}  below noise")
@@ -148,10 +153,12 @@ def main(argv=None) -> int:
     # Colour cost of the RGB variant, on the chart (noise-free enough at 64 spp).
     chart_cfg = {**base, "spp": 64}
     spec_img, _, _ = render(chart_cfg, material=args.material, geometry=shot(0.0, 0.0), target="chart")
-    rgb_img, _, _ = render({**chart_cfg, "spectral": False}, material=args.material, geometry=shot(0.0, 0.0),
-                           target="chart")
-    mean_de, max_de = chart_de00(rgb_img, spec_img, shot(0.0, 0.0), cam)
-    print(f"# RGB variant colour error on the 24-patch chart vs spectral: mean dE00 {mean_de:.2f}, max {max_de:.2f}")
+    for mode in ("camera", "srgb"):
+        rgb_img, _, _ = render({**chart_cfg, "spectral": False, "rgb_mode": mode}, material=args.material,
+                               geometry=shot(0.0, 0.0), target="chart")
+        mean_de, max_de = chart_de00(rgb_img, spec_img, shot(0.0, 0.0), cam)
+        print(f"# RGB variant ({mode} RGB) colour error on the 24-patch chart vs spectral: "
+              f"mean dE00 {mean_de:.2f}, max {max_de:.2f}")
     return 0
 
 

@@ -54,3 +54,23 @@ def test_chart_patches_render_to_their_spectral_camera_rgb():
     r2 = np.sum(p ** 2, axis=1)
     irr = np.sum(lamp_local ** 2) * (-p[:, 2] / np.sqrt(r2)) / r2
     assert np.allclose(got, want * irr[:, None], rtol=0.02, atol=0.02)
+
+
+@pytest.mark.mitsuba
+def test_camera_rgb_mode_matches_spectral_on_the_chart():
+    # Single-bounce Lambertian patches: camera-RGB band reflectances are exact.
+    from btfrig.sim.cameramodel import CameraModel
+    from btfrig.sim.materials import load_material
+    from btfrig.sim.scene import RigScene
+    from btfrig.sim.schema import sim_defaults
+    from sim_helpers import shot
+
+    d = sim_defaults()
+    cam = CameraModel(256, 192, 833.0, 833.0, 127.5, 95.5)
+    g = shot(0.0, 0.0)
+    imgs = {}
+    for spec in (True, False):
+        r = {**d["render"], "spectral": spec, "rgb_mode": "camera", "spp": 64, "integrator": "direct"}
+        imgs[spec] = RigScene(load_material("flat"), cam, render=r, lamp=d["lamp"]).render(g, target="chart")
+    c = np.s_[70:120, 100:160]
+    assert np.allclose(imgs[False][c].mean(axis=(0, 1)), imgs[True][c].mean(axis=(0, 1)), rtol=0.01)

@@ -101,7 +101,7 @@ class GroundTruthRenderer:
 
     def render(self, view_dir, light_dir, *, seed: int = 0) -> np.ndarray:
         """Linear sRGB reflectance factors (R, R, 3) float32 for one (view, light) pair."""
-        mi = self.mi
+        mi = self.mi = set_variant(spectral=True)  # another object may have switched it
         ld = np.asarray(light_dir, np.float64)
         ld = ld / np.linalg.norm(ld)
         if ld[2] <= 0:  # the light is below the horizon: nothing reaches the sample

@@ -6,9 +6,13 @@ rigid motion and means a shot only updates two transforms with ``mi.traverse``
 (NOTES.md: bit-identical to reloading). One scene per target role is loaded lazily and
 kept for the life of the object.
 
-Colour: spectral variants render camera raw RGB directly (``specfilm`` with the camera's
-measured sensitivities, the lamp's spectrum, ColorChecker spectra); RGB variants render
-linear sRGB and convert with :func:`btfrig.sim.spectral.srgb_to_camera_matrix`.
+Colour (``sim.render.spectral`` / ``rgb_mode``): spectral variants render camera raw RGB
+directly (``specfilm`` with the camera's measured sensitivities, the lamp's spectrum,
+ColorChecker spectra). RGB variants either render in *camera* RGB (``rgb_mode: camera``:
+every reflectance becomes its per-channel band average under the lamp,
+:func:`btfrig.sim.spectral.camera_band_reflectance`, of the same spectrum the spectral
+variant would use; exact for single-bounce light, no spectral Monte Carlo noise) or in
+linear sRGB converted by :func:`btfrig.sim.spectral.srgb_to_camera_matrix` (``srgb``).
 Output radiance units: ``channel_k = sum L(lambda) s_k(lambda) dlambda`` (nm).
 """
 
@@ -76,14 +80,28 @@ def _tmpdir() -> Path:
     return d
 
 
-def _reflectance(value, *, spectral_mode: bool, lamp_kind=None):
-    """A Mitsuba reflectance for a scalar (flat) or a spectrum on WAVELENGTHS."""
+def _reflectance(value, *, spectral_mode: bool, lamp_kind=None, band=None):
+    """A Mitsuba reflectance for a scalar (flat) or a spectrum on WAVELENGTHS.
+
+    ``band``: a function spectrum -> camera-channel reflectances (camera-RGB mode).
+    """
     v = np.asarray(value, np.float64)
     if v.ndim == 0:
         return {"type": "spectrum", "value": float(v)} if spectral_mode else {"type": "rgb", "value": [float(v)] * 3}
     if spectral_mode:
         return spectral.mi_spectrum(v)
-    return {"type": "rgb", "value": [float(c) for c in _srgb_of_reflectance(v, lamp_kind)]}
+    rgb = band(v) if band is not None else _srgb_of_reflectance(v, lamp_kind)
+    return {"type": "rgb", "value": [float(c) for c in rgb]}
+
+
+def _camera_rgb_bsdf(node, band):
+    """A copy of a BSDF dict with every ``{type: rgb}`` colour replaced by its camera-band values."""
+    if isinstance(node, dict):
+        if node.get("type") == "rgb" and "value" in node:
+            spd = spectral.srgb_reflectance_spectrum(tuple(float(c) for c in node["value"]))
+            return {"type": "rgb", "value": [float(c) for c in band(spd)]}
+        return {k: _camera_rgb_bsdf(v, band) for k, v in node.items()}
+    return node
 
 
 def _srgb_of_reflectance(refl, lamp_kind):
@@ -131,12 +149,17 @@ class RigScene:
         self.material, self.camera, self.render_cfg, self.lamp_cfg = material, camera, render, lamp
         self.layout = layout
         self.spectral = bool(render["spectral"])
-        self.mi = set_variant(spectral=self.spectral)
-        self.variant = self.mi.variant()
+        self.camera_rgb = not self.spectral and render.get("rgb_mode", "camera") == "camera"
         self.sens = spectral.camera_sensitivities(camera_model_name)
         self.lamp_kind = (lamp["spectrum"], float(lamp["temperature_k"]))
         self.lamp_spd = spectral.lamp_spectrum(*self.lamp_kind)
         self.srgb_to_cam = spectral.srgb_to_camera_matrix(camera_model_name, *self.lamp_kind)
+        self._band = (lambda spd: spectral.camera_band_reflectance(spd, lamp=self.lamp_spd, sensitivities=self.sens)) \
+            if self.camera_rgb else None
+        # The lamp's camera-RGB radiance per unit: sum S s_k dlambda (camera-RGB mode).
+        self._lamp_cam = np.pi * spectral.camera_rgb(1.0, lamp=self.lamp_spd, sensitivities=self.sens)
+        self.mi = set_variant(spectral=self.spectral)
+        self.variant = self.mi.variant()
         self.ss = int(round(render.get("resolution_scale", 1)))
         self._scenes: dict = {}
         self._params: dict = {}
@@ -158,7 +181,13 @@ class RigScene:
         L = self.layout
         half = L.opening_size / 2
         if target == "sample":
-            return sample_shapes(self.material, texels_per_mm=float(self.render_cfg["mesh_texels_per_mm"]),
+            mat = self.material
+            if self.camera_rgb:
+                from dataclasses import replace
+
+                mat = replace(mat, bsdfs=[_camera_rgb_bsdf(b, self._band) for b in mat.bsdfs])
+                set_variant(spectral=False)  # the upsampling above visits the spectral variant
+            return sample_shapes(mat, texels_per_mm=float(self.render_cfg["mesh_texels_per_mm"]),
                                  half_size=None, tmp=self._tmp)
         if target == "white":
             v, f, uv = geo.square_mesh(half)
@@ -179,7 +208,7 @@ class RigScene:
                 p = geo.write_ply(self._tmp / f"patch{i}.ply", v, f, uv)
                 out[f"patch{i:02d}"] = {"type": "ply", "filename": str(p), "face_normals": True,
                                         "bsdf": {"type": "diffuse", "reflectance": _reflectance(
-                                            refl[i], spectral_mode=sm, lamp_kind=self.lamp_kind)}}
+                                            refl[i], spectral_mode=sm, lamp_kind=self.lamp_kind, band=self._band)}}
             return out
         if target == "geocal":
             img = geo.chessboard_bitmap(layout=L)
@@ -212,7 +241,7 @@ class RigScene:
         lamp = {"type": "spot", "cutoff_angle": float(self.lamp_cfg["cutoff_deg"]),
                 "beam_width": float(self.lamp_cfg["beam_deg"]),
                 "intensity": spectral.mi_spectrum(self.lamp_spd, scale=i0) if self.spectral
-                else {"type": "rgb", "value": [i0] * 3},
+                else {"type": "rgb", "value": [float(c) for c in (self._lamp_cam if self.camera_rgb else np.ones(3)) * i0]},
                 "to_world": mi.ScalarTransform4f().look_at([0, 0, 1], [0, 0, 0], [0, 1, 0])}
         plate_img = geo.plate_bitmap(texels_per_mm=float(rc["plate_texels_per_mm"]), layout=L)
         v, fa, uv = geo.plate_mesh(L)
@@ -229,6 +258,7 @@ class RigScene:
         return d
 
     def _scene(self, target: str):
+        self.mi = set_variant(spectral=self.spectral)  # another object may have switched it
         if target not in self._scenes:
             if target not in TARGETS:
                 raise ValueError(f"target must be one of {TARGETS}, not {target!r}")
@@ -256,7 +286,7 @@ class RigScene:
         img = np.array(mi.render(scene, seed=int(seed) & 0x7FFFFFFF, spp=int(spp or self.render_cfg["spp"])),
                        dtype=np.float32)
         if not self.spectral:
-            img = img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
+            img = img[..., :3] if self.camera_rgb else img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
         return img
 
     def render(self, geometry, *, target: str = "sample", seed: int = 0, spp: int | None = None) -> np.ndarray:

@@ -25,6 +25,8 @@ __all__ = ["SIM_SECTION", "sim_defaults", "CAMERA_DEFAULTS"]
 
 RENDER = Section({
     "spectral": Field(bool, default=True, doc="spectral variant + camera sensitivities (false: RGB variant)"),
+    "rgb_mode": Field(str, default="camera", choices=("camera", "srgb"),
+                      doc="RGB variant only: render in camera RGB (band reflectances) or sRGB + 3x3 matrix"),
     "spp": Field(int, default=16, range=(1, 65536), doc="samples per pixel"),
     "sampler": Field(str, default="multijitter", choices=("independent", "stratified", "multijitter", "ldsampler"),
                      doc="Mitsuba sampler (multijitter: stratified pixel area and wavelengths)"),

@@ -22,7 +22,8 @@ import numpy as np
 __all__ = [
     "WAVELENGTHS", "DLAMBDA", "camera_sensitivities", "lamp_spectrum", "cie_xyz_cmfs",
     "colorchecker_reflectances", "camera_rgb", "xyz_white_scale", "XYZ_TO_LINEAR_SRGB",
-    "mi_spectrum", "srgb_to_camera_matrix", "dng_colour_tags",
+    "mi_spectrum", "srgb_to_camera_matrix", "dng_colour_tags", "srgb_reflectance_spectrum",
+    "camera_band_reflectance",
 ]
 
 WAVELENGTHS = np.arange(380.0, 781.0, 5.0)
@@ -169,3 +170,43 @@ def dng_colour_tags(model: str = "Nikon 5100 (NPL)", kind: str = "D65", temperat
     m /= (m @ d65).max()
     white = camera_rgb(1.0, lamp=lamp, sensitivities=sens)
     return m, tuple(float(v) for v in white / white.max())
+
+
+@functools.lru_cache(maxsize=256)
+def srgb_reflectance_spectrum(rgb: tuple) -> np.ndarray:
+    """The spectrum (N,) Mitsuba's spectral variants use for an sRGB reflectance (Jakob-Hanika 2019).
+
+    Evaluated in ``*_spectral`` (the current variant is restored afterwards), so the
+    camera-RGB mode sees the same material spectra as the spectral mode.
+    """
+    import drjit as dr
+
+    from btfrig.sim.variants import set_variant
+
+    import mitsuba as mi
+
+    before = mi.variant()
+    try:
+        mi = set_variant(spectral=True)
+        tex = mi.load_dict({"type": "srgb", "color": [float(c) for c in rgb]})
+        si = dr.zeros(mi.SurfaceInteraction3f, len(WAVELENGTHS))
+        w = np.repeat(WAVELENGTHS[None, :], 4, axis=0).astype(np.float32)
+        si.wavelengths = mi.UnpolarizedSpectrum(w)
+        out = np.array(tex.eval(si), np.float64)[0]
+    finally:
+        if before is not None and mi.variant() != before:
+            mi.set_variant(before)
+    out.setflags(write=False)
+    return out
+
+
+def camera_band_reflectance(reflectance, *, lamp, sensitivities) -> np.ndarray:
+    """Per camera channel reflectance ``sum rho S s_k / sum S s_k`` (..., 3).
+
+    The camera-RGB render mode uses these as RGB reflectances with the lamp as RGB
+    ``sum S s_k``: exact camera raw RGB for single-bounce Lambertian light, no spectral noise.
+    """
+    rho = np.asarray(reflectance, np.float64)
+    if rho.ndim == 0:
+        rho = np.full(len(WAVELENGTHS), float(rho))
+    return np.einsum("...n,n,nk->...k", rho, lamp, sensitivities) / np.einsum("n,nk->k", lamp, sensitivities)

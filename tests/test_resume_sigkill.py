@@ -37,14 +37,20 @@ def test_sigkill_resume_equals_uninterrupted_run(tmp_path):
     kills, finished, args = 0, False, ["measure", cfg, "--sampling", csv, "--out", run, "--seed", 5, "--quiet"]
     while kills < N_KILLS:
         before = _journal_lines(run)
-        proc = subprocess.Popen(btfrig_cmd(*args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        # kill at a random moment after this process has journaled something new (so each try progresses)
+        errlog = tmp_path / f"stderr-{kills}.txt"
+        with open(errlog, "w") as err:
+            proc = subprocess.Popen(btfrig_cmd(*args), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+        # kill at a seeded random point: after 0-2 more journal lines than the process's first
+        # (start + plan, or resume), plus 0-80 ms, so kills land in the auto-exposure, mid-capture,
+        # mid-move and mid-write, and every try makes some progress whatever the machine's speed
+        target = before + (2 if before == 0 else 1) + int(rng.integers(0, 3))
         deadline = time.monotonic() + 60
-        while _journal_lines(run) <= before + (1 if before else 2) and proc.poll() is None:
+        while _journal_lines(run) < target and proc.poll() is None:
             assert time.monotonic() < deadline, "no progress"
-            time.sleep(0.01)
-        time.sleep(float(rng.uniform(0.0, 0.3)))
+            time.sleep(0.005)
+        time.sleep(float(rng.uniform(0.0, 0.08)))
         if proc.poll() is not None:
+            assert proc.returncode == 0, errlog.read_text()[-2000:]
             finished = True
             break
         os.kill(proc.pid, signal.SIGKILL)
@@ -57,7 +63,7 @@ def test_sigkill_resume_equals_uninterrupted_run(tmp_path):
     if not finished:
         r = run_btfrig("resume", run, "--quiet")
         assert r.returncode == 0, r.stderr
-    assert kills >= N_KILLS, f"the run finished after only {kills} kills"
+    assert kills >= N_KILLS, f"the run finished after only {kills} kills: {errlog.read_text()[-2000:]}"
 
     run_rec = read_run(run)
     st = run_rec.status()

@@ -58,11 +58,16 @@ def main(argv=None) -> int:
           f"{len(geoms)} timed shots per row, sim section: {cfg.section('sim')['render']}")
     print(f"# load average before: {os.getloadavg()[0]:.1f} (the 2 cores are shared: wall times inflate with load;"
           f" 'cpu s' is this process's CPU time per shot, all threads)")
-    print(f"{'what':<44}{'s/shot':>9}{'cpu s':>8}{'81x81 min':>11}")
+    print(f"{'what':<48}{'s/shot':>9}{'cpu s':>8}{'81x81 min':>11}")
     with tempfile.TemporaryDirectory() as tmp:
-        for renderer in ("planar", "mitsuba"):
+        for renderer, label, render_change in [("planar", "planar", {}), ("mitsuba", "mitsuba", {}),
+                                               ("mitsuba", "mitsuba camera-RGB", {"spectral": False})]:
             rig = _StillRig(geoms[0][2], "sample")
+            saved = dict(cfg.section("sim")["render"])
+            cfg.section("sim")["render"].update(render_change)
             cam = SimCamera(cfg, sim_rig=rig, renderer=renderer)
+            cfg.section("sim")["render"].clear()
+            cfg.section("sim")["render"].update(saved)
             cam.capture(0.01, 1.0, Path(tmp) / "warm.dng").wait(600)  # scene load + JIT outside
             t0, c0 = time.perf_counter(), time.process_time()
             for i, (_, _, g) in enumerate(geoms):
@@ -70,8 +75,8 @@ def main(argv=None) -> int:
                 cam.capture(0.01, 1.0, Path(tmp) / f"{i:06d}.dng").wait(600)
             dt = (time.perf_counter() - t0) / len(geoms)
             dc = (time.process_time() - c0) / len(geoms)
-            name = f"SimCamera {renderer} shot (render+sensor+DNG)"
-            print(f"{name:<44}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
+            name = f"SimCamera {label} shot (render+sensor+DNG)"
+            print(f"{name:<48}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
     r = GroundTruthRenderer(args.material, resolution=args.resolution, spp=args.gt_spp)
     r.render(h2.dirs[0], h2.dirs[1])
     t0, c0 = time.perf_counter(), time.process_time()
@@ -80,7 +85,7 @@ def main(argv=None) -> int:
     dt = (time.perf_counter() - t0) / len(geoms)
     dc = (time.process_time() - c0) / len(geoms)
     name = f"ground truth {args.resolution}^2, {args.gt_spp} spp, depth 4"
-    print(f"{name:<44}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
+    print(f"{name:<48}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
     # In-process (llvm already threads over every core) vs a Dask local cluster, one view slot per task.
     from btfrig.sim.groundtruth import groundtruth
 
@@ -92,7 +97,7 @@ def main(argv=None) -> int:
                         spp=args.gt_spp, workers=workers)
             dt = (time.perf_counter() - t0) / (len(views) * len(lights))
         name = f"groundtruth() {len(views)}x{len(lights)}, workers={workers} (incl. start)"
-        print(f"{name:<44}{dt:>9.3f}{'':>8}{dt * n_total / 60:>11.1f}")
+        print(f"{name:<48}{dt:>9.3f}{'':>8}{dt * n_total / 60:>11.1f}")
     print(f"# load average after: {os.getloadavg()[0]:.1f}")
     return 0
 

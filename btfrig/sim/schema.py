@@ -1,16 +1,25 @@
 """The ``sim`` config section: what the simulated camera renders and how.
 
 Registered with :func:`btfrig.config.register_section`, so ``load_config(...).section("sim")``
-is a plain dict with every default below filled in. The defaults are the cheapest
-render settings whose error is below the sensor's own shot noise at the default
-exposure (measured by ``benchmarks/sim_knobs.py``).
+is a plain dict with every default below filled in.
+
+Defaults, chosen from the table ``benchmarks/sim_knobs.py`` prints (as last run: corduroy,
+45 deg view, PSNR in linear camera RGB over the sample vs a 512 spp depth-8 reference;
+rerun it before quoting): spectral, 16 spp,
+multijitter, path depth 3, mesh 4/mm, 42.1 dB. No setting affordable for 6561 shots
+reaches the sensor's own noise floor at 10 ms for this dark sample (50.9 dB; spectral
+needs ~256 spp). Depth 3 beats 2 (interreflection) and 4 (noise); mesh 4/mm equals 8/mm;
+multijitter gains ~6 dB over independent at equal cost. The fast preset
+``{spectral: false, rgb_mode: camera}`` renders in camera RGB at about half the cost
+with 44.9 dB (bias-limited, chart colour error dE00 < 0.1); the sRGB+matrix RGB mode
+costs about 0.8 mean / 2.3 max dE00 on the chart.
 
 Example (YAML)::
 
     sim:
       renderer: mitsuba          # or planar (the cheap analytic stand-in)
       material: corduroy         # configs/materials/corduroy.yaml, or a path to such a file
-      render: {spp: 16, max_depth: 3, spectral: true, mesh_texels_per_mm: 2.0}
+      render: {spp: 16, max_depth: 3, spectral: true, mesh_texels_per_mm: 4.0}
       lamp: {spectrum: D65, irradiance: 1.0}
       sensor: {bits: 12, read_noise_e: 3.0}
 """

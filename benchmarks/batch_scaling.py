@@ -32,6 +32,7 @@ def part1(tmp: Path, *, n_runs: int, res: int, processor: str) -> None:
 
     views = ring_dirs((0, 30, 60), (1, 6, 12))
     lights = ring_dirs((0, 30, 60), (1, 6, 12))
+    (tmp / "src").mkdir()
     src = [make_run(tmp / "src" / f"run{i}", res=res, views=views, lights=lights)[0] for i in range(n_runs)]
     n_shots = n_runs * len(views) * len(lights)
     rows = []

@@ -67,15 +67,15 @@ def rig_time_s(cfg_path, sampling) -> tuple[float, int]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", type=int, default=16)
-    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--material", default="woven")
-    ap.add_argument("--views", type=int, default=3, help="held-out view directions")
+    ap.add_argument("--views", type=int, default=2, help="held-out view directions")
     ap.add_argument("--lights", type=int, default=8, help="held-out light directions")
     ap.add_argument("--config", default=str(ROOT / "configs" / "sim-rig.yaml"))
     a = ap.parse_args(argv)
 
     from btfrig.acquisition.sampling import get_sampling, ring_sampling
-    from btfrig.compress.codecs import Encoded, encode
+    from btfrig.compress.codecs import encode
     from btfrig.compress.evaluate import BTF, direction_weights
     from btfrig.sim.groundtruth import GroundTruthRenderer
 
@@ -87,7 +87,11 @@ def main(argv=None) -> int:
     gt = GroundTruthRenderer(a.material, resolution=a.res, spp=a.spp, max_depth=3)
     truth = np.stack([np.stack([gt.render(v, l, seed=1000 + i * 97 + j) for j, l in enumerate(hl)])
                       for i, v in enumerate(hv)])  # (nv, nl, H, W, 3)
-    rows, n_render = [], len(hv) * len(hl)
+    again = np.stack([np.stack([gt.render(v, l, seed=5000 + i * 97 + j) for j, l in enumerate(hl)])
+                      for i, v in enumerate(hv)])
+    # Monte Carlo noise of one render: the floor under any scheme's error at this spp
+    noise = float(np.sqrt(np.mean((truth - again) ** 2) / 2))
+    rows, n_render = [], 2 * len(hv) * len(hl)
     for name, s in schemes.items():
         d = s.dirs
         iv, wv = direction_weights(hv, d, interp="nearest4")
@@ -115,15 +119,16 @@ def main(argv=None) -> int:
         print(f"  {name}: done ({time.perf_counter() - t0:.0f} s so far)", file=sys.stderr)
     print(f"\nSampling trade: material {a.material}, {a.res}x{a.res} texels, {a.spp} spp ground truth; "
           f"{len(hv)} held-out views x {len(hl)} held-out lights; {n_render} renders in "
-          f"{time.perf_counter() - t0:.0f} s")
+          f"{time.perf_counter() - t0:.0f} s; render noise (RMSE of one render) {noise:.4f}")
     print(f"{'scheme':>8} {'dirs':>5} {'shots':>6} {'rig_time':>9} {'unreach':>7} {'pvpca16_MB':>10} "
-          f"{'RMSE_interp':>11} {'RMSE_pvpca':>10} {'slots_rendered':>14}")
+          f"{'RMSE_interp':>11} {'RMSE_pvpca':>10} {'excess_pvpca':>12} {'slots_rendered':>14}")
     for name, n, shots, rig_s, unreach, nbytes, e_raw, e_pca, ns in rows:
         print(f"{name:>8} {n:>5} {shots:>6} {rig_s / 3600:>8.2f}h {unreach:>7} {nbytes / 1e6:>10.2f} "
-              f"{e_raw:>11.4f} {e_pca:>10.4f} {ns:>14}")
+              f"{e_raw:>11.4f} {e_pca:>10.4f} {np.sqrt(max(e_pca ** 2 - noise ** 2, 0.0)):>12.4f} {ns:>14}")
     print("rig_time: predicted whole plan (calibration included) on configs/sim-rig.yaml; pvpca16_MB at this "
-          "resolution (x (256/res)^2 for 256x256); RMSE in reflectance factor at the held-out pairs.")
-    _ = Encoded
+          "resolution (x (256/res)^2 for 256x256); RMSE in reflectance factor at the held-out pairs, per texel "
+          "(includes the render noise of the truth and of the interpolated renders); excess_pvpca = "
+          "sqrt(RMSE_pvpca^2 - noise^2), the part above the truth's own noise.")
     return 0
 
 

@@ -79,8 +79,13 @@ def test_kill_and_restart_redoes_only_unfinished(tmp_path):
             assert time.monotonic() - t0 < 240, "batch made no progress"
             time.sleep(0.05)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the batch process and its local workers
+        os.kill(proc.pid, signal.SIGKILL)  # the batch process (it hosts the scheduler) dies at once
         proc.wait()
+        time.sleep(1.0)  # orphaned workers may finish the task in flight (chunk, then marker) ...
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # ... then the rest of its process group goes too
+        except ProcessLookupError:
+            pass
     time.sleep(0.5)
     at_kill = _markers(runs)
     assert 30 <= sum(at_kill.values()) < 110

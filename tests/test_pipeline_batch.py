@@ -181,3 +181,39 @@ def test_existing_scheduler_and_full_matrix_codec(tmp_path):
     ref = decoder(encode(st, method="fullpca", components=4, out_of_core=False))
     assert btf.method == "fullpca"
     assert np.abs(btf.slot_texture(2, 3) - ref.texture(2, 3)).max() < 0.02
+
+
+def test_slot_marker_detects_a_damaged_slot_file(tmp_path):
+    from btfrig.compress.pvpca import slot_pca
+    from pipeline_synth import make_stack, ring_dirs
+
+    views, lights = ring_dirs(), ring_dirs((0, 45), (1, 4))
+    st = make_stack(tmp_path / "s.zarr", views, lights)
+    m = shotwork.run_slot(str(tmp_path / "s.zarr"), 2, tmp_path / "w", components=3)
+    assert shotwork.verify_slot(tmp_path / "w", 2) == m
+    with np.load(shotwork.slot_path(tmp_path / "w", 2)) as z:
+        mean, comps, _, _ = slot_pca(st.view_slot(2).reshape(5, -1), components=3)
+        np.testing.assert_array_equal(z["mean"], mean)
+        assert z["comps"].shape == comps.shape
+    p = shotwork.slot_path(tmp_path / "w", 2)
+    p.write_bytes(p.read_bytes()[:-10])  # truncated (e.g. a crash while copying)
+    assert shotwork.verify_slot(tmp_path / "w", 2) is None
+    assert shotwork.verify_slot(tmp_path / "w", 0) is None
+
+
+def test_batch_summary_layout_is_what_the_report_reads(tmp_path):
+    from btfrig.pipeline.batchsummary import batch_summary
+    from btfrig.pipeline.reportdata import registration_residuals
+    from btfrig.runformat import read_run
+
+    run = read_run(make_run(tmp_path / "run")[0])
+    markers = [{"view_index": 0, "light_index": 0, "ok": True, "info": {"residual_px": 0.2}},
+               {"view_index": 1, "light_index": 0, "ok": True, "info": {"residual_px": 0.3}},
+               {"view_index": 1, "light_index": 1, "ok": False, "info": {"reason": "registration: 2 markers"}}]
+    ok = np.zeros((11, 5), bool)
+    ok[0, 0] = ok[1, 0] = True
+    s = batch_summary(run, markers, ok, processor="standin")
+    assert s["counts"] == {"sample_shots": 3, "ok": 2, "flagged": 1, "missing": 52}
+    assert s["flags"][0]["reason"] == "registration: 2 markers"
+    th, r = registration_residuals(s)
+    assert th.tolist() == [0.0, 30.0] and r.tolist() == pytest.approx([0.2, 0.3])

@@ -33,6 +33,7 @@ import numpy as np
 
 from btfrig.fileio import atomic_write_bytes, sha256_file
 from btfrig.pipeline import shotwork
+from btfrig.pipeline.batchsummary import batch_summary
 from btfrig.pipeline.compressout import assemble_pvpca, write_compressed
 from btfrig.pipeline.progress import Progress
 
@@ -223,45 +224,13 @@ def _postprocess_runs(client, states, processor, progress_stream):
         stack.group["view_dir"][...] = vdir
         stack.group["light_dir"][...] = ldir
         finalize_stack(stack, n_shots_ok=int(ok.sum()))
-        summary = _summary(st, ok)
+        summary = batch_summary(st["run"], st["markers"], ok, calib=st.get("calib"),
+                                processor=st.get("processor_name"))
         atomic_write_bytes(st["work"] / "summary.json", json.dumps(summary, indent=1, default=str).encode())
         _swap_in(st["partial"], st["run"].path / STACK_NAME)
         os.replace(st["work"] / "summary.json", st["run"].path / SUMMARY_NAME)
         out.outputs["stack"] = STACK_NAME
         out.outputs["summary"] = SUMMARY_NAME
-
-
-def _summary(st, ok) -> dict:
-    """The run's postprocess summary, in the key layout of ``btfrig postprocess``'s JSON
-    (``registration_residuals.per_elevation``, ``colour_chart``, ``flags``, ``counts``)."""
-    from btfrig.frames import angles_from_dir
-
-    run, markers = st["run"], st["markers"]
-    vd = run.sampling.view_dirs
-    by_el: dict = {}
-    flags = []
-    for m in markers:
-        info = m.get("info") or {}
-        el = str(int(round(np.degrees(angles_from_dir(vd[m["view_index"]])[0]))))
-        d = by_el.setdefault(el, {"shots": 0, "ok": 0, "res": []})
-        d["shots"] += 1
-        d["ok"] += int(m["ok"])
-        if info.get("residual_px") is not None:
-            d["res"].append(float(info["residual_px"]))
-        if not m["ok"]:
-            flags.append({"view_index": m["view_index"], "light_index": m["light_index"], "role": "sample",
-                          "reason": info.get("reason", "flagged by the shot processor")})
-    per_el = {k: {"shots": d["shots"], "ok": d["ok"],
-                  "rms_px": float(np.sqrt(np.mean(np.square(d["res"])))) if d["res"] else None}
-              for k, d in sorted(by_el.items(), key=lambda kv: float(kv[0]))}
-    cal_summary = getattr(st.get("calib"), "summary", None)
-    cal_summary = cal_summary if isinstance(cal_summary, dict) else {}
-    return {"source": "btfrig batch", "run": str(run.path), "processor": st.get("processor_name"),
-            "counts": {"sample_shots": len(markers), "ok": int(ok.sum()), "flagged": len(flags),
-                       "missing": int(ok.size - len(markers))},
-            "colour_chart": cal_summary.get("colour_chart"), "camera": cal_summary.get("camera"),
-            "registration_residuals": {"per_elevation": per_el},
-            "flags": list(cal_summary.get("flags", [])) + flags}
 
 
 def _compress_runs(client, states, *, codec, components, transform, progress_stream):

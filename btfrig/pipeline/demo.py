@@ -163,6 +163,10 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         if v is not None:
             base[k] = v
     config = Path(config)
+    if not config.exists() and not config.is_absolute():
+        # run from outside the checkout: the config shipped beside the package (editable install)
+        shipped = Path(__file__).resolve().parents[2] / config
+        config = shipped if shipped.exists() else config
     if not config.exists():
         raise FileNotFoundError(f"{config}: rig config not found (run from the repository root or pass --config)")
     d = new_demo_dir(out)

@@ -89,9 +89,9 @@ def stage_table(cam, res, repeat, tmp):
     return total
 
 
-def throughput(cam, res, workers, tmp, n_views=3):
+def throughput(cam, res, workers, tmp, n_views=3, n_lights=2):
     vd = np.array([dir_from_angles(np.deg2rad(t), 0.4) for t in (0, 30, 60)[:n_views]])
-    ld = np.array([dir_from_angles(np.deg2rad(t), 2.0) for t in (0, 45)])
+    ld = np.array([dir_from_angles(np.deg2rad(t), 2.0 + k) for k, t in enumerate((0, 45, 30, 60, 15, 50)[:n_lights])])
     d = tmp / f"run_{cam.width}"
     make_synthetic_run(d, cam=cam, view_dirs=vd, light_dirs=ld, seed=2)
     n = len(vd) * len(ld)
@@ -100,13 +100,13 @@ def throughput(cam, res, workers, tmp, n_views=3):
         t0 = time.perf_counter()
         s = postprocess_run(d, out=tmp / f"st_{w}.zarr", resolution=res, workers=w, progress_stream=io.StringIO())
         el = time.perf_counter() - t0
-        per = (el - s["timing_s"]["calibration"]) / n
-        rows.append((w, el, s["timing_s"]["calibration"], per))
+        per = (el - s["timing_s"]["calibration"] - s["timing_s"]["cluster_start"]) / n
+        rows.append((w, el, s["timing_s"]["calibration"], s["timing_s"]["cluster_start"], per))
     print(f"\n## Throughput, raw {cam.width}x{cam.height}, output {res}x{res}, {n} sample shots "
           f"(+ {len(vd) + len(ld) - 1} white, 1 chart, 1 dark)")
-    print(f"{'workers':>7} {'total s':>8} {'calib s':>8} {'s/shot':>7} {'81x81 run (min)':>16}")
-    for w, el, cal, per in rows:
-        print(f"{w:>7} {el:>8.1f} {cal:>8.1f} {per:>7.3f} {per * 6561 / 60:>16.1f}")
+    print(f"{'workers':>7} {'total s':>8} {'calib s':>8} {'cluster s':>9} {'s/shot':>7} {'81x81 run (min)':>16}")
+    for w, el, cal, clu, per in rows:
+        print(f"{w:>7} {el:>8.1f} {cal:>8.1f} {clu:>9.1f} {per:>7.3f} {per * 6561 / 60:>16.1f}")
 
 
 def main(argv=None):
@@ -122,7 +122,7 @@ def main(argv=None):
         stage_table(SynthCamera().scaled(args.scale), args.out_resolution, args.repeat, tmp)
         if not args.skip_throughput:
             # the simulator's default camera (512 x 384) and the seed's raw size, both at 256 x 256
-            throughput(SynthCamera(width=512, height=384, f_px=1666.7 * 1.0), 256, args.workers, tmp)
+            throughput(SynthCamera(width=512, height=384, f_px=1666.7), 256, args.workers, tmp, n_lights=6)
             throughput(SynthCamera().scaled(args.scale), 256, args.workers, tmp, n_views=2)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

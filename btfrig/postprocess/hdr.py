@@ -51,23 +51,29 @@ def merge_exposures(frames, exposures_s, *, saturated, gains=None, full_scale: f
         raise ValueError(f"merge_exposures: exposures and gains must be positive and finite, got {scale}")
     if n == 1:
         x = np.asarray(frames[0], np.float32)
-        finite = np.all(np.isfinite(x), axis=-1)
+        finite = np.isfinite(x).all(axis=-1)
         valid = finite & ~np.asarray(saturated[0], bool)
-        return np.where(finite[..., None], x / np.float32(scale[0]), 0).astype(np.float32), valid
-    num = np.zeros(np.shape(frames[0]), np.float64)
-    den = np.zeros(np.shape(frames[0])[:2], np.float64)
+        rad = x * np.float32(1.0 / scale[0])
+        if not finite.all():
+            rad[~finite] = 0.0
+        return rad, valid
+    # float32 throughout: a 3032 x 2008 bracket is 73 MB per frame
+    num = np.zeros(np.shape(frames[0]), np.float32)
+    den = np.zeros(np.shape(frames[0])[:2], np.float32)
     longest = int(np.argmax(scale))
+    floor = np.float32(noise_floor * full_scale)
     for x, s, sat in zip(frames, scale, saturated):
-        x = np.asarray(x, np.float64)
-        finite = np.all(np.isfinite(x), axis=-1)
-        ok = finite & ~np.asarray(sat, bool) & (np.nanmax(np.where(np.isfinite(x), x, 0), axis=-1)
-                                               >= noise_floor * full_scale)
-        w = np.where(ok, s, 0.0)
-        num += w[..., None] * np.where(finite[..., None], x, 0.0) / s
-        den += w
-    rad = np.divide(num, den[..., None], out=np.zeros_like(num), where=den[..., None] > 0)
-    xl = np.asarray(frames[longest], np.float64)
-    dim = (den == 0) & np.all(np.isfinite(xl), axis=-1) & ~np.asarray(saturated[longest], bool)
-    rad[dim] = xl[dim] / scale[longest]
+        x = np.asarray(x, np.float32)
+        finite = np.isfinite(x).all(axis=-1)
+        xf = x if finite.all() else np.where(finite[..., None], x, 0).astype(np.float32)
+        ok = finite & ~np.asarray(sat, bool) & (xf.max(axis=-1) >= floor)
+        w = ok.astype(np.float32)  # weight t*g on x/(t*g) is weight 1 on x: sum(x) / sum(t g)
+        num += w[..., None] * xf
+        den += w * np.float32(s)
+    rad = np.zeros_like(num)
+    np.divide(num, den[..., None], out=rad, where=den[..., None] > 0)
+    xl = np.asarray(frames[longest], np.float32)
+    dim = (den == 0) & np.isfinite(xl).all(axis=-1) & ~np.asarray(saturated[longest], bool)
+    rad[dim] = xl[dim] / np.float32(scale[longest])
     valid = (den > 0) | dim
-    return rad.astype(np.float32), valid
+    return rad, valid

@@ -134,18 +134,17 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25):
         hi = np.median(prof[:, -q:], axis=1)
         good = hi - lo > 0.05 * max(float(np.max(hi)), 1e-6)
         level = 0.5 * (lo + hi)
-        edge = []
-        for i in np.nonzero(good)[0]:
-            above = np.nonzero(prof[i] >= level[i])[0]
-            if above.size == 0 or above[0] == 0:
-                continue
-            j = above[0]
-            p0, p1 = prof[i, j - 1], prof[i, j]
-            s = offs[j - 1] + (level[i] - p0) / max(p1 - p0, 1e-12) * step_px
-            edge.append(a + ts[i] * d + s * n)
+        above = prof >= level[:, None]
+        j = np.argmax(above, axis=1)  # first sample at or above the mid level
+        use = good & above.any(axis=1) & (j > 0)
+        rows = np.nonzero(use)[0]
+        j = j[rows]
+        p0, p1 = prof[rows, j - 1], prof[rows, j]
+        sub = offs[j - 1] + (level[rows] - p0) / np.maximum(p1 - p0, 1e-12) * step_px
+        edge = a[None] + ts[rows, None] * d[None] + sub[:, None] * n[None]
         if len(edge) < 3:
             return None
-        e = np.asarray(edge)
+        e = edge
         mu = e.mean(axis=0)
         _, _, vt = np.linalg.svd(e - mu)
         lines.append((mu, vt[0]))

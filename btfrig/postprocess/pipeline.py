@@ -190,13 +190,16 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
             preview_keys.add(i)
     prog = Progress("postprocess", len(shots), stream=progress_stream)
     results = []
+    t_cluster = 0.0
     nw = int(settings["workers"])
     if nw > 1 and len(shots) > 1:
         from distributed import Client, LocalCluster, as_completed
 
+        t_c = time.perf_counter()
         with LocalCluster(n_workers=nw, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
                 Client(cl) as client:
             cal_f = client.scatter(cal, broadcast=True)
+            t_cluster = time.perf_counter() - t_c
             futs = [client.submit(_task, s, cal_f, res, str(out), pure=False) for s in shots]
             for f in as_completed(futs):
                 results.append(f.result())
@@ -224,6 +227,7 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
     stack.group["view_dir"][...] = vdir
     stack.group["light_dir"][...] = ldir
     summary = _summary(run, settings, cal, per_shot, flags, shot_ok, t_cal, time.perf_counter() - t_start, out)
+    summary["timing_s"]["cluster_start"] = round(t_cluster, 3)
     finalize_stack(stack, postprocess={k: summary[k] for k in ("settings", "counts", "colour_chart")})
     atomic_write_bytes(summary_path(out), json.dumps(summary, indent=1, default=_jsonable).encode())
     return summary

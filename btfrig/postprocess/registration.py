@@ -192,10 +192,11 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     squeeze = image.ndim == 2
     img = image[..., None] if squeeze else image
     h, w = img.shape[:2]
-    bad = ~np.all(np.isfinite(img), axis=-1)
-    if invalid is not None:
-        bad |= np.asarray(invalid, bool)
-    img = np.where(bad[..., None], 0.0, img).astype(np.float32)
+    nonfinite = ~np.isfinite(img).all(axis=-1)
+    bad = nonfinite if invalid is None else nonfinite | np.asarray(invalid, bool)
+    if nonfinite.any():  # NaN would spread through the interpolation; saturated values are finite
+        img = np.where(nonfinite[..., None], 0.0, img).astype(np.float32)
+    any_bad = bool(bad.any())
     if region is None:
         x0, y0, size = -layout.opening_size / 2, layout.opening_size / 2, layout.opening_size
     else:
@@ -207,7 +208,7 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     t = np.arange(resolution, dtype=np.float64)
     acc = np.zeros((resolution, resolution, img.shape[2]), np.float32)
     badacc = np.zeros((resolution, resolution), np.float32)
-    badf = bad.astype(np.float32)
+    badf = bad.astype(np.float32) if any_bad else None
     for a in range(ni):
         yy = y0 - (t + (a + 0.5) / ni) * s
         for b in range(nj):
@@ -216,7 +217,9 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
             out = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1) | ~np.isfinite(mx) | ~np.isfinite(my)
             smp = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             acc += smp.reshape(acc.shape)
-            badacc += cv2.remap(badf, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
+            if any_bad:
+                badacc += cv2.remap(badf, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                    borderValue=1.0)
             badacc[out] += 1.0
     tex = acc / np.float32(ni * nj)
     valid = (badacc <= 1e-6) & np.all(np.isfinite(tex), axis=-1)

@@ -209,20 +209,26 @@ def choose_components(eigvals, *, n_values: int, components=None, error_target=N
     return int(ok[0]) if len(ok) else cap
 
 
+_CONTROLLER = []
+
+
 @contextlib.contextmanager
 def blas_threads(n=None):
     """Limit BLAS threads (default ``$BTFRIG_BLAS_THREADS`` or 1) for the enclosed block.
 
     The codecs do many small products (81 x 81 Gram matrices); on a shared 2-core machine
-    a multi-threaded OpenBLAS spins and was measured 30-100x slower than one thread.
+    a multi-threaded OpenBLAS spins and was measured 30-100x slower than one thread. The
+    threadpoolctl controller is created once (a fresh ``threadpool_limits`` costs ~0.6 ms).
     """
     try:
-        from threadpoolctl import threadpool_limits  # noqa: PLC0415
+        from threadpoolctl import ThreadpoolController  # noqa: PLC0415
     except ImportError:  # pragma: no cover - declared dependency
         yield
         return
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
     n = int(n or os.environ.get("BTFRIG_BLAS_THREADS", 1))
-    with threadpool_limits(limits=n, user_api="blas"):
+    with _CONTROLLER[0].limit(limits=n, user_api="blas"):
         yield
 
 

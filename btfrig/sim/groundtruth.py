@@ -171,7 +171,7 @@ def groundtruth(material, sampling_view, sampling_light, resolution: int, *, des
         from dask.distributed import Client, LocalCluster
 
         with LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster, Client(cluster) as client:
+                          dashboard_address=":0") as cluster, Client(cluster) as client:  # any free port
             futs = [client.submit(_render_view, str(stack.path), v, kwargs, vd[v], ld, seed, pure=False)
                     for v in range(len(vd))]
             client.gather(futs)

@@ -4,8 +4,9 @@ For view slot ``v`` with data matrix ``X_v`` (L x D, D = H*W*3) the codec stores
 mean image ``m_v`` (D), ``c_v`` orthonormal eigen-textures ``C_v`` (c_v x D) and the
 weights ``W_v = (X_v - m_v) C_v^T`` (L x c_v); a shot is ``m_v + W_v[l] @ C_v``.
 
-The PCA is computed from the L x L Gram matrix of the centred slot, accumulated in
-float64 (HDR data spans many decades), diagonalized with ``eigh`` and back-projected
+The PCA is computed from the L x L Gram matrix of the centred slot (float32, or
+accumulated in float64 when the wanted components span many decades, as HDR data
+does), diagonalized with ``eigh`` and back-projected
 to the texel space, which is about 30x faster than an SVD of the L x D matrix and
 gives the same subspace (tests compare with ``numpy.linalg.svd``).
 
@@ -22,7 +23,7 @@ import logging
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded, choose_components, load, register_codec, store, texel_index
+from btfrig.compress.codecs import Encoded, choose_components, load, quantize, register_codec, store, texel_index
 
 log = logging.getLogger(__name__)
 
@@ -30,10 +31,15 @@ __all__ = ["PerViewPCA", "slot_pca", "slot_pca_svd"]
 
 LOG_EPS = 1e-5
 _BLOCK = 1 << 16  # columns per float64 Gram block (bounds the float64 copy to L*64k values)
+F64_BELOW = 1e-4  # recompute the Gram in float64 when a wanted eigenvalue is below this x the first
 
 
 def slot_pca(X, *, components=None, error_target=None):
-    """PCA of one slot ``X`` (L, D) float32 via the float64 Gram matrix.
+    """PCA of one slot ``X`` (L, D) float32 via its L x L Gram matrix.
+
+    The Gram matrix is computed in float32 and, when any wanted eigenvalue is below
+    ``F64_BELOW`` times the first (large dynamic range, or an error target that needs the
+    tail), accumulated again in float64 blocks.
 
     Returns
     -------
@@ -46,12 +52,18 @@ def slot_pca(X, *, components=None, error_target=None):
     L, D = X.shape
     mean = X.mean(axis=0, dtype=np.float64)
     Xc = X - mean.astype(np.float32)
-    G = np.zeros((L, L), np.float64)
-    for j in range(0, D, _BLOCK):
-        b = Xc[:, j:j + _BLOCK].astype(np.float64)
-        G += b @ b.T
-    ev, E = np.linalg.eigh(G)
+    # float32 Gram first (one sgemm); accumulate in float64 when the components asked for are
+    # small next to the first (HDR slots), where float32 rounding would distort them
+    ev, E = np.linalg.eigh((Xc @ Xc.T).astype(np.float64))
     ev, E = ev[::-1], E[:, ::-1]
+    want = L if components is None or error_target is not None else min(int(components), L)
+    if ev[0] > 0 and ev[want - 1] < F64_BELOW * ev[0]:
+        G = np.zeros((L, L), np.float64)
+        for j in range(0, D, _BLOCK):
+            b = Xc[:, j:j + _BLOCK].astype(np.float64)
+            G += b @ b.T
+        ev, E = np.linalg.eigh(G)
+        ev, E = ev[::-1], E[:, ::-1]
     c = choose_components(ev, n_values=L * D, components=components, error_target=error_target)
     if c == 0:
         return mean.astype(np.float32), np.zeros((0, D), np.float32), np.zeros((L, 0), np.float32), ev
@@ -59,6 +71,10 @@ def slot_pca(X, *, components=None, error_target=None):
     norms = np.linalg.norm(P, axis=1, keepdims=True)
     keep = norms[:, 0] > 0
     comps = (P[keep] / norms[keep]).astype(np.float32)
+    # symmetric re-orthonormalization (same subspace): removes the float32-Gram round-off
+    w, Q = np.linalg.eigh((comps @ comps.T).astype(np.float64))
+    if w.min() > 1e-6:
+        comps = ((Q / np.sqrt(w)) @ Q.T).astype(np.float32) @ comps
     weights = (Xc @ comps.T).astype(np.float32)  # exact projection onto the kept subspace
     return mean.astype(np.float32), comps, weights, ev
 
@@ -82,22 +98,30 @@ class PerViewPCA:
             raise ValueError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
         V, L, H, W = src.V, src.L, src.H, src.W
         means, comps, weights, ncomp = [], [], [], []
+        cs, ws = [], []
         for v in range(V):
             X = src.view_slot(v).reshape(L, -1)
             if transform == "log":
                 X = np.log(np.clip(X, 0, None) + LOG_EPS)
             m, C, Wt, _ = slot_pca(X, components=components, error_target=error_target)
+            # quantize slot by slot (per-row / per-column scales, as store() would): no 1 GB
+            # float32 concatenation of all eigen-textures before storing them as float16
+            qc, sc = quantize(C, dtype, axis=1)
+            qw, sw = quantize(Wt, dtype, axis=0)
             means.append(m)
-            comps.append(C)
-            weights.append(Wt)
+            comps.append(qc)
+            weights.append(qw)
+            cs.append(sc)
+            ws.append(sw)
             ncomp.append(len(C))
         ncomp = np.asarray(ncomp, np.int32)
         arrays = {"ncomp": ncomp}
         store(arrays, "mean", np.stack(means), dtype, axis=1)
-        allc = np.concatenate(comps) if ncomp.sum() else np.zeros((0, H * W * 3), np.float32)
-        allw = np.concatenate(weights, axis=1) if ncomp.sum() else np.zeros((L, 0), np.float32)
-        store(arrays, "comps", allc, dtype, axis=1)
-        store(arrays, "weights", allw, dtype, axis=0)
+        arrays["comps"] = np.concatenate(comps)
+        arrays["weights"] = np.concatenate(weights, axis=1)
+        if dtype != "float32":
+            arrays["comps.scale"] = np.concatenate(cs).reshape(-1, 1)
+            arrays["weights.scale"] = np.concatenate(ws, axis=1).reshape(1, -1)
         log.info("pvpca: %d slots, components per slot %d..%d", V, ncomp.min(), ncomp.max())
         return Encoded("pvpca", (V, L, H, W), arrays,
                        {"dtype": dtype, "transform": transform, "components": components,

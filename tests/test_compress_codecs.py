@@ -139,3 +139,20 @@ def test_in_memory_array_needs_directions():
     x, _ = small_btf()
     with pytest.raises(ValueError, match="directions are required"):
         codecs.as_source(x)
+
+
+def test_shots_not_ok_are_filled_from_the_nearest_light(tmp_path):
+    from btfrig.stackformat import create_stack
+
+    x, d = small_btf()
+    st = create_stack(tmp_path / "s.zarr", nominal_view_dir=d, nominal_light_dir=d, resolution=x.shape[2],
+                      pixels_per_mm=1.0)
+    st.group["normtex"][...] = x
+    ok = np.ones(x.shape[:2], bool)
+    ok[2, 5] = False
+    st.group["normtex"][2, 5] = 0.0  # a missing shot reads as zeros
+    st.group["shot_ok"][...] = ok
+    slot = codecs.as_source(st).view_slot(2)
+    nearest = int(np.argmax(np.where(np.arange(len(d)) == 5, -2, d @ d[5])))
+    np.testing.assert_array_equal(slot[5], x[2, nearest])
+    np.testing.assert_array_equal(slot[4], x[2, 4])

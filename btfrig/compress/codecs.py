@@ -92,20 +92,40 @@ class Source:
     def view_slot(self, v: int) -> np.ndarray:
         x = (self.stack.view_slot(v) if self.stack is not None
              else np.asarray(self.data[v], dtype=np.float32))
+        if self.stack is not None:
+            x = self._fill_missing(v, x)
         if not np.all(np.isfinite(x)):
             bad = np.flatnonzero(~np.isfinite(x).reshape(self.L, -1).all(axis=1))[0]
             raise ValueError(f"{self.name}: shot (view {v}, light {bad}) has NaN/Inf texels")
+        return x
+
+    def _fill_missing(self, v, x):
+        """Shots not ok (flagged or missing: zeros in the stack) take the image of the nearest ok light.
+
+        Encoding them as black would spend components on holes; the nearest measured light is
+        what the renderer's interpolation would show there anyway.
+        """
+        if not hasattr(self, "_ok"):
+            self._ok = np.asarray(self.stack.shot_ok[...], bool)
+        ok = self._ok[v]
+        if ok.all() or not ok.any():
+            if not ok.any():
+                log.warning("%s: view slot %d has no usable shot", self.name, v)
+            return x
+        cos = self.light_dir @ self.light_dir[ok].T
+        src = np.flatnonzero(ok)[np.argmax(cos, axis=1)]
+        bad = np.flatnonzero(~ok)
+        log.info("%s: view slot %d: %d shots not ok, filled from the nearest ok light", self.name, v, len(bad))
+        x[bad] = x[src[bad]]
         return x
 
     def dask(self):
         """The stack as a lazy float32 dask array (V, L, H, W, 3), one chunk per view slot."""
         import dask.array as da  # noqa: PLC0415
 
-        if self.stack is not None:
-            arr = da.from_zarr(self.stack.normtex).rechunk((1, self.L, self.H, self.W, 3))
-        elif self.data is not None:
+        if self.data is not None:
             arr = da.from_array(np.asarray(self.data), chunks=(1, self.L, self.H, self.W, 3))
-        else:  # a computed source (e.g. a decoder): one delayed view slot per chunk
+        else:  # a zarr stack (through view_slot: checks, missing shots) or a decoder: one slot per chunk
             import dask  # noqa: PLC0415
 
             slots = [da.from_delayed(dask.delayed(self.view_slot)(v), (self.L, self.H, self.W, 3), np.float32)

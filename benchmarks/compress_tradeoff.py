@@ -82,22 +82,30 @@ def fmt_table(rows):
 
 
 def plot(rows, path):
+    """One panel per material, one colour per codec: PSNR vs compression ratio."""
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for (mat, m) in sorted({(r["material"], r["method"]) for r in rows}):
-        rr = sorted((r for r in rows if r["method"] == m and r["material"] == mat), key=lambda r: r["ratio"])
-        ax.plot([r["ratio"] for r in rr], [r["psnr_db"] for r in rr], "o-", label=f"{m} ({mat})")
-    ax.set_xscale("log")
-    ax.set_xlabel("compression ratio (vs float16 stack)")
-    ax.set_ylabel("PSNR [dB], range = 99.9th percentile")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    mats = list(dict.fromkeys(r["material"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    colours = dict(zip(methods, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    fig, axes = plt.subplots(1, len(mats), figsize=(5.2 * len(mats), 4.2), squeeze=False)
+    for ax, mat in zip(axes[0], mats):
+        for m in methods:
+            rr = sorted((r for r in rows if r["method"] == m and r["material"] == mat), key=lambda r: r["ratio"])
+            if rr:
+                ax.plot([r["ratio"] for r in rr], [min(r["psnr_db"], 50) for r in rr], "o-", color=colours[m],
+                        label=m)
+        ax.set_xscale("log")
+        ax.set_title(mat, fontsize=9)
+        ax.set_xlabel("compression ratio (vs float16 stack)")
+        ax.set_ylabel("PSNR [dB] (range: 99.9th pct; clipped at 50)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
 
 
 def main(argv=None):
@@ -110,9 +118,15 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.0,
                     help="also run each --stack with Gaussian noise (sigma = NOISE x data range) as input, "
                          "scored against the clean stack as ground truth")
+    ap.add_argument("--replot", default=None, help="only redraw the plot from a compress_tradeoff.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        rows = json.loads(Path(args.replot).read_text())
+        plot(rows, out / "compress_tradeoff.png")
+        print(fmt_table(rows))
+        return 0
     dirs = h2_directions()
     materials = []
     if not args.skip_woven:

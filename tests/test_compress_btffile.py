@@ -20,7 +20,7 @@ def btf_path(tmp_path_factory):
     save_btf(enc, p, attrs={"colour_space": "linear sRGB (D65)", "units": "reflectance factor",
                             "pixels_per_mm": 12.5, "size_mm": [1.28, 1.28],
                             "provenance": {"config_fingerprint": "abc123", "calibration": {"rms_px": 0.2}},
-                            "complete": True})
+                            "postprocess": {"colour_chart": {"mean_dE00": 1.2}}, "complete": True})
     return p, enc
 
 
@@ -34,6 +34,7 @@ def test_round_trip_keeps_arrays_sampling_and_provenance(btf_path):
     np.testing.assert_allclose(enc2.params["view_dir"], enc.params["view_dir"])
     assert header["pixels_per_mm"] == 12.5 and header["provenance"]["config_fingerprint"] == "abc123"
     assert header["software"]["btfrig"] == btfrig.__version__
+    assert header["postprocess"]["colour_chart"]["mean_dE00"] == 1.2 and "complete" not in header
     b = btfrig.open(p)
     assert b.shape == enc.shape and b.meta["units"] == "reflectance factor"
 

@@ -44,8 +44,11 @@ class BTFFileError(ValueError):
 
 
 def _meta_from_attrs(attrs: dict) -> dict:
-    keys = ("colour_space", "units", "pixels_per_mm", "size_mm", "provenance", "material")
-    return {k: attrs[k] for k in keys if k in attrs}
+    """Everything the stack recorded (provenance, postprocess calibration summary, units...)
+    except its own format tags, which must not shadow the BTF header's."""
+    skip = ("format", "version", "complete", "arrays", "params", "sampling", "method", "shape", "file_size",
+            "software")
+    return {k: v for k, v in attrs.items() if k not in skip}
 
 
 def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
@@ -101,8 +104,9 @@ def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
 def save_btf(encoded: Encoded, path, *, attrs: dict | None = None) -> Path:
     """:func:`write_btf` with the stack's attributes (``NormtextureStack.attrs``) as metadata.
 
-    Keeps colour space, units, pixels_per_mm, size_mm, material and provenance (rig config
-    fingerprint, calibration results, software versions as the stack recorded them).
+    Keeps colour space, units, pixels_per_mm, size_mm, material, provenance (run, rig config
+    fingerprint, software) and the postprocess summary (calibration results) as the stack
+    recorded them.
     """
     return write_btf(path, encoded, meta=_meta_from_attrs(attrs or {}))
 

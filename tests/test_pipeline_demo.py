@@ -4,6 +4,7 @@ import base64
 import json
 import re
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -76,3 +77,20 @@ def test_tiny_demo_end_to_end(tmp_path, monkeypatch):
     trade = json.loads((Path(res["run"]) / "codec_trade.json").read_text())
     assert any(r["codec"] == "pvpca" and "rmse" in r for r in trade["rows"])
     print(f"tiny demo: {info['total_s']:.0f} s", file=sys.stderr)
+
+
+def test_a_stage_without_progress_is_stopped_as_stalled(tmp_path):
+    argv = [sys.executable, "-c", "import time; time.sleep(60)"]
+    t = time.monotonic()
+    with open(tmp_path / "p.txt", "w") as stream, pytest.raises(demo.StageFailed, match="stalled: no progress for 2 s"):
+        demo._run_stage("measure", argv, logs=tmp_path / "logs", stream=stream, poll=lambda: (3, 10),
+                        unit="frames", stall_s=2.0)
+    assert time.monotonic() - t < 30
+
+
+def test_a_failing_stage_names_its_log(tmp_path):
+    argv = [sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"]
+    with open(tmp_path / "p.txt", "w") as stream, \
+            pytest.raises(demo.StageFailed, match=r"stage export failed \(exit 3\)") as exc:
+        demo._run_stage("export", argv, logs=tmp_path / "logs", stream=stream)
+    assert "boom" in str(exc.value) and "export.log" in str(exc.value)

@@ -157,10 +157,13 @@ def _postprocess_runs(client, states, processor, progress_stream):
     from btfrig.stackformat import create_stack, finalize_stack, open_stack
 
     futures = {}
+    # calibrations of all runs in parallel (one task per run), before any shot needs them
+    prep = {id(st): client.submit(processor.prepare, str(st["run"].path), pure=False,
+                                  key=f"prepare-{st['key']}") for st in states}
     for st in states:
         out, run = st["outcome"], st["run"]
         try:
-            calib = client.submit(processor.prepare, str(run.path), pure=False).result()
+            calib = prep[id(st)].result()
             grid = processor.grid(str(run.path), calib)
             work = run.path / WORK
             work.mkdir(exist_ok=True)

@@ -92,8 +92,17 @@ def _btfrig_argv(*args) -> list[str]:
     return [sys.executable, "-m", "btfrig.cli", *map(str, args)]
 
 
-def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="steps", eta_hint=None):
-    """Run one child command with a progress line; ``poll()`` -> (done, total) from disk."""
+#: A stage whose progress (``poll``) has not moved for this long is stopped as stalled.
+STALL_S = 600.0
+
+
+def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="steps", eta_hint=None,
+               stall_s: float = STALL_S):
+    """Run one child command with a progress line; ``poll()`` -> (done, total) from disk.
+
+    With ``poll``, a stage that makes no progress for ``stall_s`` seconds is killed and
+    reported as stalled (a hung device or renderer must not hang the demo forever).
+    """
     logs.mkdir(exist_ok=True)
     log_path = logs / f"{stage}.log"
     prog = Progress(stage, total, stream=stream, unit=unit, every_s=10.0)
@@ -101,17 +110,26 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
         lf.write("$ " + " ".join(argv) + "\n")
         lf.flush()
         proc = subprocess.Popen(argv, stdout=lf, stderr=subprocess.STDOUT, env={**os.environ})
+        last_done, last_move = -1, time.monotonic()
         while proc.poll() is None:
             time.sleep(1.0)
             eta = None
             if poll is not None:
+                if time.monotonic() - last_move > stall_s:
+                    proc.kill()
+                    proc.wait()
+                    raise StageFailed(f"stage {stage} stalled: no progress for {stall_s:.0f} s "
+                                      f"({max(last_done, 0)} {unit} done); stopped it. Log: {log_path}")
                 try:
                     done, tot = poll()
+                except Exception:  # noqa: BLE001 - progress is best effort while the stage starts up
+                    done, tot = None, None
+                if done is not None:
+                    if done != last_done:
+                        last_done, last_move = done, time.monotonic()
                     prog.total = max(1, tot)
                     prog.update(done)
                     continue
-                except Exception:  # noqa: BLE001 - progress is best effort while the stage starts up
-                    pass
             if eta_hint is not None:
                 eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
             prog.update(0, eta_s=eta)
@@ -139,7 +157,7 @@ def _stack_progress(stack_path, n_shots):
 
 def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, full=False,
              config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, brackets=None,
-             stream=None) -> dict:
+             stall_s: float = STALL_S, stream=None) -> dict:
     """Run the whole simulated measurement; returns the paths of what it produced.
 
     Parameters
@@ -155,6 +173,9 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         Simulated material (``configs/materials/NAME.yaml``), default ``woven``.
     full : bool
         The full 81 x 81 H2 measurement at 256 x 256.
+    stall_s : float
+        Stop the measure or postprocess stage when its progress on disk has not moved for
+        this many seconds.
     """
     stream = stream if stream is not None else sys.stderr
     base = dict(FULL if full else DEFAULTS)
@@ -181,13 +202,13 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     timings["measure"] = _run_stage(
         "measure", _btfrig_argv("measure", cfg, "--out", run, "--sampling", samp, "--seed", seed,
                                 "--time-scale", base["time_scale"]),
-        logs=logs, stream=stream, poll=_measure_progress(run), unit="frames")
+        logs=logs, stream=stream, poll=_measure_progress(run), unit="frames", stall_s=stall_s)
     from btfrig.runformat import read_run
 
     n_sample = len(read_run(run, verify=False).shots("sample"))
     stack = run / "normtextures.zarr"
     timings["postprocess"] = _run_stage("postprocess", _btfrig_argv("postprocess", run), logs=logs, stream=stream,
-                                        poll=_stack_progress(stack, n_sample), unit="shots")
+                                        poll=_stack_progress(stack, n_sample), unit="shots", stall_s=stall_s)
     compressed = d / "sample.btfz"
     timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
                                                               "--components", 16, "-o", compressed),

@@ -186,12 +186,14 @@ def run_slot(stack_path, v: int, work_dir, *, components: int, transform: str = 
     its marker (the file's SHA-256). Returns the marker."""
     import io
 
+    from btfrig.compress.codecs import as_source
     from btfrig.compress.pvpca import LOG_EPS, slot_pca
     from btfrig.fileio import sha256_file
     from btfrig.stackformat import open_stack
 
     st = open_stack(stack_path)
-    X = st.view_slot(v).reshape(st.shape[1], -1)
+    # the codec's own input adapter: refuses NaN/Inf, fills shots flagged not ok as the codec does
+    X = as_source(st).view_slot(v).reshape(st.shape[1], -1)
     if transform == "log":
         X = np.log(np.clip(X, 0, None) + LOG_EPS)
     mean, comps, weights, ev = slot_pca(X, components=components)

@@ -54,9 +54,9 @@ def main(argv=None):
           f"{time.perf_counter() - t0:.0f} s", flush=True)
     src = Source(data=x, view_dir=dirs, light_dir=dirs)
     with blas_threads():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         enc = encode(src, method="pvpca", components=args.components)
-        t_all = time.perf_counter() - t0
+        t_all, c_all = time.perf_counter() - t0, time.process_time() - c0
         slots = np.linspace(0, 80, args.svd_slots).astype(int)
         t_gram, t_svd, dev = 0.0, 0.0, 0.0
         for v in slots:
@@ -70,8 +70,12 @@ def main(argv=None):
             dev = max(dev, float(np.abs((m + W @ C) - (mr + Wr @ Cr)).max()))
     n = len(slots)
     print("\n| step | seconds | note |\n|---|---|---|")
+    import os  # noqa: PLC0415
+
     print(f"| pvpca encode, all 81 slots (c={args.components}, incl. float16 storage) | {t_all:.2f} | "
-          f"{args.res}x{args.res}, target < 30 s |")
+          f"{args.res}x{args.res}, wall clock, target < 30 s; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores |")
+    print(f"| same, CPU time of this process | {c_all:.2f} | 1 BLAS thread: the wall time of an idle core |")
     print(f"| per slot: Gram+eigh (ours) | {t_gram / n:.3f} | mean of {n} slots |")
     print(f"| per slot: numpy.linalg.svd | {t_svd / n:.3f} | same slots, same components |")
     print(f"| speed-up | {t_svd / t_gram:.1f}x | target >= 25x; max reconstruction difference {dev:.2e} |")

@@ -59,7 +59,7 @@ def test_tiny_demo_end_to_end(tmp_path, monkeypatch):
     log = tmp_path / "progress.txt"
     with open(log, "w") as stream:
         res = demo.run_demo(out=tmp_path / "out", sampling=str(csv), resolution=16, spp=2, brackets=1,
-                            material="plaster", config=CONFIG, stream=stream)
+                            material="plaster", config=CONFIG, stall_s=300.0, stream=stream)
     progress = log.read_text()
     for stage in ("measure", "postprocess", "compress", "export", "trade", "report"):
         assert f"[{stage}] done" in progress, progress

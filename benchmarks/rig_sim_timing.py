@@ -14,6 +14,7 @@ Usage: ``.venv/bin/python benchmarks/rig_sim_timing.py [--n 200] [--moves 8]``
 from __future__ import annotations
 
 import argparse
+import math
 import copy
 import statistics
 import time
@@ -49,7 +50,7 @@ def timed(fn, n):
 
 def latency_table(n: int) -> None:
     cfg = config()
-    with SimRig(cfg, seed=0, time_scale=1.0) as sim, Station.from_config(cfg, ports=sim.ports) as st:
+    with SimRig(cfg, seed=0, time_scale=1.0) as sim, Station.from_config(cfg, ports=sim.ports, idle=sim.clock.idle) as st:
         bus, ids = st["yaw"].bus, [st[a].id for a in ("yaw", "tilt", "roll")]
         rows = [
             ("dynamixel read 4 B (present position)", lambda: bus.read_uint(1, ADDR["present_position"], 4)),
@@ -75,7 +76,7 @@ def move_table(scales, moves: int) -> None:
     print(f"{'time_scale':>10s} {'predicted s':>12s} {'simulated s':>12s} {'excess s':>9s} {'excess %':>9s} "
           f"{'wall s':>8s}")
     for scale in scales:
-        with SimRig(cfg, seed=0, time_scale=scale) as sim, Station.from_config(cfg, ports=sim.ports) as st:
+        with SimRig(cfg, seed=0, time_scale=scale) as sim, Station.from_config(cfg, ports=sim.ports, idle=sim.clock.idle) as st:
             st.torque(True)
             cur = st.read_positions()
             pred = simd = wall = 0.0
@@ -96,7 +97,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200, help="transactions per kind")
     ap.add_argument("--moves", type=int, default=5, help="random poses per time scale")
-    ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 10.0, 100.0, 1000.0])
+    ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 10.0, 100.0, 1000.0, math.inf])
     args = ap.parse_args()
     latency_table(args.n)
     move_table(args.scales, args.moves)

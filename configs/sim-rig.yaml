@@ -47,3 +47,18 @@ camera:
   gain_range: [1.0, 16.0]
   transfer_time_s: 1.5
   trigger_latency_s: 0.05
+
+# The simulated devices and the Mitsuba camera (fields: btfrig/sim/schema.py, btfrig/sim/rig.py).
+sim:
+  # 1000 simulated s per wall-clock s: the ~3 h of rig time of an h2 run waits ~11 s; rendering
+  # then sets the pace. Null or 1.0 = real time; --time-scale on the command line overrides.
+  time_scale: 1000.0
+  seed: 0
+  renderer: mitsuba
+  material: corduroy
+  # schema defaults (see btfrig/sim/schema.py: 16 spp spectral multijitter, depth 3 = 42 dB on corduroy)
+  render: {spectral: true, spp: 16, sampler: multijitter, max_depth: 3, integrator: path,
+           resolution_scale: 1, mesh_texels_per_mm: 4.0, margin_px: 2, plate_texels_per_mm: 4.0}
+  lamp: {spectrum: D65, irradiance: 1.0}
+  sensor: {camera_model: "Nikon 5100 (NPL)", read_noise_e: 3.0}
+  positioning_error: {settle_deg: 0.05, error_deg: 0.02, offset_deg: 0.1, noise_deg: 0.02}

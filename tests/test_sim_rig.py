@@ -54,6 +54,7 @@ def test_standin_camera_writes_valid_dng_on_sim_time(tmp_path):
         dark = cam.capture(0.01, 1.0, tmp_path / "dark.dng").wait(5.0)
         assert sim.clock.now() - t0 >= 0.01 + 1.5  # exposure + camera.transfer_time_s
         lamp = Lamp("lamp", sim.ports["lamp"])
+        lamp.idle = sim.clock.idle  # waiting on the driver moves simulated time (the warm-up)
         lamp.connect()
         lamp.set(True).wait(5.0)  # through the real driver
         lamp.close()

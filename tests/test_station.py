@@ -33,7 +33,7 @@ def rig():
     def make(*, seed=1, time_scale=200.0, **kw):
         cfg = rig_config(**kw)
         sim = SimRig(cfg, seed=seed, time_scale=time_scale)
-        st = Station.from_config(cfg, ports=sim.ports, camera=sim.camera)
+        st = Station.from_config(cfg, ports=sim.ports, camera=sim.camera, idle=sim.clock.idle)
         opened.append((sim, st))
         st.connect()
         return cfg, sim, st
@@ -162,7 +162,7 @@ def test_dome_selectors_pick_camera_and_flash():
     data.setdefault("sim", {})["renderer"] = "planar"  # the cheap camera: no Mitsuba scene to load
     cfg = Config.from_dict(data, "dome-rig.yaml")
     with SimRig(cfg, seed=0, time_scale=1000.0) as sim, \
-            Station.from_config(cfg, ports=sim.ports, camera=sim.camera) as st:
+            Station.from_config(cfg, ports=sim.ports, camera=sim.camera, idle=sim.clock.idle) as st:
         assert st.move({"camera": 17, "lamp": 40}).wait(5.0) == {"camera": 17, "lamp": 40}
         assert sim.true_positions() == {"camera": 17, "lamp": 40}
         g = sim.geometry()

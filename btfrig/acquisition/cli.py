@@ -53,10 +53,11 @@ def open_rig(cfg, *, seed: int, time_scale: float | None = None, faults=None) ->
 
         sim = SimRig(cfg, seed=seed, time_scale=time_scale, faults=faults)
         try:
-            station = Station.from_config(cfg, ports=sim.ports, camera=sim.camera).connect()
+            station = Station.from_config(cfg, ports=sim.ports, camera=sim.camera, idle=sim.clock.idle).connect()
         except BaseException:
             sim.close()
             raise
+        sim.clock.drive()  # the engine's thread moves simulated time; the camera's transfer waits on it
 
         def close():
             try:
@@ -64,7 +65,7 @@ def open_rig(cfg, *, seed: int, time_scale: float | None = None, faults=None) ->
             finally:
                 sim.close()
 
-        return RigHandles(station, sim.camera, sim.set_target, sleep=sim.clock.sleep,
+        return RigHandles(station, sim.camera, sim.set_target, sleep=sim.clock.sleep, idle=sim.clock.idle,
                           time_scale=sim.clock.time_scale, trigger_latency_s=latency, close=close, sim=sim)
     if any(d.get("simulate") for d in cfg.section("rig")["devices"].values()):
         raise AcqError(f"{cfg.path}: rig.devices: mixing simulated and real devices is not supported")

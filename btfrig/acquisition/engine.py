@@ -55,6 +55,8 @@ class _Abort(BaseException):
 @dataclass
 class RigHandles:
     """What the engine drives. ``sleep(seconds)`` waits on the rig's clock (simulated or real);
+    ``idle(wall_s)``, where set (the simulated rig), lets the rig's clock move to its next event while
+    the engine waits for a Status (else the engine blocks on the Status for slices of 0.05 s);
     ``exposure_done_s(exposure_s)`` is how long after trigger the rig may move again (rig clock);
     ``set_target(name)`` puts a target in the holder (operator, or ``SimRig.set_target``)."""
 
@@ -62,6 +64,7 @@ class RigHandles:
     camera: object
     set_target: Callable[[str], None]
     sleep: Callable[[float], None] = time.sleep
+    idle: Callable[[float], None] | None = None
     time_scale: float = 1.0
     trigger_latency_s: float = 0.0
     close: Callable[[], None] = lambda: None
@@ -170,6 +173,9 @@ class Engine:
                 return status.wait(0)
             if deadline is not None and time.monotonic() > deadline:
                 raise DeviceTimeout(getattr(status, "device", "") or what, f"{what} not finished within {timeout:g} s")
+            if self.rig.idle is not None:  # simulated: a passive waiter (camera transfer) needs time to move
+                self.rig.idle(0.002)
+                continue
             try:
                 return status.wait(0.05)
             except DeviceTimeout:

@@ -64,7 +64,8 @@ def check_rig(config, *, seed: int | None = None, time_scale: float | None = Non
             sim = config.data.get("sim") or {}
             sim_rig = SimRig(config, seed=sim.get("seed", 0) if seed is None else seed, time_scale=time_scale)
         station = Station.from_config(config, ports=sim_rig.ports if sim_rig else None,
-                                      camera=sim_rig.camera if sim_rig else None)
+                                      camera=sim_rig.camera if sim_rig else None,
+                                      idle=sim_rig.clock.idle if sim_rig else None)
         failed = {}
         for name, dev in station.devices.items():
             try:

@@ -108,6 +108,9 @@ class DynamixelBus:
         timeout, about 34 ms. A longer one suits a loaded host (the simulated rig shares its CPU).
     """
 
+    #: How poll loops wait for the device (``Station.from_config(..., idle=...)`` replaces it).
+    idle = staticmethod(time.sleep)
+
     def __init__(self, port: str, *, baudrate: int = 1_000_000, name: str = "servos",
                  timeout_s: float | None = None):
         self.port_name, self.baudrate, self.name = port, int(baudrate), name
@@ -368,7 +371,7 @@ class DynamixelAxis:
             self._call(self.bus.write_uint, self.id, ADDR["goal_position"], 4, ticks)
             sleeps = poll_intervals(longest=self.poll_s)
             while self._call(self.bus.read_uint, self.id, ADDR["moving"], 1):
-                time.sleep(next(sleeps))
+                self.bus.idle(next(sleeps))
             return self.position()
 
         return Status.run_in_thread(self.name, work, timeout=timeout or 60.0)

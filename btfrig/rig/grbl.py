@@ -57,6 +57,9 @@ class GrblController:
         after a hard-limit alarm or a reset while moving, when the position is lost.
     """
 
+    #: How poll loops wait for the device (``Station.from_config(..., idle=...)`` replaces it).
+    idle = staticmethod(time.sleep)
+
     def __init__(self, port: str, *, baudrate: int = 115200, name: str = "rail", timeout: float = 2.0,
                  home_on_connect: bool = False):
         self.port_name, self.baudrate, self.name, self.timeout = port, int(baudrate), name, float(timeout)
@@ -95,7 +98,7 @@ class GrblController:
         traffic_log.debug("%s > %r", self.port_name, data)
         self._ser.write(data)
 
-    def _readline(self, deadline: float) -> str | None:
+    def _readline(self, deadline: float, *, idle: bool = False) -> str | None:
         buf = b""
         while time.monotonic() < deadline:
             buf += self._ser.readline()
@@ -103,6 +106,8 @@ class GrblController:
                 line = buf.decode("ascii", "replace").strip()
                 traffic_log.debug("%s < %r", self.port_name, line)
                 return line
+            if idle:  # a reply that comes when the device is done ($H): let (simulated) time pass
+                self.idle(0.002)
         return None
 
     def _note_alarm(self, line: str) -> None:
@@ -112,7 +117,7 @@ class GrblController:
     def _alarm_fault(self, code: int) -> DeviceFault:
         return DeviceFault(self.name, f"ALARM:{code} {ALARMS.get(code, 'unknown alarm')}", code=f"ALARM:{code}")
 
-    def command(self, line: str, *, timeout: float | None = None) -> list[str]:
+    def command(self, line: str, *, timeout: float | None = None, idle: bool = False) -> list[str]:
         """Send one line; return the lines before its ``ok``.
 
         Raises
@@ -123,13 +128,16 @@ class GrblController:
             On ``ALARM:N`` (the controller is locked until ``$X`` / ``$H``).
         DeviceTimeout
             When no ``ok`` / ``error`` / ``ALARM`` arrives within ``timeout``.
+
+        ``idle=True``: the reply comes only when the controller is done (``$H``): wait with
+        :attr:`idle` between reads.
         """
         with self._lock:
             self._write(line.encode("ascii") + b"\n")
             deadline = time.monotonic() + (timeout or self.timeout)
             lines = []
             while True:
-                reply = self._readline(deadline)
+                reply = self._readline(deadline, idle=idle)
                 if reply is None:
                     raise DeviceTimeout(self.name, f"no reply to {line!r} within {timeout or self.timeout:g} s")
                 if reply == "ok":
@@ -183,7 +191,7 @@ class GrblController:
 
     def home(self, *, timeout: float = 120.0) -> None:
         """``$H``; GRBL answers ``ok`` when homing is complete."""
-        self.command("$H", timeout=timeout)
+        self.command("$H", timeout=timeout, idle=True)
         self.alarm = None
 
     def feed_hold(self) -> None:
@@ -264,7 +272,7 @@ class GrblAxis:
                 raise self.ctl._alarm_fault(self.ctl.alarm or 0)
             if st["state"] == "Idle":
                 return st["mpos"][self._index]
-            time.sleep(next(sleeps))
+            self.ctl.idle(next(sleeps))
 
     def set(self, value: float, *, timeout: float | None = None) -> Status:
         """Move to ``value`` degrees; the Status finishes when the controller is Idle again."""

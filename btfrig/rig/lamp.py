@@ -33,6 +33,9 @@ class Lamp:
         Wall-clock seconds ``set(True)`` waits for ``READY``.
     """
 
+    #: How poll loops wait for the device (``Station.from_config(..., idle=...)`` replaces it).
+    idle = staticmethod(time.sleep)
+
     def __init__(self, name: str, port: str, *, baudrate: int = 9600, power_w: float | None = None,
                  power_limits: Limits = Limits(0.0, 250.0, "W"), warmup_timeout_s: float = 600.0,
                  timeout: float = 1.0, poll_s: float = 0.02):
@@ -142,7 +145,7 @@ class Lamp:
                 if state == "OFF":
                     raise DeviceFault(self.name, "output went off during warm-up", code="OFF")
                 status.report_progress(min(0.99, (time.monotonic() - t0) / max(self.warmup_timeout_s, 1e-9)))
-                time.sleep(self.poll_s)
+                self.idle(self.poll_s)
 
         return Status.run_in_thread(self.name, work, timeout=timeout or self.warmup_timeout_s)
 

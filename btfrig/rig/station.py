@@ -8,7 +8,8 @@ GRBL controller, lamp) for the devices in ``rig.devices`` and one axis Device pe
 Example (``cfg = btfrig.config.load_config("configs/sim-rig.yaml")``)::
 
     with SimRig(cfg, seed=1, time_scale=1000) as sim, \
-            Station.from_config(cfg, ports=sim.ports, camera=sim.camera) as st:
+            Station.from_config(cfg, ports=sim.ports, camera=sim.camera,
+                                idle=sim.clock.idle) as st:
         st.move({"rail": 30.0, "yaw": 10.0, "tilt": 45.0, "roll": 0.0}).wait()  # torque goes on
         st.read_positions()      # {"yaw": 10.02, ...}: what the encoders say
         sim.true_positions()     # the truth, with the positioning error
@@ -48,13 +49,17 @@ class Station:
     lamp, camera : Device or None
     """
 
+    #: How a poll loop waits for busy devices: ``idle(seconds)``; the simulated rig's clock jumps to
+    #: the devices' next event instead (``Station.from_config(..., idle=sim.clock.idle)``).
+    idle = staticmethod(time.sleep)
+
     def __init__(self, devices: dict, axes: dict, *, lamp=None, camera=None):
         self.devices, self.axes, self.lamp, self.camera = devices, axes, lamp, camera
         self._connected = False
         self._torque_on = False
 
     @classmethod
-    def from_config(cls, config, *, ports: dict | None = None, camera=None) -> Station:
+    def from_config(cls, config, *, ports: dict | None = None, camera=None, idle=None) -> Station:
         """Build (not connect) the drivers of ``config``'s ``rig`` section.
 
         Parameters
@@ -65,6 +70,9 @@ class Station:
         camera : Camera, optional
             The camera object (the simulator's, or a real backend); otherwise a device of type
             ``camera`` that is not simulated is opened with python-gphoto2.
+        idle : callable(seconds), optional
+            How every poll loop waits for a busy device (default ``time.sleep``); the simulated rig
+            passes ``sim.clock.idle`` so that waiting moves simulated time, and nothing else does.
         """
         rig, ports = _rig_section(config), dict(ports or {})
         devices, lamp = {}, None
@@ -121,7 +129,13 @@ class Station:
             else:
                 raise DeviceError(name, f"rig.axes.{name}.device: {ax['device']!r} cannot drive an axis")
             axes[name].accel_deg_s2 = float(ax["accel_deg_s2"])
-        return cls(devices, axes, lamp=lamp, camera=camera)
+        st = cls(devices, axes, lamp=lamp, camera=camera)
+        if idle is not None:
+            st.idle = idle
+            for drv in devices.values():
+                if isinstance(drv, (DynamixelBus, GrblController, Lamp)):
+                    drv.idle = idle
+        return st
 
     # -- lifecycle ---------------------------------------------------------------------------
     def connect(self) -> Station:
@@ -223,7 +237,7 @@ class Station:
                     if st["state"] == "Idle":
                         pending_grbl.remove(ax)
                 if pending_bus or pending_grbl:
-                    time.sleep(next(sleeps))
+                    self.idle(next(sleeps))
             for st in selectors:
                 st.wait()
             return self.read_positions(names)

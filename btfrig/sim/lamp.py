@@ -51,6 +51,14 @@ class SimLamp:
         self._errors: list[str] = []
         self._buf = bytearray()
         self._lock = threading.Lock()
+        if hasattr(clock, "add_source"):
+            clock.add_source(self.next_event)
+
+    def next_event(self, now: float) -> float | None:
+        """When the warm-up ends (simulated s), or None."""
+        with self._lock:
+            end = self._on_since + self.warmup_s
+            return end if self.output and not self.failed and now < end else None
 
     def state(self) -> str:
         with self._lock:

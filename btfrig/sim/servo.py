@@ -85,6 +85,14 @@ class SimServo:
         start = zero_tick + start_deg * TICKS_PER_DEG
         self._from, self._to, self._t0, self._dur = start, start, 0.0, 0.0
         self._lock = threading.Lock()
+        if hasattr(clock, "add_source"):
+            clock.add_source(self.next_event)
+
+    def next_event(self, now: float) -> float | None:
+        """When the running move ends (simulated s), or None (for :meth:`SimClock.idle`)."""
+        with self._lock:
+            end = self._t0 + self._dur
+            return end if self._dur > 0.0 and now < end else None
 
     # -- memory ------------------------------------------------------------------------------
     def _put(self, addr, size, value, *, signed=False):

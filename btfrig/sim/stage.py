@@ -71,6 +71,24 @@ class SimGrbl:
         self._lock = threading.RLock()
         self._armed: set[str] = set()
         self._hold_t = 0.0
+        if hasattr(clock, "add_source"):
+            clock.add_source(self.next_event)
+
+    def next_event(self, now: float) -> float | None:
+        """When the running segment ends (simulated s), or None (held, idle)."""
+        with self._lock:
+            if self.state in ("Run", "Home") and self.segments and now < self.segments[0]["end"]:
+                return self.segments[0]["end"]
+            return None
+
+    def _later(self, sim_t: float, fn) -> None:
+        """Run ``fn`` at simulated time ``sim_t`` (on the clock when it schedules, else a wall timer)."""
+        if hasattr(self.clock, "call_at"):
+            self.clock.call_at(sim_t, fn)
+            return
+        t = threading.Timer(max(self.clock.to_real(sim_t - self.clock.now()), 0.0), fn)
+        t.daemon = True
+        t.start()
 
     # -- motion ------------------------------------------------------------------------------
     def _update(self) -> None:
@@ -266,7 +284,7 @@ class SimGrbl:
     def _trip_limit_later(self, endpoint) -> None:
         """A limit switch trips a third of the way through the queued motion (ALARM:1)."""
         seg = self.segments[-1]
-        delay = self.clock.to_real((seg["end"] - self.clock.now()) / 3.0)
+        now = self.clock.now()
 
         def trip():
             with self._lock:
@@ -276,9 +294,7 @@ class SimGrbl:
                 self.state, self.alarm = "Alarm", 1
             endpoint.send(b"ALARM:1\r\n")
 
-        t = threading.Timer(max(delay, 0.0), trip)
-        t.daemon = True
-        t.start()
+        self._later(now + (seg["end"] - now) / 3.0, trip)
 
     def _home(self, endpoint) -> str:
         self.segments.clear()
@@ -287,7 +303,6 @@ class SimGrbl:
             self._queue(k, float(self.axes[k].get("home", 0.0)), self.axes[k]["max_rate"] / 2.0)
         self.state = "Home"
         end = self.segments[-1]["end"] if self.segments else self.clock.now()
-        delay = self.clock.to_real(end - self.clock.now())
 
         def done():
             with self._lock:
@@ -296,9 +311,7 @@ class SimGrbl:
                 self.lost = {k: 0.0 for k in self.letters}  # the home switch re-references the axis
             endpoint.send(b"ok\r\n")
 
-        t = threading.Timer(max(delay, 0.0), done)  # GRBL answers $H only when homing is done
-        t.daemon = True
-        t.start()
+        self._later(end, done)  # GRBL answers $H only when homing is done
         return ""
 
     def _settings(self) -> dict:

@@ -12,6 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)  # the engine is another part: a hang there must not stall CI for 15 min
 def test_measure_then_postprocess_planar_sim(tmp_path):
     from btfrig.cli import main
     from btfrig.postprocess.pipeline import postprocess_run

@@ -18,7 +18,8 @@ Which ``E`` for a sample shot at (view v, light l), in order of preference:
    vf at every light): ``E(v, l) = E(vf, l) E(v, l*) / E(vf, l*)`` -- a lamp factor that
    depends on the light and a camera factor (vignetting) that depends on the view.
 3. ``nearest``: the white shot nearest in (view, light) angle (logged; the shot's
-   summary says so).
+   summary says so). Blending the nearest lights' maps instead was measured worse on
+   the simulated rig's spot lamp (chart dE00 1.33 -> 1.40 mean), so it is not used.
 
 White maps are kept at a low resolution (irradiance and vignetting are smooth), which
 also averages the white shot's noise, and resized to the normtexture's resolution.

@@ -15,6 +15,14 @@ Prints three tables:
 
 Usage: ``python benchmarks/postprocess_accuracy.py [--scale 1.0] [--resolution 1024]``
 (scale 1.0 = the seed's raw size 3032 x 2008).
+
+Against the rig simulator (Mitsuba): measure a run, postprocess it, render the
+simulator's ground truth at the same sampling and resolution, then compare::
+
+    btfrig measure CFG --out RUN            # sim.renderer: mitsuba
+    btfrig postprocess RUN --resolution 128
+    btfrig groundtruth MATERIAL --sampling CSV --resolution 128 -o GT.zarr
+    python benchmarks/postprocess_accuracy.py --compare RUN/normtextures.zarr GT.zarr
 """
 
 from __future__ import annotations
@@ -152,13 +160,43 @@ def radiometry(cam, res, tmp, thetas):
     return cc_summary
 
 
+def compare_stacks(measured, truth):
+    """PSNR table of a postprocessed stack against a ground-truth stack (same sampling and size)."""
+    from btfrig.stackformat import open_stack
+
+    a, g = open_stack(measured), open_stack(truth)
+    if a.shape != g.shape:
+        raise SystemExit(f"{measured}: shape {a.shape} != ground truth {g.shape}")
+    print(f"\n## PSNR (dB, linear, data range 1.0) of {measured} vs ground truth {truth}")
+    print(f"{'view':>4} {'light':>5} {'theta_v':>7} {'theta_l':>7} {'PSNR':>6} {'gain-corr.':>10} "
+          f"{'mean R,G,B measured':>22} {'truth':>22} {'valid':>6}")
+    for v in range(a.shape[0]):
+        for li in range(a.shape[1]):
+            tv = np.rad2deg(np.arccos(a.nominal_view_dir[v][2]))
+            tl = np.rad2deg(np.arccos(a.nominal_light_dir[li][2]))
+            if not a.shot_ok[v, li]:
+                print(f"{v:>4} {li:>5} {tv:>7.0f} {tl:>7.0f}  flagged")
+                continue
+            x, y = np.asarray(a.normtex[v, li], np.float64), np.asarray(g.normtex[v, li], np.float64)
+            m = np.asarray(a.valid[v, li]) & np.asarray(g.valid[v, li])
+            k = (x[m] * y[m]).sum(0) / (x[m] ** 2).sum(0)  # per-channel gain: PSNR without the colour bias
+            mx, my = x[m].mean(0), y[m].mean(0)
+            print(f"{v:>4} {li:>5} {tv:>7.0f} {tl:>7.0f} {psnr(x, y, m):>6.2f} {psnr(x * k, y, m):>10.2f} "
+                  f"{' '.join(f'{c:.4f}' for c in mx):>22} {' '.join(f'{c:.4f}' for c in my):>22} {m.mean():>6.3f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--compare", nargs=2, metavar=("STACK", "GROUND_TRUTH"), default=None,
+                    help="only compare a postprocessed stack with a ground-truth stack")
     ap.add_argument("--scale", type=float, default=1.0, help="raw size as a fraction of 3032 x 2008")
     ap.add_argument("--resolution", type=int, default=1024)
     ap.add_argument("--azimuths", type=int, default=2)
     ap.add_argument("--skip-radiometry", action="store_true")
     args = ap.parse_args(argv)
+    if args.compare:
+        compare_stacks(*args.compare)
+        return
     cam = SynthCamera().scaled(args.scale)
     tmp = Path(tempfile.mkdtemp(prefix="pp_acc_"))
     try:

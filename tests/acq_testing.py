@@ -21,14 +21,17 @@ FIVE_DIRECTIONS = "theta_deg,phi_deg\n0,0\n30,0\n30,120\n60,240\n45,60\n"
 
 
 def tiny_config(tmp_path, *, width=64, height=48, time_scale=1000.0, faults=None, acquisition=None,
-                name="tiny.yaml") -> Path:
-    """Write a tiny simulated-rig config under ``tmp_path`` and return its path."""
+                name="tiny.yaml", realistic_error=False) -> Path:
+    """Write a tiny simulated-rig config under ``tmp_path`` and return its path (``realistic_error``:
+    the simulator's default positioning error, else only a small encoder offset)."""
     d = yaml.safe_load((ROOT / "configs" / "sim-rig.yaml").read_text())
     s = width / 512
     d["camera"].update(width=width, height=height)
     d["camera"]["intrinsics"] = {"fx": 1666.7 * s, "fy": 1666.7 * s, "cx": (width - 1) / 2, "cy": (height - 1) / 2}
     d["sim"] = {"renderer": "planar", "time_scale": time_scale, "faults": faults or [],
                 "positioning_error": {"settle_deg": 0.0, "error_deg": 0.0, "offset_deg": 0.05, "noise_deg": 0.0}}
+    if realistic_error:
+        del d["sim"]["positioning_error"]  # btfrig.sim.rig.DEFAULT_POSITIONING_ERROR
     d["acquisition"] = {"calibration": {"geocal_poses": 10}, **(acquisition or {})}
     path = Path(tmp_path) / name
     path.write_text(yaml.safe_dump(d, sort_keys=False))

@@ -16,7 +16,7 @@ def clean(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("clean")
     (tmp / "three.csv").write_text(THREE)
     out = tmp / "run"
-    assert main(["measure", str(tiny_config(tmp, acquisition=ACQ)), "--sampling", str(tmp / "three.csv"),
+    assert main(["measure", str(tiny_config(tmp, acquisition=ACQ, realistic_error=True)), "--sampling", str(tmp / "three.csv"),
                  "--out", str(out), "--quiet"]) == 0
     return checksums(out)
 
@@ -24,7 +24,7 @@ def clean(tmp_path_factory):
 def _measure(tmp_path, faults, capsys):
     (tmp_path / "three.csv").write_text(THREE)
     out = tmp_path / "run"
-    cfg = tiny_config(tmp_path, faults=faults, acquisition=ACQ)
+    cfg = tiny_config(tmp_path, faults=faults, acquisition=ACQ, realistic_error=True)
     rc = main(["measure", str(cfg), "--sampling", str(tmp_path / "three.csv"), "--out", str(out), "--quiet"])
     return out, rc, capsys.readouterr().err
 

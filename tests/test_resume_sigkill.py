@@ -24,7 +24,7 @@ def _journal_lines(run_dir):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_sigkill_resume_equals_uninterrupted_run(tmp_path):
-    cfg = tiny_config(tmp_path)
+    cfg = tiny_config(tmp_path, realistic_error=True)  # seeded per-goal positioning error, noise on
     csv = five_csv(tmp_path)
     ref = tmp_path / "ref"
     r = run_btfrig("measure", cfg, "--sampling", csv, "--out", ref, "--seed", 5, "--quiet")

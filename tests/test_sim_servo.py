@@ -95,3 +95,32 @@ def test_sync_read_order_sync_write_and_faults():
     assert write(b, ep, 3, 64, b"\x01").error == 0x80 | 7  # no torque before a reboot
     b.on_bytes(build_packet(3, INST["reboot"]), ep)
     assert ep.packets.pop().error == 0 and servos[3].mem[70] == 0
+
+
+def test_positioning_error_depends_on_goal_not_on_call_order():
+    """A resumed run repeats the error of an uninterrupted one: the settle is f(seed, goal)."""
+    def settled(goals):
+        clock = ManualClock()
+        s = SimServo(1, clock, rng=np.random.default_rng(7), settle_deg=0.05, offset_deg=0.0, noise_deg=0.0)
+        s.mem[64] = 1  # torque on
+        out = {}
+        for g in goals:
+            s.write(116, struct.pack("<i", g))
+            clock.t += 100.0
+            out[g] = s.true_ticks() - g
+        return out
+
+    a, b = settled([2100, 2500, 3000]), settled([1500, 3000, 2800, 2500])
+    assert a[2500] == b[2500] and a[3000] == b[3000]  # same goal, other history: same error
+    assert a[2100] != a[2500] and 0.0 < abs(a[2500]) < 0.3 * TICKS_PER_DEG
+
+
+def test_grbl_error_depends_on_target_not_on_call_order():
+    from btfrig.sim.stage import SimGrbl
+
+    spec = {"X": {"min": -180, "max": 180, "max_rate": 900.0, "accel": 30.0, "error_deg": 0.02}}
+    errs = []
+    for targets in ([10.0, 20.0], [5.0, 30.0, 20.0]):
+        g = SimGrbl(ManualClock(), spec, rng=np.random.default_rng(3), homing_required=False)
+        errs.append({t: g.move_error("X", t) for t in targets})
+    assert errs[0][20.0] == errs[1][20.0] and errs[0][10.0] != errs[0][20.0]

@@ -10,8 +10,8 @@ Motion and the truth (per servo, seeded):
 
 - A goal makes the servo follow a trapezoid (Profile Velocity / Profile Acceleration, velocity-based
   profile: 0.229 rpm and 214.577 rev/min^2 per unit) from where it is, timed by the sim clock.
-- It settles with its encoder at ``goal + settle`` (``settle ~ N(0, settle_deg)`` per move): the
-  positioning error. The encoder itself reads ``true + offset`` (``offset ~ N(0, offset_deg)``,
+- It settles with its encoder at ``goal + settle`` (``settle ~ N(0, settle_deg)``): the positioning
+  error, a seeded function of the goal (not of the call order), so a resumed run repeats it. The encoder itself reads ``true + offset`` (``offset ~ N(0, offset_deg)``,
   fixed per servo), so the engine, which only sees the encoder, cannot know the true angle.
 - Present Position reads back the encoder plus ``N(0, noise_deg)`` noise, rounded to ticks.
 
@@ -78,6 +78,9 @@ class SimServo:
         # read-back noise has its own stream: how often the driver polls must not change the
         # positioning errors of later moves
         self.noise_rng = np.random.default_rng(rng.integers(2**63))
+        # the positioning error of a move is a function of (this seed, goal): the same on a resumed
+        # run as on an uninterrupted one, whatever moves came before
+        self.error_seed = int(rng.integers(2**63))
         self.mem = bytearray(147)
         for name, (addr, size, default, _) in TABLE.items():
             self._put(addr, size, default, signed=name in _SIGNED)
@@ -119,10 +122,16 @@ class SimServo:
 
     def _start_move(self, goal_ticks: int, now: float) -> None:
         pos = self._encoder(now)
-        target = goal_ticks + (float(self.rng.normal(0.0, self.settle_ticks)) if self.settle_ticks else 0.0)
+        target = goal_ticks + (self.settle_error(goal_ticks) if self.settle_ticks else 0.0)
         v, a = self._profile()
         self._from, self._to, self._t0 = pos, target, now
         self._dur = trapezoid_time(target - pos, v, a)
+
+    def settle_error(self, goal_ticks: int) -> float:
+        """Where the encoder settles relative to ``goal_ticks`` (ticks, ``N(0, settle)``): seeded by
+        (servo seed, goal) only, so it does not depend on call order."""
+        rng = np.random.default_rng([self.error_seed, int(goal_ticks) % 2**32])
+        return float(rng.normal(0.0, self.settle_ticks))
 
     def _freeze(self, now) -> None:
         pos = self._encoder(now)

@@ -6,7 +6,8 @@ acceleration, timed by the sim clock; moves queue like GRBL's planner. ``ok`` is
 motion line is accepted (not when it finishes): the driver polls ``?`` until ``Idle``.
 
 The stepper is open loop: ``MPos`` reports the commanded steps, while the carriage's true angle
-differs by a seeded positioning error (``N(0, error_deg)`` per move plus a fixed
+differs by a seeded positioning error (``N(0, error_deg)`` per target, a function of the target
+and the seed, not of the call order, plus a fixed
 ``N(0, offset_deg)``) that only :meth:`SimGrbl.true_positions` knows.
 
 Faults (``btfrig.sim.faults``, device = this controller's device name): ``alarm`` (a limit switch
@@ -62,6 +63,8 @@ class SimGrbl:
         self.lost = {k: 0.0 for k in axes}  # steps lost by stalls: persist until homing
         self.offset = {k: float(self.rng.normal(0.0, v.get("offset_deg", 0.0))) if v.get("offset_deg") else 0.0
                        for k, v in axes.items()}
+        # per-move error = f(axis seed, target): independent of call order (resumed runs repeat it)
+        self.error_seed = {k: int(self.rng.integers(2**63)) for k in axes}
         self.state = "Alarm" if homing_required else "Idle"
         self.alarm = None
         self.absolute = True
@@ -118,11 +121,17 @@ class SimGrbl:
         a = spec["accel"]
         t0 = max(self.clock.now(), self.segments[-1]["end"] if self.segments else 0.0)
         dur = trapezoid_time(target - start_pos, v, a)
-        e = float(self.rng.normal(0.0, spec.get("error_deg", 0.0))) if spec.get("error_deg") else 0.0
+        e = self.move_error(axis, target) if spec.get("error_deg") else 0.0
         lost = (start_pos - target) / 2.0 if stall else 0.0
         self.segments.append({"axis": axis, "from": start_pos, "to": target, "start": t0, "end": t0 + dur,
                               "v": v, "a": a, "err": e, "lost": lost})
         self.state = "Run"
+
+    def move_error(self, axis: str, target: float) -> float:
+        """Where the carriage ends relative to ``target`` (deg, ``N(0, error_deg)``), seeded by (axis
+        seed, target to 0.001 deg, G-code's resolution) only."""
+        rng = np.random.default_rng([self.error_seed[axis], round(float(target) * 1000.0) % 2**32])
+        return float(rng.normal(0.0, self.axes[axis]["error_deg"]))
 
     def _last_target(self, axis):
         for seg in reversed(self.segments):

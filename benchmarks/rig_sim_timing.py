@@ -6,9 +6,15 @@ without the camera. Prints two tables:
 1. round-trip latency (wall clock, ms) per transaction kind;
 2. per time scale, for random poses: the planner's prediction (``btfrig.rig.motion.move_time``
    without settle times) vs the simulated duration the Station observed (sim clock) and the
-   wall-clock time.
+   wall-clock time;
+3. per time scale, a whole small run (``btfrig measure``, planar renderer, a CSV of
+   ``--dirs`` directions, calibration shots included): the planner's prediction
+   (``btfrig.acquisition.schedule.predict_time`` over the journaled shots with the exposures
+   the auto-exposure chose) vs the simulated time between the first and the last trigger
+   (``sim_time_s`` of the journal's shot records), and the run's wall-clock time.
 
-Usage: ``.venv/bin/python benchmarks/rig_sim_timing.py [--n 200] [--moves 8]``
+``inf`` is "as fast as possible" (no pacing). Usage:
+``.venv/bin/python benchmarks/rig_sim_timing.py [--n 200] [--moves 5] [--dirs 3]``
 """
 
 from __future__ import annotations
@@ -93,14 +99,63 @@ def move_table(scales, moves: int) -> None:
                   f"{wall:8.3f}")
 
 
+def run_table(scales, n_dirs: int) -> None:
+    import tempfile
+
+    from btfrig.acquisition.cli import measure
+    from btfrig.acquisition.schedule import AxisModel, predict_time
+    from btfrig.runformat import read_journal
+
+    data = yaml.safe_load(CONFIG.read_text())
+    data["camera"].update(width=64, height=48, intrinsics={"fx": 208.3, "fy": 208.3, "cx": 31.5, "cy": 23.5})
+    data["rig"]["devices"]["lamp"]["options"] = {"warmup_s": 2.0}  # keep the real-time row short
+    data["sim"].update(renderer="planar")
+    data["acquisition"] = {"calibration": {"geocal_poses": 0}}
+    cfg = Config.from_dict(copy.deepcopy(data), str(CONFIG))
+    model = AxisModel.from_rig(RigModel.from_config(cfg))
+    cam = cfg.section("camera")
+    print(f"\nwhole run: planner prediction vs simulated time, first to last trigger ({n_dirs} directions, "
+          "planar renderer, 64x48)")
+    print(f"{'time_scale':>10s} {'frames':>7s} {'predicted s':>12s} {'simulated s':>12s} {'excess %':>9s} "
+          f"{'wall s':>8s}")
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = Path(tmp) / "dirs.csv"
+        th = np.linspace(0.0, 60.0, n_dirs)
+        csv.write_text("theta_deg,phi_deg\n" + "".join(f"{t:.1f},{(37.0 * i) % 360:.1f}\n" for i, t in enumerate(th)))
+        cfg_path = Path(tmp) / "bench.yaml"
+        cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+        for scale in scales:
+            out = Path(tmp) / f"run-{scale:g}"
+            w0 = time.perf_counter()
+            rc = measure(cfg_path, out, sampling=str(csv), time_scale=scale, progress=False)
+            wall = time.perf_counter() - w0
+            recs = read_journal(out)
+            shots = sorted((r for r in recs if r["type"] == "shot"), key=lambda r: r["sim_time_s"])
+            expo = sorted({(r["bracket_index"], r["exposure_s"]) for r in shots})
+            ex = [e + float(cam.get("trigger_latency_s", 0.0)) for _, e in expo]
+            by_shot = list({r["shot"]: r for r in shots}.values())
+            p = model.positions_array([{"positions": r["commanded"]} for r in by_shot])
+            # predict_time counts each shot's exposures + the last download; first to last trigger
+            # leaves out the last shot's exposure and download
+            pred = predict_time(model, p[1:], np.arange(len(p) - 1), exposures_s=ex,
+                                transfer_s=float(cam["transfer_time_s"]), start=p[0])
+            pred -= ex[-1] + float(cam["transfer_time_s"])
+            sim = shots[-1]["sim_time_s"] - shots[0]["sim_time_s"]
+            print(f"{scale:10g} {len(shots):7d} {pred:12.2f} {sim:12.2f} {100 * (sim - pred) / pred:9.2f} "
+                  f"{wall:8.2f}{'' if rc == 0 else f'  (exit {rc})'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200, help="transactions per kind")
     ap.add_argument("--moves", type=int, default=5, help="random poses per time scale")
     ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 10.0, 100.0, 1000.0, math.inf])
+    ap.add_argument("--dirs", type=int, default=3, help="directions of the whole-run table (dirs^2 sample shots)")
+    ap.add_argument("--run-scales", type=float, nargs="+", default=[1.0, 100.0, 1000.0, math.inf])
     args = ap.parse_args()
     latency_table(args.n)
     move_table(args.scales, args.moves)
+    run_table(args.run_scales, args.dirs)
 
 
 if __name__ == "__main__":

@@ -97,6 +97,7 @@ class _Pending:
     commanded: dict | None
     readback: dict | None
     attempt: int = 0
+    sim_time_s: float | None = None  # simulated trigger time (the simulated rig only)
 
 
 @dataclass
@@ -164,8 +165,10 @@ class Engine:
         if self._abort_sig is not None:
             raise _Abort()
 
-    def _wait(self, status, timeout: float | None, what: str):
-        """Wait for a Status in short slices so that a signal aborts promptly."""
+    def _wait(self, status, timeout: float | None, what: str, *, advance: bool = False):
+        """Wait for a Status in short slices so that a signal aborts promptly. ``advance``: the
+        Status's worker waits passively on the simulated clock (a camera's transfer), so the
+        engine's wait moves simulated time (``rig.idle``); drivers' workers move it themselves."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             self._check_abort()
@@ -173,7 +176,7 @@ class Engine:
                 return status.wait(0)
             if deadline is not None and time.monotonic() > deadline:
                 raise DeviceTimeout(getattr(status, "device", "") or what, f"{what} not finished within {timeout:g} s")
-            if self.rig.idle is not None:  # simulated: a passive waiter (camera transfer) needs time to move
+            if advance and self.rig.idle is not None:
                 self.rig.idle(0.002)
                 continue
             try:
@@ -288,7 +291,8 @@ class Engine:
             self.rig.sleep(self._settle_for(shot["positions"]))
         for attempt in range(self.acq["capture_retries"] + 1):
             try:
-                self._wait(self.rig.camera.capture(exposure_s, gain, path), 60.0 + 10 * exposure_s, "test capture")
+                self._wait(self.rig.camera.capture(exposure_s, gain, path), 60.0 + 10 * exposure_s, "test capture",
+                           advance=True)
                 _check_frame(path)
                 return
             except _Abort:
@@ -366,8 +370,13 @@ class Engine:
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc), shot=shot["shot"]) from exc
         exp = self.exposures[b]
         name = frame_name(shot["shot"], b)
+        sim = getattr(self.rig, "sim", None)
+        n0 = None if sim is None else sim.clock.waits_started
         status = self.rig.camera.capture(exp["exposure_s"], exp["gain"], self.writer.run_dir / name)
-        self._pending = _Pending(shot, b, exp, status, name, self._pos, self._readback, attempt)
+        if sim is not None:  # the camera's worker starts its transfer at the trigger, not later
+            sim.clock.wait_for_waiter(n0, done=lambda: status.done)
+        self._pending = _Pending(shot, b, exp, status, name, self._pos, self._readback, attempt,
+                                 None if sim is None else round(sim.clock.now(), 6))
         # the rig must hold still until the exposure is over; the download may overlap the next move
         self.rig.sleep(self.rig.trigger_latency_s + exp["exposure_s"])
         if status.done and not status.success:
@@ -379,7 +388,7 @@ class Engine:
         if p is None:
             return
         try:
-            self._wait(p.status, 30.0 + 10 * p.exposure["exposure_s"], "capture")
+            self._wait(p.status, 30.0 + 10 * p.exposure["exposure_s"], "capture", advance=True)
             self._journal(p)
         except BaseException as exc:  # noqa: BLE001
             log.info("pending frame %s not kept: %s", p.file, exc)
@@ -390,7 +399,7 @@ class Engine:
             return
         sid = p.shot["shot"]
         try:
-            self._wait(p.status, 60.0 + 10 * p.exposure["exposure_s"], "capture")
+            self._wait(p.status, 60.0 + 10 * p.exposure["exposure_s"], "capture", advance=True)
             _check_frame(self.writer.run_dir / p.file)
         except _Abort:
             raise
@@ -421,6 +430,7 @@ class Engine:
             view_dir=s["view_dir"], light_dir=s["light_dir"], exposure_s=p.exposure["exposure_s"],
             gain=p.exposure["gain"], bracket_index=p.bracket_index, target=s["target"], lamp=s["lamp"],
             file=p.file, sha256=sha, commanded=p.commanded, readback=p.readback, attempt=p.attempt,
+            **({} if p.sim_time_s is None else {"sim_time_s": p.sim_time_s}),
             **{k: s[k] for k in ("requested_view_dir", "requested_light_dir", "pose_notes") if k in s})
         self.done_frames += 1
 

@@ -275,7 +275,8 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
     ps = build_shots(samp.dirs, solve, calibration=acq["calibration"])
     cam = cfg.section("camera")
     transfer = float(cam.get("transfer_time_s", 0.0))
-    ex = [acq["exposure"]["exposure_s"]]
+    # the rig holds still for the trigger latency + the exposure (what the engine waits)
+    ex = [acq["exposure"]["exposure_s"] + float(cam.get("trigger_latency_s", 0.0))]
     home = np.array([rig.home()[n] for n in model.names])
     order_cfg = acq["schedule"]
     ordered, start, pred = [], home, {}
@@ -291,6 +292,11 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
         if g.name == "sample":
             pred["lexicographic_s"] = predict_time(model, p, lexicographic_order(g.shots), exposures_s=ex,
                                                    transfer_s=transfer, start=start)
+        if g.shots[0]["positions"] is not None:  # solved near home, ordered: now chain along the order
+            shots_g, p, order = _chain_if_shorter(rig, model, [g.shots[i] for i in order], start=start,
+                                                  transfer_s=transfer, exposures_s=ex)
+            g = ShotGroup(g.name, g.target, g.lamp, shots_g)
+        if g.name == "sample":
             pred["scheduled_s"] = predict_time(model, p, order, exposures_s=ex, transfer_s=transfer, start=start)
             pred["lower_bound_s"] = lower_bound(model, p, exposures_s=ex, transfer_s=transfer)
         ordered += [g.shots[i] for i in order]
@@ -304,7 +310,44 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
         key = (tuple(np.round(samp.dirs[v], 9)), tuple(np.round(samp.dirs[li], 9)))
         unreachable.append((v, li, reasons.get(key, "unreachable")))
     return {"sampling": samp, "shots": shots, "unreachable": unreachable, "notes": ps.notes, "model": model,
-            "rig": rig, "predicted": pred, "exposures_guess": ex, "transfer_s": transfer}
+            "rig": rig, "predicted": pred, "exposures_guess": [acq["exposure"]["exposure_s"]], "transfer_s": transfer}
+
+
+def chain_poses(rig, shots: list[dict], *, start: dict) -> list[dict]:
+    """Re-solve ``shots`` (in this order) each with ``previous`` = the pose before it, starting at
+    ``start`` (axis positions): the solver then keeps branch choices continuous along the order
+    instead of picking the solution nearest home. Shots without requested directions, or that the
+    chained solve cannot reach, keep their pose."""
+    from btfrig.rig.kinematics import Unreachable
+
+    out, prev = [], dict(start)
+    for s in shots:
+        if s["positions"] is not None and s.get("requested_view_dir") is not None:
+            vd, ld = np.asarray(s["requested_view_dir"]), np.asarray(s["requested_light_dir"])
+            try:
+                pose = rig.solve(vd, ld, previous=prev)
+            except Unreachable:
+                pose = None
+            if pose is not None:
+                s = {**_shot(s["role"], vd, ld, pose, view_index=s["view_index"], light_index=s["light_index"],
+                             lamp=s["lamp"]), "target": s["target"]}
+        out.append(s)
+        if s["positions"] is not None:
+            prev = {**prev, **s["positions"]}
+    return out
+
+
+def _chain_if_shorter(rig, model, shots, *, start, transfer_s, exposures_s):
+    """``shots`` in tour order re-solved by :func:`chain_poses` when that predicts a shorter run;
+    returns (shots, positions array, order = identity)."""
+    idx = np.arange(len(shots))
+    p = model.positions_array(shots, start=start)
+    chained = chain_poses(rig, shots, start=dict(zip(model.names, map(float, start))))
+    pc = model.positions_array(chained, start=start)
+    before = predict_time(model, p, idx, exposures_s=exposures_s, transfer_s=transfer_s, start=start)
+    after = predict_time(model, pc, idx, exposures_s=exposures_s, transfer_s=transfer_s, start=start)
+    log.debug("pose chaining along the order: %.0f s -> %.0f s", before, after)
+    return (chained, pc, idx) if after < before else (shots, p, idx)
 
 
 def settle_function(model: AxisModel):

@@ -61,6 +61,7 @@ class SimClock:
         self._sources: list = []
         self._pacer = None  # the thread now pacing time forward
         self._driver = None
+        self.waits_started = 0  # how many waits began (see wait_for_waiter)
 
     # -- reading -----------------------------------------------------------------------------
     def now(self) -> float:
@@ -113,6 +114,19 @@ class SimClock:
         """Wait until simulated time ``sim_t`` (at once when it has passed)."""
         self._wait(float(sim_t), active=self._driver is None or threading.current_thread() is self._driver)
 
+    def wait_for_waiter(self, since: int, *, wall_s: float = 1.0, done=lambda: False) -> bool:
+        """Block (wall clock, at most ``wall_s``) until a wait began after ``waits_started`` was
+        ``since``, or ``done()``: a driver that just started a device worker (a camera capture) lets
+        the worker anchor its sleep at the trigger's simulated time before time moves on."""
+        end = time.monotonic() + wall_s
+        with self._cond:
+            while self.waits_started <= since and not done():
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.005))
+            return True
+
     def next_event(self) -> float | None:
         """The earliest pending event after now: a device's, a timer's or a waiter's deadline."""
         now = self.now()
@@ -153,6 +167,8 @@ class SimClock:
                 return
             entry = (target, next(self._seq))
             heapq.heappush(self._waits, entry)
+            self.waits_started += 1
+            self._cond.notify_all()
             try:
                 while self._t < target:
                     if not active or (self._pacer is not None and self._pacer is not me):

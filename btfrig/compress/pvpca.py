@@ -139,10 +139,12 @@ class PerViewPCA:
             C = np.asarray(a["comps"])
             if C.shape != (self.offs[-1], H * W * 3):
                 raise ValueError(f"pvpca: comps have shape {C.shape}, expected ({self.offs[-1]}, {H * W * 3})")
-            # texel-major (H*W, components, 3), kept in the stored dtype: a texel query reads one
-            # contiguous run, and float16 files stay half the size in memory; the per-component
-            # storage scale is folded into the weights instead
-            self.comps_t = np.ascontiguousarray(C.reshape(-1, H * W, 3).transpose(1, 0, 2))
+            # kept in the stored dtype (float16 files stay half the size in memory); the
+            # per-component storage scale is folded into the weights instead. Texel queries use
+            # a texel-major copy (H*W, components, 3), built on first use, so that one query
+            # reads one contiguous run
+            self.comps = C.reshape(-1, H * W, 3)
+            self._comps_t = None
             sc = a.get("comps.scale")
             self.cscale = np.ones(len(C), np.float32) if sc is None else np.asarray(sc, np.float32).reshape(-1)
             self.weights = load(a, "weights") * self.cscale[None, :]
@@ -156,8 +158,7 @@ class PerViewPCA:
         def texture(self, v: int, l: int) -> np.ndarray:
             V, L, H, W = self.shape
             o0, o1 = self.offs[v], self.offs[v + 1]
-            x = self.mean[v] + np.einsum("k,tkc->tc", self.weights[l, o0:o1],
-                                         self.comps_t[:, o0:o1].astype(np.float32))
+            x = self.mean[v] + np.tensordot(self.weights[l, o0:o1], self.comps[o0:o1].astype(np.float32), axes=1)
             return self._out(x).reshape(H, W, 3).astype(np.float32)
 
         def texels(self, v, l, t) -> np.ndarray:
@@ -172,5 +173,7 @@ class PerViewPCA:
                 mask = k < self.ncomp[v][:, None]
                 idx = np.where(mask, idx, 0)
                 w = np.where(mask, self.weights[l[:, None], idx], 0.0)
-                out = out + np.einsum("nk,nkc->nc", w, self.comps_t[t[:, None], idx].astype(np.float32))
+                if self._comps_t is None:
+                    self._comps_t = np.ascontiguousarray(self.comps.transpose(1, 0, 2))
+                out = out + np.einsum("nk,nkc->nc", w, self._comps_t[t[:, None], idx].astype(np.float32))
             return self._out(out).astype(np.float32)

@@ -9,7 +9,7 @@ without the camera. Prints two tables:
    wall-clock time;
 3. per time scale, a whole small run (``btfrig measure``, planar renderer, a CSV of
    ``--dirs`` directions, calibration shots included): the planner's prediction
-   (``btfrig.acquisition.schedule.predict_time`` over the journaled shots with the exposures
+   (``btfrig.acquisition.plan.predict_run_time`` over the journaled shots with the exposures
    the auto-exposure chose) vs the simulated time between the first and the last trigger
    (``sim_time_s`` of the journal's shot records), and the run's wall-clock time.
 
@@ -103,7 +103,8 @@ def run_table(scales, n_dirs: int) -> None:
     import tempfile
 
     from btfrig.acquisition.cli import measure
-    from btfrig.acquisition.schedule import AxisModel, predict_time
+    from btfrig.acquisition.plan import predict_run_time
+    from btfrig.acquisition.schedule import AxisModel
     from btfrig.runformat import read_journal
 
     data = yaml.safe_load(CONFIG.read_text())
@@ -133,13 +134,12 @@ def run_table(scales, n_dirs: int) -> None:
             shots = sorted((r for r in recs if r["type"] == "shot"), key=lambda r: r["sim_time_s"])
             expo = sorted({(r["bracket_index"], r["exposure_s"]) for r in shots})
             ex = [e + float(cam.get("trigger_latency_s", 0.0)) for _, e in expo]
-            by_shot = list({r["shot"]: r for r in shots}.values())
-            p = model.positions_array([{"positions": r["commanded"]} for r in by_shot])
-            # predict_time counts each shot's exposures + the last download; first to last trigger
-            # leaves out the last shot's exposure and download
-            pred = predict_time(model, p[1:], np.arange(len(p) - 1), exposures_s=ex,
-                                transfer_s=float(cam["transfer_time_s"]), start=p[0])
-            pred -= ex[-1] + float(cam["transfer_time_s"])
+            by_shot = [{"positions": r["commanded"], "target": r["target"], "lamp": r["lamp"]}
+                       for r in {r["shot"]: r for r in shots}.values()]
+            start = model.positions_array(by_shot[:1])[0]
+            # the planner's model from the first trigger on: its last download is not in the span
+            pred = predict_run_time(model, by_shot[1:], exposures_s=ex, transfer_s=float(cam["transfer_time_s"]),
+                                    start=start, before=by_shot[0]) - float(cam["transfer_time_s"])
             sim = shots[-1]["sim_time_s"] - shots[0]["sim_time_s"]
             print(f"{scale:10g} {len(shots):7d} {pred:12.2f} {sim:12.2f} {100 * (sim - pred) / pred:9.2f} "
                   f"{wall:8.2f}{'' if rc == 0 else f'  (exit {rc})'}")

@@ -302,9 +302,7 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
         ordered += [g.shots[i] for i in order]
         start = p[order[-1]]
     shots = [{"shot": i, **s} for i, s in enumerate(ordered)]
-    p_all = model.positions_array(shots, start=home)
-    pred["run_s"] = predict_time(model, p_all, np.arange(len(shots)), exposures_s=ex, transfer_s=transfer,
-                                 start=home)
+    pred["run_s"] = predict_run_time(model, shots, exposures_s=ex, transfer_s=transfer, start=home)
     unreachable = []
     for v, li in ps.unreachable:
         key = (tuple(np.round(samp.dirs[v], 9)), tuple(np.round(samp.dirs[li], 9)))
@@ -348,6 +346,22 @@ def _chain_if_shorter(rig, model, shots, *, start, transfer_s, exposures_s):
     after = predict_time(model, pc, idx, exposures_s=exposures_s, transfer_s=transfer_s, start=start)
     log.debug("pose chaining along the order: %.0f s -> %.0f s", before, after)
     return (chained, pc, idx) if after < before else (shots, p, idx)
+
+
+def predict_run_time(model: AxisModel, shots: list[dict], *, exposures_s, transfer_s: float, start,
+                     before: dict | None = None) -> float:
+    """Rig time (s) of ``shots`` in this order as the engine runs them: :func:`predict_time`, plus,
+    at each target swap or lamp switch, the download the engine finishes before it (that step is
+    move + transfer rather than max(move, transfer)). ``before``: the shot preceding ``shots[0]``."""
+    p = model.positions_array(shots, start=start)
+    total = predict_time(model, p, np.arange(len(shots)), exposures_s=exposures_s, transfer_s=transfer_s,
+                         start=start)
+    prev, prev_p = before, np.asarray(start, dtype=np.float64)
+    for s, pos in zip(shots, p):
+        if prev is not None and (s["target"], s["lamp"]) != (prev["target"], prev["lamp"]):
+            total += min(float(model.move_time(prev_p[None], pos[None])[0]), transfer_s)
+        prev, prev_p = s, pos
+    return float(total)
 
 
 def settle_function(model: AxisModel):

@@ -131,3 +131,101 @@ def test_opening_mask_follows_the_geometry():
     assert frontal.sum() == pytest.approx(133.3 ** 2, rel=0.05)
     assert frontal[shape[0] // 2, shape[1] // 2]
     assert oblique.sum() == pytest.approx(0.5 * frontal.sum(), rel=0.08)  # foreshortened by cos 60
+
+
+# -- calibration targets (white reference, chart) are tested too ----------------------------------------
+
+def _cfg_shots():
+    """Sample shots at 4 light angles, white "cross"-like shots and a chart shot (frontal views)."""
+    n = [0.0, 0.0, 1.0]
+    shots = []
+    for th in (10, 40, 60, 80):
+        shots.append({"role": "sample", "target": "sample", "lamp": True, "view_dir": n,
+                      "light_dir": dir_from_angles(np.radians(th), 0.0).tolist(), "positions": None,
+                      "shot": len(shots)})
+    for th in (60, 5, 30):  # the white's brightest configuration (light nearest the normal) is not first
+        shots.append({"role": "white", "target": "white", "lamp": True, "view_dir": n,
+                      "light_dir": dir_from_angles(np.radians(th), 0.0).tolist(), "positions": None,
+                      "shot": len(shots)})
+    shots.append({"role": "chart", "target": "chart", "lamp": True, "view_dir": n,
+                  "light_dir": dir_from_angles(np.radians(40), 0.0).tolist(), "positions": None, "shot": len(shots)})
+    shots.append({"role": "dark", "target": None, "lamp": False, "view_dir": n, "light_dir": n, "positions": None,
+                  "shot": len(shots)})
+    return shots
+
+
+def test_calibration_configurations_pick_the_brightest_white_and_the_chart():
+    from btfrig.acquisition.exposure import calibration_configurations
+
+    shots = _cfg_shots()
+    assert calibration_configurations(shots, 1) == {"white": [5], "chart": [7]}
+    assert calibration_configurations(shots, 2) == {"white": [5, 6], "chart": [7]}
+    assert calibration_configurations([s for s in shots if s["role"] != "white"], 1) == {"chart": [4]}
+
+
+def test_white_brighter_than_sample_is_not_saturated_at_the_bracket(tmp_path):
+    # sample up to 1.0, white 3x brighter: the sample alone fits one exposure that saturates the white
+    p = _policy(exposure_s=0.001)
+    scene = LinearScene(tmp_path, {0: 1.0, 1: 0.4, 2: 3.0, 3: 1.2}, p)
+    alone = choose_exposure(scene, [0], [1], policy=p, exposure_range=(1e-4, 30.0))
+    assert scene(2, alone["exposures"][0]["exposure_s"])["saturated_frac"] > 0.5  # the bug this guards against
+    d = choose_exposure(scene, [0], [1], policy=p, exposure_range=(1e-4, 30.0),
+                        calibration={"white": [2], "chart": [3]})
+    ts = [e["exposure_s"] for e in d["exposures"]]
+    assert ts == sorted(ts) and len(ts) <= p["max_brackets"]
+    for config in (2, 3, 0):  # every role's brightest configuration within the policy at the shortest exposure
+        assert scene(config, ts[0])["saturated_frac"] <= p["saturated_max_frac"]
+    assert scene(1, ts[-1])["underexposed_frac"] <= p["underexposed_max_frac"]
+    assert d["t_short"] == pytest.approx(d["t_short_by_role"]["white"]) and d["t_short"] < alone["t_short"] / 2
+    assert {t["role"] for t in d["tests"]} == {"white", "chart", "sample"} and not d["warnings"]
+
+
+class StandInEngine:
+    """Stand-in for AcquisitionEngine's auto-exposure interface (step, test_capture, writer, rig.camera):
+    a linear camera whose radiance is the reflectance of the target *in the holder* x cos theta_l."""
+
+    REFLECTANCE = {"sample": 0.25, "white": 0.95, "chart": 0.6}
+
+    def __init__(self, tmp_path, shots):
+        from types import SimpleNamespace
+
+        self.shots, self.target, self.lamp, self.log = shots, None, False, []
+        self.writer = SimpleNamespace(run_dir=tmp_path, append=lambda kind, **rec: {"type": kind, **rec})
+        self.rig = SimpleNamespace(camera=SimpleNamespace(exposure_limits=SimpleNamespace(low=1e-4, high=30.0)))
+        self.texture = np.random.default_rng(2).uniform(0.3, 1.0, (64, 64))
+
+    def step(self, kind, **a):
+        if kind == "set_target":
+            self.target = a["target"]
+        elif kind == "lamp":
+            self.lamp = a["on"]
+
+    def radiance(self, shot, target):
+        return self.REFLECTANCE[target] * max(shot["light_dir"][2], 0.0) * self.lamp
+
+    def write(self, shot, target, exposure_s, path):
+        dn = BLACK + self.radiance(shot, target) * self.texture * exposure_s * 4e4
+        write_dng(path, np.clip(np.round(dn), 0, WHITE).astype(np.uint16), black_level=BLACK, white_level=WHITE)
+
+    def test_capture(self, shot, exposure_s, gain, path):
+        self.log.append((shot["role"], self.target))
+        self.write(shot, self.target, exposure_s, path)
+
+
+def test_run_test_shots_covers_the_white_target_with_it_in_the_holder(tmp_path):
+    from btfrig.acquisition.exposure import run_test_shots
+
+    p = _policy(exposure_s=0.01, test_configs=1)
+    shots = _cfg_shots()
+    eng = StandInEngine(tmp_path, shots)
+    rec = run_test_shots(eng, p)
+    assert all(role == target for role, target in eng.log)  # each test frame with its own target in
+    assert {r for r, _ in eng.log} == {"white", "chart", "sample"} and eng.target == "sample"
+    assert rec["calibration_configs"] == {"white": [5], "chart": [7]}
+    t0, t1 = rec["exposures"][0]["exposure_s"], rec["exposures"][-1]["exposure_s"]
+    path = tmp_path / "check.dng"
+    for config in (5, 7, 0):  # brightest white, chart, brightest sample: unsaturated at the shortest exposure
+        eng.write(shots[config], shots[config]["target"], t0, path)
+        assert frame_stats(path, **_stats_kw(p))["saturated_frac"] <= p["saturated_max_frac"], shots[config]["role"]
+    eng.write(shots[3], "sample", t1, path)  # darkest sample exposed at the longest
+    assert frame_stats(path, **_stats_kw(p))["underexposed_frac"] <= p["underexposed_max_frac"]

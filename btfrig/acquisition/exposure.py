@@ -2,13 +2,18 @@
 
 The brightest configurations are those with the light near the normal and near the
 mirror direction of the view (diffuse term ``cos theta_l`` plus a specular lobe around the
-half vector); the darkest have grazing light far from specular. :func:`choose_exposure`
-shoots test frames there and picks
+half vector); the darkest have grazing light far from specular. The calibration targets
+that the run will shoot are tested too (:func:`calibration_configurations`): the white
+reference (reflectance :data:`btfrig.holder.WHITE_REFLECTANCE`, diffuse, so brightest where
+``cos theta_l`` is largest) and the colour chart are usually brighter than the sample, and
+every shot is taken at every bracket exposure, so the bracket's shortest exposure must keep
+them unsaturated too. :func:`choose_exposure` shoots test frames there and picks
 
-1. ``t_short``: the longest exposure at which the brightest configurations keep their
-   saturated pixel fraction below ``saturated_max_frac`` (aiming the ``1 - saturated_max_frac``
-   quantile at ``target_level`` of the raw range, assuming a linear sensor);
-2. ``t_long``: the shortest exposure at which the darkest configurations keep their
+1. ``t_short``: the longest exposure at which the brightest configurations of *every* tested
+   role (sample, white, chart) keep their saturated pixel fraction below
+   ``saturated_max_frac`` (aiming the ``1 - saturated_max_frac`` quantile at ``target_level``
+   of the raw range, assuming a linear sensor); the minimum over roles;
+2. ``t_long``: the shortest exposure at which the darkest *sample* configurations keep their
    underexposed fraction below ``underexposed_max_frac``;
 3. a single exposure when ``t_long <= t_short``, else a geometric bracket of at most
    ``max_brackets`` exposures from ``t_short`` to ``t_long``.
@@ -28,7 +33,8 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_raw", "frame_stats", "opening_mask", "run_test_shots", "brightness_score", "test_configurations", "choose_exposure"]
+__all__ = ["read_raw", "frame_stats", "opening_mask", "run_test_shots", "brightness_score", "test_configurations",
+           "calibration_configurations", "choose_exposure"]
 
 
 def read_raw(path) -> tuple[np.ndarray, float, float]:
@@ -146,8 +152,56 @@ def test_configurations(shots: list[dict], n: int) -> tuple[list[int], list[int]
     return bright, dark
 
 
+#: Calibration roles whose brightest shots the auto-exposure tests (tested in this order,
+#: before the sample, so the sample is back in the holder for the darkest-configuration tests).
+CALIBRATION_ROLES = ("white", "chart")
+
+
+def calibration_configurations(shots: list[dict], n: int) -> dict[str, list[int]]:
+    """Indices of the ``n`` predicted brightest shots of each calibration role in ``shots``.
+
+    ``white``: the diffuse white reference, ranked by ``cos theta_l`` (brightness_score with
+    no specular lobe; ties keep plan order). ``chart``: the chart shot(s), ranked the same way.
+    Roles the plan does not shoot are left out.
+    """
+    out = {}
+    for role in CALIBRATION_ROLES:
+        idx = [i for i, s in enumerate(shots) if s["role"] == role and s.get("lamp", True)]
+        if not idx:
+            continue
+        score = brightness_score([shots[i]["view_dir"] for i in idx], [shots[i]["light_dir"] for i in idx],
+                                 specular=0.0)
+        out[role] = [idx[int(k)] for k in np.argsort(-score, kind="stable")[:max(n, 1)]]
+    return out
+
+
+def _longest_unsaturated(test, cfgs, t, *, lo, hi, policy, warnings, label) -> float:
+    """The longest exposure (s) in [lo, hi] at which ``cfgs`` stay within the saturation policy."""
+    sat_max = policy["saturated_max_frac"]
+    t_ok = None
+    for _ in range(policy["max_iterations"]):
+        st = test(cfgs, t)
+        sat = max(s["saturated_frac"] for s in st)
+        q_hi = max(s["q_hi"] for s in st)
+        if sat > sat_max:
+            if t <= lo:
+                warnings.append(f"{label}: brightest configurations saturate ({sat:.3%}) even at {lo:g} s")
+                return lo
+            t = max(t * min(0.125, policy["target_level"] / max(q_hi, 1e-6)), lo)
+            continue
+        t_ok = t
+        want = t * policy["target_level"] / max(q_hi, 1e-6)
+        if q_hi >= 0.75 * policy["target_level"] or t >= hi or want <= t * 1.05:
+            break
+        t = min(want, hi)
+    if t_ok is None:
+        warnings.append(f"{label}: brightest configurations: no unsaturated exposure found within max_iterations")
+        t_ok = t
+    return t_ok
+
+
 def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, policy: dict,
-                    exposure_range=(1e-5, 60.0)) -> dict:
+                    exposure_range=(1e-5, 60.0), calibration: dict[str, list[int]] | None = None) -> dict:
     """Run the test shots and decide the exposure(s).
 
     Parameters
@@ -155,65 +209,64 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
     shoot : callable
         ``shoot(config_index, exposure_s) -> stats dict`` (:func:`frame_stats` of a test frame).
     bright, dark : list of int
-        Configurations (shot indices) predicted brightest / darkest.
+        Sample configurations (shot indices) predicted brightest / darkest.
     policy : dict
         The ``acquisition.exposure`` config section.
     exposure_range : (float, float)
         The camera's exposure limits, seconds.
+    calibration : dict, optional
+        Role (``white``, ``chart``) -> its brightest configurations
+        (:func:`calibration_configurations`). Each role is searched on its own (calibration
+        roles first, the sample last); ``t_short`` is the shortest of the roles' results, so
+        no tested role saturates at the bracket's shortest exposure.
 
     Returns
     -------
     dict
         ``exposures`` (list of {exposure_s, gain}, shortest first), ``t_short``, ``t_long``,
-        ``tests`` (every test shot: config, exposure_s, stats), ``warnings``, ``policy``.
+        ``t_short_by_role`` ({role: longest exposure found unsaturated, capped at the roles
+        searched before it}), ``tests`` (every test shot: config, role,
+        exposure_s, stats), ``warnings``, ``policy``.
     """
     lo = max(policy["min_s"], exposure_range[0])
     hi = min(policy["max_s"], exposure_range[1])
     gain = policy["gain"]
     tests, warnings = [], []
+    groups = [(role, list(c)) for role, c in (calibration or {}).items() if c]
+    if bright:
+        groups.append(("sample", list(bright)))
 
-    def test(cfgs, t):
+    def test(cfgs, t, role):
         stats = []
         for c in cfgs:
             s = shoot(c, t)
-            tests.append({"config": c, "exposure_s": t, **s})
+            tests.append({"config": c, "role": role, "exposure_s": t, **s})
             stats.append(s)
         return stats
 
-    if policy["policy"] == "fixed" or not bright:
+    if policy["policy"] == "fixed" or not groups:
         t = min(max(policy["exposure_s"], lo), hi)
         return {"exposures": [{"exposure_s": t, "gain": gain}], "t_short": t, "t_long": t, "tests": [],
                 "warnings": [], "policy": "fixed"}
 
-    sat_max, und_max = policy["saturated_max_frac"], policy["underexposed_max_frac"]
+    und_max = policy["underexposed_max_frac"]
     t = min(max(policy["exposure_s"], lo), hi)
-    t_short = None
-    for _ in range(policy["max_iterations"]):
-        st = test(bright, t)
-        sat = max(s["saturated_frac"] for s in st)
-        q_hi = max(s["q_hi"] for s in st)
-        if sat > sat_max:
-            if t <= lo:
-                warnings.append(f"brightest configurations saturate ({sat:.3%}) even at {lo:g} s")
-                t_short = lo
-                break
-            t = max(t * min(0.125, policy["target_level"] / max(q_hi, 1e-6)), lo)
-            continue
-        t_short = t
-        want = t * policy["target_level"] / max(q_hi, 1e-6)
-        if q_hi >= 0.75 * policy["target_level"] or t >= hi or want <= t * 1.05:
-            break
-        t = min(want, hi)
-    if t_short is None:
-        warnings.append("brightest configurations: no unsaturated exposure found within max_iterations")
-        t_short = t
+    by_role = {}
+    for role, cfgs in groups:
+        # later roles search only up to the shortest exposure found so far: one confirming round
+        # when they are dimmer (their entry is then that cap), a shorter search when brighter
+        cap = min(by_role.values()) if by_role else hi
+        start = cap if by_role else t
+        by_role[role] = _longest_unsaturated(lambda c, x, r=role: test(c, x, r), cfgs, start, lo=lo, hi=cap,
+                                             policy=policy, warnings=warnings, label=role)
+    t_short = min(by_role.values())
 
     t_long = t_short
     dark = dark or []
     for _ in range(policy["max_iterations"]):
         if not dark:
             break
-        st = test(dark, t_long)
+        st = test(dark, t_long, "sample")
         und = max(s["underexposed_frac"] for s in st)
         q_lo = min(s["q_lo"] for s in st)
         if und <= und_max:
@@ -238,15 +291,19 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
     for w in warnings:
         log.warning("exposure: %s", w)
     return {"exposures": [{"exposure_s": float(e), "gain": gain} for e in exposures],
-            "t_short": float(t_short), "t_long": float(t_long), "tests": tests, "warnings": warnings,
-            "policy": "auto", "bright_configs": list(bright), "dark_configs": list(dark)}
+            "t_short": float(t_short), "t_long": float(t_long),
+            "t_short_by_role": {r: float(v) for r, v in by_role.items()}, "tests": tests, "warnings": warnings,
+            "policy": "auto", "bright_configs": list(bright), "dark_configs": list(dark),
+            "calibration_configs": {r: list(c) for r, c in (calibration or {}).items()}}
 
 
 def run_test_shots(engine, policy: dict, *, rig_model=None, camera: dict | None = None) -> dict:
     """The auto-exposure phase of a run, executed by the engine's ``auto_exposure`` step.
 
-    Puts the sample in, switches the lamp on, shoots test frames into ``RUN/exposure/``
-    (names numbered in shooting order, so a repeated phase reproduces them), journals the
+    Switches the lamp on and shoots test frames into ``RUN/exposure/``: the brightest white
+    and chart configurations the plan holds (each with its target in the holder), then the
+    brightest and darkest sample configurations (the sample stays in). Frames are
+    numbered in shooting order (so a repeated phase reproduces them), journals the
     ``exposure`` record and returns it. With ``rig_model`` (RigModel) and ``camera`` (the
     config section) the statistics cover the sample opening only.
     """
@@ -254,19 +311,23 @@ def run_test_shots(engine, policy: dict, *, rig_model=None, camera: dict | None 
 
     shots = engine.shots
     bright, dark = test_configurations(shots, policy["test_configs"])
+    calibration = calibration_configurations(shots, policy["test_configs"])
     test_dir = engine.writer.run_dir / "exposure"
     test_dir.mkdir(exist_ok=True)
     files = []
     stat_kw = {k: policy[k] for k in ("saturation_level", "underexposed_level", "roi_frac", "saturated_max_frac",
                                       "underexposed_max_frac")}
-    if policy["policy"] == "auto" and bright:
-        engine.step("set_target", target="sample")
+    auto = policy["policy"] == "auto" and (bright or calibration)
+    if auto:
+        first = next(iter(calibration.values()), bright)[0]
+        engine.step("set_target", target=shots[first]["target"])
         engine.step("lamp", on=True)
 
     masks = {}
 
     def shoot(config, exposure_s):
         path = test_dir / f"test_{len(files):03d}.dng"
+        engine.step("set_target", target=shots[config]["target"])  # no-op when already in
         engine.test_capture(shots[config], exposure_s, policy["gain"], path)
         files.append({"file": f"exposure/{path.name}", "sha256": sha256_file(path)})
         if config not in masks and rig_model is not None:
@@ -277,7 +338,7 @@ def run_test_shots(engine, policy: dict, *, rig_model=None, camera: dict | None 
     cam = engine.rig.camera
     lim = getattr(cam, "exposure_limits", None)
     rng = (lim.low, lim.high) if lim is not None else (1e-5, 60.0)
-    decision = choose_exposure(shoot, bright, dark, policy=policy, exposure_range=rng)
+    decision = choose_exposure(shoot, bright, dark, policy=policy, exposure_range=rng, calibration=calibration)
     for t, f in zip(decision["tests"], files):
         t.update(f)
     return engine.writer.append("exposure", **decision)

@@ -113,3 +113,30 @@ def test_shots_carry_achieved_and_requested_directions():
         sep = np.degrees(np.arccos(np.clip(np.dot(s["view_dir"], s["light_dir"]), -1, 1)))
         assert sep == pytest.approx(cfg.section("rig")["min_separation_deg"], abs=0.01)
         assert s["requested_light_dir"] == s["requested_view_dir"] and s["pose_notes"]
+
+
+def test_chain_poses_follows_the_previous_pose_and_run_time_counts_swaps():
+    from btfrig.acquisition.plan import chain_poses, predict_run_time
+    from btfrig.acquisition.schedule import AxisModel
+
+    cfg = load_config("configs/sim-rig.yaml")
+    rig = RigModel.from_config(cfg)
+    dirs = get_sampling("h1").dirs[::9]
+    ps = build_shots(dirs, lambda v, l: rig.solve(v, l), calibration=CAL)
+    shots = ps.groups[0].shots[:12]
+    start = rig.home()
+    chained = chain_poses(rig, shots, start=start)
+    prev = start
+    for a, b in zip(shots, chained):
+        assert (b["view_index"], b["light_index"], b["role"], b["target"]) == (
+            a["view_index"], a["light_index"], a["role"], a["target"])
+        want = rig.solve(np.asarray(a["requested_view_dir"]), np.asarray(a["requested_light_dir"]), previous=prev)
+        assert b["positions"] == pytest.approx(want.positions)
+        prev = b["positions"]
+    model = AxisModel.from_rig(rig)
+    home = np.array([start[n] for n in model.names])
+    same = predict_run_time(model, shots, exposures_s=[0.01], transfer_s=1.5, start=home)
+    swapped = [dict(s, target="white") if i >= 6 else s for i, s in enumerate(shots)]
+    extra = predict_run_time(model, swapped, exposures_s=[0.01], transfer_s=1.5, start=home) - same
+    p = model.positions_array(shots, start=home)
+    assert extra == pytest.approx(min(float(model.move_time(p[5][None], p[6][None])[0]), 1.5))

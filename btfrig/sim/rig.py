@@ -6,12 +6,17 @@ controller and lamp (each in its own thread behind a pseudo-terminal), and the c
 Drivers reach them through ``.ports``; only the simulator knows the truth
 (``.true_positions()``, ``.geometry()``).
 
-The ``sim`` config section fields read here: ``time_scale`` (default 1.0), ``seed``, ``faults``
+Drivers must wait through ``sim.clock.idle`` (``Station.from_config(cfg, ports=sim.ports,
+idle=sim.clock.idle)``): simulated time is virtual and moves only while someone waits on it
+(:mod:`btfrig.sim.clock`). The positioning error of a move depends only on the seed, the axis and
+the goal, so a resumed run repeats an uninterrupted one exactly.
+
+The ``sim`` config section fields read here: ``time_scale`` (default 1.0; ``inf`` = unpaced), ``seed``, ``faults``
 (:mod:`btfrig.sim.faults`) and ``positioning_error``::
 
     positioning_error:
-      settle_deg: 0.05   # servo: encoder settles at goal + N(0, settle) per move
-      error_deg: 0.02    # stepper (rail): carriage ends at target + N(0, error) per move
+      settle_deg: 0.05   # servo: encoder settles at goal + N(0, settle), seeded by (seed, axis, goal)
+      error_deg: 0.02    # stepper (rail): carriage ends at target + N(0, error), seeded by (seed, axis, target)
       offset_deg: 0.1    # fixed N(0, offset) per axis between what the device reports and the truth
       noise_deg: 0.02    # servo read-back noise
       axes: {tilt: {offset_deg: 0.3}}   # per-axis overrides

@@ -95,18 +95,27 @@ def _camera(run, cfg, out_dir, flags, summary):
         return cam
     boards = []
     size = None
-    for r in run.shots("geocal"):
-        try:
-            raw = decode_raw(r["path"])
-        except RawDecodeError as exc:
-            flags.append({"shot": r.get("shot"), "role": "geocal", "reason": str(exc)})
-            continue
-        size = (raw.rgb.shape[1], raw.rgb.shape[0])
-        c = find_chessboard(raw.rgb.mean(-1))
-        if c is None:
-            flags.append({"shot": r.get("shot"), "role": "geocal", "reason": "chessboard not found"})
+    # One view per chessboard pose: a bracketed pose gives several frames of the same board, and
+    # counting them as separate views weights that pose several times over. The longest exposure
+    # that shows the board wins (its corners are least noisy; measured 0.09 px RMS vs 0.63 px for
+    # the shortest of a two-frame bracket).
+    for pose in group_shots(run, "geocal"):
+        found, reasons = None, []
+        for r in sorted(pose["frames"], key=lambda r: float(r.get("exposure_s") or 0.0), reverse=True):
+            try:
+                raw = decode_raw(r["path"])
+            except RawDecodeError as exc:
+                reasons.append(str(exc))
+                continue
+            size = (raw.rgb.shape[1], raw.rgb.shape[0])
+            found = find_chessboard(raw.rgb.mean(-1))
+            if found is not None:
+                break
+            reasons.append("chessboard not found")
+        if found is None:
+            flags.append({"shot": pose["shot"], "role": "geocal", "reason": "; ".join(reasons) or "no frame"})
         else:
-            boards.append(c)
+            boards.append(found)
     if len(boards) >= 3:
         cam = calibrate_camera(boards, image_size=size)
         if path is not None:

@@ -33,6 +33,7 @@ def make_bus():
         late = LATE_REPLY_S if timeout_s is None else 1.5 * timeout_s
         ep = PtyEndpoint(SimServoBus(servos, name="servos", faults=plan, late_reply_s=late), name="servos")
         bus = DynamixelBus(ep.path, name="servos", timeout_s=timeout_s)
+        bus.idle = clock.idle  # the sim clock moves only while a driver waits through it
         axes = {i: DynamixelAxis(f"pos{i}", bus, i, limits=Limits(-170.0, 170.0, "deg"),
                                  operating_mode=operating_mode) for i in IDS}
         opened.append((ep, bus))
@@ -110,7 +111,7 @@ def test_sync_write_and_sync_read_three_axes(make_bus):
     assert any(s.moving(clock.now()) for s in servos.values())
     while any(v[0] for v in bus.sync_read(ADDR["moving"], 1, IDS).values()):
         assert time.monotonic() < deadline
-        time.sleep(0.005)
+        clock.idle(0.005)  # simulated time passes only while the host waits on the sim clock
     data = bus.sync_read(ADDR["present_position"], 4, IDS)
     for i, g in goals.items():
         deg = (int.from_bytes(data[i], "little", signed=True) - 2048) * 360 / 4096

@@ -28,6 +28,7 @@ def make_rail():
                       homing_required=homing_required)
         ep = PtyEndpoint(sim, name="rail")
         ctl = GrblController(ep.path, name="rail", timeout=1.0)
+        ctl.idle = clock.idle  # the sim clock moves only while a driver waits through it
         ax = GrblAxis("rail", ctl, "X", limits=Limits(*limits, "deg"), velocity_deg_s=20.0)
         opened.append((ep, ctl))
         return clock, plan, sim, ctl, ax
@@ -75,12 +76,12 @@ def test_feed_hold_and_resume(make_rail):
     clock, plan, sim, ctl, ax = make_rail(time_scale=10.0)
     ax.connect()
     ctl.command(ax.move_line(60.0))
-    time.sleep(0.05)
+    clock.sleep(0.5)  # simulated time passes only while the host waits on the sim clock
     ctl.feed_hold()
-    time.sleep(0.02)
+    clock.sleep(0.2)
     held = ctl.status()
     assert held["state"] == "Hold" and 0.0 < held["mpos"][0] < 60.0
-    time.sleep(0.05)
+    clock.sleep(0.5)
     assert ctl.status()["mpos"][0] == held["mpos"][0]  # not moving while held
     ctl.resume()
     assert ax.wait_idle() == 60.0

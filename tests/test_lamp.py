@@ -23,6 +23,7 @@ def make_lamp():
         sim = SimLamp(clock, name="lamp", faults=plan, warmup_s=warmup_s, max_power_w=250.0)
         ep = PtyEndpoint(sim, name="lamp")
         lamp = Lamp("lamp", ep.path, power_limits=Limits(*limits, "W"), timeout=0.5, warmup_timeout_s=5.0)
+        lamp.idle = clock.idle  # the sim clock moves only while a driver waits through it
         opened.append((ep, lamp))
         return clock, plan, sim, lamp
 

@@ -112,6 +112,13 @@ class Limits:
             raise LimitError(device, f"{what} {v:g}{u} outside limits [{self.low:g}, {self.high:g}]{u}")
         return v
 
+    def check_index(self, value, *, device: str, what: str = "index") -> int:
+        """``value`` as an int within the limits (a selector position), or :class:`LimitError`."""
+        v = self.check(value, device=device, what=what)
+        if v != int(v):
+            raise LimitError(device, f"{what} {v:g} is not an integer")
+        return int(v)
+
     def as_dict(self) -> dict:
         return {"low": self.low, "high": self.high, "units": self.units}
 

@@ -179,10 +179,7 @@ class LampSelector:
 
     def check_index(self, value) -> int:
         """``value`` as an index, or :class:`LimitError` (nothing is sent)."""
-        v = self.limits.check(value, device=self.name, what="index")
-        if v != int(v):
-            raise LimitError(self.name, f"index {v:g} is not an integer")
-        return int(v)
+        return self.limits.check_index(value, device=self.name)
 
     def connect(self) -> None:
         self.lamp.connect()

@@ -26,9 +26,8 @@ def test_build_shots_roles_and_counts():
     assert list(groups) == ["sample", "white", "chart", "geocal", "dark"]
     assert ps.unreachable == [(i, i) for i in range(10)]
     assert len(groups["sample"].shots) == 100 - 10
-    # white "cross": frontal view with every reachable light + every other view with one light,
-    # plus one at the chart's configuration (its light is not one of the sampling's)
-    assert len(groups["white"].shots) == 9 + 9 + 1
+    # white "cross": frontal view with every reachable light + every other view with one light
+    assert len(groups["white"].shots) == 9 + 9
     assert len(groups["geocal"].shots) == 12 and len(groups["chart"].shots) == 1
     assert groups["dark"].shots[0]["lamp"] is False and groups["dark"].shots[0]["positions"] is None
     for g in ps.groups:
@@ -36,8 +35,6 @@ def test_build_shots_roles_and_counts():
     chart = groups["chart"].shots[0]
     assert chart["view_dir"] == [0.0, 0.0, 1.0]
     assert np.degrees(np.arccos(chart["light_dir"][2])) == pytest.approx(40.0)
-    assert [(w["view_dir"], w["light_dir"]) for w in groups["white"].shots].count(
-        (chart["view_dir"], chart["light_dir"])) == 1
     geo_theta = [np.degrees(np.arccos(sh["view_dir"][2])) for sh in groups["geocal"].shots]
     assert max(geo_theta) <= 60.0 and np.ptp(geo_theta) > 30.0  # varied poses
 
@@ -46,7 +43,7 @@ def test_white_modes():
     dirs = get_sampling("h1").dirs[:6]
     cal = {**CAL, "white": "all"}
     g = {x.name: x for x in build_shots(dirs, toy_solve, calibration=cal).groups}
-    assert len(g["white"].shots) == 36 - 6 + 1  # + the chart's configuration
+    assert len(g["white"].shots) == 36 - 6
     g = {x.name: x for x in build_shots(dirs, toy_solve, calibration={**CAL, "white": "none"}).groups}
     assert "white" not in g
 

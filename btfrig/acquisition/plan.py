@@ -158,22 +158,16 @@ def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_d
     for v, li in pairs:
         if pose[v, li] is not None:
             white.append(_shot("white", views[v], lights[li], pose[v, li], view_index=v, light_index=li))
+    groups.append(ShotGroup("white", "white", True, white))
 
-    chart = None
     if calibration.get("chart", True):
         th = np.radians(calibration.get("chart_light_theta_deg", 40.0))
         cands = [(np.array([0.0, 0.0, 1.0]), dir_from_angles(th, np.radians(p))) for p in range(0, 360, 15)]
-        chart = _first_reachable(solve, cands)
-        if chart is None:
+        hit = _first_reachable(solve, cands)
+        if hit is None:
             notes.append("chart: no reachable frontal pose")
-        elif mode != "none":
-            # The chart's light is rarely one of the sampling's lights, so no white shot of the
-            # cross set matches it and the chart would be white-referenced from the nearest light.
-            # One white shot at the chart's own configuration makes its white reference exact.
-            white.append(_shot("white", *chart))
-    groups.append(ShotGroup("white", "white", True, white))
-    if chart is not None:
-        groups.append(ShotGroup("chart", "chart", True, [_shot("chart", *chart)]))
+        else:
+            groups.append(ShotGroup("chart", "chart", True, [_shot("chart", *hit)]))
 
     n_geo = int(calibration.get("geocal_poses", 12))
     geo = []

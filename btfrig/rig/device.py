@@ -160,11 +160,17 @@ class Status:
 
     def report_progress(self, fraction: float) -> None:
         """Tell progress callbacks how far along the work is, ``fraction`` in [0, 1]."""
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        self._progress = fraction
         for cb in list(self._progress_cbs):
-            try:
-                cb(min(max(float(fraction), 0.0), 1.0))
-            except Exception:  # a broken callback must not kill the driver
-                log.exception("progress callback failed")
+            self._call_progress(cb, fraction)
+
+    @staticmethod
+    def _call_progress(cb, fraction: float) -> None:
+        try:
+            cb(fraction)
+        except Exception:  # a broken callback must not kill the driver
+            log.exception("progress callback failed")
 
     def _complete(self, exc, result) -> None:
         with self._lock:
@@ -206,7 +212,12 @@ class Status:
         cb(self)
 
     def add_progress_callback(self, cb: Callable[[float], None]) -> None:
+        """Call ``cb(fraction)`` on each progress report; at once with the latest one, if any
+        (work may report before the caller subscribes, e.g. when simulated time jumps ahead)."""
         self._progress_cbs.append(cb)
+        latest = getattr(self, "_progress", None)
+        if latest is not None:
+            self._call_progress(cb, latest)
 
     def wait(self, timeout: float | None = None) -> Any:
         """Block until done; return the result or raise the operation's exception.

@@ -15,7 +15,8 @@ import re
 import threading
 import time
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, poll_intervals, traffic_log
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, poll_intervals
+from btfrig.rig.serialline import SerialLine
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,7 @@ def parse_status(line: str) -> dict:
             "feed": float(m.group(3) or 0.0)}
 
 
-class GrblController:
+class GrblController(SerialLine):
     """A GRBL controller on a serial port.
 
     Parameters
@@ -72,43 +73,13 @@ class GrblController:
 
     # -- line I/O ----------------------------------------------------------------------------
     def connect(self, *, home: bool | None = None) -> None:
-        if self._ser is not None:
+        if not self._open():
             return
-        import serial
-
-        try:
-            self._ser = serial.serial_for_url(self.port_name, baudrate=self.baudrate, timeout=0.05)
-        except (serial.SerialException, OSError) as exc:
-            raise DeviceError(self.name, f"cannot open {self.port_name}: {exc}") from exc
         self.soft_reset()
         self.build_info = self.command("$I")
         self.settings = {k: float(v) for k, v in (ln.split("=", 1) for ln in self.command("$$") if "=" in ln)}
         if self.home_on_connect if home is None else home:
             self.home()
-
-    def close(self) -> None:
-        with self._lock:
-            if self._ser is not None:
-                self._ser.close()
-                self._ser = None
-
-    def _write(self, data: bytes) -> None:
-        if self._ser is None:
-            raise DeviceError(self.name, "not connected")
-        traffic_log.debug("%s > %r", self.port_name, data)
-        self._ser.write(data)
-
-    def _readline(self, deadline: float, *, idle: bool = False) -> str | None:
-        buf = b""
-        while time.monotonic() < deadline:
-            buf += self._ser.readline()
-            if buf.endswith(b"\n"):
-                line = buf.decode("ascii", "replace").strip()
-                traffic_log.debug("%s < %r", self.port_name, line)
-                return line
-            if idle:  # a reply that comes when the device is done ($H): let (simulated) time pass
-                self.idle(0.002)
-        return None
 
     def _note_alarm(self, line: str) -> None:
         self.alarm = int(line.split(":", 1)[1])

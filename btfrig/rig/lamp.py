@@ -11,14 +11,15 @@ import logging
 import threading
 import time
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, LimitError, Limits, Status, traffic_log
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status
+from btfrig.rig.serialline import SerialLine
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Lamp", "LampSelector"]
 
 
-class Lamp:
+class Lamp(SerialLine):
     """The lamp as a :class:`~btfrig.rig.device.Device` (value: output on/off).
 
     Parameters
@@ -47,14 +48,8 @@ class Lamp:
         self.idn: list[str] = []
 
     def connect(self) -> None:
-        if self._ser is not None:
+        if not self._open():
             return
-        import serial
-
-        try:
-            self._ser = serial.serial_for_url(self.port_name, baudrate=self.baudrate, timeout=0.05)
-        except (serial.SerialException, OSError) as exc:
-            raise DeviceError(self.name, f"cannot open {self.port_name}: {exc}") from exc
         self._ser.reset_input_buffer()
         self.idn = self.query("*IDN?").split(",")
         while self.query("SYST:ERR?").split(",", 1)[0] not in ("0", "+0"):
@@ -62,30 +57,17 @@ class Lamp:
         if self.power_w is not None:
             self.set_power(self.power_w)
 
-    def close(self) -> None:
-        with self._lock:
-            if self._ser is not None:
-                self._ser.close()
-                self._ser = None
-
     # -- line I/O ----------------------------------------------------------------------------
     def _send(self, line: str) -> None:
-        if self._ser is None:
-            raise DeviceError(self.name, "not connected")
-        traffic_log.debug("%s > %r", self.port_name, line)
-        self._ser.write(line.encode("ascii") + b"\n")
+        self._write_line(line)
 
     def query(self, line: str) -> str:
         """Send a query, return its one-line reply (:class:`DeviceTimeout` if none)."""
         with self._lock:
             self._send(line)
-            deadline, buf = time.monotonic() + self.timeout, b""
-            while time.monotonic() < deadline:
-                buf += self._ser.readline()
-                if buf.endswith(b"\n"):
-                    reply = buf.decode("ascii", "replace").strip()
-                    traffic_log.debug("%s < %r", self.port_name, reply)
-                    return reply
+            reply = self._readline(time.monotonic() + self.timeout)
+            if reply is not None:
+                return reply
             raise DeviceTimeout(self.name, f"no reply to {line!r} within {self.timeout:g} s")
 
     def command(self, line: str) -> None:

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from btfrig.fileio import atomic_write, sha256_file
-from btfrig.rig.device import DeviceError, LimitError, Limits, Status
+from btfrig.rig.device import DeviceError, Limits, Status
 
 log = logging.getLogger(__name__)
 

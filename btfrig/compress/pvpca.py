@@ -88,6 +88,43 @@ def slot_pca_svd(X, *, components):
     return mean, Vt[:c], U[:, :c] * S[:c], S ** 2
 
 
+def pack_slots(shape, slots, *, dtype="float16", transform="linear", components=None,
+               error_target=None) -> Encoded:
+    """The ``pvpca`` :class:`Encoded` from per-slot PCA results, in view-slot order.
+
+    ``slots`` yields ``(mean (D,), comps (c, D), weights (L, c))`` per view slot, as
+    :func:`slot_pca` returns them; ``shape`` is ``(V, L, H, W)``. Each slot is quantized as it
+    arrives (per-row / per-column scales, as :func:`store` would), so no float32 concatenation
+    of all eigen-textures is ever held. Shared by :class:`PerViewPCA` and the Dask batch,
+    which computes the slots on workers.
+    """
+    V, L, H, W = shape
+    means, comps, weights, ncomp, cs, ws = [], [], [], [], [], []
+    for m, C, Wt in slots:
+        qc, sc = quantize(C, dtype, axis=1)
+        qw, sw = quantize(Wt, dtype, axis=0)
+        means.append(m)
+        comps.append(qc)
+        weights.append(qw)
+        cs.append(sc)
+        ws.append(sw)
+        ncomp.append(len(C))
+    if len(ncomp) != V:
+        raise ValueError(f"pvpca: {len(ncomp)} slots for {V} views")
+    ncomp = np.asarray(ncomp, np.int32)
+    arrays = {"ncomp": ncomp}
+    store(arrays, "mean", np.stack(means), dtype, axis=1)
+    arrays["comps"] = np.concatenate(comps)
+    arrays["weights"] = np.concatenate(weights, axis=1)
+    if dtype != "float32":
+        arrays["comps.scale"] = np.concatenate(cs).reshape(-1, 1)
+        arrays["weights.scale"] = np.concatenate(ws, axis=1).reshape(1, -1)
+    log.info("pvpca: %d slots, components per slot %d..%d", V, ncomp.min(), ncomp.max())
+    return Encoded("pvpca", (V, L, H, W), arrays,
+                   {"dtype": dtype, "transform": transform, "components": components,
+                    "error_target": error_target})
+
+
 @register_codec("pvpca")
 class PerViewPCA:
     """Per-view PCA codec (see module docstring)."""
@@ -97,35 +134,16 @@ class PerViewPCA:
         if transform not in ("linear", "log"):
             raise ValueError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
         V, L, H, W = src.V, src.L, src.H, src.W
-        means, comps, weights, ncomp = [], [], [], []
-        cs, ws = [], []
-        for v in range(V):
-            X = src.view_slot(v).reshape(L, -1)
-            if transform == "log":
-                X = np.log(np.clip(X, 0, None) + LOG_EPS)
-            m, C, Wt, _ = slot_pca(X, components=components, error_target=error_target)
-            # quantize slot by slot (per-row / per-column scales, as store() would): no 1 GB
-            # float32 concatenation of all eigen-textures before storing them as float16
-            qc, sc = quantize(C, dtype, axis=1)
-            qw, sw = quantize(Wt, dtype, axis=0)
-            means.append(m)
-            comps.append(qc)
-            weights.append(qw)
-            cs.append(sc)
-            ws.append(sw)
-            ncomp.append(len(C))
-        ncomp = np.asarray(ncomp, np.int32)
-        arrays = {"ncomp": ncomp}
-        store(arrays, "mean", np.stack(means), dtype, axis=1)
-        arrays["comps"] = np.concatenate(comps)
-        arrays["weights"] = np.concatenate(weights, axis=1)
-        if dtype != "float32":
-            arrays["comps.scale"] = np.concatenate(cs).reshape(-1, 1)
-            arrays["weights.scale"] = np.concatenate(ws, axis=1).reshape(1, -1)
-        log.info("pvpca: %d slots, components per slot %d..%d", V, ncomp.min(), ncomp.max())
-        return Encoded("pvpca", (V, L, H, W), arrays,
-                       {"dtype": dtype, "transform": transform, "components": components,
-                        "error_target": error_target})
+
+        def slots():
+            for v in range(V):
+                X = src.view_slot(v).reshape(L, -1)
+                if transform == "log":
+                    X = np.log(np.clip(X, 0, None) + LOG_EPS)
+                yield slot_pca(X, components=components, error_target=error_target)[:3]
+
+        return pack_slots((V, L, H, W), slots(), dtype=dtype, transform=transform,
+                          components=components, error_target=error_target)
 
     class Decoder:
         def __init__(self, enc: Encoded):

@@ -1,9 +1,8 @@
 """Turning distributed per-slot PCA results into one compressed BTF file, written atomically.
 
 The batch computes ``btfrig.compress.pvpca.slot_pca`` per view slot on the workers; here the
-slots are assembled into the same :class:`btfrig.compress.codecs.Encoded` that
-``PerViewPCA.encode`` produces (same arrays, same storage quantization), so the file and
-its decoder are the compression part's own.
+slots are packed by ``btfrig.compress.pvpca.pack_slots``, the same function ``PerViewPCA.encode``
+uses, so the file and its decoder are the compression part's own.
 """
 
 from __future__ import annotations
@@ -22,28 +21,20 @@ __all__ = ["assemble_pvpca", "write_compressed"]
 def assemble_pvpca(stack, work_dir, *, components: int, transform: str = "linear",
                    dtype: str = "float16"):
     """An ``Encoded`` ("pvpca") from the slot files ``WORK/slots/slotVVV.npz`` of ``stack``."""
-    from btfrig.compress.codecs import Encoded, store
+    from btfrig.compress.pvpca import pack_slots
     from btfrig.pipeline.shotwork import slot_path
 
     V, L, H, W, _ = stack.shape
-    means, comps, weights, ncomp = [], [], [], []
-    for v in range(V):
-        with np.load(slot_path(work_dir, v)) as z:
-            means.append(z["mean"])
-            comps.append(z["comps"])
-            weights.append(z["weights"])
-        ncomp.append(len(comps[-1]))
-    ncomp = np.asarray(ncomp, np.int32)
-    arrays = {"ncomp": ncomp}
-    store(arrays, "mean", np.stack(means), dtype, axis=1)
-    allc = np.concatenate(comps) if ncomp.sum() else np.zeros((0, H * W * 3), np.float32)
-    allw = np.concatenate(weights, axis=1) if ncomp.sum() else np.zeros((L, 0), np.float32)
-    store(arrays, "comps", allc, dtype, axis=1)
-    store(arrays, "weights", allw, dtype, axis=0)
-    params = {"dtype": dtype, "transform": transform, "components": components, "error_target": None,
-              "view_dir": np.asarray(stack.nominal_view_dir).tolist(),
-              "light_dir": np.asarray(stack.nominal_light_dir).tolist()}
-    return Encoded("pvpca", (V, L, H, W), arrays, params)
+
+    def slots():
+        for v in range(V):
+            with np.load(slot_path(work_dir, v)) as z:
+                yield z["mean"], z["comps"], z["weights"]
+
+    enc = pack_slots((V, L, H, W), slots(), dtype=dtype, transform=transform, components=components)
+    enc.params.update(view_dir=np.asarray(stack.nominal_view_dir).tolist(),
+                      light_dir=np.asarray(stack.nominal_light_dir).tolist())
+    return enc
 
 
 def write_compressed(enc, out_dir, *, stem: str, attrs: dict | None = None) -> str:

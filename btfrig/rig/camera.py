@@ -109,6 +109,18 @@ class Camera:
         """Expose and return the raw file's bytes (backends implement this)."""
         raise NotImplementedError
 
+    def _check_request(self, exposure_s, gain, dest_path) -> tuple[float, float, Path]:
+        """Validated ``(exposure_s, gain, dest)`` of a capture, before anything is triggered.
+
+        Raises :class:`~btfrig.rig.device.LimitError` for out-of-range values and
+        :class:`CaptureFailed` when the destination directory does not exist."""
+        exposure_s = self.exposure_limits.check(exposure_s, device=self.name, what="exposure")
+        gain = self.gain_limits.check(gain, device=self.name, what="gain")
+        dest = Path(dest_path)
+        if not dest.parent.is_dir():
+            raise CaptureFailed(self.name, f"directory {dest.parent} does not exist")
+        return exposure_s, gain, dest
+
     def capture(self, exposure_s: float, gain: float, dest_path, *, timeout: float | None = None) -> Status:
         """Take one raw frame and write it atomically to ``dest_path``.
 
@@ -129,13 +141,9 @@ class Camera:
             Out-of-range values fail at once with :class:`~btfrig.rig.device.LimitError`.
         """
         try:
-            exposure_s = self.exposure_limits.check(exposure_s, device=self.name, what="exposure")
-            gain = self.gain_limits.check(gain, device=self.name, what="gain")
+            exposure_s, gain, dest = self._check_request(exposure_s, gain, dest_path)
         except DeviceError as exc:
             return Status.failed(self.name, exc)
-        dest = Path(dest_path)
-        if not dest.parent.is_dir():
-            return Status.failed(self.name, CaptureFailed(self.name, f"directory {dest.parent} does not exist"))
 
         def work(status):
             data = self._capture_bytes(exposure_s, gain)

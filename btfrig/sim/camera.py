@@ -12,7 +12,6 @@ and the destination file name), writes the DNG atomically, and takes
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import numpy as np
 
@@ -142,13 +141,9 @@ class SimCamera(Camera):
     def capture(self, exposure_s: float, gain: float, dest_path, *, timeout: float | None = None) -> Status:
         """Render, expose, write ``dest_path`` atomically; see :meth:`btfrig.rig.camera.Camera.capture`."""
         try:
-            exposure_s = self.exposure_limits.check(exposure_s, device=self.name, what="exposure")
-            gain = self.gain_limits.check(gain, device=self.name, what="gain")
+            exposure_s, gain, dest = self._check_request(exposure_s, gain, dest_path)
         except Exception as exc:
             return Status.failed(self.name, exc)
-        dest = Path(dest_path)
-        if not dest.parent.is_dir():
-            return Status.failed(self.name, CaptureFailed(self.name, f"directory {dest.parent} does not exist"))
         kinds = self.faults.tick("camera") if self.faults is not None else set()
         # Render now, in the caller's thread (the exposure: the rig must hold still), then
         # let the transfer time pass in the background; the Status completes after the write.

@@ -74,3 +74,29 @@ def test_lamp_power_scales_the_frame(tmp_path):
     full = cam.render_radiance(name="a")
     rig.lamp = Lamp()
     assert np.allclose(cam.render_radiance(name="a"), 0.5 * full)
+
+
+@pytest.mark.mitsuba
+def test_a_bracket_renders_once_and_a_fresh_camera_renders_the_same(tmp_path):
+    """Frames of one state share one render (seeded by the state, not the file name), so a
+    resumed run that starts mid-bracket sees the radiance the uninterrupted run saw."""
+    rig = FakeRig(shot(30.0))
+    cam = SimCamera(CFG, sim_rig=rig, renderer="mitsuba")
+    r0 = cam.render_radiance()
+    cam.capture(0.01, 1.0, tmp_path / "000001_b0.dng").wait(60)
+    cam.capture(0.08, 1.0, tmp_path / "000001_b1.dng").wait(60)
+    assert cam.renders == 1
+    fresh = SimCamera(CFG, sim_rig=rig, renderer="mitsuba")
+    # equal up to float rounding (a new scene's BVH is built anew: ~1e-6 relative on ~1 % of pixels)
+    assert np.allclose(fresh.render_radiance(), r0, rtol=1e-4, atol=1e-4)
+    fresh._last_render = None
+    fresh.seed += 1  # another seed: Monte Carlo noise of order 10 %
+    assert not np.allclose(fresh.render_radiance(), r0, rtol=1e-2, atol=1e-2)
+    rig._g = shot(31.0)
+    moved = cam.render_radiance()
+    assert cam.renders == 2 and not np.array_equal(moved, r0)
+    # the sensor noise still differs frame by frame (seeded by the file name)
+    a = read_dng_raw(tmp_path / "000001_b0.dng").astype(float)
+    cam2 = SimCamera(CFG, sim_rig=FakeRig(shot(30.0)), renderer="mitsuba")
+    b = read_dng_raw(cam2.capture(0.01, 1.0, tmp_path / "000002_b0.dng").wait(60)["path"]).astype(float)
+    assert not np.array_equal(a, b) and abs(a.mean() - b.mean()) < 2.0

@@ -11,6 +11,7 @@ and the destination file name), writes the DNG atomically, and takes
 
 from __future__ import annotations
 
+import hashlib
 import logging
 
 import numpy as np
@@ -83,6 +84,14 @@ def _lamp_lit(sim_rig) -> bool:
     return True
 
 
+def _state_key(geometry, target: str) -> str:
+    """A digest of what a render depends on: the target and the exact geometry (float64 bytes)."""
+    h = hashlib.sha256(target.encode())
+    for a in (geometry.sample_to_world, geometry.camera_to_world, geometry.lamp_pos_world, geometry.lamp_aim_world):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    return h.hexdigest()[:32]
+
+
 class SimCamera(Camera):
     """A :class:`btfrig.rig.camera.Camera` backed by the simulator.
 
@@ -122,18 +131,33 @@ class SimCamera(Camera):
         self.renderer = make_renderer(config, renderer=self.renderer_name)
         self.model = camera_model_from_config(config)
         self.last_radiance = None
+        self._last_render = None  # (state key, radiance) of the last render
+        self.renders = 0  # how many renders this camera made (frames of one bracket share one)
 
     def describe(self) -> dict:
         return {"model": f"btfrig SimCamera ({self.renderer_name})", "serial": "SIM-0001",
                 "resolution": [self.model.width, self.model.height], "raw_format": "DNG",
                 "exposure_limits": self.exposure_limits.as_dict(), "gain_limits": self.gain_limits.as_dict()}
 
-    def render_radiance(self, *, name: str) -> np.ndarray:
-        """Camera raw RGB radiance (H, W, 3) of the rig's current state (zeros when the lamp is off)."""
+    def render_radiance(self, *, name: str | None = None) -> np.ndarray:
+        """Camera raw RGB radiance (H, W, 3) of the rig's current state (zeros when the lamp is off).
+
+        The render is a function of the scene state alone: its Monte Carlo seed comes from
+        the run seed, the target and the true geometry (not from the file name), so the
+        frames of one exposure bracket see one scene, and the last render is reused while
+        the state has not changed (a bracket renders once). A resumed run renders the same
+        radiance as an uninterrupted one. ``name`` is accepted for callers that pass it.
+        """
         if not _lamp_lit(self.sim_rig):
             return np.zeros((self.model.height, self.model.width, 3), np.float32)
         geometry = self.sim_rig.geometry()
-        img = self.renderer.render(geometry, target=_rig_target(self.sim_rig), seed=shot_seed(self.seed, "r" + name))
+        target = _rig_target(self.sim_rig)
+        key = _state_key(geometry, target)
+        if self._last_render is None or self._last_render[0] != key:
+            img = self.renderer.render(geometry, target=target, seed=shot_seed(self.seed, "r" + key))
+            self._last_render = (key, img)
+            self.renders += 1
+        img = self._last_render[1]
         # Rendering is linear in the lamp's intensity, so the set power scales the result exactly.
         k = _lamp_power_factor(self.sim_rig, self.nominal_power_w)
         return img if k == 1.0 else img * np.float32(k)

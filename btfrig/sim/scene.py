@@ -40,6 +40,8 @@ __all__ = ["RigScene", "TARGETS", "mi_camera_to_world", "sample_shapes", "fronta
 TARGETS = ("sample", "white", "chart", "geocal")
 #: Reflectance of the chart's black background.
 CHART_BACKGROUND = 0.03
+#: Film windows snap to multiples of this many render pixels (fewer distinct kernels to compile).
+CROP_QUANTUM_PX = 32
 _FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # OpenCV camera (x right, y down) -> Mitsuba (x left, y up)
 
 
@@ -282,12 +284,51 @@ class RigScene:
         up = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 * np.linalg.norm(axis) else np.array([0.0, 1.0, 0.0])
         params["sensor.to_world"] = mi.ScalarTransform4f(mi_camera_to_world(cam_local))
         params["lamp.to_world"] = mi.ScalarTransform4f().look_at(lamp_local, aim_local, up)
+        w, h = self.camera.render_size(self.ss)
+        (x0, y0), (cw, ch) = self.crop_window(scene, cam_local) if self.render_cfg.get("crop", True) else \
+            ((0, 0), (w, h))
+        params["sensor.film.crop_offset"] = mi.ScalarPoint2u(x0, y0)
+        params["sensor.film.crop_size"] = mi.ScalarVector2u(cw, ch)
         params.update()
         img = np.array(mi.render(scene, seed=int(seed) & 0x7FFFFFFF, spp=int(spp or self.render_cfg["spp"])),
                        dtype=np.float32)
         if not self.spectral:
             img = img[..., :3] if self.camera_rgb else img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
-        return img
+        if (cw, ch) == (w, h):
+            return img
+        out = np.zeros((h, w, 3), np.float32)
+        out[y0:y0 + ch, x0:x0 + cw] = img
+        return out
+
+    def crop_window(self, scene, cam_local, *, margin_px: int = 2, quantum_px: int = CROP_QUANTUM_PX):
+        """The render pixels (offset, size) that can see any shape of ``scene``.
+
+        The scene's bounding box (sample-local, metres) is projected with the undistorted
+        render's pinhole camera (``cam_local``: OpenCV camera-to-sample); the window is
+        widened by ``margin_px`` and snapped outward to multiples of ``quantum_px`` so that
+        nearby views share one compiled kernel (Dr.Jit compiles one per film window).
+        Pixels outside it would see only empty space (zero radiance). The whole film when a
+        box corner is behind the camera.
+        """
+        w, h = self.camera.render_size(self.ss)
+        bb = scene.bbox()
+        lo, hi = np.array(bb.min, np.float64), np.array(bb.max, np.float64)
+        corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
+                            for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        to_cam = np.linalg.inv(np.asarray(cam_local, np.float64))
+        pc = corners @ to_cam[:3, :3].T + to_cam[:3, 3]
+        if not np.all(np.isfinite(pc)) or np.any(pc[:, 2] <= 1e-6):
+            return (0, 0), (w, h)
+        f, cx, cy = self.camera.render_intrinsics(self.ss)
+        u, v = f * pc[:, 0] / pc[:, 2] + cx, f * pc[:, 1] / pc[:, 2] + cy
+        q = int(quantum_px)
+        x0 = max(0, int(np.floor((u.min() + 0.5 - margin_px) / q)) * q)
+        y0 = max(0, int(np.floor((v.min() + 0.5 - margin_px) / q)) * q)
+        x1 = min(w, int(np.ceil((u.max() + 0.5 + margin_px) / q)) * q)
+        y1 = min(h, int(np.ceil((v.max() + 0.5 + margin_px) / q)) * q)
+        if x1 <= x0 or y1 <= y0:  # nothing in view: one quantum keeps the render call valid
+            return (0, 0), (min(q, w), min(q, h))
+        return (x0, y0), (x1 - x0, y1 - y0)
 
     def render(self, geometry, *, target: str = "sample", seed: int = 0, spp: int | None = None) -> np.ndarray:
         """Camera raw RGB radiance (height, width, 3) float32 on the distorted sensor grid."""

@@ -44,6 +44,8 @@ RENDER = Section({
     "resolution_scale": Field(int, default=1, range=(1, 8),
                               doc="render at N x the camera resolution per side, then average N x N blocks"),
     "mesh_texels_per_mm": Field(float, default=4.0, range=(0.1, 40.0), doc="heightfield mesh density"),
+    "crop": Field(bool, default=True,
+                  doc="trace only the render pixels inside the scene's projected bounding box (the rest is empty space)"),
     "margin_px": Field(int, default=2, range=(1, 1024),
                        doc="extra border (px) beyond what the distortion remap reads (bilinear needs 1)"),
     "plate_texels_per_mm": Field(float, default=4.0, range=(0.5, 32.0), doc="holder/marker texture density"),

@@ -13,7 +13,7 @@ def _sensor(**kw):
     return s
 
 
-@pytest.mark.parametrize("electrons", [0.0, 20.0, 500.0, 5000.0, 12000.0])
+@pytest.mark.parametrize("electrons", [0.0, 20.0, 99.0, 101.0, 500.0, 5000.0, 12000.0])
 def test_mean_and_variance_match_the_model(electrons):
     sens = _sensor(read_noise_e=4.0)
     black, white, c = sensor_levels(sens)

@@ -2,7 +2,8 @@
 
 Model (per photosite, linear):
 
-    electrons ~ Poisson(radiance_k * exposure_s * electrons_per_unit)     (shot noise)
+    electrons ~ Poisson(radiance_k * exposure_s * electrons_per_unit)     (shot noise;
+                drawn as Normal(mean, mean) above POISSON_EXACT_E = 100 electrons)
     DN = round(black_level + gain * (electrons + Normal(0, read_noise_e)) * dn_per_e)
     DN clipped to [0, white_level]                                         (saturation)
 
@@ -20,6 +21,10 @@ import hashlib
 import numpy as np
 
 __all__ = ["mosaic", "expose", "shot_seed", "sensor_levels", "sensor_settings", "CFA_PATTERN"]
+
+#: Below this many electrons a photosite's shot noise is drawn exactly (Poisson), above it
+#: as a normal of equal mean and variance.
+POISSON_EXACT_E = 100.0
 
 #: RGGB: (0,0) red, (0,1) green, (1,0) green, (1,1) blue; values are DNG CFA colour codes.
 CFA_PATTERN = (0, 1, 1, 2)
@@ -95,10 +100,19 @@ def expose(radiance: np.ndarray, *, exposure_s: float, gain: float, sensor: dict
         raise ValueError(f"expose: exposure_s and gain must be positive, got {exposure_s}, {gain}")
     rng = np.random.default_rng(seed)
     black, white, dn_per_e = sensor_levels(sensor)
-    raw = np.asarray(radiance, np.float64) if mosaic_input else mosaic(np.asarray(radiance, np.float64))
-    mean_e = np.clip(raw, 0, None) * exposure_s * float(sensor["electrons_per_unit"])
-    # Poisson above ~1e7 electrons is pointless (clipped anyway) and overflows slowly.
-    e = rng.poisson(np.minimum(mean_e, 1e9)).astype(np.float64)
-    e += rng.normal(0.0, float(sensor["read_noise_e"]), e.shape)
-    dn = np.rint(black + gain * dn_per_e * e)
+    raw = np.asarray(radiance, np.float32) if mosaic_input else mosaic(np.asarray(radiance, np.float32))
+    # float32 electrons (7 digits: far below the shot noise at every level); capped at 1e9,
+    # far above any full well, so the draws never overflow.
+    mean_e = np.clip(raw * np.float32(exposure_s * float(sensor["electrons_per_unit"])), 0, 1e9)
+    sigma_r = float(sensor["read_noise_e"])
+    # Shot + read noise. Exact Poisson draws where the count is small; above POISSON_EXACT_E
+    # electrons the Poisson law is Normal(mean, mean) to within a skewness of 1/sqrt(mean)
+    # (< 0.1), and one normal draw carries both terms: e = mean + sqrt(mean + sigma_r^2) z
+    # (3x faster on a 512 x 384 frame; moments unchanged, tested in tests/test_sim_sensor.py).
+    z = rng.standard_normal(mean_e.shape, dtype=np.float32)
+    e = mean_e + np.sqrt(mean_e + np.float32(sigma_r ** 2)) * z
+    small = (mean_e > 0) & (mean_e < POISSON_EXACT_E)  # zero mean: read noise only, as above
+    if small.any():
+        e[small] = rng.poisson(mean_e[small]) + sigma_r * z[small]
+    dn = np.rint(e * np.float32(gain * dn_per_e) + np.float32(black))
     return np.clip(dn, 0, white).astype(np.uint16)

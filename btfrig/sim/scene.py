@@ -40,8 +40,10 @@ __all__ = ["RigScene", "TARGETS", "mi_camera_to_world", "sample_shapes", "fronta
 TARGETS = ("sample", "white", "chart", "geocal")
 #: Reflectance of the chart's black background.
 CHART_BACKGROUND = 0.03
-#: Film windows snap to multiples of this many render pixels (fewer distinct kernels to compile).
-CROP_QUANTUM_PX = 32
+#: Film windows snap to multiples of this many render pixels: Dr.Jit compiles one kernel per
+#: window (~0.3 s); over all 6561 H2 pairs 64 px gives 42 windows and traces 68 % of the film
+#: (32 px: 158 windows, 59 %; measured with the reference rig).
+CROP_QUANTUM_PX = 64
 _FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # OpenCV camera (x right, y down) -> Mitsuba (x left, y up)
 
 

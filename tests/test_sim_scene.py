@@ -5,7 +5,7 @@ import pytest
 
 from btfrig.sim.cameramodel import CameraModel
 from btfrig.sim.materials import load_material
-from btfrig.sim.scene import RigScene
+from btfrig.sim.scene import CROP_QUANTUM_PX, RigScene
 from btfrig.sim.schema import sim_defaults
 from sim_helpers import edge_fit_corners, projected_marker_corners, shot
 
@@ -85,7 +85,9 @@ def test_cropped_render_traces_everything_that_is_visible(theta, phi):
     cam_local = np.linalg.inv(g.sample_to_world) @ g.camera_to_world
     (x0, y0), (cw, ch) = rs.crop_window(scene, cam_local)
     w, h = cam.render_size()
-    assert cw * ch < 0.8 * w * h  # it does crop
+    ys, xs = np.nonzero(full[..., 1] > 0)  # it does crop: no more than a quantum beyond what is seen
+    q = CROP_QUANTUM_PX + 4
+    assert x0 >= xs.min() - q and y0 >= ys.min() - q and x0 + cw <= xs.max() + 1 + q and y0 + ch <= ys.max() + 1 + q
     inside = np.zeros((h, w), bool)
     inside[y0:y0 + ch, x0:x0 + cw] = True
     assert np.all(crop[~inside] == 0) and np.all(full[~inside] == 0)

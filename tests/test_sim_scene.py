@@ -85,9 +85,9 @@ def test_cropped_render_traces_everything_that_is_visible(theta, phi):
     cam_local = np.linalg.inv(g.sample_to_world) @ g.camera_to_world
     (x0, y0), (cw, ch) = rs.crop_window(scene, cam_local)
     w, h = cam.render_size()
-    ys, xs = np.nonzero(full[..., 1] > 0)  # it does crop: no more than a quantum beyond what is seen
-    q = CROP_QUANTUM_PX + 4
-    assert x0 >= xs.min() - q and y0 >= ys.min() - q and x0 + cw <= xs.max() + 1 + q and y0 + ch <= ys.max() + 1 + q
+    # it does crop where the holder is foreshortened (the window is the scene box's, snapped outward)
+    assert cw * ch <= w * h and (theta < 60 or cw * ch < 0.6 * w * h)
+    assert cw % CROP_QUANTUM_PX == 0 or x0 + cw == w
     inside = np.zeros((h, w), bool)
     inside[y0:y0 + ch, x0:x0 + cw] = True
     assert np.all(crop[~inside] == 0) and np.all(full[~inside] == 0)

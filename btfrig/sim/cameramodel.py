@@ -121,6 +121,10 @@ class CameraModel:
         if img.shape[:2] != (L["h"], L["w"]):
             raise ValueError(f"distort_image: render is {img.shape[:2]}, expected {(L['h'], L['w'])}")
         mx, my = L["maps"]
+        img = np.ascontiguousarray(img)
+        if img.ndim == 3 and img.shape[-1] <= 4:  # one remap for all channels (bit-identical, faster)
+            out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            return out.reshape(out.shape[:2] + (img.shape[-1],))
         chans = [cv2.remap(np.ascontiguousarray(img[..., c]), mx, my, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE) for c in range(img.shape[-1])]
         return np.stack(chans, axis=-1)

@@ -43,10 +43,10 @@ from btfrig.sim.schema import sim_defaults  # noqa: E402
 from sim_helpers import shot  # noqa: E402
 
 
-def render(render_cfg, *, material, geometry, target="sample", seed=1, repeat=1):
+def render(render_cfg, *, material, geometry, target="sample", seed=1, repeat=2):
     d = sim_defaults()
     rs = RigScene(load_material(material), camera_model_from_config(None), render=render_cfg, lamp=d["lamp"])
-    rs.render(geometry, target=target, seed=seed + 1000, spp=1)  # load + JIT outside the timing
+    rs.render(geometry, target=target, seed=seed + 1000)  # load + JIT (at this spp) outside the timing
     t0 = time.perf_counter()
     for r in range(repeat):
         img = rs.render(geometry, target=target, seed=seed + r)
@@ -136,8 +136,11 @@ def main(argv=None) -> int:
     rows += [(f"max_depth={d}", {"max_depth": d}) for d in ([2, 4] if args.quick else [2, 4, 8])]
     rows += [(f"mesh_texels_per_mm={m:g}", {"mesh_texels_per_mm": m}) for m in ([1, 4] if args.quick else [1, 4, 8])]
     rows += [("resolution_scale=2", {"resolution_scale": 2}), ("integrator=direct", {"integrator": "direct"}),
+             ("crop=false", {"crop": False}),
              ("camera RGB", {"spectral": False, "rgb_mode": "camera"}),
+             ("camera RGB + spp=4", {"spectral": False, "rgb_mode": "camera", "spp": 4}),
              ("camera RGB + spp=8", {"spectral": False, "rgb_mode": "camera", "spp": 8}),
+             ("camera RGB + spp=16", {"spectral": False, "rgb_mode": "camera", "spp": 16}),
              ("camera RGB + spp=32", {"spectral": False, "rgb_mode": "camera", "spp": 32}),
              ("camera RGB + mesh 2/mm", {"spectral": False, "rgb_mode": "camera", "mesh_texels_per_mm": 2.0}),
              ("sRGB + 3x3 matrix", {"spectral": False, "rgb_mode": "srgb"}),

@@ -56,8 +56,9 @@ sim:
   seed: 0
   renderer: mitsuba
   material: corduroy
-  # schema defaults (see btfrig/sim/schema.py: 16 spp spectral multijitter, depth 3 = 42 dB on corduroy)
-  render: {spectral: true, spp: 16, sampler: multijitter, max_depth: 3, integrator: path,
+  # schema defaults (btfrig/sim/schema.py): camera RGB, 8 spp multijitter, depth 3 - the cheapest setting whose
+  # error in the normtextures stays under 10 % of the pipeline's own floor (benchmarks/sim_noise_floor.py)
+  render: {spectral: false, rgb_mode: camera, spp: 8, sampler: multijitter, max_depth: 3, integrator: path, crop: true,
            resolution_scale: 1, mesh_texels_per_mm: 4.0, margin_px: 2, plate_texels_per_mm: 4.0}
   lamp: {spectrum: D65, irradiance: 1.0}
   sensor: {camera_model: "Nikon 5100 (NPL)", read_noise_e: 3.0}

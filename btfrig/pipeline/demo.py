@@ -38,7 +38,7 @@ __all__ = ["run_demo", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", 
 DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0,
             "brackets": 3}
 #: ``--full``: the seed's full measurement, 81 x 81 H2 at 256 x 256.
-FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 16, "time_scale": 1000.0, "brackets": 3}
+FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 8, "time_scale": 1000.0, "brackets": 3}
 
 #: The reduced demo scheme: 13 directions (pole, 6 at 30 deg, 6 at 60 deg) -> 169 sample shots.
 DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))

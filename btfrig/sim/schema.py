@@ -3,23 +3,28 @@
 Registered with :func:`btfrig.config.register_section`, so ``load_config(...).section("sim")``
 is a plain dict with every default below filled in.
 
-Defaults, chosen from the table ``benchmarks/sim_knobs.py`` prints (as last run: corduroy,
-45 deg view, PSNR in linear camera RGB over the sample vs a 512 spp depth-8 reference;
-rerun it before quoting): spectral, 16 spp,
-multijitter, path depth 3, mesh 4/mm, 42.1 dB. No setting affordable for 6561 shots
-reaches the sensor's own noise floor at 10 ms for this dark sample (50.9 dB; spectral
-needs ~256 spp). Depth 3 beats 2 (interreflection) and 4 (noise); mesh 4/mm equals 8/mm;
-multijitter gains ~6 dB over independent at equal cost. The fast preset
-``{spectral: false, rgb_mode: camera}`` renders in camera RGB at about half the cost
-with 44.9 dB (bias-limited, chart colour error dE00 < 0.1); the sRGB+matrix RGB mode
-costs about 0.8 mean / 2.3 max dE00 on the chart.
+Defaults, chosen by measurement (rerun before quoting):
+``benchmarks/sim_noise_floor.py`` runs the whole pipeline (measure -> postprocess) on the
+simulated rig and scores the normtextures against the simulator's ground truth. The
+pipeline's own floor (converged renders: resampling, registration, demosaic, sensor
+noise, colour calibration) is ~30 dB on corduroy at 256^2; a render setting is accepted
+when its error, as it reaches the normtextures, is at most 10 % of that floor's MSE (the
+total moves by <= 0.4 dB). The cheapest such setting is camera RGB, 8 spp, multijitter,
+path depth 3 (render part 40.3 dB, total 30.03 vs 30.16 dB); 4 spp (38.5 dB, 15 % of the
+floor) and depth 2 (36.3 dB: interreflection missing) are not. Camera RGB renders each
+reflectance as its band average over the camera's measured sensitivities under the lamp
+(exact for single-bounce light, so the chart keeps the camera's metamerism: 0.04 mean /
+0.08 max dE00 from the spectral render) at about half the spectral variant's cost and
+without its colour noise; ``spectral: true`` renders the full spectrum (16 spp: 38.7 dB).
+``benchmarks/sim_knobs.py`` prints each knob's cost and raw-image error. ``crop`` traces
+only the film window that can see the scene (identical radiance, fewer rays).
 
 Example (YAML)::
 
     sim:
       renderer: mitsuba          # or planar (the cheap analytic stand-in)
       material: corduroy         # configs/materials/corduroy.yaml, or a path to such a file
-      render: {spp: 16, max_depth: 3, spectral: true, mesh_texels_per_mm: 4.0}
+      render: {spp: 8, max_depth: 3, spectral: false, rgb_mode: camera, mesh_texels_per_mm: 4.0}
       lamp: {spectrum: D65, irradiance: 1.0}
       sensor: {bits: 12, read_noise_e: 3.0}
 """
@@ -33,10 +38,10 @@ from btfrig.config import Field, Section, register_section
 __all__ = ["SIM_SECTION", "sim_defaults", "CAMERA_DEFAULTS"]
 
 RENDER = Section({
-    "spectral": Field(bool, default=True, doc="spectral variant + camera sensitivities (false: RGB variant)"),
+    "spectral": Field(bool, default=False, doc="spectral variant + camera sensitivities (false: RGB variant)"),
     "rgb_mode": Field(str, default="camera", choices=("camera", "srgb"),
                       doc="RGB variant only: render in camera RGB (band reflectances) or sRGB + 3x3 matrix"),
-    "spp": Field(int, default=16, range=(1, 65536), doc="samples per pixel"),
+    "spp": Field(int, default=8, range=(1, 65536), doc="samples per pixel"),
     "sampler": Field(str, default="multijitter", choices=("independent", "stratified", "multijitter", "ldsampler"),
                      doc="Mitsuba sampler (multijitter: stratified pixel area and wavelengths)"),
     "max_depth": Field(int, default=3, range=(2, 64), doc="path depth (2 = direct light only)"),

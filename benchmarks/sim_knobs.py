@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     cam = camera_model_from_config(None)
     data_range = WHITE_REFLECTANCE * spectral.camera_rgb(1.0, lamp=spectral.lamp_spectrum(),
                                                         sensitivities=spectral.camera_sensitivities())[1]
-    ref_cfg = {**base, "spp": args.ref_spp, "max_depth": 8, "mesh_texels_per_mm": 8.0}
+    ref_cfg = {**base, "spectral": True, "spp": args.ref_spp, "max_depth": 8, "mesh_texels_per_mm": 8.0}
     ref, t_ref, variant = render(ref_cfg, material=args.material, geometry=g, seed=99)
     ref2, _, _ = render(ref_cfg, material=args.material, geometry=g, seed=199)
     kt = sens["electrons_per_unit"] * args.exposure
@@ -122,6 +122,7 @@ def main(argv=None) -> int:
     mse_ref *= 0.5
     mse_noise = float(np.mean(np.clip(ref[mask], 0, None) / kt + (sens["read_noise_e"] / kt) ** 2))
     floor = 10 * np.log10(data_range ** 2 / mse_noise)
+    print(f"# defaults {base}")
     print(f"# {args.material}, view {args.view_deg:g} deg, light {args.light_deg:g} deg, camera "
           f"{cam.width}x{cam.height}, variant {variant}; reference: spectral, {args.ref_spp} spp, depth 8, "
           f"mesh 8/mm ({t_ref:.1f} s)")
@@ -131,22 +132,22 @@ def main(argv=None) -> int:
           f"{args.exposure * 1e3:g} ms: PSNR {floor:.1f} dB")
     rows = [("defaults", {})]
     rows += [(f"sampler={s}", {"sampler": s}) for s in ("independent", "stratified", "ldsampler")]
-    spps = [4, 8, 32] if args.quick else [4, 8, 32, 64]
+    spps = [4, 16, 32] if args.quick else [2, 4, 16, 32, 64]
     rows += [(f"spp={s}", {"spp": s}) for s in spps]
     rows += [(f"max_depth={d}", {"max_depth": d}) for d in ([2, 4] if args.quick else [2, 4, 8])]
     rows += [(f"mesh_texels_per_mm={m:g}", {"mesh_texels_per_mm": m}) for m in ([1, 4] if args.quick else [1, 4, 8])]
     rows += [("resolution_scale=2", {"resolution_scale": 2}), ("integrator=direct", {"integrator": "direct"}),
              ("crop=false", {"crop": False}),
-             ("camera RGB", {"spectral": False, "rgb_mode": "camera"}),
-             ("camera RGB + spp=4", {"spectral": False, "rgb_mode": "camera", "spp": 4}),
-             ("camera RGB + spp=8", {"spectral": False, "rgb_mode": "camera", "spp": 8}),
-             ("camera RGB + spp=16", {"spectral": False, "rgb_mode": "camera", "spp": 16}),
-             ("camera RGB + spp=32", {"spectral": False, "rgb_mode": "camera", "spp": 32}),
-             ("camera RGB + mesh 2/mm", {"spectral": False, "rgb_mode": "camera", "mesh_texels_per_mm": 2.0}),
+             ("mesh_texels_per_mm=2", {"mesh_texels_per_mm": 2.0}),
+             ("spectral (spp 8)", {"spectral": True}),
+             ("spectral + spp=16", {"spectral": True, "spp": 16}),
+             ("spectral + spp=32", {"spectral": True, "spp": 32}),
+             ("spectral + spp=64", {"spectral": True, "spp": 64}),
              ("sRGB + 3x3 matrix", {"spectral": False, "rgb_mode": "srgb"}),
              ("sRGB + direct + spp=64", {"spectral": False, "rgb_mode": "srgb", "integrator": "direct", "spp": 64})]
     if not args.quick:
-        rows += [("spp=128", {"spp": 128}), ("direct + spp=64", {"integrator": "direct", "spp": 64})]
+        rows += [("spp=128", {"spp": 128}), ("spectral + spp=128", {"spectral": True, "spp": 128}),
+                 ("direct + spp=64", {"integrator": "direct", "spp": 64})]
     print(f"{'setting':<26}{'s/image':>9}{'PSNR dB':>9}{'vs floor':>10}  below noise")
     for name, change in rows:
         cfg = {**copy.deepcopy(base), **change}
@@ -154,7 +155,7 @@ def main(argv=None) -> int:
         p, mse = psnr(img, ref, data_range, mask, mse_ref)
         print(f"{name:<26}{dt:>9.3f}{p:>9.1f}{p - floor:>+10.1f}  {'yes' if mse < mse_noise else 'no'}")
     # Colour cost of the RGB variant, on the chart (noise-free enough at 64 spp).
-    chart_cfg = {**base, "spp": 64}
+    chart_cfg = {**base, "spectral": True, "spp": 64}
     spec_img, _, _ = render(chart_cfg, material=args.material, geometry=shot(0.0, 0.0), target="chart")
     for mode in ("camera", "srgb"):
         rgb_img, _, _ = render({**chart_cfg, "spectral": False, "rgb_mode": mode}, material=args.material,

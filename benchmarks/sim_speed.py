@@ -58,10 +58,12 @@ def main(argv=None) -> int:
           f"{len(geoms)} timed shots per row, sim section: {cfg.section('sim')['render']}")
     print(f"# load average before: {os.getloadavg()[0]:.1f} (the 2 cores are shared: wall times inflate with load;"
           f" 'cpu s' is this process's CPU time per shot, all threads)")
+    print("# SimCamera shots: render + sensor + DNG write, one capture per shot (a run's brackets reuse the render)")
     print(f"{'what':<48}{'s/shot':>9}{'cpu s':>8}{'81x81 min':>11}")
     with tempfile.TemporaryDirectory() as tmp:
-        for renderer, label, render_change in [("planar", "planar", {}), ("mitsuba", "mitsuba", {}),
-                                               ("mitsuba", "mitsuba camera-RGB", {"spectral": False})]:
+        for renderer, label, render_change in [("planar", "planar", {}), ("mitsuba", "mitsuba (defaults)", {}),
+                                               ("mitsuba", "mitsuba, crop off", {"crop": False}),
+                                               ("mitsuba", "mitsuba spectral 16 spp", {"spectral": True, "spp": 16})]:
             rig = _StillRig(geoms[0][2], "sample")
             saved = dict(cfg.section("sim")["render"])
             cfg.section("sim")["render"].update(render_change)
@@ -69,14 +71,18 @@ def main(argv=None) -> int:
             cfg.section("sim")["render"].clear()
             cfg.section("sim")["render"].update(saved)
             cam.capture(0.01, 1.0, Path(tmp) / "warm.dng").wait(600)  # scene load + JIT outside
-            t0, c0 = time.perf_counter(), time.process_time()
-            for i, (_, _, g) in enumerate(geoms):
-                rig._g = g
-                cam.capture(0.01, 1.0, Path(tmp) / f"{i:06d}.dng").wait(600)
-            dt = (time.perf_counter() - t0) / len(geoms)
-            dc = (time.process_time() - c0) / len(geoms)
-            name = f"SimCamera {label} shot (render+sensor+DNG)"
-            print(f"{name:<48}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
+            # Pass 1 meets each shot's film window for the first time in this process (Dr.Jit
+            # traces and loads, or compiles, its kernels); pass 2 is the steady state of a run,
+            # which revisits a few dozen windows thousands of times.
+            for rep in (1, 2):
+                t0, c0 = time.perf_counter(), time.process_time()
+                for i, (_, _, g) in enumerate(geoms):
+                    rig._g = g
+                    cam.capture(0.01, 1.0, Path(tmp) / f"{rep}_{i:06d}.dng").wait(600)
+                dt = (time.perf_counter() - t0) / len(geoms)
+                dc = (time.process_time() - c0) / len(geoms)
+                name = f"{label} shot, pass {rep}"
+                print(f"{name:<48}{dt:>9.3f}{dc:>8.3f}{dt * n_total / 60:>11.1f}")
     r = GroundTruthRenderer(args.material, resolution=args.resolution, spp=args.gt_spp)
     r.render(h2.dirs[0], h2.dirs[1])
     t0, c0 = time.perf_counter(), time.process_time()

@@ -51,3 +51,15 @@ def test_too_few_boards_and_bad_file(boards, tmp_path):
     with pytest.raises(ValueError, match="x.json"):
         load_camera(tmp_path / "x.json")
     assert isinstance(CameraModel.from_json(CameraModel(np.eye(3), np.zeros(5), (1, 1)).to_json()), CameraModel)
+
+
+def test_principal_point_is_held_at_the_centre_unless_freed(boards):
+    """A board in the middle of a narrow view cannot place the principal point (it trades off
+    against the board poses), so by default it is held at the image centre with fx = fy."""
+    h, w = boards[0].shape
+    held = calibrate_camera(boards)
+    assert held.K[0, 2] == (w - 1) / 2 and held.K[1, 2] == (h - 1) / 2 and held.K[0, 0] == held.K[1, 1]
+    free = calibrate_camera(boards, principal_point="free")
+    assert free.K[0, 2] != held.K[0, 2] and free.rms_px <= held.rms_px + 1e-9
+    with pytest.raises(ValueError, match="principal_point"):
+        calibrate_camera(boards, principal_point="middle")

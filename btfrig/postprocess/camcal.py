@@ -102,13 +102,18 @@ def _orient(c, n):
 
 
 def calibrate_camera(images, *, layout: HolderLayout = DEFAULT_HOLDER, image_size=None,
-                     distortion: str = "k1") -> CameraModel:
+                     distortion: str = "k1", principal_point: str = "centre") -> CameraModel:
     """Zhang calibration from linear images (or precomputed (N, 2) corner arrays) of the chessboard.
 
     ``distortion`` picks the distortion terms fitted: ``"k1"`` (default), ``"k1k2"``,
     ``"full"`` (k1, k2, p1, p2; k3 stays 0) or ``"none"``. The board fills only the centre
     of a narrow-angle rig camera, where higher terms are unobservable (a free k2 runs off
     to large values that fit the board and nothing else), so the default is k1 only.
+    For the same reason ``principal_point="centre"`` (default) holds the principal point at
+    the image centre with square pixels (fx = fy): with a board covering a third of a
+    17-degree view the principal point trades off against the board poses (measured on the
+    simulated rig: cx scattered by 70 px and k1 from -0.67 to +0.21 across runs differing
+    only in render noise). ``"free"`` fits cx, cy, fx and fy.
 
     Raises ValueError when fewer than 3 boards are found.
     """
@@ -129,8 +134,16 @@ def calibrate_camera(images, *, layout: HolderLayout = DEFAULT_HOLDER, image_siz
     flags = {"none": cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
              "k1": cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
              "k1k2": cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST, "full": cv2.CALIB_FIX_K3}[distortion]
-    rms, K, dist, _, _ = cv2.calibrateCamera([obj.reshape(-1, 1, 3)] * len(img_pts), img_pts, tuple(size), None,
-                                             None, flags=flags)
+    objs = [obj.reshape(-1, 1, 3)] * len(img_pts)
+    K0 = None
+    if principal_point == "centre":
+        K0 = cv2.initCameraMatrix2D(objs, img_pts, tuple(size))
+        f0 = float(np.sqrt(K0[0, 0] * K0[1, 1]))
+        K0 = np.array([[f0, 0, (size[0] - 1) / 2], [0, f0, (size[1] - 1) / 2], [0, 0, 1.0]])
+        flags |= cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
+    elif principal_point != "free":
+        raise ValueError(f"camera calibration: principal_point must be 'centre' or 'free', not {principal_point!r}")
+    rms, K, dist, _, _ = cv2.calibrateCamera(objs, img_pts, tuple(size), K0, None, flags=flags)
     log.info("camera calibration: %d boards, RMS reprojection %.3f px", len(img_pts), rms)
     return CameraModel(K, dist.ravel(), tuple(size), float(rms), len(img_pts))
 

@@ -144,6 +144,7 @@ def test_unexpected_exception_is_an_error_exit_with_stop_record(tmp_path):
 def test_sigint_in_process_aborts_and_cleans_up(tmp_path):
     log = []
     eng, shots, w = _engine(tmp_path, log)
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN when pytest runs as a background job
     threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
 
     def slow_steps():
@@ -154,7 +155,7 @@ def test_sigint_in_process_aborts_and_cleans_up(tmp_path):
     assert eng.run(slow_steps()) == "aborted"
     assert eng.exit_code() == 130 and ("stop_all",) in log and ("lamp_off",) in log
     assert read_journal(tmp_path / "run")[-1]["signal"] == "SIGINT"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert signal.getsignal(signal.SIGINT) is before  # handlers restored
 
 
 @pytest.mark.slow

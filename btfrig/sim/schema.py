@@ -14,7 +14,7 @@ path depth 3 (render part 40.3 dB, total 30.03 vs 30.16 dB); 4 spp (38.5 dB, 15 
 floor) and depth 2 (36.3 dB: interreflection missing) are not. Camera RGB renders each
 reflectance as its band average over the camera's measured sensitivities under the lamp
 (exact for single-bounce light, so the chart keeps the camera's metamerism: 0.04 mean /
-0.08 max dE00 from the spectral render) at about half the spectral variant's cost and
+0.09 max dE00 from the spectral render) at about half the spectral variant's cost and
 without its colour noise; ``spectral: true`` renders the full spectrum (16 spp: 38.7 dB).
 ``benchmarks/sim_knobs.py`` prints each knob's cost and raw-image error. ``crop`` traces
 only the film window that can see the scene (identical radiance, fewer rays).

@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     t_first = frames[0]["time"] - start if frames else float("nan")
     t_cap = (frames[-1]["time"] - frames[0]["time"]) if len(frames) > 1 else float("nan")
     per_frame = t_cap / max(len(frames) - 1, 1)
-    full_est = (wall - t_cap - t_first) + t_first + per_frame * total  # planning + start + frames
+    full_est = (wall - t_cap) + per_frame * total  # the time outside capturing (planning, start) + all frames
     complete = len(frames) == total and total > 0
     rows = [
         ("frames written / planned", f"{len(frames)} / {total}  ({n_shots} shots x {n_brackets} exposures)"),

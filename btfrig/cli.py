@@ -11,6 +11,8 @@ import importlib
 import logging
 import sys
 
+from btfrig.errors import BtfrigError
+
 # Modules that add subcommands; a module that does not exist yet is skipped.
 _COMMAND_MODULES = [
     "btfrig.rig.cli",  # check
@@ -22,7 +24,7 @@ _COMMAND_MODULES = [
 ]
 
 
-class CliError(Exception):
+class CliError(BtfrigError):
     """An error that the CLI reports as one line, without a traceback."""
 
 
@@ -51,7 +53,7 @@ def main(argv=None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (CliError, FileNotFoundError, ValueError) as exc:
+    except (BtfrigError, FileNotFoundError, ValueError) as exc:
         print(f"btfrig {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -49,6 +49,8 @@ from typing import Any, Callable
 
 import yaml
 
+from btfrig import errors
+
 __all__ = [
     "ConfigError",
     "Config",
@@ -78,7 +80,7 @@ KNOWN_SECTIONS = ("rig", "camera", "acquisition", "sim", "postprocess", "compres
 _REQUIRED = object()
 
 
-class ConfigError(ValueError):
+class ConfigError(errors.ConfigError):
     """A config problem, reported as one line ``FILE: field.path: message``."""
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.fileio import atomic_write_bytes, fsync_dir, sha256_file
+from btfrig.errors import BtfrigError
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +63,7 @@ _VERSION_PACKAGES = ("btfrig", "numpy", "scipy", "mitsuba", "drjit", "dynamixel-
                      "rawpy", "tifffile", "opencv-contrib-python-headless")
 
 
-class RunFormatError(ValueError):
+class RunFormatError(BtfrigError, ValueError):
     """A run directory or journal that cannot be used; the message names the file."""
 
 

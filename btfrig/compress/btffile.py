@@ -25,6 +25,7 @@ import numpy as np
 
 from btfrig.compress.codecs import Encoded, decoder
 from btfrig.fileio import atomic_write
+from btfrig.errors import FileFormatError
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +40,7 @@ MAX_HEADER = 64 * 2**20
 _DTYPES = {"float16", "float32", "float64", "int8", "uint8", "uint16", "int32", "int64"}
 
 
-class BTFFileError(ValueError):
+class BTFFileError(FileFormatError):
     """A BTF file is damaged, truncated or not a BTF file (message: one line naming the file)."""
 
 

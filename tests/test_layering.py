@@ -1,0 +1,156 @@
+"""The layering rule, executable: dependencies inside btfrig point down.
+
+Layers (a module may import its own layer and the ones listed for it):
+
+- bottom (``btfrig.frames``, ``config``, ``runformat``, ``stackformat``, ``holder``, ``fileio``, ``errors``,
+  ``sampling``, ``resources``): bottom only;
+- ``btfrig.rig``: bottom;
+- ``btfrig.sim``: bottom and ``rig`` (it speaks the rig's protocols; it never sees postprocess or compress);
+- ``btfrig.acquisition``: bottom and ``rig``;
+- ``btfrig.postprocess`` and ``btfrig.compress``: bottom only (no hardware, plans or simulator);
+- ``btfrig.pipeline``: everything above but the command modules;
+- command modules (``btfrig.cli`` and every ``btfrig.*.cli``): they assemble the program and may import
+  anything; no other module imports them.
+
+Every import counts: module level, inside functions (lazy), ``importlib.import_module("...")`` with a literal
+name, and relative imports.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "btfrig"
+
+BOTTOM = {"frames", "config", "runformat", "stackformat", "holder", "fileio", "errors", "sampling", "resources",
+          "_configs", "data"}
+ALLOWED = {
+    "bottom": {"bottom"},
+    "rig": {"bottom", "rig"},
+    "sim": {"bottom", "rig", "sim"},
+    "acquisition": {"bottom", "rig", "acquisition"},
+    "postprocess": {"bottom", "postprocess"},
+    "compress": {"bottom", "compress"},
+    "testing": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "testing"},
+    "pipeline": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "pipeline", "testing"},
+    "mitsuba": {"bottom", "compress", "mitsuba"},
+}
+
+# Known debt, to be removed as it is paid (issue 14). The set must match exactly: a new violation fails, and so
+# does a fixed one that is still listed here.
+KNOWN_VIOLATIONS: set[tuple[str, str]] = {
+    ("btfrig.compress.synthetic", "btfrig.acquisition.sampling"),
+    ("btfrig.rig.topologies.dome", "btfrig.acquisition.sampling"),
+    ("btfrig.postprocess.pipeline", "btfrig.pipeline.shotwork"),
+}
+
+
+def layer_of(module: str) -> str:
+    """The layer of a dotted module name inside btfrig (``"command"`` for command modules)."""
+    parts = module.split(".")
+    if parts[-1] == "cli" or module == "btfrig.__main__":
+        return "command"
+    if len(parts) == 1:
+        return "package"
+    head = parts[1]
+    if head in BOTTOM:
+        return "bottom"
+    return head
+
+
+def module_name(path: Path, package_dir: Path) -> str:
+    rel = path.relative_to(package_dir.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def imports_of(path: Path, module: str) -> list[tuple[str, int]]:
+    """Every btfrig module ``path`` imports, with line numbers (lazy and import_module calls included)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    is_pkg = path.name == "__init__.py"
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")
+                base = base[: len(base) - node.level + (1 if is_pkg else 0)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            found.append((target, node.lineno))
+            # ``from btfrig import compress`` imports the subpackage
+            if target == "btfrig":
+                found += [(f"btfrig.{a.name}", node.lineno) for a in node.names if not a.name.startswith("_")]
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = getattr(f, "attr", None) or getattr(f, "id", None)
+            if name == "import_module" and node.args and isinstance(node.args[0], ast.Constant) \
+                    and isinstance(node.args[0].value, str):
+                found.append((node.args[0].value, node.lineno))
+    return [(t, n) for t, n in found if t == "btfrig" or t.startswith("btfrig.")]
+
+
+def violations(package_dir: Path = PACKAGE) -> list[tuple[str, str, str]]:
+    """``(importer, imported, where)`` for every import that breaks the layering."""
+    bad = []
+    for path in sorted(package_dir.rglob("*.py")):
+        mod = module_name(path, package_dir)
+        src = layer_of(mod)
+        for target, line in imports_of(path, mod):
+            dst = layer_of(target)
+            if target == "btfrig" or src in ("command", "package"):
+                continue
+            if dst == "command":
+                ok = False
+            elif dst == "package":
+                ok = True
+            else:
+                ok = dst in ALLOWED.get(src, set())
+            if not ok:
+                bad.append((mod, target, f"{path.relative_to(package_dir.parent)}:{line}"))
+    return bad
+
+
+def test_layers_hold():
+    found = {(a, b) for a, b, _ in violations()}
+    new = sorted(found - KNOWN_VIOLATIONS)
+    fixed = sorted(KNOWN_VIOLATIONS - found)
+    where = {(a, b): w for a, b, w in violations()}
+    assert not new, "imports against the layering:\n" + "\n".join(f"  {where[v]}: {v[0]} -> {v[1]}" for v in new)
+    assert not fixed, f"fixed, remove from KNOWN_VIOLATIONS: {fixed}"
+
+
+@pytest.mark.parametrize("planted, text", [
+    ("compress/bad.py", "from btfrig.sim import rig\n"),
+    ("postprocess/bad.py", "def f():\n    import btfrig.pipeline.report\n"),
+    ("rig/bad.py", "import importlib\nimportlib.import_module('btfrig.acquisition.plan')\n"),
+    ("frames_bad.py", "from .compress import codecs\n"),
+    ("sim/bad.py", "from ..postprocess import markers\n"),
+    ("compress/bad.py", "from btfrig.acquisition import cli\n"),
+])
+def test_a_planted_violation_fails(tmp_path, planted, text):
+    pkg = tmp_path / "btfrig"
+    for sub in ("compress", "postprocess", "rig", "sim", "acquisition", "pipeline"):
+        (pkg / sub).mkdir(parents=True)
+        (pkg / sub / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    if planted == "frames_bad.py":
+        planted = "frames.py"
+    (pkg / planted).write_text(text)
+    assert len(violations(pkg)) == 1, violations(pkg)
+
+
+def test_command_modules_and_pipeline_may_wire_everything(tmp_path):
+    pkg = tmp_path / "btfrig"
+    for sub in ("acquisition", "pipeline", "sim"):
+        (pkg / sub).mkdir(parents=True)
+    (pkg / "acquisition" / "cli.py").write_text("from btfrig.sim import rig\n")
+    (pkg / "pipeline" / "demo.py").write_text("from btfrig.sim import rig\nfrom btfrig.compress import pvpca\n")
+    assert violations(pkg) == []

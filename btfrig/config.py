@@ -27,7 +27,8 @@ passes through unchanged)::
 Field types are ``int``, ``float`` (ints are accepted and converted), ``str``, ``bool``,
 ``list`` (``items=`` the element type, ``length=`` a fixed length, ``range=`` checked per
 element) and ``dict`` (free-form mapping). ``range=(lo, hi)`` is inclusive, ``None`` means
-unbounded. A nested :class:`Section` that is absent gets its defaults. ``Section(...,
+unbounded; ``above=x`` is an exclusive lower bound (``above=0``: must be positive); ``inf``
+is refused unless ``finite=False``. A nested :class:`Section` that is absent gets its defaults. ``Section(...,
 check=fn)`` runs ``fn(data, fail)`` after the fields are validated, for cross-field rules;
 ``fail("field.path", "message")`` raises the one-line error. ``Section(..., optional=True)``
 stays ``None`` when absent (for alternatives, e.g. one geometry section per rig topology).
@@ -99,7 +100,8 @@ class Field:
     """One scalar or list field. See the module docstring for the types."""
 
     def __init__(self, type, *, default=_REQUIRED, required: bool = False, range=None, choices=None,
-                 doc: str = "", nullable: bool = False, items=None, length: int | None = None):
+                 doc: str = "", nullable: bool = False, items=None, length: int | None = None,
+                 above: float | None = None, finite: bool = True):
         kinds = type if isinstance(type, tuple) else (type,)
         if not kinds or any(k not in (int, float, str, bool, list, dict) for k in kinds):
             raise TypeError(f"Field type must be int, float, str, bool, list or dict (or a tuple), not {type!r}")
@@ -113,6 +115,8 @@ class Field:
         self.nullable = nullable or default is None
         self.items = items
         self.length = length
+        self.above = above  # exclusive lower bound (e.g. 0: a tolerance of 0 can never be met)
+        self.finite = finite  # inf is refused unless the field says it means something
 
     @property
     def required(self) -> bool:
@@ -132,7 +136,7 @@ class Field:
             if self.length is not None and len(value) != self.length:
                 raise _Fail(path, f"expected {self.length} values, got {len(value)}")
             out = [self._scalar(v, self.items, path, whole=value) for v in value] if self.items else list(value)
-            if self.items in (int, float) and self.range is not None:
+            if self.items in (int, float):
                 for v in out:
                     self._check_range(v, path, whole=value)
             return out
@@ -155,7 +159,7 @@ class Field:
 
     def validate_as(self, typ, value, path: str):
         v = self._scalar(value, typ, path)
-        if self.range is not None and isinstance(v, (int, float)) and not isinstance(v, bool):
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
             self._check_range(v, path)
         if self.choices is not None and v not in self.choices:
             hint = difflib.get_close_matches(str(v), [str(c) for c in self.choices], n=1)
@@ -187,9 +191,15 @@ class Field:
         return value
 
     def _check_range(self, v, path, whole=None):
+        shown = _fmt(whole if whole is not None else v)
+        if self.finite and v in (float("inf"), float("-inf")):
+            raise _Fail(path, f"value {shown} is not finite")
+        if self.above is not None and not v > self.above:
+            raise _Fail(path, f"value {shown} must be > {_fmt(self.above)}")
+        if self.range is None:
+            return
         lo, hi = self.range
         if v != v or (lo is not None and v < lo) or (hi is not None and v > hi):
-            shown = _fmt(whole if whole is not None else v)
             rng = f"[{'-inf' if lo is None else _fmt(lo)}, {'inf' if hi is None else _fmt(hi)}]"
             raise _Fail(path, f"value {shown} out of range {rng}")
 
@@ -298,7 +308,16 @@ def _import_schemas() -> None:
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that reads ``1e-3`` as a float (YAML 1.1 wants ``1.0e-3``) and refuses duplicate keys."""
+    """SafeLoader that reads ``1e-3`` as a float (YAML 1.1 wants ``1.0e-3``) and refuses duplicate keys,
+    anchors and aliases (an alias bomb of a few KB expands to gigabytes; a config needs none)."""
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            kind = "alias *" if isinstance(event, yaml.AliasEvent) else "anchor &"
+            raise ConfigError(f"line {event.start_mark.line + 1}: YAML {kind}{event.anchor} not allowed in a "
+                              f"config (write the values out)")
+        return super().compose_node(parent, index)
 
 
 _Loader.add_implicit_resolver(
@@ -312,6 +331,11 @@ def _construct_mapping(loader, node, deep=False):
     seen = set()
     for key_node, _ in node.value:
         key = loader.construct_object(key_node, deep=deep)
+        try:
+            hash(key)
+        except TypeError:
+            raise ConfigError(f"line {key_node.start_mark.line + 1}: a key must be a scalar, "
+                              f"not {type(key).__name__}") from None
         if key in seen:
             raise ConfigError(f"line {key_node.start_mark.line + 1}: duplicate key {key!r}")
         seen.add(key)
@@ -413,16 +437,32 @@ def load_config(path) -> Config:
     """
     p = Path(path)
     try:
-        text = p.read_text()
+        raw = p.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8-sig")  # a BOM, as some editors write, is accepted
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
     try:
         data = yaml.load(text, Loader=_Loader)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: YAML nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{path}: {where}YAML syntax error: {problem}") from None
-    return Config.from_dict(data, str(path))
+    return Config.from_dict(_resolve_paths(data, p), str(path))
+
+
+def _resolve_paths(data, config_path: Path):
+    """A sampling CSV named by a relative path is relative to the config's directory, not the cwd."""
+    acq = data.get("acquisition") if isinstance(data, dict) else None
+    spec = acq.get("sampling") if isinstance(acq, dict) else None
+    if isinstance(spec, str) and spec.lower().endswith(".csv") and not Path(spec).is_absolute():
+        acq["sampling"] = str((config_path.parent / spec).resolve())
+    return data

@@ -13,6 +13,18 @@ its ``shot`` record is appended; each journal line is flushed and fsynced. A cra
 can therefore leave at most an unreferenced frame or a truncated last journal line;
 :func:`read_run` tolerates the latter and :meth:`RunWriter.reopen` cuts it off.
 
+One run, one process: :class:`RunWriter` (``measure``, ``resume``) and :func:`lock_run`
+(``postprocess``) hold an ``fcntl.flock`` on ``RUN/.lock`` (the holder's pid written into it),
+which the OS drops when the process dies, so a second process is refused with a
+:class:`~btfrig.errors.RunError` naming the holder and a crash never leaves a stale lock.
+
+Torn plan: the ``start`` record carries ``plan_sha256`` and ``plan_shots`` of the ``plan`` record
+that follows it; :meth:`Run.check_plan` refuses a run whose plan record is missing or differs
+(a crash while the plan was written), instead of resuming an empty plan.
+
+A full disk while appending raises :class:`~btfrig.errors.DiskFullError` after cutting the
+journal back to its last whole line, so the run stays resumable.
+
 Frames are keyed by ``(shot, bracket_index)``; ``shot`` is the index of the shot in
 the ``plan`` record. A frame is *verified* when its ``shot`` record exists and the file
 it names exists with the recorded sha256. The last verified record of a key wins (a
@@ -21,6 +33,10 @@ resumed run may re-capture a frame whose file was lost).
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
+import hashlib
 import importlib.metadata
 import json
 import logging
@@ -33,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.fileio import atomic_write_bytes, fsync_dir, sha256_file
-from btfrig.errors import BtfrigError
+from btfrig.errors import BtfrigError, DiskFullError, RunError
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +59,12 @@ __all__ = [
     "SHOTS",
     "RECORD_TYPES",
     "EXIT_STATUSES",
+    "LOCK",
     "RunFormatError",
     "RunWriter",
+    "lock_run",
+    "plan_digest",
+    "is_disk_full",
     "Run",
     "RunStatus",
     "SamplingRecord",
@@ -57,6 +77,7 @@ __all__ = [
 JOURNAL = "journal.jsonl"
 CONFIG = "config.yaml"
 SHOTS = "shots"
+LOCK = ".lock"
 RECORD_TYPES = ("start", "plan", "exposure", "shot", "fault", "pause", "resume", "stop")
 EXIT_STATUSES = ("success", "error", "aborted", "paused")
 _VERSION_PACKAGES = ("btfrig", "numpy", "scipy", "mitsuba", "drjit", "dynamixel-sdk", "pyserial",
@@ -65,6 +86,72 @@ _VERSION_PACKAGES = ("btfrig", "numpy", "scipy", "mitsuba", "drjit", "dynamixel-
 
 class RunFormatError(BtfrigError, ValueError):
     """A run directory or journal that cannot be used; the message names the file."""
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` is a full disk or an exceeded quota (ENOSPC / EDQUOT)."""
+    return isinstance(exc, DiskFullError) or (isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT))
+
+
+class _RunLock:
+    """An exclusive ``flock`` on ``RUN/.lock``; the OS releases it when the process dies."""
+
+    def __init__(self, run_dir: Path):
+        path = Path(run_dir) / LOCK
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise RunError(f"{path}: cannot open the run's lock file: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
+            raise RunError(f"{run_dir}: in use by another btfrig process (pid {holder}); wait for it to end "
+                           f"or stop it, then try again") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:
+            pass  # the pid is only for the message; a full disk must not stop the lock
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing drops the flock
+            self.fd = None
+
+
+@contextlib.contextmanager
+def lock_run(run_dir):
+    """Hold the run directory's lock (``RUN/.lock``) for the ``with`` block.
+
+    Raises
+    ------
+    RunFormatError
+        If ``run_dir`` is not a run directory (no journal); no lock file is created then.
+    RunError
+        If another process holds the lock (the message names its pid).
+
+    Examples
+    --------
+    >>> with lock_run(run):  # doctest: +SKIP
+    ...     postprocess_run(run)
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / JOURNAL).is_file():
+        raise RunFormatError(f"{run_dir / JOURNAL}: no journal; not a btfrig run directory")
+    lock = _RunLock(run_dir)
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def plan_digest(shots) -> str:
+    """sha256 (hex) of the canonical JSON of a plan's ``shots`` (what the ``start`` record names)."""
+    blob = json.dumps(shots, default=_jsonable, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
 
 
 def frame_name(shot: int, bracket_index: int, *, ext: str = "dng") -> str:
@@ -99,10 +186,11 @@ class RunWriter:
     Use :meth:`create` for a new run and :meth:`reopen` to resume one. Not thread-safe.
     """
 
-    def __init__(self, run_dir: Path, fh, next_seq: int):
+    def __init__(self, run_dir: Path, fh, next_seq: int, lock: _RunLock | None = None):
         self.run_dir = Path(run_dir)
         self._fh = fh
         self.next_seq = next_seq
+        self._lock = lock
 
     # -- opening -------------------------------------------------------------------------
     @classmethod
@@ -121,11 +209,18 @@ class RunWriter:
             raise RunFormatError(f"{run_dir}: exists already; a run directory is never overwritten") from None
         except FileNotFoundError:
             raise RunFormatError(f"{run_dir}: parent directory does not exist") from None
-        (run_dir / SHOTS).mkdir()
-        atomic_write_bytes(run_dir / CONFIG, config_text.encode("utf-8"))
-        fh = open(run_dir / JOURNAL, "ab")
-        fsync_dir(run_dir)
-        return cls(run_dir, fh, 0)
+        lock = _RunLock(run_dir)  # before anything else, so no other process sees a half-made run
+        try:
+            (run_dir / SHOTS).mkdir()
+            atomic_write_bytes(run_dir / CONFIG, config_text.encode("utf-8"))
+            fh = open(run_dir / JOURNAL, "ab", buffering=0)
+            fsync_dir(run_dir)
+        except OSError as exc:
+            lock.release()
+            if is_disk_full(exc):
+                raise DiskFullError(f"{run_dir}: no space left on device creating the run") from exc
+            raise
+        return cls(run_dir, fh, 0, lock)
 
     @classmethod
     def reopen(cls, run_dir) -> "RunWriter":
@@ -134,16 +229,21 @@ class RunWriter:
         path = run_dir / JOURNAL
         if not path.is_file():
             raise RunFormatError(f"{path}: no journal; not a btfrig run directory")
-        data = path.read_bytes()
-        records, good_len = _parse(data, path)
-        if good_len != len(data):
-            log.warning("%s: cutting off a truncated last line (%d bytes)", path, len(data) - good_len)
-            with open(path, "r+b") as f:
-                f.truncate(good_len)
-                f.flush()
-                os.fsync(f.fileno())
-        next_seq = records[-1]["seq"] + 1 if records else 0
-        return cls(run_dir, open(path, "ab"), next_seq)
+        lock = _RunLock(run_dir)  # the reading and the cutting below happen under the lock
+        try:
+            data = path.read_bytes()
+            records, good_len = _parse(data, path)
+            if good_len != len(data):
+                log.warning("%s: cutting off a truncated last line (%d bytes)", path, len(data) - good_len)
+                with open(path, "r+b") as f:
+                    f.truncate(good_len)
+                    f.flush()
+                    os.fsync(f.fileno())
+            next_seq = records[-1]["seq"] + 1 if records else 0
+            return cls(run_dir, open(path, "ab", buffering=0), next_seq, lock)
+        except BaseException:
+            lock.release()
+            raise
 
     # -- writing -------------------------------------------------------------------------
     def append(self, type: str, **fields) -> dict:  # noqa: A002 - the record field is named "type"
@@ -151,10 +251,21 @@ class RunWriter:
         if type not in RECORD_TYPES:
             raise ValueError(f"unknown journal record type {type!r}")
         rec = {"type": type, "seq": self.next_seq, "time": time.time(), **fields}
-        line = json.dumps(rec, default=_jsonable, separators=(",", ":")) + "\n"
-        self._fh.write(line.encode("utf-8"))
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        line = (json.dumps(rec, default=_jsonable, separators=(",", ":")) + "\n").encode("utf-8")
+        fd = self._fh.fileno()
+        start = os.lseek(fd, 0, os.SEEK_END)
+        try:
+            view = memoryview(line)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        except OSError as exc:
+            with contextlib.suppress(OSError):  # cut a partial line off: the journal stays whole
+                os.ftruncate(fd, start)
+            if is_disk_full(exc):
+                raise DiskFullError(f"{self.run_dir / JOURNAL}: no space left on device "
+                                    f"(journal cut back to its last whole record)") from exc
+            raise
         self.next_seq += 1
         return rec
 
@@ -176,8 +287,11 @@ class RunWriter:
         return sha256_file(final)
 
     def close(self) -> None:
+        """Close the journal and release the run's lock."""
         if not self._fh.closed:
             self._fh.close()
+        if self._lock is not None:
+            self._lock.release()
 
     def __enter__(self):
         return self
@@ -200,7 +314,7 @@ def _parse(data: bytes, path: Path) -> tuple[list[dict], int]:
             rec = json.loads(raw)
             if not isinstance(rec, dict) or "type" not in rec or "seq" not in rec:
                 raise ValueError("not a journal record")
-        except ValueError as exc:
+        except (ValueError, RecursionError) as exc:
             if last or (i == len(lines) - 2 and lines[-1] == b""):
                 log.warning("%s: line %d is truncated or corrupt; ignored", path, i + 1)
                 break
@@ -208,9 +322,48 @@ def _parse(data: bytes, path: Path) -> tuple[list[dict], int]:
         if last:  # parses but has no newline: the fsync of the newline never happened
             log.warning("%s: line %d has no newline; ignored", path, i + 1)
             break
+        problem = _record_problem(rec)
+        if problem:
+            raise RunFormatError(f"{path}: line {i + 1}: {problem}")
         records.append(rec)
         pos += len(raw) + 1
     return records, pos
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+#: Keys every record of a type must have, with a check of the value (what the readers rely on).
+_REQUIRED_KEYS = {
+    "shot": {"shot": _is_int, "file": lambda v: isinstance(v, str)},
+    "plan": {"shots": lambda v: isinstance(v, list) and all(isinstance(s, dict) and _is_int(s.get("shot"))
+                                                             for s in v)},
+    "exposure": {"exposures": lambda v: isinstance(v, list) and all(isinstance(e, dict) for e in v)},
+    "stop": {"exit_status": lambda v: v is None or isinstance(v, str)},
+}
+_OPTIONAL_KEYS = {
+    "shot": {"bracket_index": _is_int, "sha256": lambda v: v is None or isinstance(v, str),
+             "role": lambda v: v is None or isinstance(v, str)},
+    "start": {"sampling": lambda v: isinstance(v, dict)},
+}
+
+
+def _record_problem(rec: dict) -> str | None:
+    """What is wrong with a parsed record (``None`` when it is usable)."""
+    if rec["type"] not in RECORD_TYPES:
+        return f"unknown record type {rec['type']!r}"
+    if not _is_int(rec["seq"]):
+        return f"seq must be an integer, got {rec['seq']!r}"
+    for key, ok in _REQUIRED_KEYS.get(rec["type"], {}).items():
+        if key not in rec:
+            return f"{rec['type']} record (seq {rec['seq']}) has no {key!r}"
+        if not ok(rec[key]):
+            return f"{rec['type']} record (seq {rec['seq']}): bad {key!r}"
+    for key, ok in _OPTIONAL_KEYS.get(rec["type"], {}).items():
+        if key in rec and not ok(rec[key]):
+            return f"{rec['type']} record (seq {rec['seq']}): bad {key!r}"
+    return None
 
 
 def read_journal(run_dir) -> list[dict]:
@@ -277,21 +430,55 @@ class Run:
         exps = [r for r in records if r["type"] == "exposure"]
         self.exposure = exps[-1] if exps else None
         s = self.start.get("sampling", {})
-        self.sampling = SamplingRecord(
-            name=s.get("name", "?"),
-            view_dirs=np.asarray(s.get("view_dirs", []), dtype=np.float64).reshape(-1, 3),
-            light_dirs=np.asarray(s.get("light_dirs", []), dtype=np.float64).reshape(-1, 3),
-        )
+        try:
+            self.sampling = SamplingRecord(
+                name=str(s.get("name", "?")),
+                view_dirs=np.asarray(s.get("view_dirs", []), dtype=np.float64).reshape(-1, 3),
+                light_dirs=np.asarray(s.get("light_dirs", []), dtype=np.float64).reshape(-1, 3),
+            )
+        except (TypeError, ValueError) as exc:
+            raise RunFormatError(f"{self.path / JOURNAL}: line {records.index(self.start) + 1}: start record: "
+                                 f"bad sampling ({exc})") from None
         self._verified, self._bad = self._collect(verify)
+
+    def _frame_path(self, line: int, rec: dict) -> Path:
+        """The absolute path of a ``shot`` record's file; refuses one that leaves the run directory."""
+        name = rec["file"]
+        rel = Path(name)
+        path = (self.path / rel).resolve()
+        if "\0" in name or rel.is_absolute() or ".." in rel.parts or not path.is_relative_to(self.path):
+            raise RunFormatError(f"{self.path / JOURNAL}: line {line}: shot record (seq {rec['seq']}): file "
+                                 f"{name!r} is outside the run directory; refused")
+        return self.path / rel
+
+    def check_plan(self) -> None:
+        """Refuse a run whose plan record is missing or torn (a crash while it was written).
+
+        Runs written before ``plan_sha256`` existed are accepted when they have a plan record.
+
+        Raises
+        ------
+        RunError
+        """
+        journal = self.path / JOURNAL
+        plans = [r for r in self.records if r["type"] == "plan"]
+        what = ("the run died while its plan was being written (a torn or missing plan record); nothing "
+                f"was measured: remove {self.path} and measure again")
+        if not plans:
+            raise RunError(f"{journal}: no plan record: {what}")
+        want = self.start.get("plan_sha256")
+        if want is not None and plan_digest(plans[-1]["shots"]) != want:
+            raise RunError(f"{journal}: line {self.records.index(plans[-1]) + 1}: the plan record does not match "
+                           f"the start record's plan_sha256: {what}")
 
     def _collect(self, verify: bool):
         verified: dict = {}
         bad: dict = {}
-        for r in self.records:
+        for i, r in enumerate(self.records):
             if r["type"] != "shot":
                 continue
             key = (r["shot"], r.get("bracket_index", 0))
-            path = self.path / r["file"]
+            path = self._frame_path(i + 1, r)
             ok = path.is_file() and (not verify or sha256_file(path) == r.get("sha256"))
             if ok:
                 verified[key] = {**r, "path": str(path)}

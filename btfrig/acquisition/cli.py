@@ -127,23 +127,42 @@ def _dry_run(cfg, plan) -> int:
 
 def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True) -> int:
     """``btfrig measure``; returns the process exit code."""
-    from btfrig.runformat import RunWriter, software_versions
+    from btfrig.errors import DiskFullError
+    from btfrig.runformat import RunWriter, plan_digest, software_versions
+
+    from btfrig.acquisition.preflight import check_runnable
 
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
+    check_runnable(cfg, time_scale=time_scale)  # before the run directory exists
     plan = prepare_plan(cfg)
     if dry_run:
         return _dry_run(cfg, plan)
     acq = cfg.section("acquisition")
-    writer = RunWriter.create(out, config_text=cfg.to_yaml())
+    writer = RunWriter.create(out, config_text=cfg.to_yaml())  # holds the run's lock until closed
     samp = plan["sampling"]
-    writer.append("start", run_id=f"{Path(out).name}-{int(time.time())}", config_fingerprint=cfg.fingerprint(),
-                  config=cfg.data, config_source=str(config_path), software=software_versions(),
-                  seed=acq["seed"], sampling={"name": samp.name, "view_dirs": samp.dirs, "light_dirs": samp.dirs})
-    writer.append("plan", shots=plan["shots"], unreachable=[list(u) for u in plan["unreachable"]],
-                  notes=plan["notes"], predicted=plan["predicted"], axes=list(plan["model"].names))
+    try:
+        writer.append("start", run_id=f"{Path(out).name}-{int(time.time())}", config_fingerprint=cfg.fingerprint(),
+                      config=cfg.data, config_source=str(config_path), software=software_versions(),
+                      seed=acq["seed"], sampling={"name": samp.name, "view_dirs": samp.dirs, "light_dirs": samp.dirs},
+                      plan_sha256=plan_digest(plan["shots"]), plan_shots=len(plan["shots"]))
+        writer.append("plan", shots=plan["shots"], unreachable=[list(u) for u in plan["unreachable"]],
+                      notes=plan["notes"], predicted=plan["predicted"], axes=list(plan["model"].names))
+    except DiskFullError:
+        _remove_unstarted(writer)
+        raise DiskFullError(f"{out}: no space left on device writing the plan; nothing was measured and the "
+                            f"run directory was removed: free space, then measure again") from None
     return _execute(cfg, writer, plan["shots"], None, set(), time_scale=time_scale, faults=None, progress=progress)
+
+
+def _remove_unstarted(writer) -> None:
+    """Remove the run directory this process has just created (no frame taken), then unlock it."""
+    import shutil
+
+    writer._fh.close()
+    shutil.rmtree(writer.run_dir, ignore_errors=True)
+    writer.close()
 
 
 def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress) -> int:
@@ -206,9 +225,25 @@ class _Forward(logging.Handler):
                     h.handle(record)
 
 
+class _DebugLogHandler(logging.FileHandler):
+    """``RUN/debug.log``: a write error (a full disk) is reported once, not one traceback per record."""
+
+    failed = False
+
+    def handleError(self, record):
+        if not self.failed:
+            self.failed = True
+            print(f"btfrig: warning: cannot write {self.baseFilename} any more "
+                  f"({sys.exc_info()[1]}); device traffic is no longer logged", file=sys.stderr)
+
+
 def _debug_log(run_dir):
     """Log ``btfrig.rig`` (raw device traffic included) at DEBUG to ``RUN/debug.log`` during a run."""
-    h = logging.FileHandler(Path(run_dir) / "debug.log")
+    try:
+        h = _DebugLogHandler(Path(run_dir) / "debug.log")
+    except OSError as exc:  # e.g. a full disk: the run itself reports that where it matters
+        print(f"btfrig: warning: cannot open {Path(run_dir) / 'debug.log'}: {exc.strerror or exc}", file=sys.stderr)
+        return None
     h.setLevel(logging.DEBUG)
     h.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
     lg = logging.getLogger("btfrig.rig")
@@ -222,13 +257,18 @@ def _debug_log(run_dir):
 
 
 def _close_debug_log(h):
+    if h is None:
+        return
     lg = logging.getLogger("btfrig.rig")
     level, propagate, fwd = h.saved
     lg.removeHandler(h)
     lg.removeHandler(fwd)
     lg.setLevel(level)
     lg.propagate = propagate
-    h.close()
+    try:
+        h.close()
+    except OSError:
+        pass  # a full disk: already reported once by _DebugLogHandler
 
 
 def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
@@ -236,13 +276,26 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
     from btfrig.config import Config, load_config
     from btfrig.runformat import CONFIG, RunFormatError, RunWriter, read_run
 
+    from btfrig.acquisition.preflight import check_runnable
+
     run_dir = Path(run_dir)
-    writer = RunWriter.reopen(run_dir)  # cuts off a truncated last line before reading
+    writer = RunWriter.reopen(run_dir)  # takes the run's lock; cuts off a truncated last line before reading
     try:
         run = read_run(run_dir)
     except RunFormatError as exc:
         writer.close()
+        if "no start record" not in str(exc):
+            raise
         raise AcqError(f"{exc} (the run died before it started: remove {run_dir} and measure again)") from None
+    try:
+        run.check_plan()
+        if not isinstance(run.start.get("config"), dict) or not isinstance(run.start.get("config_fingerprint"), str):
+            raise RunFormatError(f"{run_dir / 'journal.jsonl'}: line 1: the start record has no config or "
+                                 f"config_fingerprint; this run cannot be resumed")
+        check_runnable(run.config, time_scale=time_scale, faults=keep_faults)
+    except BaseException:
+        writer.close()
+        raise
     for tmp in sorted((run_dir / "shots").glob(".*")) + sorted((run_dir / "exposure").glob(".*")):
         log.info("resume: removing the stale temporary %s", tmp)  # left by a crash inside atomic_write
         tmp.unlink()
@@ -259,8 +312,12 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
         print(f"btfrig: {run_dir}: complete ({st.done}/{st.total} frames); nothing to resume", file=sys.stderr)
         return 0
     done = {k for k in run.frame_keys() if run.is_verified(*k)}
-    writer.append("resume", frames_done=len(done), frames_total=st.total, bad_files=st.bad_files,
-                  keep_faults=keep_faults)
+    try:
+        writer.append("resume", frames_done=len(done), frames_total=st.total, bad_files=st.bad_files,
+                      keep_faults=keep_faults)
+    except BaseException:  # a full disk: one line, the run is untouched
+        writer.close()
+        raise
     faults = None if keep_faults else []
     return _execute(snap, writer, run.plan, run.exposure, done, time_scale=time_scale, faults=faults,
                     progress=progress)

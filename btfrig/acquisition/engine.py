@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from btfrig.fileio import sha256_file
+from btfrig.runformat import is_disk_full
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
@@ -202,13 +203,17 @@ class Engine:
             self.exit_status = "paused"
             self.message = exc.message
             self._safe(self._finish_pending_quietly)
-            self.writer.append("pause", reason=exc.message, device=exc.device, kind=exc.kind, shot=exc.shot)
+            self._append_unless_disk_full("pause", reason=exc.message, device=exc.device, kind=exc.kind,
+                                          shot=exc.shot)
         except _Abort:
             self.exit_status = "aborted"
             self.message = f"aborted by signal {signal.Signals(self._abort_sig).name}"
             self._safe(self.rig.station.stop_all)
             self._safe(self._finish_pending_quietly)
         except Exception as exc:  # noqa: BLE001 - every failure must still close the run
+            if is_disk_full(exc):  # journal, frame or exposure file: nothing lost, the run is resumable
+                self._pause_disk_full(exc)
+                return self.exit_status  # (after the cleanup below)
             log.exception("run failed")
             self.exit_status = "error"
             self.message = f"{type(exc).__name__}: {exc}"
@@ -221,6 +226,21 @@ class Engine:
         if self.progress:
             self._report_progress(final=True)
         return self.exit_status
+
+    def _pause_disk_full(self, exc):
+        self.state = self.exit_status = "paused"
+        self.message = f"disk full: {exc}"
+        self._safe(self._finish_pending_quietly)
+        self._append_unless_disk_full("pause", reason=self.message, device="", kind="disk_full", shot=None)
+
+    def _append_unless_disk_full(self, type, **fields):  # noqa: A002
+        """Journal a closing record; on a full disk the run ends without it (``resume`` needs none)."""
+        try:
+            self.writer.append(type, **fields)
+        except Exception as exc:  # noqa: BLE001
+            if not is_disk_full(exc):
+                raise
+            log.info("%s record not written: %s", type, exc)
 
     def _safe(self, fn, *a):
         try:
@@ -236,7 +256,7 @@ class Engine:
                "frames_total": self.total_frames}
         if self._abort_sig is not None:
             rec["signal"] = signal.Signals(self._abort_sig).name
-        self.writer.append("stop", **rec)
+        self._append_unless_disk_full("stop", **rec)
 
     def exit_code(self) -> int:
         if self.exit_status == "aborted" and self._abort_sig == signal.SIGTERM:

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.frames import angle_between, dir_from_angles
+from btfrig.errors import ConfigError
 
 __all__ = ["Sampling", "get_sampling", "ring_sampling", "SAMPLINGS", "SamplingError"]
 
@@ -61,7 +62,7 @@ SAMPLINGS = {
 DUPLICATE_TOL = 1e-6
 
 
-class SamplingError(ValueError):
+class SamplingError(ConfigError):
     """A bad sampling spec or CSV file (one line, naming the file and line)."""
 
 
@@ -133,22 +134,34 @@ def ring_sampling(name: str, rings) -> Sampling:
     return Sampling.from_angles(name, theta, phi)
 
 
+def _cells(name: str, lineno: int, line: str) -> list[str]:
+    try:
+        return [c.strip() for c in next(csv.reader([line]), [])]
+    except csv.Error as exc:
+        raise SamplingError(f"{name}: line {lineno}: {exc}") from None
+
+
 def _read_csv(path: Path) -> Sampling:
     name = str(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise SamplingError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8-sig")  # spreadsheets write a UTF-8 BOM
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise SamplingError(f"{name}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
     rows = [(i + 1, line) for i, line in enumerate(text.splitlines())
             if line.strip() and not line.lstrip().startswith("#")]
     if not rows:
         raise SamplingError(f"{name}: empty sampling file")
-    header = [h.strip() for h in next(csv.reader([rows[0][1]]))]
+    header = _cells(name, *rows[0])
     if header != ["theta_deg", "phi_deg"]:
         raise SamplingError(f"{name}: line {rows[0][0]}: header must be 'theta_deg,phi_deg', got {rows[0][1]!r}")
     theta, phi, lines = [], [], []
     for lineno, line in rows[1:]:
-        cells = [c.strip() for c in next(csv.reader([line]))]
+        cells = _cells(name, lineno, line)
         if len(cells) != 2:
             raise SamplingError(f"{name}: line {lineno}: expected 2 values (theta_deg,phi_deg), got {len(cells)}")
         try:

@@ -82,7 +82,7 @@ ACQUISITION = Section({
                             doc="a move not finished this long after its predicted time is a fault, s"),
     "capture_retries": Field(int, default=2, range=(0, 10), doc="retries of a failed capture"),
     "read_retries": Field(int, default=2, range=(0, 10), doc="retries of a timed-out read-back or (absolute, so safe) move"),
-    "position_tolerance": Field(float, default=0.5, range=(0.0, None),
+    "position_tolerance": Field(float, default=0.5, range=(0.0, None), above=0.0,
                                 doc="largest allowed |commanded - read-back| per axis, axis units"),
     "torque_off_at_end": Field(bool, default=False,
                                doc="switch servo torque off at the end (false: hold the pose)"),

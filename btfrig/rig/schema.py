@@ -67,7 +67,7 @@ AXIS = Section({
     "home_index": Field(int, default=None, range=(0, 100_000), doc="selector: home index (default 0)"),
     "switch_time_s": Field(float, default=None, range=(0.0, 60.0), doc="selector: time to switch, s"),
     "settle_s": Field(float, default=0.1, range=(0.0, 60.0), doc="wait after a move before a shot, s"),
-    "tolerance": Field(float, default=0.05, range=(0.0, 10.0), doc="readback tolerance, axis units"),
+    "tolerance": Field(float, default=0.05, range=(0.0, 10.0), above=0.0, doc="readback tolerance, axis units"),
 }, doc="One motion axis (or selector).")
 
 HOLDER = Section({

@@ -29,7 +29,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KINDS", "Fault", "FaultPlan"]
+__all__ = ["KINDS", "DEVICE_FAMILIES", "Fault", "FaultPlan", "check_fault_rules"]
 
 #: Fault kinds each simulated device understands.
 KINDS = {
@@ -40,6 +40,10 @@ KINDS = {
     "camera": {"capture_error", "disk_full", "timeout", "corrupt_file"},
 }
 _ALL_KINDS = set().union(*KINDS.values())
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 @dataclass(frozen=True)
@@ -68,13 +72,15 @@ class Fault:
         at, p = d.get("at"), d.get("p")
         if (at is None) == (p is None):
             raise ValueError(f"{where}: give exactly one of 'at' (N-th command) or 'p' (probability)")
-        if at is not None and (int(at) != at or at < 1):
+        if at is not None and (not _is_int(at) or at < 1):
             raise ValueError(f"{where}.at: must be an integer >= 1, got {at!r}")
-        if p is not None and not 0.0 <= float(p) <= 1.0:
-            raise ValueError(f"{where}.p: must be in [0, 1], got {p!r}")
+        if p is not None and (isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0):
+            raise ValueError(f"{where}.p: must be in [0, 1] (a number), got {p!r}")
         count = d.get("count")
-        if count is not None and (int(count) != count or count < 1):
+        if count is not None and (not _is_int(count) or count < 1):
             raise ValueError(f"{where}.count: must be an integer >= 1, got {count!r}")
+        if d.get("id") is not None and not _is_int(d["id"]):
+            raise ValueError(f"{where}.id: must be an integer, got {d['id']!r}")
         return cls(
             device=str(d["device"]),
             kind=kind,
@@ -154,3 +160,47 @@ class FaultPlan:
 
     def for_device(self, device: str) -> list[Fault]:
         return [r for r in self.rules if r.device == device]
+
+
+#: The :data:`KINDS` family of each ``rig.devices`` type.
+DEVICE_FAMILIES = {"dynamixel": "servo", "grbl": "stage", "lamp": "lamp", "camera": "camera"}
+
+
+def check_fault_rules(rules, devices: dict, *, where: str = "sim.faults") -> list[Fault]:
+    """Parse ``rules`` and refuse one that can never fire on the rig of ``devices``.
+
+    Parameters
+    ----------
+    rules : list of dict
+        The ``sim.faults`` entries.
+    devices : dict
+        ``rig.devices`` (name -> section with ``type``); faults of the camera may also name ``camera``.
+
+    Returns
+    -------
+    list of Fault
+
+    Raises
+    ------
+    ValueError
+        One line naming the rule (``sim.faults[i].device`` / ``.kind``): an unknown device, or a
+        kind that device's type does not understand.
+    """
+    out = []
+    for i, d in enumerate(rules or []):
+        rule = d if isinstance(d, Fault) else Fault.from_dict(d, where=f"{where}[{i}]")
+        types = {n: dev.get("type") for n, dev in devices.items()}
+        if rule.device == "camera" and "camera" not in types:
+            types["camera"] = "camera"
+        if rule.device not in types:
+            raise ValueError(f"{where}[{i}].device: {rule.device!r} is not a device of rig.devices "
+                             f"(devices: {sorted(types)})")
+        family = DEVICE_FAMILIES.get(types[rule.device])
+        if family is None or rule.kind not in KINDS[family]:
+            known = sorted(KINDS.get(family, ()))
+            raise ValueError(f"{where}[{i}].kind: {rule.kind!r} never happens on {rule.device!r} "
+                             f"(type {types[rule.device]}; its kinds: {known})")
+        if rule.id is not None and family != "servo":
+            raise ValueError(f"{where}[{i}].id: only servo faults take an id ({rule.device!r} is a {family})")
+        out.append(rule)
+    return out

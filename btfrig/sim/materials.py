@@ -80,11 +80,16 @@ def material_from_dict(data: dict, *, source: str = "<dict>") -> Material:
                              f"(known: {sorted(defaults)})")
     merged = {**defaults, **params}
     for key, v in merged.items():
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
-            raise ValueError(f"{source}: params.{key}: expected a non-negative number, got {v!r}")
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v < float("inf"):
+            raise ValueError(f"{source}: params.{key}: expected a finite non-negative number, got {v!r}")
+        if key in _POSITIVE and v <= 0:  # a zero period or size divides by zero: a NaN surface
+            raise ValueError(f"{source}: params.{key}: must be > 0, got {v!r}")
     return Material(name=str(data.get("name", Path(source).stem)), kind=kind, params=merged,
                     bsdfs=bsdfs, source=source)
 
+
+#: Parameters that are periods or sizes the relief divides by: zero is refused.
+_POSITIVE = {"period_mm", "pitch_mm", "thread_mm", "hole_radius_mm"}
 
 _DEFAULTS = {
     "flat": {},

@@ -12,9 +12,12 @@ __all__ = ["register"]
 
 def _run(args) -> int:
     from btfrig.postprocess.pipeline import postprocess_run, summary_path
+    from btfrig.runformat import lock_run
 
-    s = postprocess_run(args.run, out=args.out, resolution=args.resolution, dtype=args.dtype, workers=args.workers,
-                        previews=args.previews, demosaic=args.demosaic, edge_blend_texels=args.edge_blend)
+    with lock_run(args.run):  # not while measure/resume (or another postprocess) works on the run
+        s = postprocess_run(args.run, out=args.out, resolution=args.resolution, dtype=args.dtype,
+                            workers=args.workers, previews=args.previews, demosaic=args.demosaic,
+                            edge_blend_texels=args.edge_blend)
     c = s["counts"]
     cc = s.get("colour_chart") or {}
     cam = s.get("camera") or {}

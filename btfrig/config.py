@@ -307,7 +307,21 @@ def _import_schemas() -> None:
             raise
 
 
-class _Loader(yaml.SafeLoader):
+if yaml.__with_libyaml__:
+    class _Base(yaml.composer.Composer, yaml._yaml.CParser, yaml.constructor.SafeConstructor, yaml.resolver.Resolver):
+        """SafeLoader on libyaml's event parser (about 10x faster); nodes are composed in Python,
+        so :meth:`_Loader.compose_node` sees every anchor and alias."""
+
+        def __init__(self, stream):
+            yaml._yaml.CParser.__init__(self, stream)
+            yaml.composer.Composer.__init__(self)
+            yaml.constructor.SafeConstructor.__init__(self)
+            yaml.resolver.Resolver.__init__(self)
+else:  # pragma: no cover - PyYAML without libyaml
+    _Base = yaml.SafeLoader
+
+
+class _Loader(_Base):
     """SafeLoader that reads ``1e-3`` as a float (YAML 1.1 wants ``1.0e-3``) and refuses duplicate keys,
     anchors and aliases (an alias bomb of a few KB expands to gigabytes; a config needs none)."""
 
@@ -339,7 +353,7 @@ def _construct_mapping(loader, node, deep=False):
         if key in seen:
             raise ConfigError(f"line {key_node.start_mark.line + 1}: duplicate key {key!r}")
         seen.add(key)
-    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+    return yaml.constructor.SafeConstructor.construct_mapping(loader, node, deep=deep)
 
 
 _Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)

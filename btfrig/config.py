@@ -44,6 +44,7 @@ import hashlib
 import importlib
 import json
 import logging
+import math
 import re
 from pathlib import Path
 from typing import Any, Callable
@@ -93,7 +94,7 @@ class _Fail(Exception):
 
 
 def _fmt(v) -> str:
-    return json.dumps(v) if not isinstance(v, float) else repr(v)
+    return json.dumps(v, default=str) if not isinstance(v, float) else repr(v)
 
 
 class Field:
@@ -470,7 +471,25 @@ def load_config(path) -> Config:
         where = f"line {mark.line + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{path}: {where}YAML syntax error: {problem}") from None
+    _check_plain(data, str(path), "")
     return Config.from_dict(_resolve_paths(data, p), str(path))
+
+
+def _check_plain(value, path: str, where: str) -> None:
+    """Refuse what JSON cannot hold (a YAML date, binary, set) and non-finite numbers anywhere."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, (str, int, float, bool)) and k is not None:
+                raise ConfigError(f"{path}: {_join(where, str(k))}: a key must be a string or a number")
+            _check_plain(v, path, _join(where, str(k)))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_plain(v, path, f"{where}[{i}]")
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{path}: {where or '(top level)'}: value {value!r} is not finite")
+    elif value is not None and not isinstance(value, (str, int, float, bool)):
+        raise ConfigError(f"{path}: {where or '(top level)'}: a YAML {type(value).__name__} is not allowed "
+                          f"here (quote it to make it a string)")
 
 
 def _resolve_paths(data, config_path: Path):

@@ -1,6 +1,7 @@
 """Configs that would silently disable a check or never take effect are refused before a run exists."""
 
 import math
+import re
 
 import pytest
 import yaml
@@ -105,7 +106,8 @@ def test_time_scale_must_be_positive(tmp_path, capsys, scale):
     ({"device": "servo", "kind": "overload", "at": 3}, "sim.faults[0].device: 'servo' is not a device"),
     ({"device": "servos", "kind": "alarm", "at": 3}, "sim.faults[0].kind: 'alarm' never happens on 'servos'"),
     ({"device": "rail_ctl", "kind": "overload", "at": 3}, "'overload' never happens on 'rail_ctl'"),
-    ({"device": "servos", "kind": "overload", "at": math.inf}, "sim.faults[0].at: must be an integer"),
+    ({"device": "servos", "kind": "overload", "at": math.inf}, "sim.faults[0].at: value inf is not finite"),
+    ({"device": "servos", "kind": "overload", "at": 2.5}, "sim.faults[0].at: must be an integer"),
 ])
 def test_fault_rules_that_can_never_fire_are_refused(tmp_path, capsys, rule, text):
     line = _measure_refused(tmp_path, capsys, tiny_config(tmp_path, faults=[rule]))
@@ -122,3 +124,13 @@ def test_a_material_with_period_zero_is_refused_before_the_run(tmp_path, capsys)
     cfg.write_text(yaml.safe_dump(d))
     line = _measure_refused(tmp_path, capsys, cfg)
     assert "sim.material" in line and "params.period_mm: must be > 0" in line
+
+
+def test_yaml_dates_and_binary_are_refused_not_a_traceback(tmp_path):
+    p = tmp_path / "c.yaml"
+    for text, where in (("sim:\n  time_scale: 2001-01-01\n", "sim.time_scale"),
+                        ("sim:\n  positioning_error: {a: 2001-01-01}\n", "sim.positioning_error.a"),
+                        ("sim:\n  faults: [!!binary aGk=]\n", "sim.faults[0]")):
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=f"c.yaml: {re.escape(where)}: a YAML"):
+            load_config(p)

@@ -442,8 +442,11 @@ def _validate(data, path: str) -> dict:
     return out
 
 
-def load_config(path) -> Config:
+def load_config(path, *, resolve_paths: bool = True) -> Config:
     """Read, validate and complete the YAML config at ``path``.
+
+    A relative sampling CSV (``acquisition.sampling``) is made absolute against the config's directory
+    unless ``resolve_paths`` is false (a run's ``config.yaml`` snapshot is read as it was written).
 
     Raises
     ------
@@ -472,15 +475,16 @@ def load_config(path) -> Config:
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{path}: {where}YAML syntax error: {problem}") from None
     _check_plain(data, str(path), "")
-    return Config.from_dict(_resolve_paths(data, p), str(path))
+    return Config.from_dict(_resolve_paths(data, p) if resolve_paths else data, str(path))
 
 
 def _check_plain(value, path: str, where: str) -> None:
     """Refuse what JSON cannot hold (a YAML date, binary, set) and non-finite numbers anywhere."""
     if isinstance(value, dict):
         for k, v in value.items():
-            if not isinstance(k, (str, int, float, bool)) and k is not None:
-                raise ConfigError(f"{path}: {_join(where, str(k))}: a key must be a string or a number")
+            if not isinstance(k, str):
+                raise ConfigError(f"{path}: {_join(where, str(k))}: a key must be a name, not "
+                                  f"{type(k).__name__} {k!r} (quote it)")
             _check_plain(v, path, _join(where, str(k)))
     elif isinstance(value, list):
         for i, v in enumerate(value):

@@ -503,7 +503,7 @@ class Run:
         """The config snapshot as a validated :class:`btfrig.config.Config`."""
         from btfrig.config import load_config
 
-        return load_config(self.path / CONFIG)
+        return load_config(self.path / CONFIG, resolve_paths=False)
 
     def n_brackets(self) -> int:
         """Exposures per shot (1 until the ``exposure`` record says otherwise)."""

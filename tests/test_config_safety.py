@@ -134,3 +134,20 @@ def test_yaml_dates_and_binary_are_refused_not_a_traceback(tmp_path):
         p.write_text(text)
         with pytest.raises(ConfigError, match=f"c.yaml: {re.escape(where)}: a YAML"):
             load_config(p)
+
+
+def test_a_run_from_a_config_with_a_relative_csv_resumes(tmp_path):
+    import os
+    import subprocess
+
+    from acq_testing import btfrig_cmd
+
+    sub = tmp_path / "station"
+    sub.mkdir()
+    five_csv(sub)
+    cfg = tiny_config(sub, acquisition={"sampling": "five.csv", "calibration": {"geocal_poses": 0}})
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONWARNINGS": "error"}
+    for args in (["measure", cfg, "--out", tmp_path / "run", "--quiet"], ["resume", tmp_path / "run", "--quiet"]):
+        r = subprocess.run(btfrig_cmd(*args), capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
+        assert r.returncode == 0, r.stderr
+    assert "nothing to resume" in r.stderr

@@ -95,8 +95,9 @@ def _load(config_path, *, sampling=None, seed=None):
 
     cfg = load_config(config_path)
     data = cfg.data
-    if sampling is not None:
-        data["acquisition"]["sampling"] = str(sampling)
+    if sampling is not None:  # a CSV on the command line is relative to the cwd; stored absolute
+        spec = str(sampling)
+        data["acquisition"]["sampling"] = str(Path(spec).resolve()) if spec.lower().endswith(".csv") else spec
     if seed is not None:
         data["acquisition"]["seed"] = int(seed)
         if "sim" in data:
@@ -300,7 +301,7 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
         log.info("resume: removing the stale temporary %s", tmp)  # left by a crash inside atomic_write
         tmp.unlink()
     started = Config(run.start["config"], f"{run_dir}/journal.jsonl (start record)")
-    snap = load_config(run_dir / CONFIG)
+    snap = load_config(run_dir / CONFIG, resolve_paths=False)  # the snapshot as the run wrote it
     for other in [snap] + ([load_config(config_path)] if config_path else []):
         if other.fingerprint() != run.start["config_fingerprint"]:
             fields = started.diff(other) or ["(defaults of this btfrig version)"]

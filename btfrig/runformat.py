@@ -42,6 +42,7 @@ import json
 import logging
 import os
 import platform
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -216,9 +217,11 @@ class RunWriter:
             fh = open(run_dir / JOURNAL, "ab", buffering=0)
             fsync_dir(run_dir)
         except OSError as exc:
+            shutil.rmtree(run_dir, ignore_errors=True)  # made just now by this call: nothing else is in it
             lock.release()
             if is_disk_full(exc):
-                raise DiskFullError(f"{run_dir}: no space left on device creating the run") from exc
+                raise DiskFullError(f"{run_dir}: no space left on device creating the run; nothing was "
+                                    f"left behind: free space, then measure again") from exc
             raise
         return cls(run_dir, fh, 0, lock)
 

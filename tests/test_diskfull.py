@@ -145,3 +145,15 @@ def test_debug_log_on_a_full_disk_warns_once(tmp_path, capsys):
     _close_debug_log(h)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "debug.log" in err[0] and "no longer logged" in err[0]
+
+
+def test_full_disk_while_creating_the_run_leaves_nothing(tmp_path, monkeypatch):
+    import btfrig.runformat
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(btfrig.runformat, "atomic_write_bytes", full)
+    with pytest.raises(DiskFullError, match="creating the run"):
+        RunWriter.create(tmp_path / "r", config_text="{}\n")
+    assert not (tmp_path / "r").exists()

@@ -128,10 +128,9 @@ def _dry_run(cfg, plan) -> int:
 
 def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True) -> int:
     """``btfrig measure``; returns the process exit code."""
+    from btfrig.acquisition.preflight import check_runnable
     from btfrig.errors import DiskFullError
     from btfrig.runformat import RunWriter, plan_digest, software_versions
-
-    from btfrig.acquisition.preflight import check_runnable
 
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
@@ -163,7 +162,7 @@ def _remove_unstarted(writer) -> None:
 
     writer._fh.close()
     shutil.rmtree(writer.run_dir, ignore_errors=True)
-    writer.close()
+    writer.close()  # releases the lock last
 
 
 def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress) -> int:
@@ -274,10 +273,9 @@ def _close_debug_log(h):
 
 def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
     """``btfrig resume``: continue from the first frame without a verified ``shot`` record."""
+    from btfrig.acquisition.preflight import check_runnable
     from btfrig.config import Config, load_config
     from btfrig.runformat import CONFIG, RunFormatError, RunWriter, read_run
-
-    from btfrig.acquisition.preflight import check_runnable
 
     run_dir = Path(run_dir)
     writer = RunWriter.reopen(run_dir)  # takes the run's lock; cuts off a truncated last line before reading

@@ -342,7 +342,8 @@ _REQUIRED_KEYS = {
     "shot": {"shot": _is_int, "file": lambda v: isinstance(v, str)},
     "plan": {"shots": lambda v: isinstance(v, list) and all(isinstance(s, dict) and _is_int(s.get("shot"))
                                                              for s in v)},
-    "exposure": {"exposures": lambda v: isinstance(v, list) and all(isinstance(e, dict) for e in v)},
+    "exposure": {"exposures": lambda v: isinstance(v, list) and all(
+        isinstance(e, dict) or (isinstance(e, (int, float)) and not isinstance(e, bool)) for e in v)},
     "stop": {"exit_status": lambda v: v is None or isinstance(v, str)},
 }
 _OPTIONAL_KEYS = {

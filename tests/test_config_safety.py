@@ -71,7 +71,8 @@ def test_position_tolerance_must_be_finite_and_positive(tmp_path, value):
 
 
 @pytest.mark.parametrize("section,field", [("postprocess", "max_pose_error_deg"),
-                                           ("postprocess", "max_residual_px")])
+                                           ("postprocess", "max_residual_px"),
+                                           ("postprocess", "max_registration_error_texels")])
 def test_thresholds_that_flag_everything_are_refused(tmp_path, section, field):
     p = tmp_path / "c.yaml"
     p.write_text(f"{section}:\n  {field}: 0\n")
@@ -151,3 +152,12 @@ def test_a_run_from_a_config_with_a_relative_csv_resumes(tmp_path):
         r = subprocess.run(btfrig_cmd(*args), capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
         assert r.returncode == 0, r.stderr
     assert "nothing to resume" in r.stderr
+
+
+def test_an_axis_tolerance_of_zero_is_refused(tmp_path):
+    cfg = tiny_config(tmp_path)
+    d = yaml.safe_load(cfg.read_text())
+    d["rig"]["axes"]["rail"]["tolerance"] = 0.0
+    cfg.write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError, match="rig.axes.rail.tolerance: value 0.0 must be > 0"):
+        load_config(cfg)

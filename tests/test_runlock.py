@@ -157,3 +157,32 @@ def test_a_record_without_a_required_key_names_the_line(tmp_path, drop):
         read_run(d)
     r = run_btfrig("status", d)
     assert r.returncode == 1 and "Traceback" not in r.stderr and "line 3" in r.stderr
+
+
+def test_two_resumes_of_one_run_one_is_refused(tmp_path):
+    import time
+
+    from acq_testing import btfrig_cmd
+
+    out = tmp_path / "run"
+    cfg = tiny_config(tmp_path, acquisition={"calibration": {"geocal_poses": 0}},
+                      faults=[{"device": "camera", "kind": "capture_error", "at": 10, "count": 3}])
+    r = run_btfrig("measure", cfg, "--sampling", five_csv(tmp_path), "--out", out, "--quiet")
+    assert r.returncode == 3, r.stderr  # paused
+    env = {**os.environ, "PYTHONWARNINGS": "error"}
+    first = subprocess.Popen(btfrig_cmd("resume", out, "--quiet", "--time-scale", "20"), cwd=ROOT, env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while (out / ".lock").read_text().strip() != str(first.pid):  # the first holds the run
+            assert time.monotonic() < deadline and first.poll() is None
+            time.sleep(0.05)
+        second = run_btfrig("resume", out, "--quiet")
+        assert second.returncode == 1 and f"(pid {first.pid})" in second.stderr, second.stderr
+    finally:
+        _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    recs = read_journal(out)
+    assert sum(x["type"] == "resume" for x in recs) == 1
+    assert [x["seq"] for x in recs] == list(range(len(recs)))
+    assert read_run(out).status().exit_status == "success"

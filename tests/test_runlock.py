@@ -93,6 +93,8 @@ def test_torn_plan_is_refused_not_resumed_as_empty(run, tmp_path):
         assert len(lines) == 1 and "plan" in lines[0] and "measure again" in lines[0], r.stderr
         assert "Traceback" not in r.stderr
         assert not any(x["type"] == "resume" for x in read_journal(d))
+        st = run_btfrig("status", d)
+        assert st.returncode == 0 and "cannot resume" in st.stdout and "no plan record" in st.stdout
 
 
 def test_plan_record_not_matching_the_start_is_refused(run, tmp_path):

@@ -324,6 +324,7 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
 
 def run_status(run_dir) -> dict:
     """``btfrig status`` as a dict (what ``--json`` prints)."""
+    from btfrig.errors import RunError
     from btfrig.runformat import read_run
 
     run = read_run(run_dir)
@@ -334,6 +335,11 @@ def run_status(run_dir) -> dict:
     d["faults"] = [{k: f.get(k) for k in ("device", "kind", "message", "shot")} for f in st.faults]
     d["exposures"] = run.exposure["exposures"] if run.exposure else None
     d["run_dir"] = str(run.path)
+    try:
+        run.check_plan()
+        d["problem"] = None
+    except RunError as exc:  # a torn plan: say so rather than "0/0 frames"
+        d["problem"] = str(exc)
     return d
 
 
@@ -369,6 +375,8 @@ def _status_cmd(args) -> int:
         return 0
     print(f"{d['run_dir']}: {d['done']}/{d['total']} frames, {d['missing']} missing, "
           f"{len(d['faults'])} faults, {d['n_resumes']} resumes, exit status {d['exit_status'] or 'none (running or crashed)'}")
+    if d["problem"]:
+        print(f"  cannot resume: {d['problem']}")
     if d["first_missing"]:
         print(f"  resume starts at shot {d['first_missing'][0]} bracket {d['first_missing'][1]}")
     for f in d["faults"][-5:]:

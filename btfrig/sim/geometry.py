@@ -17,7 +17,7 @@ import numpy as np
 
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chessboard_corners, marker_image
 
-__all__ = ["write_ply", "plate_mesh", "wall_mesh", "square_mesh", "grid_mesh", "plate_bitmap",
+__all__ = ["write_ply", "vertex_normals", "plate_mesh", "wall_mesh", "square_mesh", "grid_mesh", "plate_bitmap",
            "chessboard_bitmap", "MARKER_WHITE", "MARKER_BLACK", "WALL_DEPTH"]
 
 #: Reflectances of the printed marker's white and black (diffuse, spectrally flat).
@@ -27,12 +27,20 @@ MARKER_BLACK = 0.03
 WALL_DEPTH = 0.012
 
 
-def write_ply(path, vertices, faces, uv=None) -> Path:
-    """Write a binary little-endian PLY (float32 x y z [u v], int32 triangles)."""
+def write_ply(path, vertices, faces, uv=None, normals=None) -> Path:
+    """Write a binary little-endian PLY (float32 x y z [nx ny nz] [u v], int32 triangles).
+
+    With ``normals`` Mitsuba uses them as they are; without, a mesh loaded with vertex
+    normals gets them computed by Mitsuba with parallel atomic adds, whose float order
+    (and so the last bits) changes from load to load (see :func:`vertex_normals`).
+    """
     v = np.asarray(vertices, np.float32).reshape(-1, 3)
     f = np.asarray(faces, np.int32).reshape(-1, 3)
     cols = [v]
     props = ["x", "y", "z"]
+    if normals is not None:
+        cols.append(np.asarray(normals, np.float32).reshape(-1, 3))
+        props += ["nx", "ny", "nz"]
     if uv is not None:
         cols.append(np.asarray(uv, np.float32).reshape(-1, 2))
         props += ["u", "v"]
@@ -49,6 +57,38 @@ def write_ply(path, vertices, faces, uv=None) -> Path:
         fh.write(vert.tobytes())
         fh.write(face.tobytes())
     return path
+
+
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """Angle-weighted vertex normals (V, 3) float64, summed in a fixed order.
+
+    Mitsuba's own scheme (each face's unit normal weighted by its corner angle at the
+    vertex), but computed here in float64 with sequential sums, so the same mesh always
+    gets the same normals. Mitsuba computes them at load time with parallel atomic
+    scatter-adds whose order depends on thread scheduling: the normals then differ in the
+    last bits from one process to the next, and so do the renders (measured: the corduroy
+    sample's 160 801 normals hashed differently in each of 3 processes). A vertex no face
+    uses, or whose faces are degenerate, gets +z.
+    """
+    v = np.asarray(vertices, np.float64).reshape(-1, 3)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    p = v[f]  # (F, corner, xyz)
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    ok = length > 0
+    n[ok] /= length[ok, None]
+    n[~ok] = 0.0
+    acc = np.zeros_like(v)
+    for j in range(3):
+        a, b = p[:, (j + 1) % 3] - p[:, j], p[:, (j + 2) % 3] - p[:, j]
+        angle = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
+        for k in range(3):  # bincount sums in index order: deterministic
+            acc[:, k] += np.bincount(f[:, j], weights=n[:, k] * angle, minlength=len(v))
+    length = np.linalg.norm(acc, axis=1)
+    ok = length > 0
+    acc[ok] /= length[ok, None]
+    acc[~ok] = (0.0, 0.0, 1.0)
+    return acc
 
 
 def _quads(n_rows, n_cols, offset=0):

@@ -116,19 +116,27 @@ def _srgb_of_reflectance(refl, lamp_kind):
 
 def sample_shapes(material: Material, *, texels_per_mm: float, half_size: float | None, tmp: Path,
                   prefix: str = "sample") -> dict:
-    """Mitsuba shape dicts of a heightfield sample, one PLY per BSDF label."""
+    """Mitsuba shape dicts of a heightfield sample, one PLY per BSDF label.
+
+    A relief (not ``flat``) gets smooth vertex normals computed here, deterministically,
+    from the faces of its own PLY (:func:`btfrig.sim.geometry.vertex_normals`), and written
+    into the file: left to Mitsuba they would change in the last bits with every load, and
+    renders of the same shot with them (measured: 1 DN in a few pixels of some frames
+    between two runs of the same seed).
+    """
     x, y, z, label = heightfield(material, texels_per_mm=texels_per_mm, half_size=half_size)
     v, f, uv = geo.grid_mesh(x, y, z)
     lab_v = label.ravel()
     tri_label = np.max(lab_v[f], axis=1) if len(material.bsdfs) > 1 else np.zeros(len(f), int)
+    flat = material.kind == "flat"
     shapes = {}
     for k, bsdf in enumerate(material.bsdfs):
         fk = f[tri_label == k]
         if len(fk) == 0:
             continue
-        p = geo.write_ply(tmp / f"{prefix}_{material.name}_{k}_{id(shapes)}.ply", v, fk, uv)
-        shapes[f"{prefix}_{k}"] = {"type": "ply", "filename": str(p), "bsdf": dict(bsdf),
-                                   "face_normals": material.kind == "flat"}
+        normals = None if flat else geo.vertex_normals(v, fk)
+        p = geo.write_ply(tmp / f"{prefix}_{material.name}_{k}_{id(shapes)}.ply", v, fk, uv, normals=normals)
+        shapes[f"{prefix}_{k}"] = {"type": "ply", "filename": str(p), "bsdf": dict(bsdf), "face_normals": flat}
     return shapes
 
 

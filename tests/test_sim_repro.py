@@ -1,8 +1,11 @@
-"""Reproducible simulation: a relief's vertex normals, and so its renders, do not depend on the load.
+"""Reproducible simulation: the same shot renders to the same bits in every process.
 
-Mitsuba computes missing vertex normals at load time with parallel atomic adds, whose order
-(and so the normals' last bits) changed with every load; btfrig now computes them itself in a
-fixed order and writes them into the PLY (:func:`btfrig.sim.geometry.vertex_normals`).
+Two causes fixed: Mitsuba computed a relief's missing vertex normals at load time with
+parallel atomic adds, whose order (and so the normals' last bits) changed with every load
+(btfrig now computes them in a fixed order and writes them into the PLY:
+:func:`btfrig.sim.geometry.vertex_normals`); and a samples-per-pixel count that is not a
+power of two let a pixel's samples straddle two parallel work blocks of the film's atomic
+adds (btfrig now renders such counts in power-of-two passes: :func:`btfrig.sim.scene.render_passes`).
 """
 
 import numpy as np
@@ -11,7 +14,7 @@ import pytest
 from btfrig.sim import geometry as geo
 from btfrig.sim.cameramodel import CameraModel
 from btfrig.sim.materials import heightfield, load_material
-from btfrig.sim.scene import RigScene
+from btfrig.sim.scene import MAX_PASS_SPP, RigScene, render_passes
 from btfrig.sim.schema import sim_defaults
 from sim_helpers import shot
 
@@ -73,3 +76,31 @@ def test_two_loads_of_a_relief_give_the_same_normals_and_radiance_bits():
     v, f, _ = geo.grid_mesh(x, y, z)
     assert len(mat.bsdfs) == 1
     assert np.allclose(normals[0], geo.vertex_normals(v, f).astype(np.float32).ravel(), rtol=0, atol=2e-7)
+
+
+def test_render_passes_are_powers_of_two_that_sum_to_spp():
+    for sampler, base in (("multijitter", 2), ("independent", 2), ("stratified", 4)):
+        for spp in range(1, 3000):
+            p = render_passes(spp, sampler)
+            assert sum(p) == spp and p == sorted(p, reverse=True) and max(p) <= MAX_PASS_SPP
+            assert all(n == base ** round(np.log(n) / np.log(base)) for n in p), (spp, p)
+    assert render_passes(8) == [8] and render_passes(16, "stratified") == [16]  # today's single render
+    assert render_passes(6) == [4, 2] and render_passes(8, "stratified") == [4, 4]
+    with pytest.raises(ValueError, match="spp"):
+        render_passes(0)
+
+
+@pytest.mark.mitsuba
+def test_a_non_power_of_two_spp_renders_the_same_bits_every_time():
+    """Old code (one 6-spp render): 5 different films in 5 renders of one shot on 2 threads."""
+    d = sim_defaults()
+    rs = RigScene(load_material("flat"), CameraModel(512, 384, 1666.7, 1666.7, 255.5, 191.5),
+                  render=d["render"], lamp=d["lamp"])
+    g = shot(30.0, light_theta_deg=45.0)
+    first = rs.render_undistorted(g, target="white", seed=7, spp=6)
+    for _ in range(6):
+        assert np.array_equal(rs.render_undistorted(g, target="white", seed=7, spp=6), first)
+    # the passes (4 + 2 spp) average to the same radiance as one 8-spp render
+    lit = first[..., 1] > 0.5 * first[..., 1].max()
+    ref = rs.render_undistorted(g, target="white", seed=8, spp=8)
+    assert lit.sum() > 1000 and abs(first[lit].mean() / ref[lit].mean() - 1) < 2e-3

@@ -35,7 +35,7 @@ from btfrig.sim.variants import set_variant
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RigScene", "TARGETS", "mi_camera_to_world", "sample_shapes", "frontal_camera", "look_at_camera"]
+__all__ = ["RigScene", "TARGETS", "render_passes", "MAX_PASS_SPP", "mi_camera_to_world", "sample_shapes", "frontal_camera", "look_at_camera"]
 
 TARGETS = ("sample", "white", "chart", "geocal")
 #: Reflectance of the chart's black background.
@@ -45,6 +45,36 @@ CHART_BACKGROUND = 0.03
 #: (32 px: 158 windows, 59 %; measured with the reference rig).
 CROP_QUANTUM_PX = 64
 _FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # OpenCV camera (x right, y down) -> Mitsuba (x left, y up)
+#: Most samples per pixel of one render pass (a power of four, so every sampler keeps it).
+MAX_PASS_SPP = 1024
+
+
+def render_passes(spp: int, sampler: str = "multijitter") -> list[int]:
+    """Samples per pixel of each render pass of a ``spp`` render, largest first (they sum to ``spp``).
+
+    A pass renders a power-of-two number of samples per pixel (a power of four for the
+    ``stratified`` sampler, which rounds others up to a square), at most :data:`MAX_PASS_SPP`,
+    because then the render is the same bits on every run: Mitsuba's LLVM backend adds a
+    pixel's samples (consecutive in the wavefront) into the film with atomic adds, and splits
+    the wavefront into power-of-two work blocks run by parallel threads; with a power-of-two
+    count a pixel's samples never straddle two blocks, so their order of addition is fixed.
+    Measured: 6 renders of one shot in one process at 8 spp give 1 result; at 3 or 5 (rounded
+    to 6 by multijitter) spp they give 4-6 different ones. One pass (today's render, bit for
+    bit) when ``spp`` already is such a count.
+    """
+    spp = int(spp)
+    if spp < 1:
+        raise ValueError(f"spp must be >= 1, not {spp}")
+    base = 4 if sampler == "stratified" else 2
+    passes, unit = [], 1
+    while unit * base <= min(spp, MAX_PASS_SPP):
+        unit *= base
+    while spp > 0:
+        while unit > spp:
+            unit //= base
+        passes.append(unit)
+        spp -= unit
+    return passes
 
 
 def mi_camera_to_world(camera_to_frame: np.ndarray) -> np.ndarray:
@@ -300,8 +330,7 @@ class RigScene:
         params["sensor.film.crop_offset"] = mi.ScalarPoint2u(x0, y0)
         params["sensor.film.crop_size"] = mi.ScalarVector2u(cw, ch)
         params.update()
-        img = np.array(mi.render(scene, seed=int(seed) & 0x7FFFFFFF, spp=int(spp or self.render_cfg["spp"])),
-                       dtype=np.float32)
+        img = self._render_passes(scene, seed=int(seed), spp=int(spp or self.render_cfg["spp"]))
         if not self.spectral:
             img = img[..., :3] if self.camera_rgb else img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
         if (cw, ch) == (w, h):
@@ -309,6 +338,23 @@ class RigScene:
         out = np.zeros((h, w, 3), np.float32)
         out[y0:y0 + ch, x0:x0 + cw] = img
         return out
+
+    def _render_passes(self, scene, *, seed: int, spp: int) -> np.ndarray:
+        """The film (float32) of ``spp`` samples per pixel, rendered in :func:`render_passes`.
+
+        Pass ``i`` is seeded from ``(seed, i)``; the passes' films are averaged, weighted by
+        their sample counts, in float64 and in pass order (one pass: its film as it is).
+        """
+        mi = self.mi
+        passes = render_passes(spp, self.render_cfg.get("sampler", "multijitter"))
+        acc = None
+        for i, n in enumerate(passes):
+            pass_seed = (seed + i * 0x9E3779B1) & 0x7FFFFFFF
+            img = np.array(mi.render(scene, seed=pass_seed, spp=n), dtype=np.float32)
+            if len(passes) == 1:
+                return img
+            acc = img.astype(np.float64) * n if acc is None else acc + img.astype(np.float64) * n
+        return (acc / sum(passes)).astype(np.float32)
 
     def crop_window(self, scene, cam_local, *, margin_px: int = 2, quantum_px: int = CROP_QUANTUM_PX):
         """The render pixels (offset, size) that can see any shape of ``scene``.

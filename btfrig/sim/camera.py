@@ -147,6 +147,11 @@ class SimCamera(Camera):
         frames of one exposure bracket see one scene, and the last render is reused while
         the state has not changed (a bracket renders once). A resumed run renders the same
         radiance as an uninterrupted one. ``name`` is accepted for callers that pass it.
+
+        The Mitsuba render is the same bits in every process and with any number of threads
+        (:class:`btfrig.sim.scene.RigScene`: the relief's vertex normals are computed in a fixed
+        order, and a samples-per-pixel count that is not a power of two renders in power-of-two
+        passes), so two runs of one seed and config write identical DNG bytes.
         """
         if not _lamp_lit(self.sim_rig):
             return np.zeros((self.model.height, self.model.width, 3), np.float32)

@@ -35,7 +35,8 @@ from btfrig.sim.variants import set_variant
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RigScene", "TARGETS", "render_passes", "MAX_PASS_SPP", "mi_camera_to_world", "sample_shapes", "frontal_camera", "look_at_camera"]
+__all__ = ["RigScene", "TARGETS", "render_passes", "MAX_PASS_SPP", "mi_camera_to_world", "sample_shapes",
+           "frontal_camera", "look_at_camera"]
 
 TARGETS = ("sample", "white", "chart", "geocal")
 #: Reflectance of the chart's black background.

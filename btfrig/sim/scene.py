@@ -35,7 +35,8 @@ from btfrig.sim.variants import set_variant
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RigScene", "TARGETS", "mi_camera_to_world", "sample_shapes", "frontal_camera", "look_at_camera"]
+__all__ = ["RigScene", "TARGETS", "render_passes", "MAX_PASS_SPP", "mi_camera_to_world", "sample_shapes",
+           "frontal_camera", "look_at_camera"]
 
 TARGETS = ("sample", "white", "chart", "geocal")
 #: Reflectance of the chart's black background.
@@ -45,6 +46,36 @@ CHART_BACKGROUND = 0.03
 #: (32 px: 158 windows, 59 %; measured with the reference rig).
 CROP_QUANTUM_PX = 64
 _FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # OpenCV camera (x right, y down) -> Mitsuba (x left, y up)
+#: Most samples per pixel of one render pass (a power of four, so every sampler keeps it).
+MAX_PASS_SPP = 1024
+
+
+def render_passes(spp: int, sampler: str = "multijitter") -> list[int]:
+    """Samples per pixel of each render pass of a ``spp`` render, largest first (they sum to ``spp``).
+
+    A pass renders a power-of-two number of samples per pixel (a power of four for the
+    ``stratified`` sampler, which rounds others up to a square), at most :data:`MAX_PASS_SPP`,
+    because then the render is the same bits on every run: Mitsuba's LLVM backend adds a
+    pixel's samples (consecutive in the wavefront) into the film with atomic adds, and splits
+    the wavefront into power-of-two work blocks run by parallel threads; with a power-of-two
+    count a pixel's samples never straddle two blocks, so their order of addition is fixed.
+    Measured: 6 renders of one shot in one process at 8 spp give 1 result; at 3 or 5 (rounded
+    to 6 by multijitter) spp they give 4-6 different ones. One pass (today's render, bit for
+    bit) when ``spp`` already is such a count.
+    """
+    spp = int(spp)
+    if spp < 1:
+        raise ValueError(f"spp must be >= 1, not {spp}")
+    base = 4 if sampler == "stratified" else 2
+    passes, unit = [], 1
+    while unit * base <= min(spp, MAX_PASS_SPP):
+        unit *= base
+    while spp > 0:
+        while unit > spp:
+            unit //= base
+        passes.append(unit)
+        spp -= unit
+    return passes
 
 
 def mi_camera_to_world(camera_to_frame: np.ndarray) -> np.ndarray:
@@ -116,19 +147,27 @@ def _srgb_of_reflectance(refl, lamp_kind):
 
 def sample_shapes(material: Material, *, texels_per_mm: float, half_size: float | None, tmp: Path,
                   prefix: str = "sample") -> dict:
-    """Mitsuba shape dicts of a heightfield sample, one PLY per BSDF label."""
+    """Mitsuba shape dicts of a heightfield sample, one PLY per BSDF label.
+
+    A relief (not ``flat``) gets smooth vertex normals computed here, deterministically,
+    from the faces of its own PLY (:func:`btfrig.sim.geometry.vertex_normals`), and written
+    into the file: left to Mitsuba they would change in the last bits with every load, and
+    renders of the same shot with them (measured: 1 DN in a few pixels of some frames
+    between two runs of the same seed).
+    """
     x, y, z, label = heightfield(material, texels_per_mm=texels_per_mm, half_size=half_size)
     v, f, uv = geo.grid_mesh(x, y, z)
     lab_v = label.ravel()
     tri_label = np.max(lab_v[f], axis=1) if len(material.bsdfs) > 1 else np.zeros(len(f), int)
+    flat = material.kind == "flat"
     shapes = {}
     for k, bsdf in enumerate(material.bsdfs):
         fk = f[tri_label == k]
         if len(fk) == 0:
             continue
-        p = geo.write_ply(tmp / f"{prefix}_{material.name}_{k}_{id(shapes)}.ply", v, fk, uv)
-        shapes[f"{prefix}_{k}"] = {"type": "ply", "filename": str(p), "bsdf": dict(bsdf),
-                                   "face_normals": material.kind == "flat"}
+        normals = None if flat else geo.vertex_normals(v, fk)
+        p = geo.write_ply(tmp / f"{prefix}_{material.name}_{k}_{id(shapes)}.ply", v, fk, uv, normals=normals)
+        shapes[f"{prefix}_{k}"] = {"type": "ply", "filename": str(p), "bsdf": dict(bsdf), "face_normals": flat}
     return shapes
 
 
@@ -292,8 +331,7 @@ class RigScene:
         params["sensor.film.crop_offset"] = mi.ScalarPoint2u(x0, y0)
         params["sensor.film.crop_size"] = mi.ScalarVector2u(cw, ch)
         params.update()
-        img = np.array(mi.render(scene, seed=int(seed) & 0x7FFFFFFF, spp=int(spp or self.render_cfg["spp"])),
-                       dtype=np.float32)
+        img = self._render_passes(scene, seed=int(seed), spp=int(spp or self.render_cfg["spp"]))
         if not self.spectral:
             img = img[..., :3] if self.camera_rgb else img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
         if (cw, ch) == (w, h):
@@ -301,6 +339,23 @@ class RigScene:
         out = np.zeros((h, w, 3), np.float32)
         out[y0:y0 + ch, x0:x0 + cw] = img
         return out
+
+    def _render_passes(self, scene, *, seed: int, spp: int) -> np.ndarray:
+        """The film (float32) of ``spp`` samples per pixel, rendered in :func:`render_passes`.
+
+        Pass ``i`` is seeded from ``(seed, i)``; the passes' films are averaged, weighted by
+        their sample counts, in float64 and in pass order (one pass: its film as it is).
+        """
+        mi = self.mi
+        passes = render_passes(spp, self.render_cfg.get("sampler", "multijitter"))
+        acc = None
+        for i, n in enumerate(passes):
+            pass_seed = (seed + i * 0x9E3779B1) & 0x7FFFFFFF
+            img = np.array(mi.render(scene, seed=pass_seed, spp=n), dtype=np.float32)
+            if len(passes) == 1:
+                return img
+            acc = img.astype(np.float64) * n if acc is None else acc + img.astype(np.float64) * n
+        return (acc / sum(passes)).astype(np.float32)
 
     def crop_window(self, scene, cam_local, *, margin_px: int = 2, quantum_px: int = CROP_QUANTUM_PX):
         """The render pixels (offset, size) that can see any shape of ``scene``.

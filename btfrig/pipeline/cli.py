@@ -12,7 +12,8 @@ def _report(args) -> int:
     from btfrig.pipeline.report import build_report
 
     out = build_report(args.run, out=args.output, stack=args.stack, summary=args.summary,
-                       compressed=args.btf, trade=args.trade)
+                       compressed=args.btf, exported=args.exported, trade=args.trade,
+                       fidelity=args.fidelity)
     print(out)
     return 0
 
@@ -40,7 +41,7 @@ def _demo(args) -> int:
 
     result = run_demo(out=args.out, sampling=args.sampling, resolution=args.resolution, material=args.material,
                       full=args.full, config=args.config, seed=args.seed, spp=args.spp,
-                      time_scale=args.time_scale, brackets=args.brackets)
+                      time_scale=args.time_scale, brackets=args.brackets, components=args.components)
     print(json.dumps({k: str(v) for k, v in result.items()}, indent=1))
     return 0
 
@@ -52,7 +53,10 @@ def register(subparsers) -> None:
     p.add_argument("--stack", default=None, help="normtexture stack (default from RUN/artefacts.json)")
     p.add_argument("--summary", default=None, help="postprocess summary JSON")
     p.add_argument("--btf", default=None, help="compressed BTF file for the reconstruction section")
+    p.add_argument("--exported", default=None, help="exported Bonn .btf file (its fidelity and reconstructions)")
     p.add_argument("--trade", default=None, help="codec trade table JSON")
+    p.add_argument("--fidelity", default=None, help="fidelity JSON of the compressed and exported files "
+                   "(btfrig demo writes RUN/fidelity.json; otherwise measured for the report)")
     p.set_defaults(func=_report)
 
     p = subparsers.add_parser("batch", help="postprocess and compress many runs on Dask (resumable)")
@@ -81,6 +85,8 @@ def register(subparsers) -> None:
     p.add_argument("--time-scale", type=float, default=None, help="simulated rig speed-up (default 1000)")
     p.add_argument("--brackets", type=int, default=None, choices=(1, 2, 3),
                    help="most exposures per shot (auto exposure; default 3)")
+    p.add_argument("--components", type=int, default=None,
+                   help="per-view PCA components of the compressed file (default 8; --full: 16)")
     p.add_argument("--full", action="store_true", help="the full 81x81 H2 measurement at 256x256")
     p.set_defaults(func=_demo)
 

@@ -5,9 +5,17 @@ memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
 
 1. ``btfrig measure``: the simulated rig (real wire protocols) with the Mitsuba camera;
 2. ``btfrig postprocess``: raw frames to the normtexture stack + summary JSON;
-3. ``btfrig compress --method pvpca --components 16``: the compressed BTF;
+3. ``btfrig compress --method pvpca --components C``: the compressed BTF, with fewer
+   components than lights (8 for the demo's 13, 16 for ``--full``'s 81) so that it is
+   compressed;
 4. ``btfrig export --format ubo2014``: the Bonn ``.btf`` file;
-5. the codec trade table (in process) and ``btfrig report``'s HTML report.
+5. in process: the files' fidelity (ratio and PSNR of the ``.btfz`` against the stack, PSNR
+   of the ``.btf`` read back by btfrig's Bonn reader against the ``.btfz``:
+   :mod:`btfrig.pipeline.fidelity`), printed and written to ``RUN/fidelity.json``, and the
+   codec trade table; then ``btfrig report``'s HTML report.
+
+``RUN/artefacts.json`` lists every product by a path relative to the run directory, so the
+report finds them from any working directory.
 
 Each demo writes a new directory ``OUT/demo-YYYYmmdd-HHMMSS[-N]`` (never reusing one), so
 running it twice keeps the earlier result. One progress line per stage with an ETA; the
@@ -36,9 +44,10 @@ __all__ = ["run_demo", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", 
 
 #: Default settings: finish well inside 15 minutes on 2 cores.
 DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0,
-            "brackets": 3}
+            "brackets": 3, "components": 8}
 #: ``--full``: the seed's full measurement, 81 x 81 H2 at 256 x 256.
-FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 8, "time_scale": 1000.0, "brackets": 3}
+FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 8, "time_scale": 1000.0, "brackets": 3,
+        "components": 16}
 
 #: The reduced demo scheme: 13 directions (pole, 6 at 30 deg, 6 at 60 deg) -> 169 sample shots.
 DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))
@@ -86,6 +95,13 @@ def _derive_config(src: Path, dest: Path, *, material: str, resolution: int, spp
     acq.setdefault("exposure", {})["max_brackets"] = int(brackets)
     atomic_write_bytes(dest, yaml.safe_dump(data, sort_keys=False).encode())
     return dest
+
+
+def _run_relative(path, run: Path) -> str | None:
+    """``path`` relative to the run directory (``None`` stays ``None``), for ``artefacts.json``."""
+    if path is None:
+        return None
+    return os.path.relpath(Path(path).resolve(), Path(run).resolve())
 
 
 def _btfrig_argv(*args) -> list[str]:
@@ -157,7 +173,7 @@ def _stack_progress(stack_path, n_shots):
 
 def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, full=False,
              config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, brackets=None,
-             stall_s: float = STALL_S, stream=None) -> dict:
+             components=None, stall_s: float = STALL_S, stream=None) -> dict:
     """Run the whole simulated measurement; returns the paths of what it produced.
 
     Parameters
@@ -173,6 +189,9 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         Simulated material (``configs/materials/NAME.yaml``), default ``woven``.
     full : bool
         The full 81 x 81 H2 measurement at 256 x 256.
+    components : int, optional
+        Per-view PCA components of the compressed file (default 8; 16 with ``full``); at or
+        above the number of lights the file is not compressed (the demo warns).
     stall_s : float
         Stop the measure or postprocess stage when its progress on disk has not moved for
         this many seconds.
@@ -180,7 +199,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     stream = stream if stream is not None else sys.stderr
     base = dict(FULL if full else DEFAULTS)
     for k, v in (("sampling", sampling), ("resolution", resolution), ("material", material), ("spp", spp),
-                 ("time_scale", time_scale), ("brackets", brackets)):
+                 ("time_scale", time_scale), ("brackets", brackets), ("components", components)):
         if v is not None:
             base[k] = v
     config = Path(config)
@@ -205,17 +224,31 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         logs=logs, stream=stream, poll=_measure_progress(run), unit="frames", stall_s=stall_s)
     from btfrig.runformat import read_run
 
-    n_sample = len(read_run(run, verify=False).shots("sample"))
+    n_sample = len({(r["view_index"], r["light_index"]) for r in read_run(run, verify=False).shots("sample")})
     stack = run / "normtextures.zarr"
     timings["postprocess"] = _run_stage("postprocess", _btfrig_argv("postprocess", run), logs=logs, stream=stream,
                                         poll=_stack_progress(stack, n_sample), unit="shots", stall_s=stall_s)
     compressed = d / "sample.btfz"
+    from btfrig.stackformat import open_stack
+
+    n_lights = open_stack(stack).shape[1]
+    if int(base["components"]) >= n_lights:
+        stream.write(f"btfrig demo: warning: {base['components']} components for {n_lights} lights: the per-view "
+                     "PCA is then exact and the file is not compressed\n")
     timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
-                                                              "--components", 16, "-o", compressed),
+                                                              "--components", base["components"], "-o", compressed),
                                      logs=logs, stream=stream)
     exported = d / "sample.btf"
     timings["export"] = _run_stage("export", _btfrig_argv("export", compressed, "--format", "ubo2014",
                                                           "-o", exported), logs=logs, stream=stream)
+    from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
+
+    prog = Progress("fidelity", 1, stream=stream, unit="files")
+    fid = compression_fidelity(stack, compressed, exported)
+    write_fidelity(run / "fidelity.json", fid)
+    timings["fidelity"] = prog.finish()
+    for line in fidelity_lines(fid):
+        stream.write(f"btfrig demo: {line}\n")
     prog = Progress("trade", 1, stream=stream, unit="tables")
     from btfrig.pipeline.trade import codec_trade
 
@@ -224,8 +257,9 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     timings["trade"] = prog.finish()
     summary = next((p for p in (run / "postprocess.json", stack / "summary.json", run / "summary.json")
                     if p.exists()), None)
-    manifest = {"stack": "normtextures.zarr", "compressed": str(compressed), "exported": str(exported),
-                "trade": "codec_trade.json", "summary": str(summary) if summary else None}
+    manifest = {k: _run_relative(v, run) for k, v in (
+        ("stack", stack), ("compressed", compressed), ("exported", exported), ("trade", trade),
+        ("summary", summary), ("fidelity", run / "fidelity.json"))}
     atomic_write_bytes(run / "artefacts.json", json.dumps(manifest, indent=1).encode())
     report = d / "report.html"
     timings["report"] = _run_stage("report", _btfrig_argv("report", run, "-o", report), logs=logs, stream=stream)

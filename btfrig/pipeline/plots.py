@@ -23,7 +23,8 @@ log = logging.getLogger(__name__)
 __all__ = [
     "STATUS_MEASURED", "STATUS_FLAGGED", "STATUS_MISSING",
     "png_bytes", "plot_sampling", "plot_timeline", "plot_residuals", "plot_delta_e",
-    "plot_eigenvalues", "plot_reconstruction", "to_srgb8", "difference_image",
+    "plot_eigenvalues", "plot_reconstruction", "to_srgb8", "difference_image", "difference_error",
+    "difference_scale", "DIFFERENCE_CMAP",
 ]
 
 STATUS_MISSING, STATUS_FLAGGED, STATUS_MEASURED = 0, 1, 2
@@ -62,21 +63,32 @@ def plot_sampling(view_dirs, light_dirs, status) -> bytes:
     middle: light directions likewise; right: the full V x L status matrix.
     """
     status = np.asarray(status)
-    fig = Figure(figsize=(13, 4.2))
+    fig = Figure(figsize=(13, 4.8))
+    # two polar discs, one shared colour bar under them, the status matrix beside
+    grid = fig.add_gridspec(2, 3, height_ratios=(1, 0.05), hspace=0.35, wspace=0.35)
+    sc = None
     for k, (dirs, axis, title) in enumerate(((view_dirs, 1, "view directions"),
                                              (light_dirs, 0, "light directions"))):
-        ax = fig.add_subplot(1, 3, k + 1, projection="polar")
+        ax = fig.add_subplot(grid[0, k], projection="polar")
         phi, theta_deg = _polar_xy(dirs)
         frac = (status == STATUS_MEASURED).mean(axis=axis) if status.size else np.zeros(len(phi))
         flagged = (status == STATUS_FLAGGED).any(axis=axis) if status.size else np.zeros(len(phi), bool)
-        sc = ax.scatter(phi, theta_deg, c=frac, cmap="RdYlGn", vmin=0, vmax=1, s=40,
+        sc = ax.scatter(phi, theta_deg, c=frac, cmap="RdYlGn", vmin=0, vmax=1, s=40, zorder=3,
                         edgecolors=np.where(flagged, "#d62728", "k"), linewidths=np.where(flagged, 1.8, 0.4))
         ax.set_ylim(0, 90)
+        # theta rings labelled between the 0 and 45 deg spokes, away from the phi labels at the rim
         ax.set_yticks([30, 60, 90])
-        ax.set_rlabel_position(100)
-        ax.set_title(f"{title} ({len(phi)})\ncolour: fraction measured; red rim: has flagged shots", fontsize=9)
-        fig.colorbar(sc, ax=ax, shrink=0.6, pad=0.1)
-    ax = fig.add_subplot(1, 3, 3)
+        ax.set_yticklabels(["30\u00b0", "60\u00b0", ""], fontsize=7, color="#555")
+        ax.set_rlabel_position(22.5)
+        ax.set_xticks(np.radians(np.arange(0, 360, 45)))
+        ax.tick_params(axis="x", labelsize=8, pad=1)
+        ax.set_title(f"{title} ({len(phi)}): radius theta, angle phi\n"
+                     "colour: fraction measured; red rim: has flagged shots", fontsize=9, pad=14)
+    cax = fig.add_subplot(grid[1, 0:2])
+    cb = fig.colorbar(sc, cax=cax, orientation="horizontal")
+    cb.set_label("fraction of the direction's shots measured", fontsize=8)
+    cb.ax.tick_params(labelsize=7)
+    ax = fig.add_subplot(grid[0, 2])
     cmap = ListedColormap(_STATUS_COLOURS)
     ax.imshow(status, cmap=cmap, vmin=-0.5, vmax=2.5, interpolation="nearest", aspect="auto")
     ax.set_xlabel("light index")
@@ -90,31 +102,33 @@ def plot_sampling(view_dirs, light_dirs, status) -> bytes:
     return png_bytes(fig)
 
 
-def plot_timeline(actual_t_s, *, predicted_t_s=None, events=()) -> bytes:
-    """Shots completed over time, actual (journal) and, when known, predicted.
+def plot_timeline(actual_t_s, *, predicted_t_s=None, events=(), xlabel="time since start [min]") -> bytes:
+    """Frames completed over time, measured (journal) and, when known, predicted.
 
     Parameters
     ----------
     actual_t_s : array_like (N,)
-        Seconds since the run started at which each shot record was written.
+        Seconds since the run started at which each frame was taken (or journaled).
     predicted_t_s : array_like (M,) or None
-        Predicted completion time of each planned shot, seconds since start.
+        Predicted time of each planned frame, seconds since start.
     events : iterable of (t_s, label)
         Faults, pauses and resumes, drawn as vertical lines.
+    xlabel : str
+        The x axis label (which clock the times are on).
     """
     fig = Figure(figsize=(9, 3.6))
     ax = fig.add_subplot(1, 1, 1)
     a = np.sort(np.asarray(actual_t_s, np.float64))
-    ax.step(a / 60, np.arange(1, len(a) + 1), where="post", label=f"actual ({len(a)} shots)", color="#1f77b4")
+    ax.step(a / 60, np.arange(1, len(a) + 1), where="post", label=f"measured ({len(a)} frames)", color="#1f77b4")
     if predicted_t_s is not None and len(predicted_t_s):
         p = np.asarray(predicted_t_s, np.float64)
-        ax.plot(p / 60, np.arange(1, len(p) + 1), "--", color="#7f7f7f", label=f"predicted ({len(p)} planned)")
+        ax.plot(p / 60, np.arange(1, len(p) + 1), "--", color="#7f7f7f", label=f"predicted ({len(p)} planned frames)")
     for t, label in events:
         ax.axvline(t / 60, color="#d62728", lw=0.8, alpha=0.7)
         ax.text(t / 60, 0.98, f" {label}", rotation=90, va="top", fontsize=7, color="#d62728",
                 transform=ax.get_xaxis_transform())
-    ax.set_xlabel("time since start [min]")
-    ax.set_ylabel("shots done")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("frames done")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     return png_bytes(fig)
@@ -180,37 +194,83 @@ def to_srgb8(texture) -> np.ndarray:
     return np.round(srgb * 255).astype(np.uint8)
 
 
-def difference_image(original, reconstructed) -> tuple[np.ndarray, np.ndarray]:
-    """The seed's Fig. 5.7 difference image: length of the 8-bit RGB error vector, green 0 to red 255.
+#: The seed's difference colours: linear from green (no error) to red (the scale's top).
+DIFFERENCE_CMAP = ListedColormap(np.stack([np.linspace(0, 1, 256), np.linspace(1, 0, 256), np.zeros(256)], axis=1),
+                                 name="btfrig_difference")
 
-    Returns the (H, W, 3) uint8 colour image and the error length (H, W) in 8-bit units.
+
+def difference_error(original, reconstructed) -> np.ndarray:
+    """Length (H, W) of the 8-bit sRGB error vector between two linear textures, in 1/255 units."""
+    return np.linalg.norm(to_srgb8(original).astype(np.float64) - to_srgb8(reconstructed), axis=-1)
+
+
+def difference_scale(rows, *, percentile: float = 99.0) -> float:
+    """The difference images' full-scale error: the ``percentile`` of all errors in ``rows``
+    (as for :func:`plot_reconstruction`), at least 1/255 so an exact reconstruction stays green."""
+    errs = [difference_error(orig, rec).ravel() for _, orig, recs in rows for _, rec in recs]
+    if not errs:
+        return 1.0
+    return float(max(1.0, np.percentile(np.concatenate(errs), percentile)))
+
+
+def difference_image(original, reconstructed, *, scale=None) -> tuple[np.ndarray, np.ndarray]:
+    """The seed's Fig. 5.7 difference image: the 8-bit RGB error length, green 0 to red at ``scale``.
+
+    Parameters
+    ----------
+    original, reconstructed : array_like (H, W, 3)
+        Linear textures (reflectance factors).
+    scale : float, optional
+        Error length (1/255 units) shown as full red; larger errors are red too. Default:
+        the 99th percentile of this image's errors (at least 1), so the map uses its full
+        range whatever the size of the errors.
+
+    Returns
+    -------
+    (ndarray (H, W, 3) uint8, ndarray (H, W) float64)
+        The colour image and the error length in 8-bit units.
     """
-    e = np.linalg.norm(to_srgb8(original).astype(np.float64) - to_srgb8(reconstructed), axis=-1)
-    t = np.clip(e / 255.0, 0, 1)
+    e = difference_error(original, reconstructed)
+    if scale is None:
+        scale = max(1.0, float(np.percentile(e, 99.0)))
+    t = np.clip(e / float(scale), 0, 1)
     img = np.stack([t, 1 - t, np.zeros_like(t)], axis=-1)
     return np.round(img * 255).astype(np.uint8), e
 
 
-def plot_reconstruction(rows) -> bytes:
+def plot_reconstruction(rows, *, scale=None) -> bytes:
     """Original / reconstructed / difference images for chosen directions (Fig. 5.7).
 
     ``rows`` is a list of ``(label, original (H, W, 3), [(name, reconstructed (H, W, 3)), ...])``.
     Per direction: top row the original and each reconstruction, bottom row the difference
-    image under each reconstruction (green 0 ... red 255 of the 8-bit RGB error length).
+    image under each reconstruction, green 0 ... red ``scale`` (error length in 1/255 units;
+    default :func:`difference_scale` of ``rows``), one scale for all, with a colour bar.
     """
+    scale = difference_scale(rows) if scale is None else float(scale)
     ncol = 1 + max((len(r[2]) for r in rows), default=0)
-    fig = Figure(figsize=(2.4 * ncol, 4.8 * max(1, len(rows))))
-    grid = fig.add_gridspec(2 * max(1, len(rows)), ncol)
+    nrow = 2 * max(1, len(rows))
+    fig = Figure(figsize=(2.4 * ncol, 2.4 * nrow + 0.7))
+    grid = fig.add_gridspec(nrow + 1, ncol, height_ratios=[1] * nrow + [0.06])
+    im = None
     for r, (label, orig, recs) in enumerate(rows):
         ax = fig.add_subplot(grid[2 * r, 0])
         ax.imshow(to_srgb8(orig), interpolation="nearest")
         ax.set_title(f"{label}\noriginal", fontsize=7)
         ax.set_axis_off()
         for c, (name, rec) in enumerate(recs, start=1):
-            diff, e = difference_image(orig, rec)
-            for k, (img, title) in enumerate(((to_srgb8(rec), name), (diff, f"difference, mean {e.mean():.1f}/255"))):
-                ax = fig.add_subplot(grid[2 * r + k, c])
-                ax.imshow(img, interpolation="nearest")
-                ax.set_title(title, fontsize=7)
-                ax.set_axis_off()
+            e = difference_error(orig, rec)
+            ax = fig.add_subplot(grid[2 * r, c])
+            ax.imshow(to_srgb8(rec), interpolation="nearest")
+            ax.set_title(name, fontsize=7)
+            ax.set_axis_off()
+            ax = fig.add_subplot(grid[2 * r + 1, c])
+            im = ax.imshow(e, cmap=DIFFERENCE_CMAP, vmin=0, vmax=scale, interpolation="nearest")
+            ax.set_title(f"difference, mean {e.mean():.1f}/255", fontsize=7)
+            ax.set_axis_off()
+    if im is not None:
+        cax = fig.add_subplot(grid[nrow, 1:])
+        cb = fig.colorbar(im, cax=cax, orientation="horizontal", extend="max")
+        cb.set_label(f"8-bit sRGB error length [1/255]; red = {scale:.1f} (99th percentile of the errors shown)",
+                     fontsize=8)
+        cb.ax.tick_params(labelsize=7)
     return png_bytes(fig)

@@ -1,11 +1,14 @@
 """``btfrig report RUN``: one self-contained HTML file a lab operator opens in a browser.
 
 Sections: sampling on the hemisphere (measured / flagged / missing shots), the schedule's
-timeline with predicted vs. actual duration (journal), registration residuals per view
-elevation and the colour chart's CIEDE2000 per patch (postprocess summary), eigenvalue
-decay per view slot (seed Fig. 5.8, from the stack), original / reconstructed / difference
-images (seed Fig. 5.7, stack vs. compressed BTF) and the codec trade table. Plots are
-embedded base64 PNGs; a section whose input is absent says so instead of failing.
+timeline with predicted vs. measured rig time (journal; :mod:`btfrig.pipeline.rigtime`),
+registration residuals per view elevation and the colour chart's CIEDE2000 per patch
+(postprocess summary), the compressed BTF's ratio and PSNR and the exported ``.btf``'s
+fidelity (:mod:`btfrig.pipeline.fidelity`), eigenvalue decay per view slot (seed Fig. 5.8,
+from the stack), original / reconstructed / difference images (seed Fig. 5.7, stack vs.
+compressed BTF and export) and the codec trade table. Plots are embedded base64 PNGs; a
+section whose input is absent says so instead of failing, and a product that
+``artefacts.json`` lists but that had to be searched for is named in the overview.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from btfrig.frames import angles_from_dir
 from btfrig.pipeline import plots
 from btfrig.pipeline.reportdata import (chart_delta_e, find_artefacts, pick_slots, read_journal,
                                         registration_residuals, shot_status, slot_eigenvalues, timeline)
+from btfrig.pipeline.rigtime import rig_time
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +37,10 @@ _CSS = """body{font-family:sans-serif;max-width:1150px;margin:1em auto;color:#22
 h1{font-size:1.5em}h2{font-size:1.15em;border-bottom:1px solid #ccc;margin-top:1.6em}
 img{max-width:100%}.absent{color:#8a4b00;background:#fff4e0;padding:.4em .7em;border-left:4px solid #f28e2b}
 table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ccc;padding:.2em .6em;text-align:right}
-th{background:#f0f0f0}.kv td{text-align:left}"""
+th{background:#f0f0f0}.kv td{text-align:left}.note{color:#555;font-size:.9em}"""
+
+#: Compute the fidelity in the report when no ``fidelity.json`` exists, up to this many texels (V*L*H*W).
+FIDELITY_MAX_TEXELS = 64_000_000
 
 
 def _img(png: bytes, alt: str) -> str:
@@ -72,10 +79,15 @@ def _section(title, fn):
     return f"<h2>{html.escape(title)}</h2>\n{body}\n"
 
 
-def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=None,
-                n_directions: int = 3) -> str:
+def _pct(x):
+    return f"{100 * x:+.1f} %"
+
+
+def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=None, trade=None,
+                fidelity=None, n_directions: int = 3) -> str:
     """The report for ``run_dir`` as an HTML string (see :func:`build_report`)."""
-    art = find_artefacts(run_dir, stack=stack, summary=summary, compressed=compressed, trade=trade)
+    art = find_artefacts(run_dir, stack=stack, summary=summary, compressed=compressed, exported=exported,
+                         trade=trade, fidelity=fidelity)
     records = read_journal(art.run)
     st = None
     if art.stack is not None:
@@ -92,7 +104,8 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
                 ("compressed BTF", art.compressed or "none"), ("exported .btf", art.exported or "none")]
         if st is not None:
             rows.append(("stack shape (V, L, H, W, 3)", st.shape))
-        return '<table class="kv">' + "".join(
+        notes = "".join(f'<p class="absent">{html.escape(n)}</p>' for n in art.notes)
+        return notes + '<table class="kv">' + "".join(
             f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in rows) + "</table>"
 
     def sampling():
@@ -105,19 +118,62 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
         tl = timeline(records)
         if not len(tl["actual_t_s"]):
             return _absent("the journal has no shot records yet")
-        txt = (f"<p>Actual duration (journal, wall clock): {_fmt_s(tl['actual_total_s'])}; predicted rig time "
-               f"(plan, whole run incl. calibration): {_fmt_s(tl['predicted_total_s'])}")
-        named = {k: v for k, v in tl["predicted_named_s"].items() if k != "run_s"}
-        if named:
-            txt += " (sample shots: " + ", ".join(f"{k.replace('_s', '')} {_fmt_s(v)}" for k, v in named.items()) + ")"
-        if tl["time_scale"]:
-            txt += f"; simulated with time scale {tl['time_scale']} (rig time = wall time x scale)"
-        txt += (f". {len(tl['actual_t_s'])} of {tl['n_frames_planned']} planned frames written. A simulated run "
-                "with a time scale is bound by rendering, not by the rig, so its wall time is not the rig time.</p>")
-        if tl["predicted_is_even"]:
-            txt += "<p>The plan gives only the total predicted time: the dashed line spreads it evenly.</p>"
-        return txt + _img(plots.plot_timeline(tl["actual_t_s"], predicted_t_s=tl["predicted_t_s"],
-                                              events=tl["events"]), "timeline")
+        rt = rig_time(art.run, records)
+        pred = rt["predicted"]
+        n = len(rt["measured_t_s"])
+        txt = (f"<p>Rig time ({rt['clock']}"
+               + (": each frame's simulated trigger time, <code>sim_time_s</code> in the journal"
+                  if rt["clock"] == "simulated clock" else "") + f"): "
+               f"{_fmt_s(rt['before_first_s'] + rt['measured_frames_s'])} from the start to the last frame, of "
+               f"which {_fmt_s(rt['before_first_s'])} before the first frame (homing, lamp warm-up, auto-exposure) "
+               f"and {_fmt_s(rt['measured_frames_s'])} for the {n} frames.")
+        if pred is not None:
+            frames_pred = pred["total_s"] - pred["trigger_s"][0]
+            txt += (f" Predicted for the frames (the plan's poses and the run's {pred['n_brackets']} exposures per "
+                    f"shot, every frame counted: {pred['n_frames'] // pred['n_brackets']} shots x "
+                    f"{pred['n_brackets']} = {pred['n_frames']} frames): {_fmt_s(frames_pred)}")
+            if rt["relative_error"] is not None:
+                txt += f", {_pct(rt['relative_error'])} against the measured rig time"
+            txt += "."
+        txt += "</p><p class=\"note\">"
+        if tl["predicted_total_s"] is not None:
+            txt += (f"The plan record's own figure (made before the auto-exposure, one exposure per shot): "
+                    f"{_fmt_s(tl['predicted_total_s'])}. ")
+        if tl["time_scale"] and rt["clock"] == "simulated clock":
+            txt += (f"Wall clock: {_fmt_s(tl['actual_total_s'])} (the simulated rig ran {tl['time_scale']:g} x "
+                    "faster than real time; a simulated run is bound by rendering, not by the rig). ")
+        txt += f"{n} of {tl['n_frames_planned']} planned frames written.</p>"
+        if pred is None:
+            if tl["predicted_is_even"]:
+                txt += "<p>The plan gives only the total predicted time: the dashed line spreads it evenly.</p>"
+            return txt + _img(plots.plot_timeline(tl["actual_t_s"], predicted_t_s=tl["predicted_t_s"],
+                                                  events=tl["events"]), "timeline")
+        wall = np.asarray(tl["actual_t_s"], np.float64)
+        events = [(float(np.interp(t, wall, rt["measured_t_s"])), label) for t, label in tl["events"]]
+        return txt + _img(plots.plot_timeline(rt["measured_t_s"], predicted_t_s=rt["predicted_t_s"], events=events,
+                                              xlabel=f"rig time since start [min] ({rt['clock']})"), "timeline")
+
+    def compression():
+        if art.compressed is None:
+            return _absent("no compressed BTF file (run `btfrig compress`, or pass --btf)")
+        fid = json.loads(art.fidelity.read_text()) if art.fidelity is not None else None
+        computed = ""
+        if fid is None or (art.exported is not None and "exported" not in fid):
+            if st is None:
+                return _absent("no fidelity.json and no normtexture stack to measure the files against")
+            if np.prod(st.shape[:4]) > FIDELITY_MAX_TEXELS:
+                return _absent(f"no fidelity.json, and the stack ({st.shape}) is too large to measure here")
+            from btfrig.pipeline.fidelity import compression_fidelity
+
+            fid = compression_fidelity(art.stack, art.compressed, art.exported)
+            computed = " (measured now, for this report)"
+        from btfrig.pipeline.fidelity import fidelity_lines
+
+        lines = fidelity_lines(fid)
+        return ("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in lines) + "</ul>"
+                f"<p class=\"note\">Every usable shot decoded from each file and compared texel by texel{computed}; "
+                "the .btf is read back through <code>btfrig.open</code> (btfrig's Bonn UBO2014 reader). The ratio "
+                "is against the stack stored as float16.</p>")
 
     def residuals():
         if summ is None:
@@ -144,14 +200,14 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
     def recon():
         if st is None:
             return _absent("no normtexture stack")
+        import btfrig
         from btfrig.compress.pvpca import slot_pca
+        from btfrig.pipeline.fidelity import match_slots
 
-        btf = None
-        if art.compressed is not None:
-            import btfrig
-
-            btf = btfrig.open(art.compressed)
+        btf = btfrig.open(art.compressed) if art.compressed is not None else None
+        exp = btfrig.open(art.exported) if art.exported is not None else None
         ok = np.asarray(st.shot_ok[...])
+        file_c = (btf.encoded.params.get("components") if btf is not None else None)
         rows = []
         for v in pick_slots(st.nominal_view_dir)[:n_directions]:
             ls = np.flatnonzero(ok[v]) if ok[v].any() else np.arange(st.shape[1])
@@ -162,20 +218,28 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
             orig = slot[l_idx]
             recs = []
             if btf is not None:  # the file's reconstruction of this very shot, not an interpolation
-                rec = btf.slot_texture(v, l_idx) if hasattr(btf, "slot_texture") else btf.texture(vdir, ldir)
-                recs.append((f"{btf.method} file ({art.compressed.name})", np.asarray(rec, np.float32)))
+                recs.append((f"{btf.method} file ({art.compressed.name})",
+                             np.asarray(btf.slot_texture(v, l_idx), np.float32)))
+            if exp is not None:  # the export's slot with the same nominal directions
+                ev = int(match_slots(st.nominal_view_dir[v], exp.view_dir)[0])
+                el = int(match_slots(st.nominal_light_dir[l_idx], exp.light_dir)[0])
+                recs.append((f"exported {art.exported.name}", np.asarray(exp.slot_texture(ev, el), np.float32)))
             for c in (8, 4, 2):
-                if c < st.shape[1]:
+                if c < st.shape[1] and c != file_c:
                     mean, comps, weights, _ = slot_pca(slot.reshape(st.shape[1], -1), components=c)
                     recs.append((f"per-view PCA, c={len(comps)}", (mean + weights[l_idx] @ comps).reshape(orig.shape)))
             tv, pv = np.degrees(angles_from_dir(vdir))
             tl_, pl = np.degrees(angles_from_dir(ldir))
             rows.append((f"view {v} ({tv:.0f},{pv:.0f}) light {l_idx} ({tl_:.0f},{pl:.0f})", orig, recs))
+        scale = plots.difference_scale(rows)
         note = ("" if btf is not None else _absent("no compressed BTF file: showing per-view PCA reconstructions "
                                                     "computed here only"))
         return (note + "<p>Per-view PCA columns are computed here from the stack for comparison (seed Fig. 5.7: "
-                "16, 10, 5 components); with c at or above the number of lights the PCA is exact.</p>"
-                + _img(plots.plot_reconstruction(rows), "original reconstructed difference"))
+                "16, 10, 5 components); with c at or above the number of lights the PCA is exact. "
+                f"Difference images: length of the 8-bit sRGB error vector, linear from green (0) to red "
+                f"({scale:.1f}/255, the 99th percentile of all the errors shown; larger errors are red too), "
+                "the same scale in every panel (colour bar below).</p>"
+                + _img(plots.plot_reconstruction(rows, scale=scale), "original reconstructed difference"))
 
     def trade_table():
         if art.trade is None:
@@ -185,9 +249,10 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
         return _table(rows) if rows else _absent(f"{art.trade} is empty")
 
     for title, fn in (("Overview", overview), ("Sampling on the hemisphere", sampling),
-                      ("Schedule: timeline, predicted vs. actual duration", schedule),
+                      ("Schedule: timeline, predicted vs. measured rig time", schedule),
                       ("Registration residuals per view elevation", residuals),
                       ("Colour chart: CIEDE2000 per patch", chart),
+                      ("Compressed BTF and export: size and fidelity", compression),
                       ("Eigenvalue decay per view slot (per-view PCA, cf. seed Fig. 5.8)", eigen),
                       ("Original / reconstructed / difference (cf. seed Fig. 5.7)", recon),
                       ("Codec trade-off", trade_table)):
@@ -199,7 +264,8 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, trade=Non
             + "".join(parts) + "</body></html>\n")
 
 
-def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None, trade=None) -> Path:
+def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None, exported=None, trade=None,
+                 fidelity=None) -> Path:
     """Write the HTML report for ``run_dir`` atomically and return its path.
 
     Parameters
@@ -208,11 +274,15 @@ def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None
         A run directory (``journal.jsonl`` required; everything else optional).
     out : path, optional
         Output file (default ``RUN/report.html``).
-    stack, summary, compressed, trade : path, optional
-        Override the artefact paths found via ``RUN/artefacts.json`` or default names.
+    stack, summary, compressed, exported, trade, fidelity : path, optional
+        Override the artefact paths found via ``RUN/artefacts.json`` (paths relative to the
+        run) or the default names: the normtexture stack, the postprocess summary JSON, the
+        compressed ``.btfz``, the exported Bonn ``.btf``, the codec trade table JSON and the
+        demo's ``fidelity.json``.
     """
     out = Path(out) if out is not None else Path(run_dir) / "report.html"
-    text = render_html(run_dir, stack=stack, summary=summary, compressed=compressed, trade=trade)
+    text = render_html(run_dir, stack=stack, summary=summary, compressed=compressed, exported=exported,
+                       trade=trade, fidelity=fidelity)
     with atomic_write(out, "w") as f:
         f.write(text)
     log.info("report written to %s", out)

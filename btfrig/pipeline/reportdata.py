@@ -21,15 +21,23 @@ from btfrig.pipeline.plots import STATUS_FLAGGED, STATUS_MEASURED, STATUS_MISSIN
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_journal", "Artefacts", "find_artefacts", "shot_status", "timeline",
+__all__ = ["read_journal", "KINDS", "Artefacts", "find_artefacts", "shot_status", "timeline",
            "registration_residuals", "chart_delta_e", "slot_eigenvalues", "pick_slots"]
 
 MANIFEST = "artefacts.json"
 
 
+#: The products a report shows, as named in ``artefacts.json`` and on the command line.
+KINDS = ("stack", "summary", "compressed", "exported", "trade", "fidelity")
+
+
 @dataclass
 class Artefacts:
-    """Paths of a run's products; ``None`` where absent."""
+    """Paths of a run's products; ``None`` where absent.
+
+    ``notes`` says, one sentence each, where a listed file was missing and what was used
+    instead (a product found by searching the run), for the report to show.
+    """
 
     run: Path
     stack: Path | None = None
@@ -37,32 +45,73 @@ class Artefacts:
     compressed: Path | None = None
     exported: Path | None = None
     trade: Path | None = None
+    fidelity: Path | None = None
+    notes: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+
+
+def _search_run(run: Path, name: str) -> Path | None:
+    """A file or directory called ``name`` in the run directory, its subdirectories (not inside
+    a ``.zarr``) or beside it (the demo keeps its files one level up); nearest first."""
+    if not name:
+        return None
+    for c in (run / name, run.parent / name):
+        if c.exists():
+            return c
+    for depth in (1, 2):
+        for c in sorted(run.glob("/".join(["*"] * depth) + "/" + name)):
+            if not any(part.endswith(".zarr") for part in c.relative_to(run).parts[:-1]):
+                return c
+    return None
 
 
 def find_artefacts(run_dir, **override) -> Artefacts:
     """Locate the products of ``run_dir``: explicit overrides, then ``RUN/artefacts.json``
-    (written by ``btfrig demo`` / ``btfrig batch``), then the default names."""
+    (written by ``btfrig demo`` / ``btfrig batch``), then the default names.
+
+    A relative path in ``artefacts.json`` is relative to the run directory, whatever the
+    working directory. A listed file that does not exist there (e.g. a manifest written
+    with paths relative to another working directory) is searched for by its name in and
+    beside the run; what was used instead is recorded in ``notes``. Overrides are taken
+    as given (relative to the working directory).
+    """
     run = Path(run_dir)
-    found = {}
+    found, notes = {}, []
     manifest = run / MANIFEST
+    listed = {}
     if manifest.exists():
-        for k, v in json.loads(manifest.read_text()).items():
-            if v is not None and k in ("stack", "summary", "compressed", "exported", "trade"):
-                p = Path(v)
-                found[k] = p if p.is_absolute() else run / p
+        try:
+            listed = json.loads(manifest.read_text())
+        except ValueError as exc:
+            notes.append(f"{manifest} is not valid JSON ({exc}); using the default names")
+            listed = {}
+    for k, v in (listed.items() if isinstance(listed, dict) else ()):
+        if v is None or k not in KINDS:
+            continue
+        p = Path(v)
+        p = p if p.is_absolute() else run / p
+        if not p.exists():
+            alt = _search_run(run, Path(v).name)
+            if alt is not None:
+                notes.append(f"{MANIFEST} lists {k} as {v}, which is not there; using {alt} found in the run")
+            else:
+                notes.append(f"{MANIFEST} lists {k} as {v}, which is not there (nor anywhere in the run)")
+            p = alt
+        found[k] = p
     defaults = {"stack": [run / "normtextures.zarr"],
                 "summary": [run / "normtextures.zarr" / "summary.json", run / "postprocess.json",
                             run / "postprocess_summary.json", run / "summary.json"],
-                "trade": [run / "codec_trade.json"]}
+                "trade": [run / "codec_trade.json"], "fidelity": [run / "fidelity.json"]}
     for k, cands in defaults.items():
-        if k not in found:
+        if found.get(k) is None:
             found[k] = next((c for c in cands if c.exists()), None)
     for k, v in override.items():
         if v is not None:
+            if not Path(v).exists():
+                notes.append(f"{k} {v} given on the command line does not exist")
             found[k] = Path(v)
-    return Artefacts(run=run, **{k: (v if v is not None and Path(v).exists() else None)
-                                 for k, v in found.items()})
+    return Artefacts(run=run, notes=notes, **{k: (v if v is not None and Path(v).exists() else None)
+                                              for k, v in found.items()})
 
 
 def _sampling(records):

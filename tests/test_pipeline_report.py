@@ -73,6 +73,7 @@ def test_report_all_sections_with_inputs(run):
     assert "per-view PCA, c=4" not in text  # only as a PNG; the note names the comparison
     assert "Per-view PCA columns" in text
     assert "<h2>Colour chart: CIEDE2000 per patch</h2>" in text
+    assert re.search(r"linear from green \(0\) to red \(\d+\.\d/255, the 99th percentile", text)  # the scale
 
 
 def test_report_absent_inputs_say_so(tmp_path):
@@ -125,3 +126,117 @@ def test_timeline_spreads_a_total_only_prediction(tmp_path):
     tl = timeline(read_journal(tmp_path / "r"))
     assert tl["predicted_is_even"] and tl["predicted_t_s"].tolist() == [15.0, 30.0]
     assert tl["predicted_named_s"]["scheduled_s"] == 20.0 and tl["n_frames_planned"] == 2
+
+
+def test_artefacts_json_paths_are_relative_to_the_run_from_any_cwd(run, tmp_path, monkeypatch):
+    (run.parent / "sample.btfz").write_bytes(b"x")
+    (run / "artefacts.json").write_text(json.dumps({"compressed": "../sample.btfz", "summary": "postprocess.json"}))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    art = find_artefacts(run)
+    assert art.compressed == run / "../sample.btfz" and art.summary == run / "postprocess.json"
+    assert art.notes == []
+
+
+def test_a_listed_artefact_that_is_missing_is_searched_for_and_the_report_says_so(run, tmp_path, monkeypatch):
+    # what `btfrig demo --out demo-out` used to write: paths relative to the demo's working directory
+    (run.parent / "sample.btf").write_bytes(b"x")
+    (run / "artefacts.json").write_text(json.dumps({"exported": "demo-out/demo-1/sample.btf",
+                                                    "summary": "demo-out/demo-1/run/postprocess.json",
+                                                    "trade": "demo-out/nowhere.json"}))
+    monkeypatch.chdir(tmp_path)
+    art = find_artefacts(run)
+    assert art.exported == run.parent / "sample.btf" and art.summary == run / "postprocess.json"
+    assert art.trade is None
+    assert any("exported" in n and "using" in n for n in art.notes)
+    assert any("nowhere.json" in n and "not there" in n for n in art.notes)
+    text = render_html(run)
+    assert "lists summary as demo-out/demo-1/run/postprocess.json, which is not there; using" in text
+    assert "no postprocess summary" not in text
+
+
+def test_difference_image_scales_small_errors_to_the_full_range():
+    # errors of 0 ... ~19/255, the demo's size: the old fixed 0-255 map left them all green
+    a = np.full((8, 32, 3), 0.5, np.float32)
+    b = a.copy()
+    b[..., 0] += np.linspace(0.0, 0.05, 32, dtype=np.float32)[None, :]
+    img, e = plots.difference_image(a, b)
+    assert 5 < e.max() < 40
+    assert img[..., 0].min() == 0 and img[..., 0].max() == 255  # green ... red used in full
+    assert img[..., 1].min() == 0 and img[..., 1].max() == 255
+    scale = plots.difference_scale([("r", a, [("b", b)])])
+    assert scale == pytest.approx(np.percentile(e, 99))
+    img2, _ = plots.difference_image(a, b, scale=2 * scale)  # an explicit scale: half way at most
+    assert 120 <= img2[..., 0].max() <= 135
+    assert plots.difference_scale([("r", a, [("a", a)])]) == 1.0  # exact: stays green, no division by 0
+
+
+def test_frame_trigger_times_count_every_bracket():
+    from btfrig.acquisition.plan import predict_run_time
+    from btfrig.acquisition.schedule import AxisModel
+    from btfrig.pipeline.rigtime import frame_trigger_times
+
+    model = AxisModel(("a",), np.array([10.0]), np.array([20.0]), np.array([0.2]), np.array([0.0]))
+    shots = [{"positions": {"a": float(x)}, "target": "sample", "lamp": True} for x in (0, 30, 30, 90)]
+    shots.append({"positions": None, "target": None, "lamp": False})
+    start = np.zeros(1)
+    for ex in ([0.05], [0.05, 0.4], [0.05, 0.4, 3.2]):
+        t = frame_trigger_times(model, shots, exposures_s=ex, transfer_s=1.5, start=start)
+        assert len(t) == len(shots) * len(ex) and np.all(np.diff(t) > 0)
+        total = t[-1] + ex[-1] + 1.5
+        assert total == pytest.approx(predict_run_time(model, shots, exposures_s=ex, transfer_s=1.5, start=start))
+    one = frame_trigger_times(model, shots, exposures_s=[0.05], transfer_s=1.5, start=start)
+    three = frame_trigger_times(model, shots, exposures_s=[0.05, 0.4, 3.2], transfer_s=1.5, start=start)
+    # every earlier shot takes two more exposures and downloads; the last frame waits for two more of its own
+    assert three[-1] - one[-1] == pytest.approx((len(shots) - 1) * (0.4 + 3.2 + 2 * 1.5) + 0.05 + 0.4 + 2 * 1.5)
+
+
+def _compressed_and_exported(tmp_path):
+    from btfrig.cli import main
+    from pipeline_synth import ring_dirs
+
+    dirs = ring_dirs((0, 45), (1, 4))
+    make_stack(tmp_path / "s.zarr", dirs, dirs)
+    btfz, btf = tmp_path / "s.btfz", tmp_path / "s.btf"
+    assert main(["compress", str(tmp_path / "s.zarr"), "--method", "pvpca", "--components", "1", "-o", str(btfz)]) == 0
+    assert main(["export", str(btfz), "--format", "ubo2014", "-o", str(btf), "--components", "2"]) == 0
+    return tmp_path / "s.zarr", btfz, btf
+
+
+def test_fidelity_reads_both_files_back_through_the_public_api(tmp_path, capsys):
+    import btfrig
+    from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines
+
+    stack, btfz, btf = _compressed_and_exported(tmp_path)
+    capsys.readouterr()
+    fid = compression_fidelity(stack, btfz, btf)
+    a, b, st = btfrig.open(btfz), btfrig.open(btf), open_stack(stack)
+    se_src = se_exp = 0.0
+    n = 0
+    for v in range(a.shape[0]):
+        for li in range(a.shape[1]):
+            x = a.slot_texture(v, li).astype(np.float64)
+            se_src += np.sum((x - st.view_slot(v)[li]) ** 2)
+            se_exp += np.sum((b.slot_texture(v, li) - x) ** 2)
+            n += x.size
+    assert fid["compressed"]["psnr_db"] == pytest.approx(20 * np.log10(1 / np.sqrt(se_src / n)), abs=1e-6)
+    assert fid["exported"]["psnr_db_vs_source"] == pytest.approx(20 * np.log10(1 / np.sqrt(se_exp / n)), abs=1e-6)
+    assert fid["compressed"]["ratio"] == pytest.approx(5 * 5 * 16 * 16 * 3 * 2 / btfz.stat().st_size)
+    assert fid["compressed"]["components"] == 1 and fid["shots_compared"] == 25
+    lines = fidelity_lines(fid)
+    assert "ratio" in lines[0] and "PSNR" in lines[0] and "Bonn reader" in lines[1]
+
+
+def test_report_cli_takes_the_exported_btf(run, tmp_path, capsys):
+    from btfrig.cli import main
+
+    _, btfz, btf = _compressed_and_exported(tmp_path)
+    # the synthetic run's stack has 11 views x 5 lights; the files are 5 x 5: the report must not mix them up,
+    # so point --stack at the files' own stack
+    out = tmp_path / "r.html"
+    assert main(["report", str(run), "-o", str(out), "--stack", str(tmp_path / "s.zarr"), "--btf", str(btfz),
+                 "--exported", str(btf)]) == 0
+    text = out.read_text()
+    assert "<td>exported .btf</td><td>" + str(btf) + "</td>" in text
+    assert "read back with btfrig&#x27;s Bonn reader: PSNR" in text

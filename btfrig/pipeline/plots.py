@@ -15,6 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from btfrig.frames import angles_from_dir
 
@@ -93,6 +94,8 @@ def plot_sampling(view_dirs, light_dirs, status) -> bytes:
     ax.imshow(status, cmap=cmap, vmin=-0.5, vmax=2.5, interpolation="nearest", aspect="auto")
     ax.set_xlabel("light index")
     ax.set_ylabel("view index")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     counts = [int((status == s).sum()) for s in range(3)]
     ax.set_title("shots: " + ", ".join(f"{n} {_STATUS_NAMES[s]}" for s, n in reversed(list(enumerate(counts)))),
                  fontsize=9)
@@ -116,21 +119,31 @@ def plot_timeline(actual_t_s, *, predicted_t_s=None, events=(), xlabel="time sin
     xlabel : str
         The x axis label (which clock the times are on).
     """
-    fig = Figure(figsize=(9, 3.6))
-    ax = fig.add_subplot(1, 1, 1)
     a = np.sort(np.asarray(actual_t_s, np.float64))
+    p = None if predicted_t_s is None or not len(predicted_t_s) else np.asarray(predicted_t_s, np.float64)
+    paired = p is not None and len(p) == len(a)
+    fig = Figure(figsize=(9, 5.0 if paired else 3.6))
+    grid = fig.add_gridspec(2 if paired else 1, 1, height_ratios=(3, 1.3) if paired else (1,), hspace=0.08)
+    ax = fig.add_subplot(grid[0])
     ax.step(a / 60, np.arange(1, len(a) + 1), where="post", label=f"measured ({len(a)} frames)", color="#1f77b4")
-    if predicted_t_s is not None and len(predicted_t_s):
-        p = np.asarray(predicted_t_s, np.float64)
+    if p is not None:
         ax.plot(p / 60, np.arange(1, len(p) + 1), "--", color="#7f7f7f", label=f"predicted ({len(p)} planned frames)")
     for t, label in events:
         ax.axvline(t / 60, color="#d62728", lw=0.8, alpha=0.7)
         ax.text(t / 60, 0.98, f" {label}", rotation=90, va="top", fontsize=7, color="#d62728",
                 transform=ax.get_xaxis_transform())
-    ax.set_xlabel(xlabel)
     ax.set_ylabel("frames done")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
+    if paired:  # the curves overlap when the prediction is good: show their gap frame by frame
+        ax.tick_params(labelbottom=False)
+        ax2 = fig.add_subplot(grid[1], sharex=ax)
+        ax2.plot(a / 60, p - a, color="#2ca02c", lw=1)
+        ax2.axhline(0, color="k", lw=0.6)
+        ax2.set_ylabel("predicted -\nmeasured [s]", fontsize=8)
+        ax2.grid(alpha=0.3)
+        ax = ax2
+    ax.set_xlabel(xlabel)
     return png_bytes(fig)
 
 

@@ -66,7 +66,9 @@ def _table(rows: list[dict]) -> str:
 def _fmt_s(s):
     if s is None:
         return "unknown"
-    return f"{s:.1f} s ({s / 3600:.2f} h)" if s >= 60 else f"{s:.2f} s"
+    if s >= 3600:
+        return f"{s:.0f} s ({s / 3600:.2f} h)"
+    return f"{s:.1f} s ({s / 60:.1f} min)" if s >= 60 else f"{s:.2f} s"
 
 
 def _section(title, fn):

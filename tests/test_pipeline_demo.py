@@ -51,30 +51,53 @@ def test_missing_config_is_a_clear_error(tmp_path):
 @pytest.mark.slow
 @pytest.mark.mitsuba
 @pytest.mark.skipif(not CONFIG.exists(), reason="configs/sim-rig.yaml not present")
-def test_tiny_demo_end_to_end(tmp_path, monkeypatch):
-    """The real chain (simulated rig + Mitsuba, postprocess, pvpca, UBO2014 export, report), tiny."""
-    monkeypatch.chdir(ROOT)
-    csv = tmp_path / "tiny.csv"
-    csv.write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n40,240\n")
-    log = tmp_path / "progress.txt"
-    with open(log, "w") as stream:
-        res = demo.run_demo(out=tmp_path / "out", sampling=str(csv), resolution=16, spp=2, brackets=1,
-                            material="plaster", config=CONFIG, stall_s=300.0, stream=stream)
-    progress = log.read_text()
-    for stage in ("measure", "postprocess", "compress", "export", "trade", "report"):
+def test_tiny_demo_end_to_end_from_another_directory(tmp_path):
+    """The real chain (simulated rig + Mitsuba, postprocess, pvpca, UBO2014 export, report), tiny,
+    run as a user runs it: the command line, from a directory outside the checkout, with a
+    relative ``--out``. Every section of the report has content."""
+    import os
+    import subprocess
+
+    (tmp_path / "tiny.csv").write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n40,240\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-m", "btfrig.cli", "demo", "--out", "demo-out", "--sampling", "tiny.csv",
+                           "--resolution", "16", "--spp", "2", "--brackets", "1", "--material", "plaster",
+                           "--components", "2", "--config", str(CONFIG)],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    progress = proc.stderr
+    for stage in ("measure", "postprocess", "compress", "export", "fidelity", "trade", "report"):
         assert f"[{stage}] done" in progress, progress
+    assert re.search(r"sample\.btfz: pvpca, 2 components, \d+ bytes, ratio \d+\.\d\d:1 .*PSNR \d+\.\d dB", progress)
+    assert re.search(r"sample\.btf: .*Bonn reader: PSNR \d+\.\d dB vs sample\.btfz", progress)
+    res = {k: tmp_path / v for k, v in json.loads(proc.stdout).items() if k != "seconds"}
+    assert not Path(json.loads(proc.stdout)["dir"]).is_absolute()
     for k in ("stack", "compressed", "exported", "report"):
-        assert Path(res[k]).exists(), k
+        assert res[k].exists(), k
+    manifest = json.loads((res["run"] / "artefacts.json").read_text())
+    for k, v in manifest.items():  # relative to the run, whatever the working directory was
+        assert v is not None and not Path(v).is_absolute() and (res["run"] / v).exists(), (k, v)
     import btfrig
 
     btf = btfrig.open(res["compressed"])
     assert btf.shape[:2] == (4, 4) and btf.resolution == (16, 16)
-    html = Path(res["report"]).read_text()
+    fid = json.loads((res["run"] / "fidelity.json").read_text())
+    assert fid["compressed"]["ratio"] > 1.0 and fid["compressed"]["components"] == 2
+    html = res["report"].read_text()
+    assert "Not available" not in html and 'class="absent"' not in html
+    assert "<td>none</td>" not in html
+    sections = re.split(r"<h2>", html)[1:]
+    assert len(sections) == 9
+    for sec in sections:
+        title, body = sec.split("</h2>", 1)
+        assert len(re.sub(r"<[^>]+>", "", body).strip()) > 20 or "<img" in body, title
+    assert "simulated clock" in html and "against the measured rig time" in html
+    assert "read back with btfrig&#x27;s Bonn reader" in html
     imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', html)
-    assert len(imgs) >= 6 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in imgs)
-    info = json.loads((Path(res["dir"]) / "demo.json").read_text())
-    assert set(info["timings_s"]) >= {"measure", "postprocess", "compress", "export", "report"}
-    trade = json.loads((Path(res["run"]) / "codec_trade.json").read_text())
+    assert len(imgs) == 6 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in imgs)
+    info = json.loads((res["dir"] / "demo.json").read_text())
+    assert set(info["timings_s"]) >= {"measure", "postprocess", "compress", "export", "fidelity", "report"}
+    trade = json.loads((res["run"] / "codec_trade.json").read_text())
     assert any(r["codec"] == "pvpca" and "rmse" in r for r in trade["rows"])
     print(f"tiny demo: {info['total_s']:.0f} s", file=sys.stderr)
 

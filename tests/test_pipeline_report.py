@@ -240,3 +240,13 @@ def test_report_cli_takes_the_exported_btf(run, tmp_path, capsys):
     text = out.read_text()
     assert "<td>exported .btf</td><td>" + str(btf) + "</td>" in text
     assert "read back with btfrig&#x27;s Bonn reader: PSNR" in text
+
+
+def test_a_sped_up_run_without_a_simulated_clock_is_not_compared(tmp_path):
+    from btfrig.pipeline.rigtime import rig_time
+
+    fast, _, _ = make_run(tmp_path / "fast", time_scale=1000.0)
+    real, _, _ = make_run(tmp_path / "real")
+    rt = rig_time(fast, read_journal(fast))
+    assert rt["clock"] == "wall clock" and rt["comparable"] is False and rt["relative_error"] is None
+    assert rig_time(real, read_journal(real))["comparable"] is True

@@ -137,6 +137,9 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
             if rt["relative_error"] is not None:
                 txt += f", {_pct(rt['relative_error'])} against the measured rig time"
             txt += "."
+        if not rt["comparable"]:
+            txt += (" This simulated run's frames carry no simulated clock (<code>sim_time_s</code>) and it ran "
+                    "sped up, so the times above are wall time, not rig time, and are not compared.")
         txt += "</p><p class=\"note\">"
         if tl["predicted_total_s"] is not None:
             txt += (f"The plan record's own figure (made before the auto-exposure, one exposure per shot): "
@@ -160,7 +163,9 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
             return _absent("no compressed BTF file (run `btfrig compress`, or pass --btf)")
         fid = json.loads(art.fidelity.read_text()) if art.fidelity is not None else None
         computed = ""
-        if fid is None or (art.exported is not None and "exported" not in fid):
+        stale = fid is not None and (fid.get("compressed", {}).get("file") != art.compressed.name or (
+            art.exported is not None and (fid.get("exported") or {}).get("file") != art.exported.name))
+        if fid is None or stale:  # none, or it describes other files than the ones shown here
             if st is None:
                 return _absent("no fidelity.json and no normtexture stack to measure the files against")
             if np.prod(st.shape[:4]) > FIDELITY_MAX_TEXELS:

@@ -131,17 +131,21 @@ def rig_time(run_dir, records) -> dict:
         warm-up, auto-exposure: rig time before the first frame), ``measured_frames_s`` (first
         trigger to the last frame's download), ``predicted`` (:func:`predicted_frames` or
         None), ``predicted_t_s`` (its trigger times shifted to start at the first measured
-        frame), ``relative_error`` (predicted / measured - 1, or None).
+        frame), ``relative_error`` (predicted / measured - 1, or None), ``comparable`` (False for a
+        sped-up simulated run whose frames carry no ``sim_time_s``: its wall time is not rig time).
     """
     t, clock = measured_rig_times(records)
     pred = predicted_frames(run_dir, records)
+    start = next((r for r in records if r.get("type") == "start"), {}) or {}
+    scaled = clock == "wall clock" and start.get("time_scale") not in (None, 1, 1.0)
     out = {"measured_t_s": t, "clock": clock, "before_first_s": float(t[0]) if len(t) else None,
-           "measured_frames_s": None, "predicted": pred, "predicted_t_s": None, "relative_error": None}
+           "measured_frames_s": None, "predicted": pred, "predicted_t_s": None, "relative_error": None,
+           "comparable": not scaled}  # a sped-up simulation without sim_time_s: wall time is not rig time
     if len(t):
         tail = pred["last_frame_s"] if pred else 0.0
         out["measured_frames_s"] = float(t[-1] - t[0] + tail)
     if pred is not None and len(pred["trigger_s"]):
         out["predicted_t_s"] = pred["trigger_s"] - pred["trigger_s"][0] + (t[0] if len(t) else 0.0)
-        if out["measured_frames_s"] and len(t) == pred["n_frames"]:
+        if out["measured_frames_s"] and len(t) == pred["n_frames"] and not scaled:
             out["relative_error"] = (pred["total_s"] - pred["trigger_s"][0]) / out["measured_frames_s"] - 1.0
     return out

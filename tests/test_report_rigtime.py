@@ -1,0 +1,38 @@
+"""The report's schedule section on a demo-sized simulated run: prediction against the simulated clock.
+
+The run is the demo's 13-direction scheme (169 sample shots plus calibration) on the
+simulated rig with the planar stand-in renderer and a bracket of three exposures (the
+auto-exposure is made to bracket by a strict underexposure limit). The plan record's own
+figure ignores the brackets; :func:`btfrig.pipeline.rigtime.rig_time` counts every frame.
+"""
+
+import pytest
+
+from acq_testing import tiny_config
+from btfrig.pipeline.demo import demo_sampling_csv
+from btfrig.pipeline.reportdata import read_journal, timeline
+from btfrig.pipeline.rigtime import rig_time
+
+#: The stated tolerance: predicted rig time of the frames within 2 % of the simulated clock's.
+TOLERANCE = 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_prediction_counts_every_frame_and_matches_the_simulated_clock(tmp_path):
+    from btfrig.cli import main
+
+    cfg = tiny_config(tmp_path, time_scale=1e5, acquisition={
+        "exposure": {"max_brackets": 3, "underexposed_level": 0.45, "underexposed_max_frac": 0.0}})
+    run = tmp_path / "run"
+    assert main(["measure", str(cfg), "--out", str(run), "--sampling", str(demo_sampling_csv(tmp_path / "s.csv")),
+                 "--quiet"]) == 0
+    records = read_journal(run)
+    rt = rig_time(run, records)
+    pred = rt["predicted"]
+    assert rt["clock"] == "simulated clock" and pred["n_brackets"] == 3
+    assert pred["n_frames"] == len(rt["measured_t_s"]) > 3 * 169
+    assert abs(rt["relative_error"]) < TOLERANCE, rt["relative_error"]
+    # the plan record's own figure (one exposure per shot) is far off: what the report used to compare
+    assert timeline(records)["predicted_total_s"] < 0.5 * rt["measured_frames_s"]
+    assert rt["before_first_s"] > 0  # homing and auto-exposure happen before the first frame

@@ -135,7 +135,7 @@ def test_artefacts_json_paths_are_relative_to_the_run_from_any_cwd(run, tmp_path
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     art = find_artefacts(run)
-    assert art.compressed == run / "../sample.btfz" and art.summary == run / "postprocess.json"
+    assert art.compressed == run.parent / "sample.btfz" and art.summary == run / "postprocess.json"
     assert art.notes == []
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -89,7 +90,7 @@ def find_artefacts(run_dir, **override) -> Artefacts:
         if v is None or k not in KINDS:
             continue
         p = Path(v)
-        p = p if p.is_absolute() else run / p
+        p = p if p.is_absolute() else Path(os.path.normpath(run / p))  # run/../sample.btfz -> sample.btfz
         if not p.exists():
             alt = _search_run(run, Path(v).name)
             if alt is not None:

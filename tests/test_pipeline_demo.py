@@ -117,3 +117,10 @@ def test_a_failing_stage_names_its_log(tmp_path):
             pytest.raises(demo.StageFailed, match=r"stage export failed \(exit 3\)") as exc:
         demo._run_stage("export", argv, logs=tmp_path / "logs", stream=stream)
     assert "boom" in str(exc.value) and "export.log" in str(exc.value)
+
+
+def test_default_components_compress_the_demo_and_too_many_are_warned_about():
+    assert demo.components_warning(demo.DEFAULTS["components"], 13) is None  # the demo's 13 lights
+    assert demo.components_warning(demo.FULL["components"], 81) is None  # --full: H2's 81 lights
+    assert "not compressed" in demo.components_warning(16, 13)
+    assert demo.components_warning(13, 13) is not None and demo.components_warning(12, 13) is None

@@ -40,7 +40,7 @@ from btfrig.pipeline.progress import Progress, fmt_duration
 
 log = logging.getLogger(__name__)
 
-__all__ = ["run_demo", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed"]
+__all__ = ["run_demo", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed", "components_warning"]
 
 #: Default settings: finish well inside 15 minutes on 2 cores.
 DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0,
@@ -95,6 +95,14 @@ def _derive_config(src: Path, dest: Path, *, material: str, resolution: int, spp
     acq.setdefault("exposure", {})["max_brackets"] = int(brackets)
     atomic_write_bytes(dest, yaml.safe_dump(data, sort_keys=False).encode())
     return dest
+
+
+def components_warning(components: int, n_lights: int) -> str | None:
+    """Why ``components`` per-view PCA components leave ``n_lights`` lights uncompressed, or None."""
+    if int(components) >= int(n_lights):
+        return (f"{components} components for {n_lights} lights: the per-view PCA is then exact and the file "
+                "is not compressed (pass --components below the number of lights)")
+    return None
 
 
 def _run_relative(path, run: Path) -> str | None:
@@ -231,10 +239,9 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     compressed = d / "sample.btfz"
     from btfrig.stackformat import open_stack
 
-    n_lights = open_stack(stack).shape[1]
-    if int(base["components"]) >= n_lights:
-        stream.write(f"btfrig demo: warning: {base['components']} components for {n_lights} lights: the per-view "
-                     "PCA is then exact and the file is not compressed\n")
+    warning = components_warning(base["components"], open_stack(stack).shape[1])
+    if warning:
+        stream.write(f"btfrig demo: warning: {warning}\n")
     timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
                                                               "--components", base["components"], "-o", compressed),
                                      logs=logs, stream=stream)

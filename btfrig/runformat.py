@@ -16,7 +16,9 @@ can therefore leave at most an unreferenced frame or a truncated last journal li
 Frames are keyed by ``(shot, bracket_index)``; ``shot`` is the index of the shot in
 the ``plan`` record. A frame is *verified* when its ``shot`` record exists and the file
 it names exists with the recorded sha256. The last verified record of a key wins (a
-resumed run may re-capture a frame whose file was lost).
+resumed run may re-capture a frame whose file was lost). A ``fault`` record with
+``superseded: [[shot, bracket_index], ...]`` (a failed capture-time pose check) unverifies
+those frames until a later ``shot`` record retakes them.
 """
 
 from __future__ import annotations
@@ -288,6 +290,12 @@ class Run:
         verified: dict = {}
         bad: dict = {}
         for r in self.records:
+            if r["type"] == "fault" and isinstance(r.get("superseded"), list):
+                # a failed pose check: these frames were taken at a wrong pose; a later record retakes them
+                for k in r["superseded"]:
+                    if isinstance(k, list) and len(k) == 2:
+                        verified.pop((k[0], k[1]), None)
+                continue
             if r["type"] != "shot":
                 continue
             key = (r["shot"], r.get("bracket_index", 0))

@@ -165,7 +165,8 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
             print(f"btfrig: paused: cannot connect: {exc}; fix it, then run: btfrig resume {writer.run_dir}",
                   file=sys.stderr)
             return EXIT_CODES["paused"]
-        engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle)
+        engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle,
+                        shot_check=_pose_check(cfg, acq))
         if exposure_rec is not None:
             engine.exposures = exposure_rec["exposures"]
         engine.total_frames = len(shots) * max(len(engine.exposures), 1)
@@ -184,6 +185,16 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
             rig.close()
         writer.close()
         _close_debug_log(debug)
+
+
+def _pose_check(cfg, acq):
+    """The engine's ``shot_check``: the holder-marker pose check (None when ``pose_check.enabled`` is off)."""
+    pc = acq["pose_check"]
+    if not pc["enabled"]:
+        return None
+    from btfrig.postprocess.posecheck import pose_checker
+
+    return pose_checker(cfg.data, tolerance_deg=pc["tolerance_deg"], min_markers=pc["min_markers"])
 
 
 def _report(engine, writer) -> int:

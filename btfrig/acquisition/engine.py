@@ -17,6 +17,17 @@ rig's clock); the download then continues while the next move runs, and the fram
 ``shot`` record is written when the download has finished, the file is renamed into place
 and it parses as a TIFF/DNG. The camera is single-buffered: a capture waits for the
 previous download.
+
+Faults no device reports (an open-loop axis that lost steps): an injected ``shot_check``
+(:class:`ShotCheck`; the program wires the holder-marker pose check of
+:mod:`btfrig.postprocess.posecheck`, the engine imports no postprocessing) looks at every
+``acquisition.pose_check.every_n``-th lit frame, and at the last lit frame before the target,
+the lamp or the run ends. A failed check journals a ``pose`` fault naming the shot, the
+commanded and measured view directions, the error and the frames taken since the last good
+check (``superseded``: :mod:`btfrig.runformat` no longer counts them as taken). The engine
+then re-homes the open-loop axes (``station.home_open_loop()``), retakes those frames (new
+files, ``retake`` in their records; the last record of a frame wins) and checks again; when
+nothing can be re-homed or the check fails again the run pauses, and ``resume`` retakes them.
 """
 
 from __future__ import annotations
@@ -27,14 +38,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 from btfrig.fileio import sha256_file
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Engine", "RigHandles", "PauseRun", "EXIT_CODES"]
+__all__ = ["Engine", "RigHandles", "PauseRun", "ShotCheck", "EXIT_CODES"]
 
 #: Process exit codes by exit status (SIGINT/SIGTERM use 130/143).
 EXIT_CODES = {"success": 0, "error": 1, "paused": 3, "aborted": 130}
@@ -46,6 +57,18 @@ class PauseRun(Exception):
     def __init__(self, message: str, *, device: str = "", kind: str = "fault", shot: int | None = None):
         super().__init__(message)
         self.message, self.device, self.kind, self.shot = message, device, kind, shot
+
+
+class ShotCheck(Protocol):
+    """What the engine asks of a frame it has journaled: ``check(path, view_dir) -> result``.
+
+    ``result`` has ``status`` (``"ok"``, ``"failed"`` or ``"unknown"``: no verdict, never an
+    alarm), ``error_deg`` and ``as_dict()`` (JSON-ready fields for the journal, with
+    ``commanded_view_dir`` and ``measured_view_dir``), as
+    :class:`btfrig.postprocess.posecheck.PoseCheck` has.
+    """
+
+    def __call__(self, path, view_dir): ...
 
 
 class _Abort(BaseException):
@@ -98,6 +121,7 @@ class _Pending:
     readback: dict | None
     attempt: int = 0
     sim_time_s: float | None = None  # simulated trigger time (the simulated rig only)
+    retake: int = 0  # > 0: a retake of a superseded frame (after a failed pose check)
 
 
 @dataclass
@@ -118,6 +142,8 @@ class Engine:
         For the progress line (frames already verified count as done).
     settle_for : callable
         ``settle_for(prev_positions, positions) -> seconds`` after a move (rig clock).
+    shot_check : ShotCheck, optional
+        Checks lit frames (module docstring); ``acq["pose_check"]["every_n"]`` sets how often.
     """
 
     writer: object
@@ -129,6 +155,7 @@ class Engine:
     done_frames: int = 0
     progress: bool = True
     settle_for: Callable = lambda prev, pos: 0.0
+    shot_check: Callable | None = None
     state: str = "idle"
     _prev_pos: dict | None = None
     _pending: _Pending | None = None
@@ -144,6 +171,10 @@ class Engine:
     exit_status: str | None = None
     message: str = ""
     _old_handlers: dict = field(default_factory=dict)
+    _window: list = field(default_factory=list)  # lit frames (shot, bracket, file) since the last good check
+    _unchecked: int = 0  # frames of the window not yet checked
+    _retaking: bool = False
+    _last_file: str | None = None  # the frame journaled last
 
     # -- signals -----------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -196,6 +227,7 @@ class Engine:
                 getattr(self, f"_do_{step.kind}")(step.args)
                 self._report_progress()
             self._finish_pending()
+            self._close_window()
             self.exit_status = "success"
         except PauseRun as exc:
             self.state = "paused"
@@ -248,6 +280,7 @@ class Engine:
         if a["target"] == self._target:
             return
         self._finish_pending()
+        self._close_window()
         self.rig.set_target(a["target"])
         self._target = a["target"]
 
@@ -255,6 +288,7 @@ class Engine:
         if a["on"] == self._lamp:
             return  # e.g. already on since the auto-exposure (a second ON would restart an HMI warm-up)
         self._finish_pending()
+        self._close_window()
         if a["on"]:
             try:
                 self._wait(self.rig.station.lamp_on(), None, "lamp warm-up")
@@ -358,9 +392,20 @@ class Engine:
         return ", ".join(f"{n} {readback.get(n, float('nan')) - v:+.3f}" for n, v in positions.items())
 
     # -- capture -----------------------------------------------------------------------------
-    def _capture(self, shot: dict, b: int, *, attempt: int):
+    def _frame_file(self, shot: int, b: int) -> str:
+        """The frame's run-relative name; ``shots/S_bB_rK.dng`` when an earlier file of it is
+        on disk (a superseded or unjournaled frame is kept, never overwritten)."""
         from btfrig.runformat import frame_name
 
+        name = frame_name(shot, b)
+        k = 0
+        while (self.writer.run_dir / name).exists():
+            k += 1
+            stem, ext = frame_name(shot, b).rsplit(".", 1)
+            name = f"{stem}_r{k}.{ext}"
+        return name
+
+    def _capture(self, shot: dict, b: int, *, attempt: int, retake: int = 0):
         self._check_abort()
         if shot["lamp"] and hasattr(self.rig.station, "lamp") and self.rig.station.lamp is not None:
             try:
@@ -369,14 +414,14 @@ class Engine:
                 self._fault(exc, shot["shot"])
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc), shot=shot["shot"]) from exc
         exp = self.exposures[b]
-        name = frame_name(shot["shot"], b)
+        name = self._frame_file(shot["shot"], b)
         sim = getattr(self.rig, "sim", None)
         n0 = None if sim is None else sim.clock.waits_started
         status = self.rig.camera.capture(exp["exposure_s"], exp["gain"], self.writer.run_dir / name)
         if sim is not None:  # the camera's worker starts its transfer at the trigger, not later
             sim.clock.wait_for_waiter(n0, done=lambda: status.done)
         self._pending = _Pending(shot, b, exp, status, name, self._pos, self._readback, attempt,
-                                 None if sim is None else round(sim.clock.now(), 6))
+                                 None if sim is None else round(sim.clock.now(), 6), retake)
         # the rig must hold still until the exposure is over; the download may overlap the next move
         self.rig.sleep(self.rig.trigger_latency_s + exp["exposure_s"])
         if status.done and not status.success:
@@ -415,10 +460,11 @@ class Engine:
             if p.shot["positions"] is not None and p.shot["positions"] != self._pos:
                 self._move(p.shot["positions"], sid)
                 self.rig.sleep(self._settle_for(p.shot["positions"]))
-            self._capture(p.shot, p.bracket_index, attempt=p.attempt + 1)
+            self._capture(p.shot, p.bracket_index, attempt=p.attempt + 1, retake=p.retake)
             self._finish_pending()
             return
         self._journal(p)
+        self._after_frame(p)
 
     def _journal(self, p: _Pending):
         s = p.shot
@@ -431,8 +477,102 @@ class Engine:
             gain=p.exposure["gain"], bracket_index=p.bracket_index, target=s["target"], lamp=s["lamp"],
             file=p.file, sha256=sha, commanded=p.commanded, readback=p.readback, attempt=p.attempt,
             **({} if p.sim_time_s is None else {"sim_time_s": p.sim_time_s}),
+            **({"retake": p.retake} if p.retake else {}),
             **{k: s[k] for k in ("requested_view_dir", "requested_light_dir", "pose_notes") if k in s})
         self.done_frames += 1
+        self._last_file = p.file
+
+    # -- pose check (faults no device reports) -------------------------------------------------
+    def _checkable(self, shot: dict) -> bool:
+        return self.shot_check is not None and bool(shot.get("lamp")) and shot.get("view_dir") is not None
+
+    def _after_frame(self, p: _Pending):
+        """Add a journaled lit frame to the window; check it when ``every_n`` frames are unchecked."""
+        if self._retaking or not self._checkable(p.shot):
+            return
+        self._window.append((p.shot, p.bracket_index, p.file))
+        self._unchecked += 1
+        if self._unchecked >= int((self.acq.get("pose_check") or {}).get("every_n", 1)):
+            self._check_window()
+
+    def _close_window(self):
+        """Check the window's last frame before the target or the lamp changes (or the run ends):
+        the frames of a window share both, so a retake needs no target or lamp change."""
+        if self._window and self._unchecked:
+            self._check_window()
+
+    def _check_window(self):
+        shot, _, file = self._window[-1]
+        self._unchecked = 0
+        res = self.shot_check(self.writer.run_dir / file, shot["view_dir"])
+        if res.status == "ok":
+            self._window.clear()
+        elif res.status == "failed":
+            self._pose_failed(res)
+        else:
+            log.debug("pose check of %s: no verdict (%s)", file, getattr(res, "reason", ""))
+
+    def _pose_fault(self, res, frames, what: str) -> str:
+        """Journal a ``pose`` fault superseding ``frames``; return its one-line message."""
+        sid = frames[-1][0]["shot"]
+        d = res.as_dict()
+        fmt = (lambda v: "(" + ", ".join(f"{x:.3f}" for x in v) + ")")
+        msg = (f"pose check{what}: shot {sid} was taken {res.error_deg:.1f} deg off the commanded view "
+               f"{fmt(d['commanded_view_dir'])} (measured {fmt(d['measured_view_dir'])}, limit "
+               f"{d['tolerance_deg']:g} deg); {len(frames)} frame(s) since the last good check superseded")
+        log.warning("%s", msg)
+        self.writer.append("fault", device="pose_check", kind="pose", message=msg, shot=sid,
+                           superseded=[[s["shot"], b] for s, b, _ in frames], **d)
+        self.done_frames -= len(frames)
+        return msg
+
+    def _pose_failed(self, res):
+        """Re-home the open-loop axes, retake the window's frames and check again (else pause)."""
+        frames, self._window = list(self._window), []
+        sid = frames[-1][0]["shot"]
+        msg = self._pose_fault(res, frames, "")
+        home = getattr(self.rig.station, "home_open_loop", None)
+        homed = []
+        if home is not None:
+            try:
+                homed = home()
+            except DeviceError as exc:
+                self._fault(exc, sid)
+                raise PauseRun(f"{msg}; re-homing failed ({exc}): check the axes; resume retakes them",
+                               device=exc.device, kind="pose", shot=sid) from exc
+        if not homed:
+            raise PauseRun(f"{msg}; no axis can be re-homed: check the axes' positions; resume retakes them",
+                           device="pose_check", kind="pose", shot=sid)
+        self._pos = self._prev_pos = None  # where the axes are is known again only after the next move
+        self.writer.append("fault", device=",".join(homed), kind="rehomed", shot=sid,
+                           message=f"re-homed {', '.join(homed)} after the pose check; retaking {len(frames)} frame(s)")
+        retaken = self._retake(frames)
+        shot, _, file = retaken[-1]
+        res2 = self.shot_check(self.writer.run_dir / file, shot["view_dir"])
+        if res2.status == "failed":
+            msg2 = self._pose_fault(res2, retaken, " after re-homing and retaking")
+            raise PauseRun(f"{msg2}: the axes lose position; check the rail for a stall or an obstruction; "
+                           "resume retakes them", device="pose_check", kind="pose", shot=sid)
+        if res2.status == "ok":
+            self._window.clear()
+        else:
+            self._window = retaken  # no verdict: the next good check vouches for them
+
+    def _retake(self, frames) -> list:
+        """Capture ``frames`` (shot, bracket, file) again, in order, as retakes; return the new ones."""
+        out = []
+        self._retaking = True
+        try:
+            for shot, b, _ in frames:
+                if shot["positions"] is not None and shot["positions"] != self._pos:
+                    self._move(shot["positions"], shot["shot"])
+                    self.rig.sleep(self._settle_for(shot["positions"]))
+                self._capture(shot, b, attempt=0, retake=1)
+                self._finish_pending()  # retries a failed download like any frame
+                out.append((shot, b, self._last_file))
+        finally:
+            self._retaking = False
+        return out
 
     def _fault(self, exc: BaseException, shot, *, retry=None):
         rec = {"device": getattr(exc, "device", ""), "kind": _fault_kind(exc), "message": str(exc), "shot": shot}

@@ -72,6 +72,18 @@ SCHEDULE = Section({
     "neighbours": Field(int, default=10, range=(2, 50), doc="candidate neighbours per shot for 2-opt/Or-opt"),
 })
 
+POSE_CHECK = Section({
+    "enabled": Field(bool, default=True,
+                     doc="check lit frames' camera pose against the commanded one from the holder's markers"),
+    "every_n": Field(int, default=1, range=(1, 100000),
+                     doc="check every n-th lit frame (and the last before a target or lamp change); a failure "
+                         "retakes every frame since the last good check"),
+    "tolerance_deg": Field(float, default=2.0, range=(0.1, 30.0),
+                           doc="largest accepted angle between measured and commanded view direction, deg"),
+    "min_markers": Field(int, default=4, range=(3, 8),
+                         doc="fewer holder markers visible (grazing views): no verdict, never an alarm"),
+}, doc="Capture-time pose check (btfrig.postprocess.posecheck): faults no device reports, e.g. lost steps.")
+
 ACQUISITION = Section({
     "sampling": Field(str, default="h1", doc="h1 | h2 | dome151 | path to a CSV of directions"),
     "seed": Field(int, default=0, doc="seed of everything random in the run (simulator, test shots)"),
@@ -86,6 +98,7 @@ ACQUISITION = Section({
                                 doc="largest allowed |commanded - read-back| per axis, axis units"),
     "torque_off_at_end": Field(bool, default=False,
                                doc="switch servo torque off at the end (false: hold the pose)"),
+    "pose_check": POSE_CHECK,
     "progress_every_s": Field(float, default=2.0, range=(0.05, 3600.0), doc="progress line interval"),
 }, doc="What to measure and how to expose it.")
 

@@ -277,6 +277,20 @@ class Station:
                 raise DeviceError(bus.name, f"torque {'on' if on else 'off'} did not take on {bad}")
         self._torque_on = bool(on)
 
+    def home_open_loop(self) -> list[str]:
+        """Home (``$H``) every open-loop controller (GRBL steppers) and return their device names.
+
+        A stepper that lost steps reports the commanded position while its carriage is elsewhere;
+        homing re-references it on its home switch. Servos with absolute encoders need no homing.
+        After this the axes stand at their home positions: the next move goes to the goal again.
+        """
+        homed = []
+        for name, dev in self.devices.items():
+            if isinstance(dev, GrblController):
+                dev.home()
+                homed.append(name)
+        return homed
+
     def stop_all(self) -> None:
         """Stop every axis where it is (motion only; the lamp is left as it is)."""
         for ax in self.axes.values():

@@ -175,6 +175,7 @@ class Engine:
     _unchecked: int = 0  # frames of the window not yet checked
     _retaking: bool = False
     _last_file: str | None = None  # the frame journaled last
+    pose_checks: dict = field(default_factory=lambda: {"ok": 0, "failed": 0, "unknown": 0})
 
     # -- signals -----------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -268,6 +269,8 @@ class Engine:
                "frames_total": self.total_frames}
         if self._abort_sig is not None:
             rec["signal"] = signal.Signals(self._abort_sig).name
+        if self.shot_check is not None:
+            rec["pose_checks"] = dict(self.pose_checks)
         self.writer.append("stop", **rec)
 
     def exit_code(self) -> int:
@@ -504,13 +507,18 @@ class Engine:
     def _check_window(self):
         shot, _, file = self._window[-1]
         self._unchecked = 0
-        res = self.shot_check(self.writer.run_dir / file, shot["view_dir"])
+        res = self._shot_check(file, shot)
         if res.status == "ok":
             self._window.clear()
         elif res.status == "failed":
             self._pose_failed(res)
         else:
             log.debug("pose check of %s: no verdict (%s)", file, getattr(res, "reason", ""))
+
+    def _shot_check(self, file: str, shot: dict):
+        res = self.shot_check(self.writer.run_dir / file, shot["view_dir"])
+        self.pose_checks[res.status] = self.pose_checks.get(res.status, 0) + 1
+        return res
 
     def _pose_fault(self, res, frames, what: str) -> str:
         """Journal a ``pose`` fault superseding ``frames``; return its one-line message."""
@@ -548,7 +556,7 @@ class Engine:
                            message=f"re-homed {', '.join(homed)} after the pose check; retaking {len(frames)} frame(s)")
         retaken = self._retake(frames)
         shot, _, file = retaken[-1]
-        res2 = self.shot_check(self.writer.run_dir / file, shot["view_dir"])
+        res2 = self._shot_check(file, shot)
         if res2.status == "failed":
             msg2 = self._pose_fault(res2, retaken, " after re-homing and retaking")
             raise PauseRun(f"{msg2}: the axes lose position; check the rail for a stall or an obstruction; "

@@ -175,7 +175,7 @@ def test_stall_after_rehoming_pauses_and_resume_retakes(tmp_path, capsys):
     out, rc, err = _measure(tmp_path, capsys, faults=STALL_ALWAYS)
     assert rc == 3, err
     lines = [x for x in err.splitlines() if x.startswith("btfrig: paused:")]
-    assert len(lines) == 1 and "pose check after re-homing" in lines[0] and f"btfrig resume {out}" in lines[0]
+    assert len(lines) == 1 and "again after re-homing rail_ctl" in lines[0] and f"btfrig resume {out}" in lines[0]
     recs = read_journal(out)
     pose = [r for r in recs if r["type"] == "fault" and r["kind"] == "pose"]
     assert len(pose) == 2 and recs[-1]["exit_status"] == "paused"
@@ -186,3 +186,21 @@ def test_stall_after_rehoming_pauses_and_resume_retakes(tmp_path, capsys):
     assert st.exit_status == "success" and not st.missing
     errors = _final_errors(out)
     assert not [e for e in errors if e[1] == "failed"], errors
+
+
+@pytest.mark.timeout(120)
+def test_stall_where_nothing_can_be_rehomed_pauses_with_the_frames_superseded(tmp_path, capsys, monkeypatch):
+    from btfrig.rig.station import Station
+
+    monkeypatch.setattr(Station, "home_open_loop", lambda self: [])  # a rig without a homing switch
+    out, rc, err = _measure(tmp_path, capsys, faults=STALL_ONCE)
+    assert rc == 3, err
+    lines = [x for x in err.splitlines() if x.startswith("btfrig: paused:")]
+    assert len(lines) == 1 and "no axis can be re-homed" in lines[0] and f"btfrig resume {out}" in lines[0]
+    recs = read_journal(out)
+    pose = [r for r in recs if r["type"] == "fault" and r["kind"] == "pose"]
+    assert len(pose) == 1 and not [r for r in recs if r["type"] == "fault" and r["kind"] == "rehomed"]
+    pause = [r for r in recs if r["type"] == "pause"]
+    assert len(pause) == 1 and pause[0]["kind"] == "pose" and pause[0]["shot"] == pose[0]["shot"]
+    missing = set(read_run(out).status().missing)
+    assert {tuple(k) for k in pose[0]["superseded"]} <= missing  # resume retakes them

@@ -520,25 +520,27 @@ class Engine:
         self.pose_checks[res.status] = self.pose_checks.get(res.status, 0) + 1
         return res
 
-    def _pose_fault(self, res, frames, what: str) -> str:
-        """Journal a ``pose`` fault superseding ``frames``; return its one-line message."""
+    def _pose_fault(self, res, frames) -> str:
+        """Journal a ``pose`` fault superseding ``frames``; return what was wrong, for the pause line."""
         sid = frames[-1][0]["shot"]
         d = res.as_dict()
         fmt = (lambda v: "(" + ", ".join(f"{x:.3f}" for x in v) + ")")
-        msg = (f"pose check{what}: shot {sid} was taken {res.error_deg:.1f} deg off the commanded view "
-               f"{fmt(d['commanded_view_dir'])} (measured {fmt(d['measured_view_dir'])}, limit "
-               f"{d['tolerance_deg']:g} deg); {len(frames)} frame(s) since the last good check superseded")
+        what = (f"shot {sid} was taken {res.error_deg:.1f} deg off the commanded view "
+                f"{fmt(d['commanded_view_dir'])} (measured {fmt(d['measured_view_dir'])}, limit "
+                f"{d['tolerance_deg']:g} deg)")
+        msg = f"pose check: {what}; {len(frames)} frame(s) since the last good check superseded"
         log.warning("%s", msg)
         self.writer.append("fault", device="pose_check", kind="pose", message=msg, shot=sid,
                            superseded=[[s["shot"], b] for s, b, _ in frames], **d)
         self.done_frames -= len(frames)
-        return msg
+        return what
 
     def _pose_failed(self, res):
         """Re-home the open-loop axes, retake the window's frames and check again (else pause)."""
         frames, self._window = list(self._window), []
         sid = frames[-1][0]["shot"]
-        msg = self._pose_fault(res, frames, "")
+        what = self._pose_fault(res, frames)
+        later = f"resume retakes {len(frames)} frame(s)"
         home = getattr(self.rig.station, "home_open_loop", None)
         homed = []
         if home is not None:
@@ -546,10 +548,10 @@ class Engine:
                 homed = home()
             except DeviceError as exc:
                 self._fault(exc, sid)
-                raise PauseRun(f"{msg}; re-homing failed ({exc}): check the axes; resume retakes them",
+                raise PauseRun(f"pose check: {what}; re-homing failed ({exc}): check the axes ({later})",
                                device=exc.device, kind="pose", shot=sid) from exc
         if not homed:
-            raise PauseRun(f"{msg}; no axis can be re-homed: check the axes' positions; resume retakes them",
+            raise PauseRun(f"pose check: {what}; no axis can be re-homed: check the axes' positions ({later})",
                            device="pose_check", kind="pose", shot=sid)
         self._pos = self._prev_pos = None  # where the axes are is known again only after the next move
         self.writer.append("fault", device=",".join(homed), kind="rehomed", shot=sid,
@@ -558,9 +560,10 @@ class Engine:
         shot, _, file = retaken[-1]
         res2 = self._shot_check(file, shot)
         if res2.status == "failed":
-            msg2 = self._pose_fault(res2, retaken, " after re-homing and retaking")
-            raise PauseRun(f"{msg2}: the axes lose position; check the rail for a stall or an obstruction; "
-                           "resume retakes them", device="pose_check", kind="pose", shot=sid)
+            what2 = self._pose_fault(res2, retaken)
+            raise PauseRun(f"pose check: {what2} again after re-homing {', '.join(homed)} and retaking "
+                           f"{len(retaken)} frame(s): the axes lose position; check the rail for a stall or an "
+                           f"obstruction ({later})", device="pose_check", kind="pose", shot=sid)
         if res2.status == "ok":
             self._window.clear()
         else:

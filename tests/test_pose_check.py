@@ -182,8 +182,13 @@ def test_stall_after_rehoming_pauses_and_resume_retakes(tmp_path, capsys):
     st = read_run(out).status()
     assert st.exit_status == "paused" and tuple(pose[-1]["superseded"][0]) in set(st.missing)
     assert main(["resume", str(out), "--quiet"]) == 0  # the rail fixed (the sim's faults cleared)
-    st = read_run(out).status()
+    run = read_run(out)
+    st = run.status()
     assert st.exit_status == "success" and not st.missing
+    final = {(r["shot"], r["bracket_index"]): r for r in run.shots()}
+    for s, b in pose[0]["superseded"]:  # retaken under a new name; the superseded frame is kept
+        assert final[(s, b)].get("retake") and final[(s, b)]["file"] != f"shots/{s:06d}_b{b}.dng"
+        assert (out / f"shots/{s:06d}_b{b}.dng").is_file()
     errors = _final_errors(out)
     assert not [e for e in errors if e[1] == "failed"], errors
 

@@ -146,7 +146,7 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
     return _execute(cfg, writer, plan["shots"], None, set(), time_scale=time_scale, faults=None, progress=progress)
 
 
-def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress) -> int:
+def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress, superseded=()) -> int:
     from btfrig.acquisition.plan import Step
     from btfrig.rig.kinematics import RigModel
 
@@ -166,7 +166,7 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
                   file=sys.stderr)
             return EXIT_CODES["paused"]
         engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle,
-                        shot_check=_pose_check(cfg, acq))
+                        shot_check=_pose_check(cfg, acq), superseded=set(superseded))
         if exposure_rec is not None:
             engine.exposures = exposure_rec["exposures"]
         engine.total_frames = len(shots) * max(len(engine.exposures), 1)
@@ -273,8 +273,10 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
     writer.append("resume", frames_done=len(done), frames_total=st.total, bad_files=st.bad_files,
                   keep_faults=keep_faults)
     faults = None if keep_faults else []
+    superseded = {(k[0], k[1]) for r in run.records if r["type"] == "fault"
+                  for k in (r.get("superseded") or []) if isinstance(k, list) and len(k) == 2}
     return _execute(snap, writer, run.plan, run.exposure, done, time_scale=time_scale, faults=faults,
-                    progress=progress)
+                    progress=progress, superseded=superseded - done)
 
 
 def run_status(run_dir) -> dict:

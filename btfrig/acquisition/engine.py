@@ -144,6 +144,8 @@ class Engine:
         ``settle_for(prev_positions, positions) -> seconds`` after a move (rig clock).
     shot_check : ShotCheck, optional
         Checks lit frames (module docstring); ``acq["pose_check"]["every_n"]`` sets how often.
+    superseded : set of (shot, bracket_index)
+        Frames a pose fault superseded before this process (``resume``): taken again as retakes.
     """
 
     writer: object
@@ -156,6 +158,7 @@ class Engine:
     progress: bool = True
     settle_for: Callable = lambda prev, pos: 0.0
     shot_check: Callable | None = None
+    superseded: set = field(default_factory=set)
     state: str = "idle"
     _prev_pos: dict | None = None
     _pending: _Pending | None = None
@@ -395,14 +398,15 @@ class Engine:
         return ", ".join(f"{n} {readback.get(n, float('nan')) - v:+.3f}" for n, v in positions.items())
 
     # -- capture -----------------------------------------------------------------------------
-    def _frame_file(self, shot: int, b: int) -> str:
-        """The frame's run-relative name; ``shots/S_bB_rK.dng`` when an earlier file of it is
-        on disk (a superseded or unjournaled frame is kept, never overwritten)."""
+    def _frame_file(self, shot: int, b: int, retake: int) -> str:
+        """The frame's run-relative name: ``shots/S_bB.dng``; a retake of a superseded frame gets the
+        first free ``shots/S_bB_rK.dng``, so the superseded frame is kept, never overwritten (the same
+        name otherwise: a retried or resumed capture repeats an uninterrupted run exactly)."""
         from btfrig.runformat import frame_name
 
         name = frame_name(shot, b)
         k = 0
-        while (self.writer.run_dir / name).exists():
+        while retake and (self.writer.run_dir / name).exists():
             k += 1
             stem, ext = frame_name(shot, b).rsplit(".", 1)
             name = f"{stem}_r{k}.{ext}"
@@ -417,7 +421,9 @@ class Engine:
                 self._fault(exc, shot["shot"])
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc), shot=shot["shot"]) from exc
         exp = self.exposures[b]
-        name = self._frame_file(shot["shot"], b)
+        if not retake and (shot["shot"], b) in self.superseded:
+            retake = 1  # superseded before a pause: resume retakes it
+        name = self._frame_file(shot["shot"], b, retake)
         sim = getattr(self.rig, "sim", None)
         n0 = None if sim is None else sim.clock.waits_started
         status = self.rig.camera.capture(exp["exposure_s"], exp["gain"], self.writer.run_dir / name)

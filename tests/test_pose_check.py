@@ -209,3 +209,18 @@ def test_stall_where_nothing_can_be_rehomed_pauses_with_the_frames_superseded(tm
     assert len(pause) == 1 and pause[0]["kind"] == "pose" and pause[0]["shot"] == pose[0]["shot"]
     missing = set(read_run(out).status().missing)
     assert {tuple(k) for k in pose[0]["superseded"]} <= missing  # resume retakes them
+
+
+def test_markers_too_small_for_a_verdict_are_unknown(renderer):
+    """At 128 x 96 px (sim-rig-fast.yaml) the markers are ~10 px and ArUco's corners biased: a
+    correctly posed frame may measure several degrees off, so the check must not judge it."""
+    from btfrig.sim.cameramodel import CameraModel
+    from btfrig.sim.planar import PlanarRenderer
+
+    cam = CameraModel(128, 96, 416.7, 416.7, 63.5, 47.5, (-0.04, 0.01, 0.0, 0.0, 0.0))
+    r = PlanarRenderer(cam, lamp={"spectrum": "D65", "temperature_k": 6500.0, "irradiance": 1.0})
+    for theta, phi in [(0, 0), (5, 90), (10, 0)]:  # >= 4 markers found, each ~10 px
+        v = dir_from_angles(np.deg2rad(theta), np.deg2rad(phi))
+        img = r.render(ShotGeometry(np.eye(4), _look_at(v), lamp_pos_world=np.array([0.6, 0.0, 1.6])))
+        res = check_pose(img, cam, v)
+        assert res.status == "unknown" and res.markers >= 4 and "px" in res.reason, res

@@ -274,6 +274,9 @@ class Engine:
             rec["signal"] = signal.Signals(self._abort_sig).name
         if self.shot_check is not None:
             rec["pose_checks"] = dict(self.pose_checks)
+            if self.pose_checks["unknown"] and not (self.pose_checks["ok"] or self.pose_checks["failed"]):
+                log.warning("pose check: none of %d checked frames gave a verdict (markers too few or too small "
+                            "in the images): this run's poses are unverified", self.pose_checks["unknown"])
         self.writer.append("stop", **rec)
 
     def exit_code(self) -> int:

@@ -62,20 +62,22 @@ def main(argv=None) -> int:
         run = read_run(tmp / "run-True")
         checks = read_journal(tmp / "run-True")[-1]["pose_checks"]
         cam = camera_from_config(run.config_data)
-        times, errs = [], []
+        times, cpu, errs = [], [], []
         lit = [r for r in run.shots() if r.get("lamp") and r.get("view_dir") is not None]
         for r in lit:
-            best = []
+            best, cpu_best = [], []
             for _ in range(a.repeat):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 res = check_pose(r["path"], cam, r["view_dir"])
                 best.append(time.perf_counter() - t)
+                cpu_best.append(time.process_time() - c)
             times.append(np.median(best))
+            cpu.append(np.median(cpu_best))
             if res.error_deg is not None:
                 errs.append(res.error_deg)
-    times = np.array(times) * 1e3
-    print(f"camera {a.width} px wide, {len(lit)} lit frames: check_pose median {np.median(times):.1f} ms, "
-          f"max {times.max():.1f} ms per frame")
+    times, cpu = np.array(times) * 1e3, np.array(cpu) * 1e3
+    print(f"camera {a.width} px wide, {len(lit)} lit frames: check_pose median {np.median(times):.1f} ms wall "
+          f"({np.median(cpu):.1f} ms CPU), max {times.max():.1f} ms wall per frame")
     print(f"verdicts in the run: {checks}; max error on correctly posed frames {max(errs):.2f} deg")
     print(f"measure wall time: check off {walls[False]:.1f} s, on {walls[True]:.1f} s")
     return 0

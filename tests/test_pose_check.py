@@ -224,3 +224,18 @@ def test_markers_too_small_for_a_verdict_are_unknown(renderer):
         img = r.render(ShotGeometry(np.eye(4), _look_at(v), lamp_pos_world=np.array([0.6, 0.0, 1.6])))
         res = check_pose(img, cam, v)
         assert res.status == "unknown" and res.markers >= 4 and "px" in res.reason, res
+
+
+@pytest.mark.timeout(120)
+def test_every_nth_check_retakes_every_frame_since_the_last_good_one(tmp_path, capsys):
+    out, rc, err = _measure(tmp_path, capsys, faults=STALL_ONCE, pose_check={"every_n": 4})
+    assert rc == 0, err
+    recs = read_journal(out)
+    pose = [r for r in recs if r["type"] == "fault" and r["kind"] == "pose"]
+    assert len(pose) == 1 and 1 < len(pose[0]["superseded"]) <= 4, pose
+    retakes = [[r["shot"], r["bracket_index"]] for r in recs if r["type"] == "shot" and r.get("retake")]
+    assert retakes == pose[0]["superseded"]  # in capture order
+    checks = recs[-1]["pose_checks"]
+    assert checks["failed"] == 1 and sum(checks.values()) < 16  # fewer checks than lit frames
+    errors = _final_errors(out)
+    assert not [e for e in errors if e[1] == "failed"], errors

@@ -165,7 +165,7 @@ def _remove_unstarted(writer) -> None:
     writer.close()  # releases the lock last
 
 
-def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress) -> int:
+def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress, superseded=()) -> int:
     from btfrig.acquisition.plan import Step
     from btfrig.rig.kinematics import RigModel
 
@@ -184,7 +184,8 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
             print(f"btfrig: paused: cannot connect: {exc}; fix it, then run: btfrig resume {writer.run_dir}",
                   file=sys.stderr)
             return EXIT_CODES["paused"]
-        engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle)
+        engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle,
+                        shot_check=_pose_check(cfg, acq), superseded=set(superseded))
         if exposure_rec is not None:
             engine.exposures = exposure_rec["exposures"]
         engine.total_frames = len(shots) * max(len(engine.exposures), 1)
@@ -203,6 +204,16 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
             rig.close()
         writer.close()
         _close_debug_log(debug)
+
+
+def _pose_check(cfg, acq):
+    """The engine's ``shot_check``: the holder-marker pose check (None when ``pose_check.enabled`` is off)."""
+    pc = acq["pose_check"]
+    if not pc["enabled"]:
+        return None
+    from btfrig.postprocess.posecheck import pose_checker
+
+    return pose_checker(cfg.data, tolerance_deg=pc["tolerance_deg"], min_markers=pc["min_markers"])
 
 
 def _report(engine, writer) -> int:
@@ -318,8 +329,10 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
         writer.close()
         raise
     faults = None if keep_faults else []
+    superseded = {(k[0], k[1]) for r in run.records if r["type"] == "fault"
+                  for k in (r.get("superseded") or []) if isinstance(k, list) and len(k) == 2}
     return _execute(snap, writer, run.plan, run.exposure, done, time_scale=time_scale, faults=faults,
-                    progress=progress)
+                    progress=progress, superseded=superseded - done)
 
 
 def run_status(run_dir) -> dict:

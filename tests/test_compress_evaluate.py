@@ -84,7 +84,7 @@ def test_bad_directions_and_interp(woven):
     btf = woven[0]
     with pytest.raises(ValueError, match="interp"):
         btf.texture([0, 0, 1], [0, 0, 1], interp="cubic")
-    with pytest.raises(ValueError, match="non-zero"):
+    with pytest.raises(ValueError, match="view_dir: zero-length"):
         btf.texture([0, 0, 0], [0, 0, 1])
 
 

@@ -29,7 +29,7 @@ from btfrig.errors import FileFormatError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAGIC", "BTFFileError", "write_btf", "save_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
+__all__ = ["MAGIC", "BTFFileError", "MissingFileError", "write_btf", "save_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
 
 MAGIC = b"BTFRIG\x00\x01"
 FORMAT = "btfrig-btf"
@@ -42,6 +42,10 @@ _DTYPES = {"float16", "float32", "float64", "int8", "uint8", "uint16", "int32", 
 
 class BTFFileError(FileFormatError):
     """A BTF file is damaged, truncated or not a BTF file (message: one line naming the file)."""
+
+
+class MissingFileError(BTFFileError, FileNotFoundError):
+    """The BTF file does not exist."""
 
 
 def _meta_from_attrs(attrs: dict) -> dict:
@@ -157,6 +161,10 @@ def _read(f: io.BufferedReader, size: int, name: str):
     shape = header.get("shape")
     if not (isinstance(shape, list) and len(shape) == 4 and all(isinstance(s, int) and 0 < s < 2**31 for s in shape)):
         _fail(name, f"bad shape {shape!r} in header")
+    # every codec stores at least one byte per texel (a mean, labels or factors): a texture the
+    # file cannot hold is a damaged header, refused before a decoder allocates it
+    if shape[2] * shape[3] > size:
+        _fail(name, f"shape {shape} claims {shape[2] * shape[3]} texels, more than a {size}-byte file can hold")
     table = header.get("arrays")
     if not isinstance(table, list):
         _fail(name, "header has no array table")
@@ -178,9 +186,14 @@ def _read(f: io.BufferedReader, size: int, name: str):
             _fail(name, f"array {e['name']!r} is truncated")
         if hashlib.sha256(b).hexdigest() != e["sha256"]:
             _fail(name, f"array {e['name']!r} checksum mismatch (damaged data)")
-        arrays[e["name"]] = np.frombuffer(b, dtype=np.dtype(e["dtype"]).newbyteorder("<")).reshape(e["shape"])
-    sampling = header.get("sampling") or {}
-    params = dict(header.get("params") or {})
+        a = np.frombuffer(b, dtype=np.dtype(e["dtype"]).newbyteorder("<")).reshape(e["shape"])
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            _fail(name, f"array {e['name']!r} holds non-finite values (damaged data)")
+        arrays[e["name"]] = a
+    sampling, params = header.get("sampling") or {}, header.get("params") or {}
+    if not (isinstance(sampling, dict) and isinstance(params, dict)):
+        _fail(name, "header fields 'sampling' and 'params' must be objects")
+    params = dict(params)
     V, L = shape[:2]
     for key, n in (("view_dir", V), ("light_dir", L)):
         try:
@@ -207,8 +220,8 @@ def _check_entry(name, e, size):
     if e.get("dtype") not in _DTYPES:
         _fail(name, f"array {an!r}: unsupported dtype {e.get('dtype')!r}")
     shp = e.get("shape")
-    if not (isinstance(shp, list) and all(isinstance(s, int) and 0 <= s < 2**40 for s in shp)):
-        _fail(name, f"array {an!r}: bad shape {shp!r}")
+    if not (isinstance(shp, list) and len(shp) <= 8 and all(isinstance(s, int) and 0 <= s <= size for s in shp)):
+        _fail(name, f"array {an!r}: bad shape {str(shp)[:80]} (a dimension longer than the file)")
     off, nb = e.get("offset"), e.get("nbytes")
     if not (isinstance(off, int) and isinstance(nb, int) and off >= 0 and nb >= 0):
         _fail(name, f"array {an!r}: bad offset/size")
@@ -226,9 +239,14 @@ def open_btf(path):
 
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such BTF file")
-    with open(path, "rb") as f:
-        first = f.read(1)
+        raise MissingFileError(f"{path}: no such BTF file")
+    if path.is_dir():
+        raise BTFFileError(f"{path}: is a directory, not a BTF file (.btfz or .btf)")
+    try:
+        with open(path, "rb") as f:
+            first = f.read(1)
+    except OSError as exc:
+        raise BTFFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if first == b"!":
         from btfrig.compress.ubo2014 import read_ubo2014  # noqa: PLC0415
 

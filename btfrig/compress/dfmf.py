@@ -6,9 +6,13 @@ RGB is converted to colour model 11 of ``btf.hh``: ``c0 = log(Y + eps)``,
 (V*L) x (H*W) matrix (rows ``view * L + light``, columns ``row * W + col``) factorized
 by a truncated SVD without mean: ``C_ch ~ U_ch @ SxV_ch^T``.
 
-Readers of UBO2014 files clamp decoded RGB to [0, 1]; to keep HDR data intact the
-encoder divides the input by ``rgb_scale`` (the data maximum, at least 1) and the
-decoder multiplies it back. ``rgb_scale`` travels in the file header.
+``colour_model`` (option) picks the channels: 11 (above, the Bonn files' model) or 0
+(plain linear RGB: each of R, G, B factorized as it is). Readers of UBO2014 files
+(``btf.hh``) clamp decoded RGB to [0, 1] in model 11 only; to keep HDR data intact the
+model-11 encoder divides the input by ``rgb_scale`` (the data maximum, at least 1; 1
+when the data fit in [0, 1]) and the decoder multiplies it back. Model 0 needs no
+scale (``rgb_scale`` is 1): public readers return its values as they are, and it keeps
+black shadows that the log of model 11 spends components on.
 """
 
 from __future__ import annotations
@@ -22,9 +26,11 @@ from btfrig.compress.fullpca import IN_MEMORY_LIMIT, truncated_svd
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DFMF", "rgb_to_model11", "model11_to_rgb", "YUV_TO_RGB", "RGB_TO_YUV", "EPS"]
+__all__ = ["DFMF", "rgb_to_model11", "model11_to_rgb", "YUV_TO_RGB", "RGB_TO_YUV", "EPS", "COLOUR_MODELS"]
 
 EPS = 1e-5
+#: colour models of the DFMF channels: 0 = linear RGB, 11 = log Y, U/Y, V/Y (btf.hh)
+COLOUR_MODELS = (0, 11)
 # btf.hh YUVToRGB rows (R, G, B) applied to (Y, U, V)
 YUV_TO_RGB = np.array([[1.0, 0.0, 1.13983], [1.0, -0.39465, -0.5806], [1.0, 2.03211, 0.0]])
 RGB_TO_YUV = np.linalg.inv(YUV_TO_RGB)
@@ -39,6 +45,11 @@ def rgb_to_model11(rgb):
     return np.stack([np.log(y + EPS), (yuv[..., 1] - EPS) / den, (yuv[..., 2] - EPS) / den], axis=-1)
 
 
+def _linear(rgb):
+    """Colour model 0: the channels are linear RGB as they are."""
+    return np.asarray(rgb, np.float32)
+
+
 def model11_to_rgb(c, *, clamp: bool = False):
     """Inverse of :func:`rgb_to_model11`, as ``btf.hh`` does it (``clamp`` to [0, 1] like its reader)."""
     c = np.asarray(c, np.float32)
@@ -50,29 +61,34 @@ def model11_to_rgb(c, *, clamp: bool = False):
 
 @register_codec("dfmf")
 class DFMF:
-    """DFMF codec. Options: ``components`` (per channel, int or 3 ints), ``dtype``, ``out_of_core``."""
+    """DFMF codec. Options: ``components`` (per channel, int or 3 ints), ``dtype``, ``out_of_core``,
+    ``colour_model`` (11: log-luminance, the default; 0: linear RGB)."""
 
     def encode(self, src, *, components=16, error_target=None, dtype="float16", out_of_core=None,
-               **_ignored) -> Encoded:
+               colour_model=11, **_ignored) -> Encoded:
         V, L, H, W = src.V, src.L, src.H, src.W
         ks = [int(components)] * 3 if np.isscalar(components) else [int(k) for k in components]
-        if len(ks) != 3:
-            raise ValueError(f"dfmf: components must be one int or three, not {components!r}")
+        if len(ks) != 3 or min(ks) < 1:
+            raise ValueError(f"dfmf: components must be one positive int or three, not {components!r}")
+        if colour_model not in COLOUR_MODELS:
+            raise ValueError(f"dfmf: colour_model must be one of {COLOUR_MODELS}, not {colour_model!r}")
+        to_channels = _linear if colour_model == 0 else rgb_to_model11
         if out_of_core is None:
             out_of_core = V * L * H * W * 3 > IN_MEMORY_LIMIT
         if out_of_core:
             src.check_finite()
             arr = src.dask()
-            scale = float(max(1.0, arr.max().compute()))
-            c11 = arr.map_blocks(lambda b: rgb_to_model11(b / scale).astype(np.float32), dtype=np.float32)
+            scale = float(max(1.0, arr.max().compute())) if colour_model == 11 else 1.0
+            c11 = arr.map_blocks(lambda b: to_channels(b / scale).astype(np.float32), dtype=np.float32)
         else:
             c11 = np.empty((V, L, H, W, 3), np.float32)
             scale = 1.0
             for v in range(V):
                 c11[v] = src.view_slot(v)
-                scale = max(scale, float(c11[v].max()))
+                if colour_model == 11:
+                    scale = max(scale, float(c11[v].max()))
             for v in range(V):
-                c11[v] = rgb_to_model11(c11[v] / scale)
+                c11[v] = to_channels(c11[v] / scale)
         arrays = {}
         for ch in range(3):
             X = c11[..., ch].reshape(V * L, H * W)
@@ -89,12 +105,17 @@ class DFMF:
             arrays[f"s{ch}"] = S.astype(np.float32)
             arrays[f"sxv{ch}"] = SxV.astype(sd)
         return Encoded("dfmf", (V, L, H, W), arrays,
-                       {"dtype": dtype, "components": ks, "rgb_scale": scale, "colour_model": 11})
+                       {"dtype": dtype, "components": ks, "rgb_scale": scale, "colour_model": colour_model})
 
     class Decoder:
         def __init__(self, enc: Encoded):
             self.shape = V, L, H, W = tuple(enc.shape)
             self.scale = np.float32(enc.params.get("rgb_scale", 1.0))
+            self.model = enc.params.get("colour_model", 11)
+            if self.model not in COLOUR_MODELS:
+                raise ValueError(f"dfmf: unsupported colour model {self.model!r} (readable: {COLOUR_MODELS})")
+            if not (np.isfinite(self.scale) and self.scale > 0):
+                raise ValueError(f"dfmf: rgb_scale {self.scale} is not a positive finite number")
             self.u = [np.asarray(enc.arrays[f"u{c}"], np.float32) for c in range(3)]
             self.sxv = [np.asarray(enc.arrays[f"sxv{c}"], np.float32) for c in range(3)]
             for c in range(3):
@@ -106,11 +127,14 @@ class DFMF:
         def texture(self, v: int, l: int) -> np.ndarray:
             V, L, H, W = self.shape
             c = np.stack([self.sxv[ch] @ self.u[ch][v * L + l] for ch in range(3)], axis=-1)
-            return (model11_to_rgb(c) * self.scale).reshape(H, W, 3)
+            return (self._rgb(c) * self.scale).reshape(H, W, 3)
+
+        def _rgb(self, c):
+            return np.asarray(c, np.float32) if self.model == 0 else model11_to_rgb(c)
 
         def texels(self, v, l, t) -> np.ndarray:
             V, L, H, W = self.shape
             t = texel_index(t, H, W)
             row = np.asarray(v, np.int64) * L + np.asarray(l, np.int64)
             c = np.stack([np.einsum("nk,nk->n", self.u[ch][row], self.sxv[ch][t]) for ch in range(3)], -1)
-            return model11_to_rgb(c) * self.scale
+            return self._rgb(c) * self.scale

@@ -9,25 +9,81 @@ Directions between the measured ones are interpolated (``interp=``):
   query; queries outside the hull (beyond the last ring) are moved radially onto it.
 
 View and light are interpolated independently and combined by the product of weights.
-Directions are sample-local unit vectors (:mod:`btfrig.frames`); ``uv`` is in [0, 1]^2
-with ``u`` along +x (column) and ``v`` along +y (row 0 is the top edge, v = 1).
+Directions are sample-local vectors pointing away from the surface (:mod:`btfrig.frames`;
+any positive length); ``uv`` is in [0, 1]^2 with ``u`` along +x (column) and ``v`` along +y
+(row 0 is the top edge, v = 1).
+
+Queries are checked: a direction on or below the horizon (z <= 0), not finite, of zero
+length or whose length overflows is refused with a :class:`QueryError` (a ``ValueError``
+and a :class:`~btfrig.errors.BtfrigError`) naming the argument, e.g. ``light_dir[3]: below
+the horizon (z = -0.2)``. Decoded values are clamped at zero by default (``clamp=False``
+keeps the raw decode, which a PCA with few components can make slightly negative).
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import ConvexHull, Delaunay
 
-from btfrig.compress.codecs import blas_threads, decoder
+from btfrig.compress.codecs import Encoded, blas_threads, decoder
+from btfrig.errors import BtfrigError, FileFormatError
+from btfrig.frames import dir_from_angles
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BTF", "direction_weights", "INTERPOLATIONS"]
+__all__ = ["BTF", "QueryError", "direction_weights", "check_directions", "INTERPOLATIONS"]
 
 INTERPOLATIONS = ("nearest", "nearest4", "barycentric")
 _CHUNK = 1 << 15
+
+
+class QueryError(BtfrigError, ValueError):
+    """A query (direction, texture coordinate, interpolation) that cannot be evaluated; names the argument."""
+
+
+def check_directions(d: ArrayLike, what: str) -> np.ndarray:
+    """Query directions ``d`` (3,) or (N, 3) as unit vectors (N, 3) above the horizon.
+
+    Raises
+    ------
+    QueryError
+        Naming the argument and the row (``what[i]`` for an (N, 3) array): not a 3-vector,
+        not finite, zero length, a length that overflows float64, or z <= 0 (on or below
+        the horizon: the BTF is measured over the upper hemisphere only).
+    """
+    try:
+        a = np.asarray(d, np.float64)
+    except (TypeError, ValueError):
+        raise QueryError(f"{what}: not an array of numbers ({str(d)[:60]})") from None
+    if a.ndim not in (1, 2) or a.shape[-1] != 3:
+        raise QueryError(f"{what}: expected a 3-vector or an (N, 3) array, got shape {a.shape}")
+    flat = a.reshape(-1, 3)
+
+    def at(i):
+        return f"{what}[{i}]" if a.ndim == 2 else what
+
+    bad = np.flatnonzero(~np.isfinite(flat).all(axis=1))
+    if len(bad):
+        raise QueryError(f"{at(bad[0])}: not finite ({flat[bad[0]].tolist()})")
+    with np.errstate(over="ignore"):
+        n = np.linalg.norm(flat, axis=1)
+    bad = np.flatnonzero(n == 0)
+    if len(bad):
+        raise QueryError(f"{at(bad[0])}: zero-length direction")
+    bad = np.flatnonzero(~np.isfinite(n))
+    if len(bad):
+        raise QueryError(f"{at(bad[0])}: length overflows ({flat[bad[0]].tolist()}); pass a unit vector")
+    u = flat / n[:, None]
+    bad = np.flatnonzero(u[:, 2] <= 0)
+    if len(bad):
+        z = float(u[bad[0], 2])
+        where = "on" if z == 0 else "below"
+        raise QueryError(f"{at(bad[0])}: {where} the horizon (z = {z:.3g}); directions need z > 0")
+    return u
 
 
 def _unit(d, what):
@@ -96,16 +152,27 @@ def direction_weights(query, measured, *, interp="nearest4"):
 
 
 class BTF:
-    """A decoded BTF: ``texture``, ``eval`` and the measured-slot accessors.
+    """A decoded BTF: ``texture``, ``eval``, ``texture_deg`` and the measured-slot accessors.
+
+    Returned by ``btfrig.open(path)``. Values are linear reflectance factors (see ``meta``),
+    clamped at zero unless ``clamp=False``.
 
     Attributes
     ----------
     view_dir, light_dir : ndarray (V, 3), (L, 3) float64, sample-local unit vectors (measured)
     shape : (V, L, H, W)
     method : str; meta : dict (units, colour space, pixels_per_mm, provenance)
+
+    Examples
+    --------
+    >>> import btfrig                                     # doctest: +SKIP
+    >>> btf = btfrig.open("sample.btfz")                  # doctest: +SKIP
+    >>> img = btf.texture([0, 0, 1], [0.5, 0, 0.866])     # (H, W, 3) float32
+    >>> img = btf.texture_deg(0, 0, 30, 0)                # the same, by angles in degrees
+    >>> rgb = btf.eval([[0.5, 0.5]], [0, 0, 1], [0, 0, 1])  # (1, 3) at the centre texel
     """
 
-    def __init__(self, encoded, *, meta=None, path=None):
+    def __init__(self, encoded: Encoded, *, meta: dict | None = None, path: str | Path | None = None):
         self.encoded = encoded
         self.method = encoded.method
         self.shape = tuple(encoded.shape)
@@ -118,21 +185,61 @@ class BTF:
         self._li = _Interpolator(self.light_dir)
 
     @property
-    def resolution(self):
+    def resolution(self) -> tuple[int, int]:
+        """(H, W) texels."""
         return self.shape[2], self.shape[3]
 
-    def slot_texture(self, v: int, l: int) -> np.ndarray:
-        """The reconstructed normtexture of measured shot (view slot ``v``, light ``l``): (H, W, 3) float32."""
+    def _decoded(self, x: np.ndarray, what: str, clamp: bool) -> np.ndarray:
+        if not np.all(np.isfinite(x)):
+            raise FileFormatError(f"{self.path or 'BTF'}: {what} decodes to non-finite values (damaged file)")
+        return np.maximum(x, 0, out=x) if clamp else x
+
+    def slot_texture(self, v: int, l: int, *, clamp: bool = True) -> np.ndarray:
+        """The reconstructed normtexture of measured shot (view slot ``v``, light ``l``): (H, W, 3) float32.
+
+        ``clamp`` (default) sets negative values of the decode to 0.
+        """
         V, L = self.shape[:2]
         if not (0 <= v < V and 0 <= l < L):
             raise IndexError(f"shot (view {v}, light {l}) outside {V} x {L}")
         with blas_threads():
-            return self._dec.texture(int(v), int(l))
+            x = np.array(self._dec.texture(int(v), int(l)), np.float32)
+        return self._decoded(x, f"shot (view {v}, light {l})", clamp)
 
-    def texture(self, view_dir, light_dir, *, interp="nearest4") -> np.ndarray:
-        """The texture (H, W, 3) float32 seen from ``view_dir`` lit from ``light_dir`` (sample-local)."""
-        iv, wv = self._vi.weights(np.reshape(view_dir, (1, 3)), interp)
-        il, wl = self._li.weights(np.reshape(light_dir, (1, 3)), interp)
+    def _interp(self, interp: str) -> None:
+        if interp not in INTERPOLATIONS:
+            raise QueryError(f"interp: must be one of {INTERPOLATIONS}, not {interp!r}")
+
+    def texture(self, view_dir: ArrayLike, light_dir: ArrayLike, *, interp: str = "nearest4",
+                clamp: bool = True) -> np.ndarray:
+        """The texture seen from ``view_dir`` lit from ``light_dir``.
+
+        Parameters
+        ----------
+        view_dir, light_dir : array_like (3,)
+            Sample-local directions pointing away from the surface, z > 0 (any positive length).
+        interp : {"nearest", "nearest4", "barycentric"}
+            How measured directions are blended (module docstring).
+        clamp : bool
+            Set negative values of the decode to 0 (default); ``False`` keeps the raw decode.
+
+        Returns
+        -------
+        ndarray (H, W, 3) float32, linear reflectance factor; row 0 is the top edge.
+
+        Raises
+        ------
+        QueryError
+            A direction on or below the horizon, not finite, zero or overflowing (the message
+            names the argument), or an unknown ``interp``.
+        """
+        self._interp(interp)
+        vd, ld = check_directions(view_dir, "view_dir"), check_directions(light_dir, "light_dir")
+        for what, d in (("view_dir", vd), ("light_dir", ld)):
+            if len(d) != 1:
+                raise QueryError(f"{what}: texture() takes one direction, got {len(d)} (use eval for many)")
+        iv, wv = self._vi.weights(vd, interp)
+        il, wl = self._li.weights(ld, interp)
         H, W = self.resolution
         out = np.zeros((H, W, 3), np.float32)
         with blas_threads():
@@ -141,25 +248,74 @@ class BTF:
                     w = wv[0, a] * wl[0, b]
                     if w > 0:
                         out += np.float32(w) * self._dec.texture(int(iv[0, a]), int(il[0, b]))
-        return out
+        return self._decoded(out, f"texture(view_dir={vd[0].round(4).tolist()}, light_dir="
+                                  f"{ld[0].round(4).tolist()})", clamp)
 
-    def eval(self, uv, view_dir, light_dir, *, interp="nearest4") -> np.ndarray:
-        """Values (N, 3) float32 at texture coordinates ``uv`` (N, 2) for directions (N, 3) each.
+    def texture_deg(self, view_theta: float, view_phi: float, light_theta: float, light_phi: float, *,
+                    interp: str = "nearest4", clamp: bool = True) -> np.ndarray:
+        """:meth:`texture` by angles in degrees: polar angle ``theta`` from the normal (0 <= theta < 90),
+        azimuth ``phi`` from +x towards +y (the :mod:`btfrig.frames` convention).
 
-        ``uv`` is clamped to [0, 1] and looked up at the nearest texel.
+        Examples
+        --------
+        >>> btf.texture_deg(0, 0, 45, 90)  # doctest: +SKIP  frontal view, light 45 deg towards +y
         """
-        uv = np.asarray(uv, np.float64).reshape(-1, 2)
-        vd = np.broadcast_to(np.asarray(view_dir, np.float64).reshape(-1, 3), (len(uv), 3))
-        ld = np.broadcast_to(np.asarray(light_dir, np.float64).reshape(-1, 3), (len(uv), 3))
-        if not np.all(np.isfinite(uv)):
-            raise ValueError("eval: uv must be finite")
+        dirs = []
+        for name, theta, phi in (("view", view_theta, view_phi), ("light", light_theta, light_phi)):
+            t, p = float(theta), float(phi)
+            if not (np.isfinite(t) and np.isfinite(p)):
+                raise QueryError(f"{name}_theta/{name}_phi: angles must be finite (got {theta}, {phi})")
+            if not 0 <= t < 90:
+                raise QueryError(f"{name}_theta: {t} deg is {'on' if t == 90 else 'outside'} the hemisphere; "
+                                 "need 0 <= theta < 90")
+            dirs.append(dir_from_angles(np.radians(t), np.radians(p)))
+        return self.texture(dirs[0], dirs[1], interp=interp, clamp=clamp)
+
+    def eval(self, uv: ArrayLike, view_dir: ArrayLike, light_dir: ArrayLike, *, interp: str = "nearest4",
+             clamp: bool = True) -> np.ndarray:
+        """Values at texture coordinates ``uv`` (N, 2) seen from / lit from one direction (3,) or one per
+        point (N, 3).
+
+        ``uv`` is clamped to [0, 1] and looked up at the nearest texel. ``clamp`` (default) sets
+        negative values of the decode to 0.
+
+        Returns
+        -------
+        ndarray (N, 3) float32
+
+        Raises
+        ------
+        QueryError
+            ``uv`` not finite or of the wrong shape, a direction on or below the horizon, not
+            finite, zero or overflowing (the message names the argument and row), an unknown
+            ``interp``.
+        """
+        self._interp(interp)
+        try:
+            uv = np.asarray(uv, np.float64)
+        except (TypeError, ValueError):
+            raise QueryError(f"uv: not an array of numbers ({str(uv)[:60]})") from None
+        if uv.shape[-1:] != (2,) or uv.ndim > 2:
+            raise QueryError(f"uv: expected (2,) or (N, 2), got shape {uv.shape}")
+        uv = uv.reshape(-1, 2)
+        bad = np.flatnonzero(~np.isfinite(uv).all(axis=1))
+        if len(bad):
+            raise QueryError(f"uv[{bad[0]}]: not finite ({uv[bad[0]].tolist()})")
+        n = len(uv)
+        dirs = []
+        for what, d in (("view_dir", view_dir), ("light_dir", light_dir)):
+            u = check_directions(d, what)
+            if len(u) not in (1, n):
+                raise QueryError(f"{what}: {len(u)} directions for {n} texture coordinates (need 1 or {n})")
+            dirs.append(np.broadcast_to(u, (n, 3)))
+        vd, ld = dirs
         H, W = self.resolution
         col = np.clip(np.floor(uv[:, 0] * W), 0, W - 1).astype(np.int64)
         row = np.clip(np.floor((1 - uv[:, 1]) * H), 0, H - 1).astype(np.int64)
         t = row * W + col
-        out = np.empty((len(uv), 3), np.float32)
+        out = np.empty((n, 3), np.float32)
         with blas_threads():
-            for s in range(0, len(uv), _CHUNK):
+            for s in range(0, n, _CHUNK):
                 sl = slice(s, s + _CHUNK)
                 iv, wv = self._vi.weights(vd[sl], interp)
                 il, wl = self._li.weights(ld[sl], interp)
@@ -169,8 +325,8 @@ class BTF:
                         w = (wv[:, a] * wl[:, b]).astype(np.float32)
                         acc += w[:, None] * self._dec.texels(iv[:, a], il[:, b], t[sl])
                 out[sl] = acc
-        return out
+        return self._decoded(out, f"eval at {n} points", clamp)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         V, L, H, W = self.shape
         return f"BTF({self.method}, {V} views x {L} lights, {H}x{W} texels, path={self.path})"

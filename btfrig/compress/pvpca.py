@@ -150,8 +150,8 @@ class PerViewPCA:
             self.shape = V, L, H, W = tuple(enc.shape)
             a = enc.arrays
             self.ncomp = np.asarray(a["ncomp"], np.int64)
-            if self.ncomp.shape != (V,):
-                raise ValueError(f"pvpca: ncomp has shape {self.ncomp.shape}, expected ({V},)")
+            if self.ncomp.shape != (V,) or self.ncomp.min(initial=0) < 0:
+                raise ValueError(f"pvpca: ncomp must be ({V},) counts >= 0, got shape {self.ncomp.shape}")
             self.offs = np.concatenate([[0], np.cumsum(self.ncomp)])
             self.mean = load(a, "mean").reshape(V, H * W, 3)
             C = np.asarray(a["comps"])

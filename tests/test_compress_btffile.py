@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import btfrig
-from btfrig.compress.btffile import BTFFileError, MAGIC, read_btf, save_btf, write_btf
-from btfrig.compress.codecs import encode
+from btfrig.compress.btffile import BTFFileError, MAGIC, open_btf, read_btf, save_btf, write_btf
+from btfrig.compress.codecs import Encoded, encode
 from compress_helpers import small_btf
 
 
@@ -83,8 +83,11 @@ def _rewrite_header(data: bytes, mutate) -> bytes:
 
 
 @pytest.mark.parametrize("mutate, match", [
-    (lambda h: h["arrays"][1].update(shape=[2**39, 2**39]), "do not match shape"),
-    (lambda h: h["arrays"][1].update(shape=[10**12], nbytes=2 * 10**12), "past the end"),
+    (lambda h: h["arrays"][1].update(shape=[2**39, 2**39]), "longer than the file"),
+    # a header that claims 10^6 x 10^6 texels (texture() would allocate 10.9 TiB)
+    (lambda h: h.update(shape=h["shape"][:2] + [10**6, 10**6]), "more than a .*-byte file can hold"),
+    (lambda h: h["arrays"][1].update(shape=[10**12], nbytes=2 * 10**12), "longer than the file"),
+    (lambda h: h["arrays"][-1].update(offset=h["file_size"] - 1), "past the end"),
     (lambda h: h["arrays"][1].update(offset=-5), "bad offset"),
     (lambda h: h["arrays"][2].update(offset=h["arrays"][1]["offset"]), "overlap|checksum"),
     (lambda h: h["arrays"][1].update(dtype="object"), "unsupported dtype"),
@@ -119,3 +122,31 @@ def test_write_is_atomic_on_error(tmp_path, btf_path):
     with pytest.raises(ValueError):
         write_btf(p, bad)
     assert p.read_bytes() == b"old" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_valid_checksums_claiming_a_huge_texture_are_refused(tmp_path):
+    # zero-component DFMF factors hold no bytes, so every checksum of a 10^6 x 10^6 claim is valid
+    d = [[0, 0, 1], [0.5, 0, 0.866]]
+    arrays = {}
+    for c in range(3):
+        arrays.update({f"u{c}": np.zeros((4, 0), np.float16), f"s{c}": np.zeros(0, np.float32),
+                       f"sxv{c}": np.zeros((10**12, 0), np.float16)})
+    enc = Encoded("dfmf", (2, 2, 10**6, 10**6), arrays, {"view_dir": d, "light_dir": d, "rgb_scale": 1.0})
+    p = write_btf(tmp_path / "huge.btfz", enc)
+    with pytest.raises(BTFFileError, match="huge.btfz: .*10\\^?.*texels|more than"):
+        open_btf(p)
+
+
+def test_non_finite_values_with_valid_checksums_are_refused(tmp_path, btf_path):
+    _, enc = btf_path
+    arrays = {k: np.array(a) for k, a in enc.arrays.items()}
+    name = next(k for k, a in arrays.items() if a.dtype.kind == "f" and a.size)
+    arrays[name].reshape(-1)[0] = np.nan
+    p = write_btf(tmp_path / "nan.btfz", Encoded(enc.method, enc.shape, arrays, enc.params))
+    with pytest.raises(BTFFileError, match=f"nan.btfz: array '{name}' holds non-finite"):
+        open_btf(p)
+
+
+def test_a_directory_is_not_a_btf_file(tmp_path):
+    with pytest.raises(BTFFileError, match="is a directory"):
+        open_btf(tmp_path)

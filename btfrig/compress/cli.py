@@ -1,15 +1,28 @@
-"""``btfrig compress``, ``btfrig export`` and ``btfrig inspect``."""
+"""``btfrig compress``, ``btfrig export`` and ``btfrig inspect``.
+
+A user's mistake (a bad count, an output path that is a directory or another kind of file, a
+file that is not a BTF, a full disk, a stack without a usable shot) ends in one line naming the
+path or the option (a :class:`~btfrig.errors.BtfrigError`), never a traceback. Outputs are
+written atomically: a failed write leaves no partial file under the final name and an
+existing output untouched.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import logging
 import time
 from pathlib import Path
 
+import numpy as np
+
+from btfrig.errors import ConfigError, DiskFullError, OutputExistsError, UnusableOutputError
+
 log = logging.getLogger(__name__)
 
-__all__ = ["register", "resolve_stack"]
+__all__ = ["register", "resolve_stack", "check_output", "writing", "check_usable"]
 
 
 def resolve_stack(path) -> Path:
@@ -22,14 +35,81 @@ def resolve_stack(path) -> Path:
     return p
 
 
+def _positive(value, option: str) -> int:
+    if value is None or int(value) < 1:
+        raise ConfigError(f"{option}: must be a positive integer (got {value})")
+    return int(value)
+
+
+def check_output(path, kind: str) -> Path:
+    """Refuse an output path that exists and is not a finished output of ``kind`` ("btfz" | "ubo2014").
+
+    A finished output of the same kind (it reads back) may be replaced: the new file is written
+    beside it and renamed over it when complete.
+    """
+    from btfrig.compress.btffile import read_btf  # noqa: PLC0415
+    from btfrig.compress.ubo2014 import read_ubo2014  # noqa: PLC0415
+    from btfrig.errors import FileFormatError  # noqa: PLC0415
+
+    p = Path(path)
+    if p.is_dir():
+        raise OutputExistsError(f"{p}: is a directory; -o names the output file")
+    if p.exists() or p.is_symlink():
+        if not p.is_file():
+            raise OutputExistsError(f"{p}: exists and is not a regular file; not touched")
+        try:
+            (read_btf if kind == "btfz" else read_ubo2014)(p)
+        except FileFormatError:
+            what = "btfrig .btfz" if kind == "btfz" else "UBO2014 .btf"
+            raise OutputExistsError(f"{p}: exists and is not a {what} file; not overwritten "
+                                    "(remove it or choose another -o)") from None
+    if not p.parent.is_dir():
+        raise ConfigError(f"{p}: the output's directory {p.parent} does not exist")
+    return p
+
+
+@contextlib.contextmanager
+def writing(path):
+    """Turn an OS error while writing ``path`` into one line; ENOSPC / EDQUOT is a :class:`DiskFullError`."""
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, (DiskFullError, OutputExistsError)):
+            raise
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise DiskFullError(f"{path}: disk full while writing; nothing was written under that name "
+                                "(an existing file is untouched). Free space and rerun") from None
+        raise ConfigError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def check_usable(stack, name) -> None:
+    """Refuse a stack without a usable shot, or with a view slot none of whose shots is usable."""
+    ok = np.asarray(stack.shot_ok[...], bool)
+    if not ok.any():
+        raise UnusableOutputError(f"{name}: no usable shot (all {ok.size} shots are missing or flagged); "
+                                  "check the run's postprocess.json for why, fix the rig and measure again")
+    empty = np.flatnonzero(~ok.any(axis=1))
+    if len(empty):
+        raise UnusableOutputError(f"{name}: view slot(s) {empty.tolist()[:10]} have no usable shot "
+                                  f"({len(empty)} of {ok.shape[0]}); remeasure those views (btfrig resume) first")
+
+
 def cmd_compress(args) -> int:
     from btfrig.compress.btffile import save_btf  # noqa: PLC0415
     from btfrig.compress.codecs import encode, raw_nbytes  # noqa: PLC0415
     from btfrig.stackformat import open_stack  # noqa: PLC0415
 
-    stack = open_stack(resolve_stack(args.stack))
-    opts = {"components": args.components, "dtype": args.dtype}
+    components = _positive(args.components, "--components")
+    if args.clusters is not None:
+        _positive(args.clusters, "--clusters")
+    out = check_output(args.output, "btfz")
+    path = resolve_stack(args.stack)
+    stack = open_stack(path)
+    check_usable(stack, path)
+    opts = {"components": components, "dtype": args.dtype}
     if args.error_target is not None:
+        if not args.error_target > 0:
+            raise ConfigError(f"--error-target: must be positive (got {args.error_target})")
         opts["error_target"] = args.error_target
     if args.transform:
         opts["transform"] = args.transform
@@ -37,8 +117,8 @@ def cmd_compress(args) -> int:
         opts["clusters"] = args.clusters
     t0 = time.perf_counter()
     enc = encode(stack, method=args.method, **opts)
-    out = Path(args.output)
-    save_btf(enc, out, attrs=stack.attrs)
+    with writing(out):
+        save_btf(enc, out, attrs=stack.attrs)
     size = out.stat().st_size
     print(f"{out}: {args.method}, {size} bytes, ratio {raw_nbytes(enc.shape) / size:.2f}:1 "
           f"(vs float16 stack), {time.perf_counter() - t0:.1f} s")
@@ -47,20 +127,22 @@ def cmd_compress(args) -> int:
 
 def cmd_export(args) -> int:
     from btfrig.compress.btffile import open_btf  # noqa: PLC0415
-    from btfrig.compress.codecs import DecodedSource, encode  # noqa: PLC0415
-    from btfrig.compress.ubo2014 import write_ubo2014  # noqa: PLC0415
+    from btfrig.compress.export import export_ubo2014  # noqa: PLC0415
 
     if args.format != "ubo2014":
-        raise ValueError(f"unknown export format {args.format!r} (supported: ubo2014)")
+        raise ConfigError(f"--format: unknown export format {args.format!r} (supported: ubo2014)")
+    components = _positive(args.components, "--components")
+    out = check_output(args.output, "ubo2014")
     btf = open_btf(args.file)
-    enc = btf.encoded
-    if enc.method != "dfmf":
-        # UBO2014 holds DFMF only: transcode the decoded textures, view slot by view slot
-        log.info("transcoding %s -> dfmf (%d components per channel)", enc.method, args.components)
-        src = DecodedSource(btf._dec, view_dir=btf.view_dir, light_dir=btf.light_dir, name=str(args.file))
-        enc = encode(src, method="dfmf", components=args.components, dtype="float16")
-    write_ubo2014(args.output, enc, meta=btf.meta)
-    print(f"{args.output}: UBO2014 DFMF, {Path(args.output).stat().st_size} bytes")
+    with writing(out):
+        res = export_ubo2014(btf, out, colour_model=args.colour_model, components=components)
+    tried = ", ".join(f"model {m}: {p:.2f} dB" for m, p in sorted(res.psnr_db.items()))
+    print(f"{out}: UBO2014 DFMF, colour model {res.colour_model}, {out.stat().st_size} bytes; "
+          f"PSNR against {args.file} as public readers decode it: {res.psnr_db[res.colour_model]:.2f} dB"
+          + (f" ({tried})" if len(res.psnr_db) > 1 else ""))
+    if res.rgb_scale != 1.0:
+        print(f"  values are stored divided by rgb_scale = {res.rgb_scale:.6g} (model 11 clamps to [0, 1]): "
+              "multiply what other readers return by it (in the file's measurement-setup string and XML)")
     return 0
 
 
@@ -101,20 +183,23 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("compress", help="compress a normtexture stack into a BTF file")
     p.add_argument("stack", metavar="STACK_OR_RUN", help="normtexture stack (.zarr) or run directory")
     p.add_argument("--method", default="pvpca", help="pvpca | fullpca | clusterpca | pvcluster | dfmf")
-    p.add_argument("--components", type=int, default=16, help="components (per slot/cluster/channel)")
+    p.add_argument("--components", type=int, default=16, help="components (per slot/cluster/channel), >= 1")
     p.add_argument("--error-target", type=float, default=None,
                    help="RMSE per value (reflectance units): fewer components where the data allows")
     p.add_argument("--dtype", default="float16", choices=("float16", "float32"))
     p.add_argument("--transform", default=None, choices=("linear", "log"), help="pvpca only")
     p.add_argument("--clusters", type=int, default=None, help="clusterpca / pvcluster")
-    p.add_argument("-o", "--output", required=True, help="output .btfz file")
+    p.add_argument("-o", "--output", required=True, help="output .btfz file (replaced only if it is one)")
     p.set_defaults(func=cmd_compress)
 
     p = subparsers.add_parser("export", help="export a BTF file to another format (Bonn UBO2014 .btf)")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--format", default="ubo2014", choices=("ubo2014",))
-    p.add_argument("--components", type=int, default=16, help="DFMF components when transcoding")
-    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--components", type=int, default=16, help="DFMF components per channel when transcoding")
+    p.add_argument("--colour-model", default="auto", choices=("auto", "0", "11"),
+                   help="UBO2014 colour model: 0 linear RGB, 11 log-luminance (clamped to [0, 1] by readers); "
+                        "auto: the one with the higher PSNR against FILE")
+    p.add_argument("-o", "--output", required=True, help="output .btf file (replaced only if it is one)")
     p.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("inspect", help="describe a BTF file (.btfz or .btf)")

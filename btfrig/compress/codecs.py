@@ -139,18 +139,24 @@ class Source:
 
 
 class DecodedSource(Source):
-    """A :class:`Source` whose view slots are reconstructed by a decoder (for transcoding)."""
+    """A :class:`Source` whose view slots are reconstructed by a decoder (for transcoding).
 
-    def __init__(self, dec, *, view_dir, light_dir, name="decoded", attrs=None):
-        self.stack, self.data, self.dec = None, None, dec
-        self.shape5 = (*dec.shape, 3)
-        self.V, self.L, self.H, self.W = dec.shape
+    ``dec`` is a decoder (``dec.texture(v, l)``, ``dec.shape``) or a function ``(v, l) -> (H, W, 3)``
+    with ``shape`` given (e.g. ``BTF.slot_texture``, which clamps at zero).
+    """
+
+    def __init__(self, dec, *, view_dir, light_dir, name="decoded", attrs=None, shape=None):
+        self.stack, self.data = None, None
+        self.texture = dec if callable(dec) else dec.texture
+        shape = tuple(shape if shape is not None else dec.shape)
+        self.shape5 = (*shape, 3)
+        self.V, self.L, self.H, self.W = shape
         self.view_dir = _dirs(view_dir, self.V, f"{name}: view_dir")
         self.light_dir = _dirs(light_dir, self.L, f"{name}: light_dir")
         self.name, self.attrs = name, dict(attrs or {})
 
     def view_slot(self, v: int) -> np.ndarray:
-        return np.stack([self.dec.texture(v, l) for l in range(self.L)]).astype(np.float32)
+        return np.stack([self.texture(v, l) for l in range(self.L)]).astype(np.float32)
 
 
 def _dirs(d, n, what):

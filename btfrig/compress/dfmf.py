@@ -129,6 +129,14 @@ class DFMF:
             c = np.stack([self.sxv[ch] @ self.u[ch][v * L + l] for ch in range(3)], axis=-1)
             return (self._rgb(c) * self.scale).reshape(H, W, 3)
 
+        def reader_texture(self, v: int, l: int) -> np.ndarray:
+            """Shot ``(v, l)`` as public UBO2014 readers (``btf.hh``) return it, times ``rgb_scale``:
+            model 11 is clamped to [0, 1] before the scale, model 0 is returned as it is."""
+            V, L, H, W = self.shape
+            c = np.stack([self.sxv[ch] @ self.u[ch][v * L + l] for ch in range(3)], axis=-1)
+            rgb = np.asarray(c, np.float32) if self.model == 0 else model11_to_rgb(c, clamp=True)
+            return (rgb * self.scale).reshape(H, W, 3)
+
         def _rgb(self, c):
             return np.asarray(c, np.float32) if self.model == 0 else model11_to_rgb(c)
 

@@ -1,0 +1,100 @@
+"""Export to Bonn UBO2014 ``.btf`` with a measured fidelity: the colour model is chosen by PSNR.
+
+UBO2014 files hold DFMF factors in one of two colour models (:mod:`~btfrig.compress.dfmf`):
+0 (linear RGB, returned by public readers as it is) and 11 (log-luminance, clamped to
+[0, 1] by ``btf.hh``; HDR data are divided by ``rgb_scale``). :func:`export_ubo2014`
+transcodes a BTF into the model asked for, or into both (``"auto"``) and keeps the one
+whose decode, as a public reader returns it (times the documented ``rgb_scale``), is
+closer to the source BTF: PSNR against the source's (clamped) decode, peak = its maximum.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from btfrig.compress.codecs import DecodedSource, Encoded, decoder, encode
+from btfrig.compress.ubo2014 import write_ubo2014
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ExportResult", "export_ubo2014", "reader_psnr", "COLOUR_MODEL_CHOICES"]
+
+COLOUR_MODEL_CHOICES = ("auto", "0", "11")
+
+
+@dataclass
+class ExportResult:
+    """What :func:`export_ubo2014` wrote: the chosen model, its ``rgb_scale`` and PSNR per model tried."""
+
+    path: Path
+    colour_model: int
+    rgb_scale: float
+    psnr_db: dict = field(default_factory=dict)  # {model: dB}
+    components: list = field(default_factory=list)
+
+
+def reader_psnr(btf, enc: Encoded) -> float:
+    """PSNR (dB) of ``enc`` decoded as a public UBO2014 reader returns it (times ``rgb_scale``)
+    against ``btf``'s clamped decode, over every measured shot; peak = the source maximum."""
+    dec = decoder(enc)
+    V, L = btf.shape[:2]
+    sse, n, peak = 0.0, 0, 0.0
+    for v in range(V):
+        for l in range(L):
+            ref = btf.slot_texture(v, l).astype(np.float64)
+            got = dec.reader_texture(v, l).astype(np.float64)
+            sse += float(np.sum((ref - got) ** 2))
+            n += ref.size
+            peak = max(peak, float(ref.max()))
+    if sse == 0:
+        return float("inf")
+    return float(20 * np.log10(max(peak, 1e-12) / np.sqrt(sse / n)))
+
+
+def _transcode(btf, model: int, components: int) -> Encoded:
+    enc = btf.encoded
+    if enc.method == "dfmf" and int(enc.params.get("colour_model", 11)) == model:
+        return enc  # already UBO2014's codec and model: written as it is
+    log.info("transcoding %s -> dfmf model %d (%d components per channel)", enc.method, model, components)
+    src = DecodedSource(btf.slot_texture, shape=btf.shape, view_dir=btf.view_dir, light_dir=btf.light_dir,
+                        name=str(btf.path))
+    return encode(src, method="dfmf", components=components, dtype="float16", colour_model=model)
+
+
+def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: int = 16) -> ExportResult:
+    """Write ``btf`` (a :class:`~btfrig.compress.evaluate.BTF`) as a UBO2014 ``.btf`` file at ``path``.
+
+    Parameters
+    ----------
+    colour_model : "auto" | 0 | 11
+        ``"auto"`` encodes both models and keeps the one with the higher PSNR against the source
+        (a DFMF source is written in its own model without re-encoding).
+    components : int
+        DFMF components per channel when transcoding (>= 1).
+
+    Returns
+    -------
+    ExportResult
+    """
+    model = str(colour_model)
+    if model not in COLOUR_MODEL_CHOICES:
+        raise ValueError(f"colour model must be one of {COLOUR_MODEL_CHOICES}, not {colour_model!r}")
+    if model == "auto":
+        own = btf.encoded.params.get("colour_model") if btf.method == "dfmf" else None
+        models = [int(own)] if own is not None else [0, 11]
+    else:
+        models = [int(model)]
+    tried = {}
+    for m in models:
+        enc = _transcode(btf, m, components)
+        tried[m] = (reader_psnr(btf, enc), enc)
+        log.info("colour model %d: PSNR %.2f dB against %s", m, tried[m][0], btf.path)
+    best = max(tried, key=lambda m: tried[m][0])
+    enc = tried[best][1]
+    write_ubo2014(path, enc, meta=btf.meta)
+    return ExportResult(Path(path), best, float(enc.params.get("rgb_scale", 1.0)),
+                        {m: p for m, (p, _) in tried.items()}, list(enc.params.get("components", [])))

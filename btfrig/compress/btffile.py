@@ -20,12 +20,16 @@ import math
 import os
 import struct
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from btfrig.compress.codecs import Encoded, decoder
 from btfrig.fileio import atomic_write
 from btfrig.errors import FileFormatError
+
+if TYPE_CHECKING:
+    from btfrig.compress.evaluate import BTF
 
 log = logging.getLogger(__name__)
 
@@ -233,8 +237,15 @@ def _check_entry(name, e, size):
         _fail(name, f"array {an!r}: missing checksum")
 
 
-def open_btf(path):
-    """Open a native ``.btfz`` or a Bonn UBO2014 ``.btf`` file as a :class:`~btfrig.compress.evaluate.BTF`."""
+def open_btf(path: str | os.PathLike) -> BTF:
+    """Open a native ``.btfz`` or a Bonn UBO2014 ``.btf`` file as a :class:`~btfrig.compress.evaluate.BTF`.
+
+    Raises
+    ------
+    BTFFileError
+        (a :class:`~btfrig.errors.FileFormatError`) the file is missing (:class:`MissingFileError`,
+        also a ``FileNotFoundError``), a directory, not a BTF file, truncated or damaged.
+    """
     from btfrig.compress.evaluate import BTF  # noqa: PLC0415
 
     path = Path(path)

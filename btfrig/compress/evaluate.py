@@ -69,15 +69,17 @@ def check_directions(d: ArrayLike, what: str) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(flat).all(axis=1))
     if len(bad):
         raise QueryError(f"{at(bad[0])}: not finite ({flat[bad[0]].tolist()})")
-    with np.errstate(over="ignore"):
-        n = np.linalg.norm(flat, axis=1)
-    bad = np.flatnonzero(n == 0)
+    m = np.max(np.abs(flat), axis=1)
+    bad = np.flatnonzero(m == 0)
     if len(bad):
         raise QueryError(f"{at(bad[0])}: zero-length direction")
+    with np.errstate(over="ignore", under="ignore"):
+        n = np.linalg.norm(flat, axis=1)
     bad = np.flatnonzero(~np.isfinite(n))
     if len(bad):
         raise QueryError(f"{at(bad[0])}: length overflows ({flat[bad[0]].tolist()}); pass a unit vector")
-    u = flat / n[:, None]
+    u = flat / m[:, None]  # scaled first: tiny vectors whose squares underflow keep their direction
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
     bad = np.flatnonzero(u[:, 2] <= 0)
     if len(bad):
         z = float(u[bad[0], 2])

@@ -140,9 +140,8 @@ def cmd_export(args) -> int:
     print(f"{out}: UBO2014 DFMF, colour model {res.colour_model}, {out.stat().st_size} bytes; "
           f"PSNR against {args.file} as public readers decode it: {res.psnr_db[res.colour_model]:.2f} dB"
           + (f" ({tried})" if len(res.psnr_db) > 1 else ""))
-    if res.rgb_scale != 1.0:
-        print(f"  values are stored divided by rgb_scale = {res.rgb_scale:.6g} (model 11 clamps to [0, 1]): "
-              "multiply what other readers return by it (in the file's measurement-setup string and XML)")
+    print("  values are stored at their true scale (rgb_scale 1): what btf-extractor / btf.hh return is the "
+          "reflectance factor" + ("; model 11 readers clip values above 1" if res.colour_model == 11 else ""))
     return 0
 
 

@@ -53,19 +53,22 @@ def _linear(rgb):
 def model11_to_rgb(c, *, clamp: bool = False):
     """Inverse of :func:`rgb_to_model11`, as ``btf.hh`` does it (``clamp`` to [0, 1] like its reader)."""
     c = np.asarray(c, np.float32)
-    y = np.exp(c[..., 0]) - np.float32(EPS)
-    yuv = np.stack([y, c[..., 1] * y + np.float32(EPS), c[..., 2] * y + np.float32(EPS)], axis=-1)
-    rgb = yuv @ YUV_TO_RGB.T.astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):  # damaged factors: non-finite, refused by the BTF
+        y = np.exp(c[..., 0]) - np.float32(EPS)
+        yuv = np.stack([y, c[..., 1] * y + np.float32(EPS), c[..., 2] * y + np.float32(EPS)], axis=-1)
+        rgb = yuv @ YUV_TO_RGB.T.astype(np.float32)
     return np.clip(rgb, 0.0, 1.0) if clamp else rgb
 
 
 @register_codec("dfmf")
 class DFMF:
     """DFMF codec. Options: ``components`` (per channel, int or 3 ints), ``dtype``, ``out_of_core``,
-    ``colour_model`` (11: log-luminance, the default; 0: linear RGB)."""
+    ``colour_model`` (11: log-luminance, the default; 0: linear RGB), ``rgb_scale`` (model 11: None =
+    the data maximum when above 1, or a fixed divisor; 1 keeps values as they are and lets readers clip
+    highlights above 1)."""
 
     def encode(self, src, *, components=16, error_target=None, dtype="float16", out_of_core=None,
-               colour_model=11, **_ignored) -> Encoded:
+               colour_model=11, rgb_scale=None, **_ignored) -> Encoded:
         V, L, H, W = src.V, src.L, src.H, src.W
         ks = [int(components)] * 3 if np.isscalar(components) else [int(k) for k in components]
         if len(ks) != 3 or min(ks) < 1:
@@ -73,19 +76,23 @@ class DFMF:
         if colour_model not in COLOUR_MODELS:
             raise ValueError(f"dfmf: colour_model must be one of {COLOUR_MODELS}, not {colour_model!r}")
         to_channels = _linear if colour_model == 0 else rgb_to_model11
+        if rgb_scale is not None and not (np.isfinite(rgb_scale) and rgb_scale > 0
+                                          and (colour_model == 11 or rgb_scale == 1)):
+            raise ValueError(f"dfmf: rgb_scale {rgb_scale!r} must be a positive number (1 for colour model 0)")
+        fixed = colour_model == 0 or rgb_scale is not None
         if out_of_core is None:
             out_of_core = V * L * H * W * 3 > IN_MEMORY_LIMIT
         if out_of_core:
             src.check_finite()
             arr = src.dask()
-            scale = float(max(1.0, arr.max().compute())) if colour_model == 11 else 1.0
+            scale = float(rgb_scale or 1.0) if fixed else float(max(1.0, arr.max().compute()))
             c11 = arr.map_blocks(lambda b: to_channels(b / scale).astype(np.float32), dtype=np.float32)
         else:
             c11 = np.empty((V, L, H, W, 3), np.float32)
-            scale = 1.0
+            scale = float(rgb_scale or 1.0)
             for v in range(V):
                 c11[v] = src.view_slot(v)
-                if colour_model == 11:
+                if not fixed:
                     scale = max(scale, float(c11[v].max()))
             for v in range(V):
                 c11[v] = to_channels(c11[v] / scale)

@@ -1,11 +1,13 @@
 """Export to Bonn UBO2014 ``.btf`` with a measured fidelity: the colour model is chosen by PSNR.
 
 UBO2014 files hold DFMF factors in one of two colour models (:mod:`~btfrig.compress.dfmf`):
-0 (linear RGB, returned by public readers as it is) and 11 (log-luminance, clamped to
-[0, 1] by ``btf.hh``; HDR data are divided by ``rgb_scale``). :func:`export_ubo2014`
-transcodes a BTF into the model asked for, or into both (``"auto"``) and keeps the one
-whose decode, as a public reader returns it (times the documented ``rgb_scale``), is
-closer to the source BTF: PSNR against the source's (clamped) decode, peak = its maximum.
+0 (linear RGB, returned by public readers as it is, HDR included) and 11 (log-luminance,
+clamped to [0, 1] by ``btf.hh``). The export stores values at their true scale in both
+(``rgb_scale`` 1): what btf-extractor returns is the reflectance factor, and values above 1
+are what model 11 loses. :func:`export_ubo2014` transcodes a BTF into the model asked for, or
+into both (``"auto"``) and keeps the one whose decode, as a public reader returns it, is closer
+to the source BTF: PSNR against the source's (clamped) decode over every measured shot,
+peak = the source maximum.
 """
 
 from __future__ import annotations
@@ -38,8 +40,8 @@ class ExportResult:
 
 
 def reader_psnr(btf, enc: Encoded) -> float:
-    """PSNR (dB) of ``enc`` decoded as a public UBO2014 reader returns it (times ``rgb_scale``)
-    against ``btf``'s clamped decode, over every measured shot; peak = the source maximum."""
+    """PSNR (dB) of ``enc`` decoded as a public UBO2014 reader returns it (times ``rgb_scale``, 1 in
+    exported files) against ``btf``'s clamped decode, over every measured shot; peak = the source maximum."""
     dec = decoder(enc)
     V, L = btf.shape[:2]
     sse, n, peak = 0.0, 0, 0.0
@@ -57,12 +59,13 @@ def reader_psnr(btf, enc: Encoded) -> float:
 
 def _transcode(btf, model: int, components: int) -> Encoded:
     enc = btf.encoded
-    if enc.method == "dfmf" and int(enc.params.get("colour_model", 11)) == model:
-        return enc  # already UBO2014's codec and model: written as it is
+    if (enc.method == "dfmf" and int(enc.params.get("colour_model", 11)) == model
+            and float(enc.params.get("rgb_scale", 1.0)) == 1.0):
+        return enc  # already UBO2014's codec and model at true scale: written as it is
     log.info("transcoding %s -> dfmf model %d (%d components per channel)", enc.method, model, components)
     src = DecodedSource(btf.slot_texture, shape=btf.shape, view_dir=btf.view_dir, light_dir=btf.light_dir,
                         name=str(btf.path))
-    return encode(src, method="dfmf", components=components, dtype="float16", colour_model=model)
+    return encode(src, method="dfmf", components=components, dtype="float16", colour_model=model, rgb_scale=1.0)
 
 
 def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: int = 16) -> ExportResult:
@@ -72,7 +75,7 @@ def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: i
     ----------
     colour_model : "auto" | 0 | 11
         ``"auto"`` encodes both models and keeps the one with the higher PSNR against the source
-        (a DFMF source is written in its own model without re-encoding).
+        (a DFMF source at true scale is reused for its own model without re-encoding).
     components : int
         DFMF components per channel when transcoding (>= 1).
 
@@ -83,11 +86,7 @@ def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: i
     model = str(colour_model)
     if model not in COLOUR_MODEL_CHOICES:
         raise ValueError(f"colour model must be one of {COLOUR_MODEL_CHOICES}, not {colour_model!r}")
-    if model == "auto":
-        own = btf.encoded.params.get("colour_model") if btf.method == "dfmf" else None
-        models = [int(own)] if own is not None else [0, 11]
-    else:
-        models = [int(model)]
+    models = [0, 11] if model == "auto" else [int(model)]
     tried = {}
     for m in models:
         enc = _transcode(btf, m, components)

@@ -94,7 +94,7 @@ def _rewrite_header(data: bytes, mutate) -> bytes:
     (lambda h: h.update(shape=[1, 2]), "bad shape"),
     (lambda h: h.update(version=99), "unsupported version"),
     (lambda h: h.update(method="zzz"), "inconsistent"),
-    (lambda h: h["sampling"].update(view_dir=[[0, 0]]), "sampling.view_dir"),
+    (lambda h: h["sampling"].update(view_dir=[[0, 0]]), "sampling.view_dir must be"),
 ])
 def test_absurd_headers_are_refused_before_allocation(btf_path, tmp_path, mutate, match):
     p, _ = btf_path

@@ -204,8 +204,10 @@ def _read(f: io.BufferedReader, size: int, name: str):
             d = np.asarray(sampling.get(key), np.float64)
         except (TypeError, ValueError):
             d = np.zeros(0)
-        if d.shape != (n, 3) or not np.all(np.isfinite(d)):
-            _fail(name, f"sampling.{key} must be {n} finite 3-vectors")
+        if d.shape != (n, 3) or not np.all(np.abs(d) <= 2):  # also refuses NaN
+            _fail(name, f"sampling.{key} must be {n} unit 3-vectors")
+        if not np.all(np.abs(np.linalg.norm(d, axis=1) - 1) < 1e-3):
+            _fail(name, f"sampling.{key} must be {n} unit 3-vectors (lengths differ from 1)")
         params[key] = d.tolist()
     enc = Encoded(str(header.get("method")), tuple(shape), arrays, params)
     try:
@@ -221,7 +223,7 @@ def _check_entry(name, e, size):
     if not isinstance(e, dict) or not isinstance(e.get("name"), str):
         _fail(name, f"bad array entry {str(e)[:80]!r}")
     an = e["name"]
-    if e.get("dtype") not in _DTYPES:
+    if not isinstance(e.get("dtype"), str) or e["dtype"] not in _DTYPES:
         _fail(name, f"array {an!r}: unsupported dtype {e.get('dtype')!r}")
     shp = e.get("shape")
     if not (isinstance(shp, list) and len(shp) <= 8 and all(isinstance(s, int) and 0 <= s <= size for s in shp)):

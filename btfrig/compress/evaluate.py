@@ -180,8 +180,11 @@ class BTF:
         self.shape = tuple(encoded.shape)
         self.meta = dict(meta or {})
         self.path = path
-        self.view_dir = _unit(encoded.params["view_dir"], "view_dir")
-        self.light_dir = _unit(encoded.params["light_dir"], "light_dir")
+        try:
+            self.view_dir = _unit(encoded.params["view_dir"], "view_dir")
+            self.light_dir = _unit(encoded.params["light_dir"], "light_dir")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise FileFormatError(f"{path or 'BTF'}: measured directions unusable ({exc})") from None
         self._dec = decoder(encoded)
         self._vi = _Interpolator(self.view_dir)
         self._li = _Interpolator(self.light_dir)

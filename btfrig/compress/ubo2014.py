@@ -52,7 +52,7 @@ from btfrig.frames import angles_from_dir, dir_from_angles
 
 log = logging.getLogger(__name__)
 
-__all__ = ["write_ubo2014", "read_ubo2014", "SIGNATURE"]
+__all__ = ["write_ubo2014", "read_ubo2014", "parse_ubo2014", "SIGNATURE"]
 
 SIGNATURE = b"!DFMF08FC"
 _COMMON = struct.Struct("<II80s80s80sf3f")  # 264 bytes
@@ -157,9 +157,16 @@ def read_ubo2014(path) -> tuple[Encoded, dict]:
         fsize = os.path.getsize(path)
         if fsize > 2**36:
             raise FileFormatError(f"{name}: {fsize} bytes is too large for a UBO2014 file")
-        r = _Reader(path.read_bytes(), name)
+        data = path.read_bytes()
     except OSError as exc:
         raise FileFormatError(f"{name}: cannot read ({exc.strerror or exc})") from None
+    return parse_ubo2014(data, name)
+
+
+def parse_ubo2014(data: bytes, name: str = "UBO2014 data") -> tuple[Encoded, dict]:
+    """:func:`read_ubo2014` of the file's bytes ``data`` (``name`` for messages)."""
+    fsize = len(data)
+    r = _Reader(data, name)
     sig = r.take(9, "signature")
     if sig != SIGNATURE:
         raise FileFormatError(f"{name}: not a DFMF UBO2014 file (signature {sig!r}, expected {SIGNATURE!r})")

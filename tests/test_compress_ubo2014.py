@@ -210,3 +210,16 @@ def test_not_a_ubo2014_file_is_a_file_format_error(tmp_path):
         read_ubo2014(bad)
     with pytest.raises(FileFormatError, match="cannot read"):
         read_ubo2014(tmp_path)
+
+
+def test_a_file_our_reader_refuses_is_never_written(tmp_path):
+    x, d = small_btf()
+    enc = encode(np.asarray(x), method="dfmf", view_dir=d, light_dir=d, components=2)
+    for c in range(3):
+        enc.arrays[f"u{c}"] = enc.arrays[f"u{c}"][:, :0]
+        enc.arrays[f"sxv{c}"] = enc.arrays[f"sxv{c}"][:, :0]
+    with pytest.raises(ValueError, match="at least one DFMF component"):
+        write_ubo2014(tmp_path / "k0.btf", enc)
+    assert not (tmp_path / "k0.btf").exists()
+    with pytest.raises(ValueError, match="components must be one positive int"):
+        encode(np.asarray(x), method="dfmf", view_dir=d, light_dir=d, components=0)

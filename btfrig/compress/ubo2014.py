@@ -92,6 +92,11 @@ def write_ubo2014(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
         out += struct.pack("<ffI", tv[v], pv[v], L) + lights
     out += struct.pack("<II", W, H)
     ks = [encoded.arrays[f"u{c}"].shape[1] for c in range(3)]
+    if min(ks) < 1:  # readers refuse K = 0: never write a file our own reader would refuse
+        raise ValueError(f"{path}: every channel needs at least one DFMF component (have {ks})")
+    for c in range(3):
+        if not all(np.all(np.isfinite(encoded.arrays[f"{k}{c}"])) for k in ("u", "sxv")):
+            raise ValueError(f"{path}: channel {c} factors are not finite")
     out += struct.pack("<II", max(ks), model) + struct.pack("<3f", 0, 0, 0) + np.eye(3, dtype="<f4").tobytes()
     esize = 2 if p.get("dtype", "float16") == "float16" else 4
     et = "<f2" if esize == 2 else "<f4"

@@ -7,6 +7,7 @@ and every other exception (kind, mutation, repr) as a failure.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import struct
@@ -76,7 +77,7 @@ def _btfz_header_edit(data: bytes, rng) -> bytes:
     hb = json.dumps(h, separators=(",", ":")).encode()
     if len(hb) <= hlen:
         hb = hb.ljust(hlen)
-    return struct.pack("<8sQ32s", btffile.MAGIC, len(hb), __import__("hashlib").sha256(hb).digest()) + hb \
+    return struct.pack("<8sQ32s", btffile.MAGIC, len(hb), hashlib.sha256(hb).digest()) + hb \
         + data[48 + hlen:]
 
 

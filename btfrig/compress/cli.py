@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.errors import ConfigError, DiskFullError, OutputExistsError, UnusableOutputError
+from btfrig.errors import ConfigError, DiskFullError, FileFormatError, OutputExistsError, UnusableOutputError
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,6 @@ def check_output(path, kind: str) -> Path:
     """
     from btfrig.compress.btffile import read_btf  # noqa: PLC0415
     from btfrig.compress.ubo2014 import read_ubo2014  # noqa: PLC0415
-    from btfrig.errors import FileFormatError  # noqa: PLC0415
 
     p = Path(path)
     if p.is_dir():

@@ -163,3 +163,15 @@ def test_a_finished_output_of_the_same_kind_is_replaced(run_dir, tmp_path, capsy
     assert main(["compress", str(run_dir), "--components", "2", "-o", str(out)]) == 0
     assert main(["compress", str(run_dir), "--components", "3", "-o", str(out)]) == 0
     assert read_btf(out)[0].params["components"] == 3
+
+
+def test_export_refuses_a_btf_of_zeros(tmp_path, capsys):
+    from btfrig.compress.btffile import save_btf
+    from btfrig.compress.codecs import encode
+
+    x, d = small_btf()
+    save_btf(encode(np.zeros_like(x), method="pvpca", view_dir=d, light_dir=d, components=2), tmp_path / "z.btfz")
+    out = tmp_path / "z.btf"
+    assert main(["export", str(tmp_path / "z.btfz"), "--components", "2", "-o", str(out)]) == 1
+    _one_line_error(capsys, "zero everywhere")
+    assert not out.exists()

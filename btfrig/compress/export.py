@@ -20,6 +20,7 @@ import numpy as np
 
 from btfrig.compress.codecs import DecodedSource, Encoded, decoder, encode
 from btfrig.compress.ubo2014 import write_ubo2014
+from btfrig.errors import UnusableOutputError
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,9 @@ def reader_psnr(btf, enc: Encoded) -> float:
             sse += float(np.sum((ref - got) ** 2))
             n += ref.size
             peak = max(peak, float(ref.max()))
+    if peak <= 0:
+        raise UnusableOutputError(f"{btf.path}: decodes to zero everywhere (no light reached the camera in "
+                                  "any shot?); nothing to export - check the run's postprocess summary")
     if sse == 0:
         return float("inf")
     return float(20 * np.log10(max(peak, 1e-12) / np.sqrt(sse / n)))

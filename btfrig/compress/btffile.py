@@ -20,6 +20,7 @@ import math
 import os
 import struct
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,9 +28,12 @@ from btfrig.compress.codecs import Encoded, decoder
 from btfrig.fileio import atomic_write
 from btfrig.errors import FileFormatError
 
+if TYPE_CHECKING:
+    from btfrig.compress.evaluate import BTF
+
 log = logging.getLogger(__name__)
 
-__all__ = ["MAGIC", "BTFFileError", "write_btf", "save_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
+__all__ = ["MAGIC", "BTFFileError", "MissingFileError", "write_btf", "save_btf", "read_btf", "open_btf", "FORMAT", "VERSION"]
 
 MAGIC = b"BTFRIG\x00\x01"
 FORMAT = "btfrig-btf"
@@ -42,6 +46,10 @@ _DTYPES = {"float16", "float32", "float64", "int8", "uint8", "uint16", "int32", 
 
 class BTFFileError(FileFormatError):
     """A BTF file is damaged, truncated or not a BTF file (message: one line naming the file)."""
+
+
+class MissingFileError(BTFFileError, FileNotFoundError):
+    """The BTF file does not exist."""
 
 
 def _meta_from_attrs(attrs: dict) -> dict:
@@ -157,6 +165,10 @@ def _read(f: io.BufferedReader, size: int, name: str):
     shape = header.get("shape")
     if not (isinstance(shape, list) and len(shape) == 4 and all(isinstance(s, int) and 0 < s < 2**31 for s in shape)):
         _fail(name, f"bad shape {shape!r} in header")
+    # every codec stores at least one byte per texel (a mean, labels or factors): a texture the
+    # file cannot hold is a damaged header, refused before a decoder allocates it
+    if shape[2] * shape[3] > size:
+        _fail(name, f"shape {shape} claims {shape[2] * shape[3]} texels, more than a {size}-byte file can hold")
     table = header.get("arrays")
     if not isinstance(table, list):
         _fail(name, "header has no array table")
@@ -178,17 +190,24 @@ def _read(f: io.BufferedReader, size: int, name: str):
             _fail(name, f"array {e['name']!r} is truncated")
         if hashlib.sha256(b).hexdigest() != e["sha256"]:
             _fail(name, f"array {e['name']!r} checksum mismatch (damaged data)")
-        arrays[e["name"]] = np.frombuffer(b, dtype=np.dtype(e["dtype"]).newbyteorder("<")).reshape(e["shape"])
-    sampling = header.get("sampling") or {}
-    params = dict(header.get("params") or {})
+        a = np.frombuffer(b, dtype=np.dtype(e["dtype"]).newbyteorder("<")).reshape(e["shape"])
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            _fail(name, f"array {e['name']!r} holds non-finite values (damaged data)")
+        arrays[e["name"]] = a
+    sampling, params = header.get("sampling") or {}, header.get("params") or {}
+    if not (isinstance(sampling, dict) and isinstance(params, dict)):
+        _fail(name, "header fields 'sampling' and 'params' must be objects")
+    params = dict(params)
     V, L = shape[:2]
     for key, n in (("view_dir", V), ("light_dir", L)):
         try:
             d = np.asarray(sampling.get(key), np.float64)
         except (TypeError, ValueError):
             d = np.zeros(0)
-        if d.shape != (n, 3) or not np.all(np.isfinite(d)):
-            _fail(name, f"sampling.{key} must be {n} finite 3-vectors")
+        if d.shape != (n, 3) or not np.all(np.abs(d) <= 2):  # also refuses NaN
+            _fail(name, f"sampling.{key} must be {n} unit 3-vectors")
+        if not np.all(np.abs(np.linalg.norm(d, axis=1) - 1) < 1e-3):
+            _fail(name, f"sampling.{key} must be {n} unit 3-vectors (lengths differ from 1)")
         params[key] = d.tolist()
     enc = Encoded(str(header.get("method")), tuple(shape), arrays, params)
     try:
@@ -204,11 +223,11 @@ def _check_entry(name, e, size):
     if not isinstance(e, dict) or not isinstance(e.get("name"), str):
         _fail(name, f"bad array entry {str(e)[:80]!r}")
     an = e["name"]
-    if e.get("dtype") not in _DTYPES:
+    if not isinstance(e.get("dtype"), str) or e["dtype"] not in _DTYPES:
         _fail(name, f"array {an!r}: unsupported dtype {e.get('dtype')!r}")
     shp = e.get("shape")
-    if not (isinstance(shp, list) and all(isinstance(s, int) and 0 <= s < 2**40 for s in shp)):
-        _fail(name, f"array {an!r}: bad shape {shp!r}")
+    if not (isinstance(shp, list) and len(shp) <= 8 and all(isinstance(s, int) and 0 <= s <= size for s in shp)):
+        _fail(name, f"array {an!r}: bad shape {str(shp)[:80]} (a dimension longer than the file)")
     off, nb = e.get("offset"), e.get("nbytes")
     if not (isinstance(off, int) and isinstance(nb, int) and off >= 0 and nb >= 0):
         _fail(name, f"array {an!r}: bad offset/size")
@@ -220,15 +239,27 @@ def _check_entry(name, e, size):
         _fail(name, f"array {an!r}: missing checksum")
 
 
-def open_btf(path):
-    """Open a native ``.btfz`` or a Bonn UBO2014 ``.btf`` file as a :class:`~btfrig.compress.evaluate.BTF`."""
+def open_btf(path: str | os.PathLike) -> BTF:
+    """Open a native ``.btfz`` or a Bonn UBO2014 ``.btf`` file as a :class:`~btfrig.compress.evaluate.BTF`.
+
+    Raises
+    ------
+    BTFFileError
+        (a :class:`~btfrig.errors.FileFormatError`) the file is missing (:class:`MissingFileError`,
+        also a ``FileNotFoundError``), a directory, not a BTF file, truncated or damaged.
+    """
     from btfrig.compress.evaluate import BTF  # noqa: PLC0415
 
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such BTF file")
-    with open(path, "rb") as f:
-        first = f.read(1)
+        raise MissingFileError(f"{path}: no such BTF file")
+    if path.is_dir():
+        raise BTFFileError(f"{path}: is a directory, not a BTF file (.btfz or .btf)")
+    try:
+        with open(path, "rb") as f:
+            first = f.read(1)
+    except OSError as exc:
+        raise BTFFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if first == b"!":
         from btfrig.compress.ubo2014 import read_ubo2014  # noqa: PLC0415
 

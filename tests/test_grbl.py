@@ -21,11 +21,12 @@ SPEC = {"min": -180.0, "max": 180.0, "max_rate": 1800.0, "accel": 60.0, "home": 
 def make_rail():
     opened = []
 
-    def make(faults=None, *, time_scale=50.0, seed=0, limits=(-175.0, 175.0), homing_required=True, **err):
+    def make(faults=None, *, time_scale=50.0, seed=0, limits=(-175.0, 175.0), homing_required=True,
+             sim_options=None, **err):
         clock = SimClock(time_scale)
         plan = FaultPlan(faults, seed=seed)
         sim = SimGrbl(clock, {"X": {**SPEC, **err}}, name="rail", faults=plan, rng=np.random.default_rng(seed),
-                      homing_required=homing_required)
+                      homing_required=homing_required, **(sim_options or {}))
         ep = PtyEndpoint(sim, name="rail")
         ctl = GrblController(ep.path, name="rail", timeout=1.0)
         ctl.idle = clock.idle  # the sim clock moves only while a driver waits through it
@@ -123,10 +124,10 @@ def test_injected_error_and_missing_reply(make_rail):
     clock, plan, sim, ctl, ax = make_rail([{"device": "rail", "kind": "error", "at": 5},
                                            {"device": "rail", "kind": "missing_reply", "at": 6}])
     ax.connect()
-    with pytest.raises(DeviceError, match=r"rail: 'G1 X5.000 F1200.0' refused: error:1 expected command letter"):
+    with pytest.raises(DeviceError, match=r"rail: 'G53 G1 X5.000 F1200.0' refused: error:1 expected command letter"):
         ax.set(5.0).wait(5.0)
     t0 = time.monotonic()
-    with pytest.raises(DeviceTimeout, match="rail: no reply to 'G1 X5.000 F1200.0' within 1 s"):
+    with pytest.raises(DeviceTimeout, match="rail: no reply to 'G53 G1 X5.000 F1200.0' within 1 s"):
         ax.set(5.0).wait(5.0)
     assert time.monotonic() - t0 < 2.0
     assert ax.set(5.0).wait(5.0) == 5.0
@@ -143,6 +144,39 @@ def test_grammar_errors(make_rail):
         ctl.command("$Q")
     with pytest.raises(DeviceError, match="error:2 bad number format"):
         ctl.command("G0 X")
+
+
+def test_parse_status_work_position_and_offset():
+    st = parse_status("<Run|WPos:-2.500,0.000,0.000|Bf:15,128|FS:600,0|WCO:12.500,0.000,0.000>")
+    assert st == {"state": "Run", "wpos": [-2.5, 0.0, 0.0], "wco": [12.5, 0.0, 0.0], "feed": 600.0}
+    assert parse_status("<Idle|MPos:1.000,2.000,3.000|FS:0,0|Ov:100,100,100>")["mpos"] == [1.0, 2.0, 3.0]
+    for bad in ("<Idle|FS:0,0>", "<Idle|MPos:1,0,0|WPos:1,0,0>", "<Idle|WPos:x,0,0>"):
+        with pytest.raises(ValueError, match="not a GRBL status report"):
+            parse_status(bad)
+
+
+@pytest.mark.parametrize("report_wpos", [True, False])
+def test_positions_are_machine_positions_whatever_the_work_offset(make_rail, report_wpos):
+    """$10=0 (WPos reports) and a work offset: the driver reads and moves in machine positions."""
+    clock, plan, sim, ctl, ax = make_rail(time_scale=200.0, sim_options={"report_wpos": report_wpos,
+                                                                         "wco": {"X": 12.5}})
+    ax.connect()
+    assert ax.set(30.0).wait(5.0) == 30.0
+    assert sim.true_positions()["X"] == pytest.approx(30.0)  # the carriage is at machine 30 deg
+    for _ in range(25):  # WCO comes in every 10th idle report only; the driver keeps the last one
+        st = ctl.status()
+        assert st["mpos"][0] == pytest.approx(30.0)
+    if report_wpos:
+        assert st["wpos"][0] == pytest.approx(17.5) and ctl.wco[0] == 12.5
+    assert ax.set(-20.0).wait(5.0) == pytest.approx(-20.0) and ax.read()["value"] == pytest.approx(-20.0)
+
+
+def test_work_position_without_any_offset_report_is_an_error(make_rail):
+    clock, plan, sim, ctl, ax = make_rail(sim_options={"report_wpos": True})
+    ax.connect()
+    ctl.wco, sim._wco_countdown = None, 10**6  # a controller that never sends WCO
+    with pytest.raises(DeviceError, match=r"rail: reports the work position \(WPos, \$10=0\) but no work coordinate"):
+        ax.position()
 
 
 def test_soft_reset_during_motion_is_alarm_3(make_rail):

@@ -6,6 +6,11 @@
 mapped to a GRBL axis letter in degrees (the controller's "mm" are degrees), as a
 :class:`~btfrig.rig.device.Device`. Every line sent and received is logged to
 ``btfrig.rig.traffic`` at DEBUG.
+
+Positions are machine positions (``MPos``), whatever the controller's work offsets: moves are
+sent in machine coordinates (``G53``), and a controller that reports the work position
+(``WPos``, setting ``$10=0``) has its reports completed with the work coordinate offset
+(``WCO``) that GRBL adds to every 10th to 30th report: ``MPos = WPos + WCO``.
 """
 
 from __future__ import annotations
@@ -29,16 +34,34 @@ ALARMS = {1: "hard limit triggered (position lost; re-home)", 2: "soft limit: ta
 ERRORS = {1: "expected command letter", 2: "bad number format", 3: "invalid $ statement",
           9: "G-code locked out during alarm", 15: "travel exceeded", 20: "unsupported or invalid g-code command",
           22: "feed rate not set"}
-_STATUS = re.compile(r"<([A-Za-z]+)(?::\d)?\|MPos:([-\d.,]+)(?:\|FS:([\d.]+),([\d.]+))?")
+_STATUS = re.compile(r"<([A-Za-z]+)(?::\d)?((?:\|[A-Za-z]+:[^|>]*)*)>?$")
+#: Most ``?`` reports a WPos-reporting controller may send before one carries ``WCO`` (GRBL: 10 idle, 30 busy).
+WCO_REPORTS_MAX = 32
 
 
 def parse_status(line: str) -> dict:
-    """Parse ``<Idle|MPos:1.000,0.000,0.000|FS:0,0>`` into state, mpos (list), feed."""
+    """Parse a status report such as ``<Idle|MPos:1.000,0.000,0.000|FS:0,0>``.
+
+    Returns
+    -------
+    dict
+        ``state`` and ``feed``, and of ``mpos``, ``wpos`` and ``wco`` (lists, one value per
+        axis) those the report carries: GRBL sends ``MPos`` or ``WPos`` (setting ``$10``) and
+        the work coordinate offset ``WCO`` only in some reports.
+    """
     m = _STATUS.match(line.strip())
-    if not m:
+    fields = dict(f.split(":", 1) for f in m.group(2).split("|")[1:]) if m else {}
+    if not m or ("MPos" in fields) == ("WPos" in fields):
         raise ValueError(f"not a GRBL status report: {line!r}")
-    return {"state": m.group(1), "mpos": [float(v) for v in m.group(2).split(",")],
-            "feed": float(m.group(3) or 0.0)}
+    try:
+        out = {"state": m.group(1)}
+        for key, name in (("MPos", "mpos"), ("WPos", "wpos"), ("WCO", "wco")):
+            if key in fields:
+                out[name] = [float(v) for v in fields[key].split(",")]
+        out["feed"] = float((fields.get("FS") or fields.get("F") or "0").split(",")[0])
+    except ValueError:
+        raise ValueError(f"not a GRBL status report: {line!r}") from None
+    return out
 
 
 class GrblController(SerialLine):
@@ -70,6 +93,7 @@ class GrblController(SerialLine):
         self.build_info: list[str] = []
         self.settings: dict[str, float] = {}
         self.alarm: int | None = None
+        self.wco: list[float] | None = None  # the last work coordinate offset reported
 
     # -- line I/O ----------------------------------------------------------------------------
     def connect(self, *, home: bool | None = None) -> None:
@@ -124,24 +148,47 @@ class GrblController(SerialLine):
                 lines.append(reply)
 
     def status(self) -> dict:
-        """The ``?`` report: ``state`` (Idle, Run, Hold, Alarm, Home...), ``mpos`` (deg), ``feed``."""
+        """The ``?`` report: ``state`` (Idle, Run, Hold, Alarm, Home...), ``mpos`` (deg), ``feed``.
+
+        A report in work coordinates (``WPos``) gets ``mpos = wpos + wco`` with the last offset
+        the controller reported; until it has reported one, ``?`` is asked again.
+
+        Raises
+        ------
+        DeviceError
+            When a controller reporting ``WPos`` sends no ``WCO`` in :data:`WCO_REPORTS_MAX` reports.
+        """
         with self._lock:
-            self._write(b"?")
-            deadline = time.monotonic() + self.timeout
-            while True:
-                reply = self._readline(deadline)
-                if reply is None:
-                    raise DeviceTimeout(self.name, f"no status report within {self.timeout:g} s")
-                if reply.startswith("ALARM:"):
-                    self._note_alarm(reply)
-                elif reply.startswith("<"):
-                    return parse_status(reply)
+            for _ in range(WCO_REPORTS_MAX):
+                st = self._status_report()
+                if "wco" in st:
+                    self.wco = st["wco"]
+                if "mpos" in st:
+                    return st
+                if self.wco is not None:
+                    st["mpos"] = [w + o for w, o in zip(st["wpos"], self.wco)]
+                    return st
+            raise DeviceError(self.name, f"reports the work position (WPos, $10=0) but no work coordinate "
+                                         f"offset (WCO) in {WCO_REPORTS_MAX} status reports")
+
+    def _status_report(self) -> dict:
+        self._write(b"?")
+        deadline = time.monotonic() + self.timeout
+        while True:
+            reply = self._readline(deadline)
+            if reply is None:
+                raise DeviceTimeout(self.name, f"no status report within {self.timeout:g} s")
+            if reply.startswith("ALARM:"):
+                self._note_alarm(reply)
+            elif reply.startswith("<"):
+                return parse_status(reply)
 
     def soft_reset(self) -> None:
         """Ctrl-X: stop at once, flush; wait for the welcome banner."""
         with self._lock:
             self._ser.reset_input_buffer()
             self._write(b"\x18")
+            self.wco = None  # learnt again from the next reports
             deadline = time.monotonic() + self.timeout
             while True:
                 reply = self._readline(deadline)
@@ -230,9 +277,9 @@ class GrblAxis:
                 "accel_deg_s2": self.ctl.settings.get(f"$12{idx}"), "port": self.ctl.port_name}
 
     def move_line(self, value: float) -> str:
-        """The G-code line for a move to ``value`` deg (:class:`LimitError` when outside limits)."""
+        """The G-code line for a move to machine position ``value`` deg (:class:`LimitError` outside limits)."""
         v = self.limits.check(value, device=self.name, what="target")
-        return f"G1 {self.letter}{v:.3f} F{self.velocity_deg_s * 60.0:.1f}"
+        return f"G53 G1 {self.letter}{v:.3f} F{self.velocity_deg_s * 60.0:.1f}"
 
     def wait_idle(self, status: Status | None = None) -> float:
         """Poll ``?`` until Idle; return the position (deg). An Alarm raises :class:`DeviceFault`."""

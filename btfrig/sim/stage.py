@@ -49,11 +49,20 @@ class SimGrbl:
     rng : numpy Generator
     homing_required : bool
         Start in ``Alarm`` (GRBL with ``$22=1``) until ``$H`` or ``$X``.
+    report_wpos : bool
+        Report the work position ``WPos`` (GRBL with ``$10=0``) instead of ``MPos``.
+    wco : dict letter -> float, optional
+        Work coordinate offset, deg (``MPos = WPos + WCO``): ``G90`` targets are work positions,
+        ``G53`` ones machine positions. Reported as ``WCO`` in the first status report after a
+        reset and then in every 10th (idle) or 30th (moving), as GRBL does.
     """
 
     def __init__(self, clock, axes: dict, *, name: str = "rail", faults: FaultPlan | None = None,
-                 rng: np.random.Generator | None = None, homing_required: bool = True):
+                 rng: np.random.Generator | None = None, homing_required: bool = True,
+                 report_wpos: bool = False, wco: dict | None = None):
         self.clock, self.name = clock, name
+        self.report_wpos, self.wco = bool(report_wpos), {k: float((wco or {}).get(k, 0.0)) for k in axes}
+        self._wco_countdown = 0
         self.faults = faults or FaultPlan()
         self.rng = rng or np.random.default_rng(0)
         self.letters = list(axes)
@@ -173,14 +182,21 @@ class SimGrbl:
     def _status_report(self) -> bytes:
         with self._lock:
             self._update()
-            mpos = ",".join(f"{self._current(k):.3f}" for k in (self.letters + ["", "", ""])[:3] if k) or "0.000"
+            shift = self.wco if self.report_wpos else dict.fromkeys(self.letters, 0.0)
+            mpos = ",".join(f"{self._current(k) - shift[k]:.3f}" for k in (self.letters + ["", "", ""])[:3] if k) or "0.000"
             if len(self.letters) < 3:
                 mpos += ",0.000" * (3 - len(self.letters))
             feed = 0
             if self.state == "Run" and self.segments:
                 feed = round(self.segments[0]["v"] * 60.0)
             state = "Hold:0" if self.state == "Hold" else self.state
-            return f"<{state}|MPos:{mpos}|FS:{feed},0>\r\n".encode()
+            wco = ""
+            if self._wco_countdown == 0:
+                self._wco_countdown = 29 if self.state in ("Run", "Hold", "Home") else 9
+                wco = "|WCO:" + ",".join(f"{self.wco.get(k, 0.0):.3f}" for k in (self.letters + ["", "", ""])[:3])
+            else:
+                self._wco_countdown -= 1
+            return f"<{state}|{'WPos' if self.report_wpos else 'MPos'}:{mpos}|FS:{feed},0{wco}>\r\n".encode()
 
     def _feed_hold(self) -> None:
         with self._lock:
@@ -212,6 +228,7 @@ class SimGrbl:
                 self.state, self.alarm = "Alarm", 3
                 endpoint.send(b"ALARM:3\r\n")
             self._line.clear()
+            self._wco_countdown = 0
             endpoint.send(WELCOME)
             if self.state == "Alarm":
                 endpoint.send(b"[MSG:'$H'|'$X' to unlock]\r\n")
@@ -247,11 +264,13 @@ class SimGrbl:
         words = _WORD.findall(line)
         if "".join(f"{a}{b}" for a, b in words) != line:
             return "error:2\r\n" if re.search(r"[A-Z](?![-+.\d])", line) else "error:1\r\n"
-        motion, targets = None, {}
+        motion, targets, machine = None, {}, False
         for letter, num in words:
             value = float(num)
             if letter == "G":
-                if value in (0, 1):
+                if value == 53:
+                    machine = True
+                elif value in (0, 1):
                     motion = int(value)
                 elif value == 90:
                     self.absolute = True
@@ -277,7 +296,8 @@ class SimGrbl:
             return "error:22\r\n"
         for letter, value in targets.items():
             spec = self.axes[letter]
-            target = value if self.absolute else self._last_target(letter) + value
+            target = (value if machine else value + self.wco[letter]) if self.absolute or machine else (
+                self._last_target(letter) + value)
             if not (spec["min"] <= target <= spec["max"]):
                 self.state, self.alarm = "Alarm", 2
                 self.segments.clear()

@@ -50,6 +50,7 @@ from typing import Any, Callable
 import yaml
 
 from btfrig import errors
+from btfrig.resources import resolve
 
 __all__ = [
     "ConfigError",
@@ -411,7 +412,8 @@ def load_config(path) -> Config:
     ConfigError
         One line ``FILE: field.path: message`` (also for YAML syntax errors and missing files).
     """
-    p = Path(path)
+    p = resolve(path)  # the user's file, else a shipped config of that name (btfrig.resources)
+    path = path if p == Path(path) else p
     try:
         text = p.read_text()
     except OSError as exc:

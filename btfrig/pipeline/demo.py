@@ -29,6 +29,7 @@ import yaml
 
 from btfrig.fileio import atomic_write_bytes
 from btfrig.pipeline.progress import Progress, fmt_duration
+from btfrig.resources import resolve, shipped_names
 
 log = logging.getLogger(__name__)
 
@@ -183,13 +184,10 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
                  ("time_scale", time_scale), ("brackets", brackets)):
         if v is not None:
             base[k] = v
-    config = Path(config)
-    if not config.exists() and not config.is_absolute():
-        # run from outside the checkout: the config shipped beside the package (editable install)
-        shipped = Path(__file__).resolve().parents[2] / config
-        config = shipped if shipped.exists() else config
+    config = resolve(config)  # the user's file, else a shipped config of that name
     if not config.exists():
-        raise FileNotFoundError(f"{config}: rig config not found (run from the repository root or pass --config)")
+        raise FileNotFoundError(f"{config}: rig config not found (pass --config with a path or a shipped "
+                                f"config: {', '.join(shipped_names())})")
     d = new_demo_dir(out)
     logs = d / "logs"
     stream.write(f"btfrig demo: writing to {d}\n")

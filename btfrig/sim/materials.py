@@ -28,12 +28,13 @@ import numpy as np
 import yaml
 
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout
+from btfrig.resources import data_dir
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Material", "load_material", "heightfield", "MATERIALS_DIR", "KINDS"]
 
-MATERIALS_DIR = Path(__file__).resolve().parents[2] / "configs" / "materials"
+MATERIALS_DIR = data_dir() / "materials"  # shipped with the package (btfrig.resources)
 KINDS = ("flat", "corduroy", "woven", "plaster")
 
 

@@ -101,14 +101,21 @@ def _load(config_path, *, sampling=None, seed=None):
         data["acquisition"]["seed"] = int(seed)
         if "sim" in data:
             data["sim"]["seed"] = int(seed)
-    return Config.from_dict(data, str(config_path))
+    return Config.from_dict(data, str(cfg.path))
 
 
-def _dry_run(cfg, plan) -> int:
+def _dry_run(cfg, plan, *, as_json=False) -> int:
     pred, shots = plan["predicted"], plan["shots"]
     roles = {}
     for s in shots:
         roles[s["role"]] = roles.get(s["role"], 0) + 1
+    if as_json:
+        print(json.dumps({"config": str(cfg.path), "sampling": plan["sampling"].name,
+                          "directions": len(plan["sampling"].dirs), "shots": roles, "total_shots": len(shots),
+                          "unreachable": [{"view": v, "light": li, "reason": why} for v, li, why in plan["unreachable"]],
+                          "notes": list(plan["notes"]), "exposure_s": plan["exposures_guess"][0],
+                          "transfer_s": plan["transfer_s"], "predicted_s": pred}, indent=1, default=str))
+        return 0
     print(f"config: {cfg.path}  sampling: {plan['sampling'].name} ({len(plan['sampling'].dirs)} directions)")
     print("shots: " + ", ".join(f"{k} {v}" for k, v in roles.items()) + f" (total {len(shots)})")
     print(f"unreachable sample pairs: {len(plan['unreachable'])}")
@@ -125,16 +132,19 @@ def _dry_run(cfg, plan) -> int:
     return 0
 
 
-def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True) -> int:
-    """``btfrig measure``; returns the process exit code."""
+def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True,
+            as_json=False) -> int:
+    """``btfrig measure``; returns the process exit code (``as_json``: the dry run's summary as JSON)."""
     from btfrig.runformat import RunWriter, software_versions
 
+    if as_json and not dry_run:
+        raise AcqError("--json needs --dry-run (a running measurement reports through: btfrig status RUN --json)")
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
     plan = prepare_plan(cfg)
     if dry_run:
-        return _dry_run(cfg, plan)
+        return _dry_run(cfg, plan, as_json=as_json)
     acq = cfg.section("acquisition")
     writer = RunWriter.create(out, config_text=cfg.to_yaml())
     samp = plan["sampling"]
@@ -289,15 +299,14 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, help="seed of the simulator and test shots (default: acquisition.seed)")
     p.add_argument("--time-scale", type=float, help="simulated rig: simulated seconds per wall-clock second")
     p.add_argument("--dry-run", action="store_true", help="validate, solve, schedule and summarize; move nothing")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(func=lambda a: measure(a.config, a.out, sampling=a.sampling, seed=a.seed,
-                                          time_scale=a.time_scale, dry_run=a.dry_run, progress=not a.quiet))
+    p.add_argument("--json", action="store_true", help="with --dry-run: the summary as JSON")
+    p.set_defaults(func=lambda a: measure(a.config, a.out, sampling=a.sampling, seed=a.seed, time_scale=a.time_scale,
+                                          dry_run=a.dry_run, progress=not a.quiet, as_json=a.json))
     r = subparsers.add_parser("resume", help="continue an interrupted or paused run")
     r.add_argument("run", help="run directory")
     r.add_argument("--config", help="refuse unless this config equals the run's")
     r.add_argument("--time-scale", type=float, help="simulated rig: time scale")
     r.add_argument("--keep-faults", action="store_true", help="simulated rig: keep the sim.faults plan")
-    r.add_argument("--quiet", action="store_true", help="no progress line")
     r.set_defaults(func=lambda a: resume(a.run, config_path=a.config, time_scale=a.time_scale,
                                          keep_faults=a.keep_faults, progress=not a.quiet))
     s = subparsers.add_parser("status", help="progress and faults of a run")

@@ -15,6 +15,9 @@ def _run(args) -> int:
 
     s = postprocess_run(args.run, out=args.out, resolution=args.resolution, dtype=args.dtype, workers=args.workers,
                         previews=args.previews, demosaic=args.demosaic, edge_blend_texels=args.edge_blend)
+    if args.json:
+        print(json.dumps({**s, "summary": str(summary_path(s["stack"]))}, indent=1, default=str))
+        return 0
     c = s["counts"]
     cc = s.get("colour_chart") or {}
     cam = s.get("camera") or {}
@@ -45,4 +48,5 @@ def register(subparsers) -> None:
     p.add_argument("--demosaic", choices=("bilinear", "linear", "ahd", "dcb", "vng"), default=None)
     p.add_argument("--edge-blend", type=int, default=None, help="edge blending band in texels (tileability)")
     p.add_argument("--previews", action="store_true", help="PNG + EXR previews of a few shots")
+    p.add_argument("--json", action="store_true", help="machine-readable output: the summary as JSON")
     p.set_defaults(func=_run)

@@ -7,6 +7,7 @@ and reports no fault, 1 otherwise.
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
 
@@ -25,6 +26,7 @@ def register(subparsers) -> None:
     p.add_argument("config", help="station config (YAML), e.g. configs/sim-rig.yaml")
     p.add_argument("--seed", type=int, default=None, help="seed of the simulated devices (default sim.seed)")
     p.add_argument("--time-scale", type=float, default=None, help="simulated time scale (default sim.time_scale)")
+    p.add_argument("--json", action="store_true", help="machine-readable output: the rows as JSON")
     p.set_defaults(func=_run)
 
 
@@ -101,8 +103,11 @@ def _run(args) -> int:
     except DeviceError as exc:  # the station cannot even be built (e.g. no port for a real device)
         print(f"btfrig check: error: {exc}", file=sys.stderr)
         return 1
-    print(format_table(rows))
     bad = [r["device"] for r in rows if r.get("error")]
+    if args.json:
+        print(json.dumps({"config": str(config.path), "devices": rows, "errors": bad}, indent=1, default=str))
+        return 1 if bad else 0
+    print(format_table(rows))
     if bad:
         print(f"btfrig check: {len(bad)} device(s) with errors: {', '.join(bad)}", file=sys.stderr)
         return 1

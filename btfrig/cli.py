@@ -111,6 +111,22 @@ def _drop_stdout() -> None:
 
 
 def main(argv=None) -> int:
+    """Run ``btfrig ARGV``; returns the exit status.
+
+    A closed standard output (the reader went away: ``btfrig inspect F | head -1``) ends the
+    command quietly with :data:`EXIT_BROKEN_PIPE`, also while printing help.
+    """
+    try:
+        try:
+            return _dispatch(argv)
+        finally:
+            sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+    except BrokenPipeError:
+        _drop_stdout()
+        return EXIT_BROKEN_PIPE
+
+
+def _dispatch(argv) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2) + (10 if args.quiet and not args.verbose else 0)
@@ -119,12 +135,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        rc = int(args.func(args) or 0)
-        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
-        return rc
-    except BrokenPipeError:
-        _drop_stdout()
-        return EXIT_BROKEN_PIPE
+        return int(args.func(args) or 0)
     except (BtfrigError, FileNotFoundError, ValueError) as exc:
         print(f"btfrig {args.command}: error: {exc}", file=sys.stderr)
         return 1

@@ -118,13 +118,14 @@ def test_closed_pipe_exits_quietly(tmp_path):
     finalize_stack(st)
     f = tmp_path / "s.btfz"
     assert main(["compress", str(tmp_path / "st.zarr"), "--components", "2", "-o", str(f)]) == 0
-    read_end, write_end = os.pipe()
-    os.close(read_end)  # the reader is gone before the first line: every write fails with EPIPE
-    try:
-        p = subprocess.run([sys.executable, "-m", "btfrig.cli", "inspect", str(f)], stdout=write_end,
-                           stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path,
-                           timeout=120)
-    finally:
-        os.close(write_end)
-    err = p.stderr.decode()
-    assert p.returncode == 141 and "Traceback" not in err and "BrokenPipe" not in err, err
+    # argparse itself ignores a failed write of help or version (exit 0); a command's output gives 141
+    for args, rc in ((["inspect", str(f)], 141), (["inspect", "--help"], 0), (["--version"], 0)):
+        read_end, write_end = os.pipe()
+        os.close(read_end)  # the reader is gone before the first line: every write fails with EPIPE
+        try:
+            p = subprocess.run([sys.executable, "-m", "btfrig.cli", *args], stdout=write_end, stderr=subprocess.PIPE,
+                               env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path, timeout=120)
+        finally:
+            os.close(write_end)
+        err = p.stderr.decode()
+        assert p.returncode == rc and "Traceback" not in err and "BrokenPipe" not in err, (args, err)

@@ -81,6 +81,10 @@ def test_measure_dry_run_json(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
     assert main(["measure", str(FAST), "--out", str(tmp_path / "r"), "--json"]) == 1
     assert "--json needs --dry-run" in capsys.readouterr().err and not (tmp_path / "r").exists()
+    assert main(["measure", str(FAST), "--sampling", _three(tmp_path), "--dry-run"]) == 0  # no --out needed
+    assert "shots: sample 9" in capsys.readouterr().out
+    assert main(["measure", str(FAST)]) == 1
+    assert "--out RUN is required" in capsys.readouterr().err
 
 
 def test_shipped_config_by_name_from_another_directory(tmp_path, monkeypatch, capsys):

@@ -139,6 +139,8 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
 
     if as_json and not dry_run:
         raise AcqError("--json needs --dry-run (a running measurement reports through: btfrig status RUN --json)")
+    if out is None and not dry_run:
+        raise AcqError("--out RUN is required: the new run directory to write")
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
@@ -294,7 +296,7 @@ def run_status(run_dir) -> dict:
 def register(subparsers) -> None:
     p = subparsers.add_parser("measure", help="plan and run a BTF measurement")
     p.add_argument("config", help="station config (YAML)")
-    p.add_argument("--out", required=True, help="new run directory (never an existing one)")
+    p.add_argument("--out", help="new run directory (never an existing one; not needed with --dry-run)")
     p.add_argument("--sampling", help="h1 | h2 | dome151 | CSV file (default: acquisition.sampling)")
     p.add_argument("--seed", type=int, help="seed of the simulator and test shots (default: acquisition.seed)")
     p.add_argument("--time-scale", type=float, help="simulated rig: simulated seconds per wall-clock second")

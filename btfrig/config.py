@@ -52,6 +52,7 @@ from typing import Any, Callable
 import yaml
 
 from btfrig import errors
+from btfrig.resources import resolve
 
 __all__ = [
     "ConfigError",
@@ -453,7 +454,8 @@ def load_config(path, *, resolve_paths: bool = True) -> Config:
     ConfigError
         One line ``FILE: field.path: message`` (also for YAML syntax errors and missing files).
     """
-    p = Path(path)
+    p = resolve(path)  # the user's file, else a shipped config of that name (btfrig.resources)
+    path = path if p == Path(path) else p
     try:
         raw = p.read_bytes()
     except OSError as exc:

@@ -3,23 +3,55 @@
 Written shot by shot (one chunk per shot, so Dask workers can write concurrently
 without locks) by postprocessing and by the simulator's ground truth; read slot by
 slot by the codecs without loading the whole stack.
+
+Reading verifies what it reads: every chunk carries zarr's own CRC-32C (a damaged or
+truncated chunk is a :class:`~btfrig.errors.FileFormatError` naming the shot, not a
+traceback), and a chunk missing from a shot marked ok is an error naming the shot instead
+of zeros. A stack that is not ``complete`` (its writer was interrupted) is refused by
+:func:`open_stack` unless the caller says otherwise. Arrays carry ``dimension_names``, so
+``xarray.open_zarr(path, consolidated=False)`` opens a stack as well as plain zarr.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
-__all__ = ["FORMAT", "create_stack", "open_stack", "NormtextureStack", "finalize_stack"]
+from btfrig.errors import BtfrigError, FileFormatError, OutputExistsError
+
+__all__ = ["FORMAT", "create_stack", "open_stack", "NormtextureStack", "finalize_stack", "is_finished_stack",
+           "check_stack_output", "stack_nbytes"]
 
 FORMAT = "btfrig-normtextures"
-VERSION = 1
+VERSION = 2  # 2: CRC-32C on every chunk, dimension_names, empty chunks are stored
 COLOUR_SPACES = ("linear sRGB (D65)", "CIE XYZ")
+ARRAYS = ("normtex", "valid", "shot_ok", "view_dir", "light_dir", "nominal_view_dir", "nominal_light_dir")
+#: xarray's names for each array's axes
+DIMS = {"normtex": ("view", "light", "y", "x", "channel"), "valid": ("view", "light", "y", "x"),
+        "shot_ok": ("view", "light"), "view_dir": ("view", "light", "xyz"), "light_dir": ("view", "light", "xyz"),
+        "nominal_view_dir": ("view", "xyz"), "nominal_light_dir": ("light", "xyz")}
+DTYPES = {"normtex": ("float16", "float32"), "valid": ("bool",), "shot_ok": ("bool",),
+          "view_dir": ("float64",), "light_dir": ("float64",), "nominal_view_dir": ("float64",),
+          "nominal_light_dir": ("float64",)}
+_CONFIG = {"write_empty_chunks": True}  # an all-zero shot is stored, so a missing chunk means damage
+# Also process-wide: writers that index ``stack.group[name]`` directly (tests, helpers, Dask workers,
+# which import this module to open a stack) must store chunks equal to the fill value too, or a
+# later reader would take a shot of zeros (or an all-False shot_ok) for a deleted chunk. btfrig
+# keeps no other zarr data.
+zarr.config.set({"array.write_empty_chunks": True})
+_SMALL = ("shot_ok", "view_dir", "light_dir", "nominal_view_dir", "nominal_light_dir")
+
+
+def _codecs() -> dict:
+    return {"compressors": (ZstdCodec(level=0), Crc32cCodec()), "config": _CONFIG}
 
 
 @dataclass
@@ -35,6 +67,8 @@ class NormtextureStack:
     view_dir, light_dir : zarr.Array (V, L, 3) float64, actual sample-local directions
     nominal_view_dir : ndarray (V, 3); nominal_light_dir : ndarray (L, 3)
     attrs : dict
+
+    :meth:`view_slot` and :meth:`valid_slot` are the verified reads (what the codecs use).
     """
 
     path: Path
@@ -42,9 +76,9 @@ class NormtextureStack:
 
     def __getattr__(self, name):
         if name in ("normtex", "valid", "shot_ok", "view_dir", "light_dir"):
-            return self.group[name]
+            return self.group[name].with_config(_CONFIG)
         if name in ("nominal_view_dir", "nominal_light_dir"):
-            return np.asarray(self.group[name][...])
+            return self._read(name, Ellipsis, "its nominal directions")
         raise AttributeError(name)
 
     @property
@@ -55,9 +89,80 @@ class NormtextureStack:
     def shape(self) -> tuple:
         return tuple(self.group["normtex"].shape)
 
+    def describe_shot(self, v: int, l: int) -> str:
+        """``shot (view slot v, light slot l; view theta/phi .., light theta/phi ..)`` for messages."""
+        try:
+            from btfrig.frames import angles_from_dir
+
+            tv, pv = np.rad2deg(angles_from_dir(self.group["nominal_view_dir"][v]))
+            tl, pl = np.rad2deg(angles_from_dir(self.group["nominal_light_dir"][l]))
+            dirs = f"; view theta {tv:.1f} phi {pv:.1f} deg, light theta {tl:.1f} phi {pl:.1f} deg"
+        except Exception:  # noqa: BLE001 - the directions may be what is damaged
+            dirs = ""
+        return f"shot (view slot {v}, light slot {l}{dirs})"
+
+    def _read(self, name, index, what):
+        try:
+            return np.asarray(self.group[name][index])
+        except BtfrigError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise many types for damage
+            raise FileFormatError(f"{self.path}: {what}: array {name!r} is damaged "
+                                  f"({type(exc).__name__}: {str(exc)[:120]}); rerun the command that wrote it") from None
+
+    def chunk_file(self, name: str, coords) -> Path:
+        """The file of chunk ``coords`` (chunk-grid indices) of array ``name``."""
+        return self.path / name / self.group[name].metadata.encode_chunk_key(tuple(int(c) for c in coords))
+
+    def shot_ok_mask(self) -> np.ndarray:
+        """``shot_ok`` (V, L) as a verified read."""
+        ok = self._read("shot_ok", Ellipsis, "its shot_ok table")
+        if ok.shape != self.shape[:2]:
+            raise FileFormatError(f"{self.path}: shot_ok has shape {ok.shape}, expected {self.shape[:2]}")
+        return ok.astype(bool)
+
+    def _check_present(self, name, v, lights=None):
+        ok = self.shot_ok_mask()[v]
+        nd = len(self.group[name].shape)
+        for l in (np.flatnonzero(ok) if lights is None else [l for l in lights if ok[l]]):
+            f = self.chunk_file(name, (v, l) + (0,) * (nd - 2))
+            if not f.exists():
+                raise FileFormatError(f"{self.path}: {self.describe_shot(v, int(l))} is marked ok but its "
+                                      f"{name} chunk ({f.relative_to(self.path)}) is missing; the stack is "
+                                      f"damaged: rerun btfrig postprocess")
+
+    def _slot(self, name, v, dtype):
+        v = int(v)
+        if not 0 <= v < self.shape[0]:
+            raise IndexError(f"{self.path}: view slot {v} out of range (0..{self.shape[0] - 1})")
+        self._check_present(name, v)
+        try:
+            return np.asarray(self.group[name][v], dtype=dtype)
+        except Exception:  # noqa: BLE001 - find the damaged shot and name it
+            for l in range(self.shape[1]):
+                self._read(name, (v, l), self.describe_shot(v, l))
+            raise
+
     def view_slot(self, v: int) -> np.ndarray:
-        """All light images of view slot ``v`` as float32 (L, H, W, 3)."""
-        return np.asarray(self.group["normtex"][v], dtype=np.float32)
+        """All light images of view slot ``v`` as float32 (L, H, W, 3), verified (see the module)."""
+        return self._slot("normtex", v, np.float32)
+
+    def valid_slot(self, v: int) -> np.ndarray:
+        """The validity masks of view slot ``v`` (L, H, W) bool, verified like :meth:`view_slot`."""
+        return self._slot("valid", v, bool)
+
+    def verify_small_arrays(self) -> None:
+        """Read every chunk of the per-shot tables and direction arrays (a complete stack has them all)."""
+        for name in _SMALL:
+            a = self.group[name]
+            grid = [range(math.ceil(s / c)) for s, c in zip(a.shape, a.chunks)]
+            for coords in itertools.product(*grid):
+                if not self.chunk_file(name, coords).exists():
+                    raise FileFormatError(f"{self.path}: array {name!r} chunk {coords} is missing; the stack "
+                                          f"is damaged: rerun btfrig postprocess")
+            x = self._read(name, Ellipsis, "its tables")
+            if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
+                raise FileFormatError(f"{self.path}: array {name!r} has NaN/Inf directions")
 
     def write_shot(self, v: int, l: int, texture, valid=None, *, view_dir=None, light_dir=None,
                    ok: bool = True) -> None:
@@ -65,13 +170,63 @@ class NormtextureStack:
         texture = np.asarray(texture)
         if not np.all(np.isfinite(texture)):
             raise ValueError(f"{self.path}: shot (view {v}, light {l}) has NaN/Inf texels")
-        self.group["normtex"][v, l] = texture.astype(self.group["normtex"].dtype)
-        self.group["valid"][v, l] = np.ones(texture.shape[:2], bool) if valid is None else valid
+        self.normtex[v, l] = texture.astype(self.group["normtex"].dtype)
+        self.valid[v, l] = np.ones(texture.shape[:2], bool) if valid is None else valid
         if view_dir is not None:
-            self.group["view_dir"][v, l] = view_dir
+            self.view_dir[v, l] = view_dir
         if light_dir is not None:
-            self.group["light_dir"][v, l] = light_dir
-        self.group["shot_ok"][v, l] = ok
+            self.light_dir[v, l] = light_dir
+        self.shot_ok[v, l] = ok
+
+
+def stack_nbytes(n_views: int, n_lights: int, resolution, dtype="float32") -> int:
+    """Uncompressed size of a stack (texels, masks, tables): what its writer must have free."""
+    h, w = (resolution, resolution) if np.isscalar(resolution) else tuple(resolution)
+    per_shot = h * w * (3 * np.dtype(dtype).itemsize + 1) + 2 * 3 * 8 + 1
+    return int(n_views * n_lights * per_shot + (n_views + n_lights) * 3 * 8)
+
+
+def _group_attrs(path: Path) -> dict | None:
+    try:
+        meta = json.loads((path / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or meta.get("node_type") != "group":
+        return None
+    attrs = meta.get("attributes")
+    return attrs if isinstance(attrs, dict) else None
+
+
+def is_finished_stack(path) -> bool:
+    """Whether ``path`` is a directory holding a complete btfrig normtexture stack (by its attrs)."""
+    path = Path(path)
+    attrs = _group_attrs(path) if path.is_dir() and not path.is_symlink() else None
+    return bool(attrs) and attrs.get("format") == FORMAT and attrs.get("complete") is True
+
+
+def check_stack_output(path) -> bool:
+    """May a stack be written to ``path``? False: nothing there; True: a finished stack to replace.
+
+    Raises
+    ------
+    OutputExistsError
+        ``path`` exists and is not a finished normtexture stack (a file, a run directory, any other
+        directory, an incomplete stack): it is never touched.
+    """
+    path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        return False
+    if is_finished_stack(path):
+        return True
+    if path.is_dir() and not path.is_symlink():
+        attrs = _group_attrs(path) or {}
+        if attrs.get("format") == FORMAT:
+            raise OutputExistsError(f"{path}: an incomplete normtexture stack (an interrupted write?) is there; "
+                                    f"refusing to replace it: remove it yourself or choose another output path")
+        raise OutputExistsError(f"{path}: exists and is not a btfrig normtexture stack; refusing to touch it: "
+                                f"choose another output path")
+    raise OutputExistsError(f"{path}: exists and is a file, not a normtexture stack; refusing to touch it: "
+                            f"choose another output path")
 
 
 def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int | tuple,
@@ -93,20 +248,26 @@ def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int |
     ld = np.asarray(nominal_light_dir, np.float64).reshape(-1, 3)
     h, w = (resolution, resolution) if np.isscalar(resolution) else tuple(resolution)
     V, L = len(vd), len(ld)
-    if path.exists():
+    if path.exists() or path.is_symlink():
         if not overwrite:
-            raise FileExistsError(f"{path}: exists (refusing to overwrite a stack)")
+            raise OutputExistsError(f"{path}: exists (refusing to overwrite a stack)")
+        check_stack_output(path)  # only a finished stack may be replaced
         shutil.rmtree(path)
-    g = zarr.open_group(str(path), mode="w")
-    g.create_array("normtex", shape=(V, L, h, w, 3), chunks=(1, 1, h, w, 3), dtype=dtype, fill_value=0)
-    g.create_array("valid", shape=(V, L, h, w), chunks=(1, 1, h, w), dtype=bool, fill_value=False)
-    g.create_array("shot_ok", shape=(V, L), chunks=(V, L), dtype=bool, fill_value=False)
-    g.create_array("view_dir", shape=(V, L, 3), chunks=(1, L, 3), dtype=np.float64)
-    g.create_array("light_dir", shape=(V, L, 3), chunks=(1, L, 3), dtype=np.float64)
+    g = zarr.open_group(str(path), mode="w-")
+    c = _codecs()
+    g.create_array("normtex", shape=(V, L, h, w, 3), chunks=(1, 1, h, w, 3), dtype=dtype, fill_value=0,
+                   dimension_names=DIMS["normtex"], **c)
+    g.create_array("valid", shape=(V, L, h, w), chunks=(1, 1, h, w), dtype=bool, fill_value=False,
+                   dimension_names=DIMS["valid"], **c)
+    g.create_array("shot_ok", shape=(V, L), chunks=(V, L), dtype=bool, fill_value=False,
+                   dimension_names=DIMS["shot_ok"], **c)
+    for name in ("view_dir", "light_dir"):
+        g.create_array(name, shape=(V, L, 3), chunks=(1, L, 3), dtype=np.float64, dimension_names=DIMS[name], **c)
     g["view_dir"][...] = np.broadcast_to(vd[:, None, :], (V, L, 3))
     g["light_dir"][...] = np.broadcast_to(ld[None, :, :], (V, L, 3))
-    g.create_array("nominal_view_dir", data=vd)
-    g.create_array("nominal_light_dir", data=ld)
+    g["shot_ok"][...] = np.zeros((V, L), bool)
+    g.create_array("nominal_view_dir", data=vd, dimension_names=DIMS["nominal_view_dir"], **c)
+    g.create_array("nominal_light_dir", data=ld, dimension_names=DIMS["nominal_light_dir"], **c)
     g.attrs.update({
         "format": FORMAT, "version": VERSION, "colour_space": colour_space,
         "units": "reflectance factor", "pixels_per_mm": float(pixels_per_mm),
@@ -122,28 +283,75 @@ def finalize_stack(stack: NormtextureStack, **extra_attrs) -> None:
     stack.group.attrs.update({**json.loads(json.dumps(extra_attrs)), "complete": True})
 
 
-def open_stack(path, *, mode: str = "r", require_complete: bool = False) -> NormtextureStack:
-    """Open a stack, checking its format tag, array shapes and dtypes; errors name the path."""
+def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -> NormtextureStack:
+    """Open a stack, checking its format tag, array shapes and dtypes; errors name the path.
+
+    Parameters
+    ----------
+    path : path-like
+    mode : {"r", "r+"}
+    require_complete : bool, optional
+        Refuse a stack whose writer did not finish (default: True when reading, ``mode="r"``;
+        writers that add chunks to their own partial stack open it with ``"r+"``).
+
+    Raises
+    ------
+    FileNotFoundError
+        Nothing at ``path``.
+    FileFormatError
+        Not a stack, a damaged one (a missing or unreadable table, a missing chunk of a shot
+        marked ok), or an incomplete one when ``require_complete``.
+    """
     path = Path(path)
+    if require_complete is None:
+        require_complete = mode == "r"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such normtexture stack")
     try:
         g = zarr.open_group(str(path), mode=mode)
-    except Exception as exc:  # zarr raises several types for a damaged group
-        raise ValueError(f"{path}: not a zarr group ({exc})") from None
-    if g.attrs.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a btfrig normtexture stack (format={g.attrs.get('format')!r})")
-    for name in ("normtex", "valid", "shot_ok", "view_dir", "light_dir", "nominal_view_dir", "nominal_light_dir"):
-        if name not in g:
-            raise ValueError(f"{path}: missing array {name!r}")
-    V, L, h, w, c = g["normtex"].shape
+        attrs = dict(g.attrs)
+    except Exception as exc:  # noqa: BLE001 - zarr raises several types for a damaged group
+        raise FileFormatError(f"{path}: not a zarr group ({type(exc).__name__}: {str(exc)[:120]})") from None
+    if attrs.get("format") != FORMAT:
+        raise FileFormatError(f"{path}: not a btfrig normtexture stack (format={attrs.get('format')!r})")
+    arrays = {}
+    for name in ARRAYS:
+        try:
+            a = g[name]
+        except KeyError:
+            raise FileFormatError(f"{path}: missing array {name!r}") from None
+        except Exception as exc:  # noqa: BLE001 - a damaged zarr.json of the array
+            raise FileFormatError(f"{path}: array {name!r} has damaged metadata "
+                                  f"({type(exc).__name__}: {str(exc)[:120]})") from None
+        if not isinstance(a, zarr.Array):
+            raise FileFormatError(f"{path}: {name!r} is not an array")
+        if str(a.dtype) not in DTYPES[name]:
+            raise FileFormatError(f"{path}: {name} has dtype {a.dtype}, expected {' or '.join(DTYPES[name])}")
+        arrays[name] = a
+    shape = tuple(arrays["normtex"].shape)
+    if len(shape) != 5:
+        raise FileFormatError(f"{path}: normtex has shape {shape}, expected (V, L, H, W, 3)")
+    V, L, h, w, c = shape
     expect = {"valid": (V, L, h, w), "shot_ok": (V, L), "view_dir": (V, L, 3), "light_dir": (V, L, 3),
               "nominal_view_dir": (V, 3), "nominal_light_dir": (L, 3)}
     for name, shp in expect.items():
-        if tuple(g[name].shape) != shp:
-            raise ValueError(f"{path}: {name} has shape {tuple(g[name].shape)}, expected {shp}")
+        if tuple(arrays[name].shape) != shp:
+            raise FileFormatError(f"{path}: {name} has shape {tuple(arrays[name].shape)}, expected {shp}")
     if c != 3:
-        raise ValueError(f"{path}: normtex has {c} channels, expected 3")
-    if require_complete and not g.attrs.get("complete", False):
-        raise ValueError(f"{path}: stack is incomplete (writing was interrupted)")
-    return NormtextureStack(path, g)
+        raise FileFormatError(f"{path}: normtex has {c} channels, expected 3")
+    for name in ("normtex", "valid"):
+        if tuple(arrays[name].chunks[2:]) != shape[2:len(arrays[name].shape)] or arrays[name].chunks[:2] != (1, 1):
+            raise FileFormatError(f"{path}: {name} is not chunked one shot per chunk ({arrays[name].chunks})")
+    if require_complete and attrs.get("complete") is not True:
+        raise FileFormatError(f"{path}: the stack is incomplete (its writing was interrupted or is still running); "
+                              f"rerun btfrig postprocess, or pass --allow-incomplete (require_complete=False) "
+                              f"to read it anyway")
+    st = NormtextureStack(path, g)
+    if attrs.get("complete") is True:
+        st.verify_small_arrays()
+        ok = st.shot_ok_mask()
+        for v in range(V):
+            if ok[v].any():
+                st._check_present("normtex", v)
+                st._check_present("valid", v)
+    return st

@@ -19,7 +19,7 @@ def test_out_of_core_from_zarr_matches_exact(tmp_path):
     st = create_stack(tmp_path / "s.zarr", nominal_view_dir=d, nominal_light_dir=d, resolution=x.shape[2],
                       pixels_per_mm=1.0)
     st.group["normtex"][...] = x
-    st = open_stack(tmp_path / "s.zarr")
+    st = open_stack(tmp_path / "s.zarr", require_complete=False)
     e_ooc = _err(x, encode(st, method="fullpca", components=10, dtype="float32", out_of_core=True))
     e_mem = _err(x, encode(x, method="fullpca", view_dir=d, light_dir=d, components=10, dtype="float32",
                            out_of_core=False))

@@ -80,8 +80,13 @@ def test_corrupt_frames_and_pose_flags(run, tmp_path):
     ok = np.asarray(st.shot_ok[...])
     assert ok.sum() == 8 and not ok[1, 1]  # shot 4 = (view 1, light 1); shot 0 still has its other bracket
     assert not np.asarray(st.valid[1, 1]).any()
-    s = postprocess_run(d, out=tmp_path / "p.zarr", resolution=8, max_pose_error_deg=0.001)
+    from btfrig.errors import UnusableOutputError
+
+    with pytest.raises(UnusableOutputError, match="unusable"):  # every view slot flagged: not installed
+        postprocess_run(d, out=tmp_path / "p.zarr", resolution=8, max_pose_error_deg=0.001)
+    s = json.loads(summary_path(tmp_path / "p.zarr").read_text())
     assert s["counts"]["flagged"] >= 8 and all("pose" in f["reason"] for f in s["flags"])
+    assert not (tmp_path / "p.zarr").exists() and s["installed"] is False
 
 
 def test_cli_float16_previews_and_settings(run, tmp_path, capsys):

@@ -12,14 +12,18 @@ Two entry points:
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from btfrig.errors import ConfigError, DiskFullError, OutputExistsError, UnusableOutputError
 from btfrig.frames import angles_from_dir
 from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.calibrate import group_shots, prepare_calibration
@@ -29,7 +33,7 @@ from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
 log = logging.getLogger(__name__)
 
 __all__ = ["ShotProcessor", "postprocess_run", "process_sample_shot", "resolve_settings", "summary_path",
-           "Progress"]
+           "Progress", "unusable_reason", "unusable_summary_path"]
 
 
 def resolve_settings(config_data: dict | None = None, **overrides) -> dict:
@@ -130,6 +134,71 @@ def summary_path(stack_path) -> Path:
     return p.parent / "postprocess.json" if p.name == "normtextures.zarr" else p.with_name(p.stem + ".postprocess.json")
 
 
+def unusable_summary_path(stack_path) -> Path:
+    """Where the summary of an unusable result goes when a previous good stack keeps its own."""
+    p = summary_path(stack_path)
+    return p.with_name(p.stem + ".unusable.json")
+
+
+def unusable_reason(shot_ok, n_missing: int) -> str | None:
+    """Why a stack with this ``shot_ok`` (V, L) table cannot be used, or None if it can.
+
+    Unusable: no shot ok, a view slot without any ok shot (its BTF slice would be invented),
+    or more than half of the shots missing from the run.
+    """
+    ok = np.asarray(shot_ok, bool)
+    if not ok.any():
+        return "no shot is usable"
+    dead = [int(v) for v in np.flatnonzero(~ok.any(axis=1))]
+    if dead:
+        return f"every shot of view slot{'s' if len(dead) > 1 else ''} {', '.join(map(str, dead))} is flagged or missing"
+    if 2 * n_missing > ok.size:
+        return f"{n_missing} of {ok.size} shots are missing from the run"
+    return None
+
+
+def _check_settings(settings: dict, out: Path, n_views: int, n_lights: int, replacing: bool) -> None:
+    """Settings that cannot work are refused before anything is written (ConfigError names the field)."""
+    from btfrig.stackformat import stack_nbytes
+
+    for key in ("resolution", "workers"):
+        v = settings[key]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ConfigError(f"postprocess: {key} must be an integer >= 1, got {v!r}")
+    need = stack_nbytes(n_views, n_lights, int(settings["resolution"]), settings["dtype"])
+    probe = out.parent
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if need > free:
+        r = int(settings["resolution"])
+        raise ConfigError(f"postprocess: a {n_views} x {n_lights} stack at resolution {r} ({settings['dtype']}) "
+                          f"needs up to {need / 2**30:.2f} GiB, {probe} has {free / 2**30:.2f} GiB free"
+                          f"{' (the previous stack stays until the new one is complete)' if replacing else ''}; "
+                          f"choose a smaller --resolution or free space")
+
+
+def _check_summary_output(path: Path) -> None:
+    """The summary may replace only a previous postprocess summary (a JSON object with counts)."""
+    if not (path.exists() or path.is_symlink()):
+        return
+    try:
+        old = json.loads(path.read_text()) if path.is_file() and not path.is_symlink() else None
+    except (OSError, ValueError):
+        old = None
+    if not (isinstance(old, dict) and "counts" in old and "shots" in old):
+        raise OutputExistsError(f"{path}: exists and is not a postprocess summary; refusing to touch it: "
+                                f"choose another --out")
+
+
+def _disk_full(exc: BaseException) -> bool:
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def _write_chunk(stack_path, v, l, tex, valid):
     from btfrig.stackformat import open_stack
 
@@ -148,34 +217,90 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
                     progress_stream=None, **settings) -> dict:
     """Turn a run directory into a normtexture stack plus a JSON summary; returns the summary.
 
+    The stack is written beside its final name (``.NAME.partial-PID``) and swapped in, with its
+    summary, only when complete: a killed or failed run leaves a previous stack and its summary
+    as they were. Only a finished normtexture stack is ever replaced.
+
     Parameters
     ----------
     run_dir : path
     out : path, optional
-        The stack (default ``RUN/normtextures.zarr``); an existing one is replaced.
+        The stack (default ``RUN/normtextures.zarr``); an existing finished stack is replaced.
     resolution, dtype, workers : optional overrides of the ``postprocess`` section
     previews : bool
         Write PNG + EXR previews of a few shots into ``STACK_previews/``.
+
+    Raises
+    ------
+    OutputExistsError
+        ``out`` (or its summary path) exists and is not a finished stack (summary).
+    ConfigError
+        ``resolution`` or ``workers`` below 1, or a stack that would not fit the free disk.
+    DiskFullError
+        The disk filled while writing (nothing left behind, the previous stack intact).
+    UnusableOutputError
+        No shot usable, a whole view slot flagged, or most shots missing. The stack is not
+        installed; the summary is written (beside a previous stack's own, if there is one).
     """
-    from btfrig.fileio import atomic_write_bytes
+    from btfrig.fileio import atomic_write_bytes, clean_stale_temporaries, fsync_dir, remove_own, swap_in, \
+        temp_path
     from btfrig.runformat import read_run
-    from btfrig.stackformat import create_stack, finalize_stack
+    from btfrig.stackformat import check_stack_output, create_stack, finalize_stack
 
     t_start = time.perf_counter()
     run = read_run(run_dir)
     out = Path(out) if out is not None else run.path / "normtextures.zarr"
     settings = resolve_settings(_cfg(run), resolution=resolution, dtype=dtype, workers=workers, **settings)
-    res = int(settings["resolution"])
-    if res < 1:
-        raise ValueError(f"postprocess: resolution must be >= 1, got {res}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cal = prepare_calibration(run, settings=settings, out_dir=out.parent)
-    t_cal = time.perf_counter() - t_start
     vd, ld = run.sampling.view_dirs, run.sampling.light_dirs
     if len(vd) == 0 or len(ld) == 0:
         raise ValueError(f"{run.path}: the start record has no sampling directions")
-    stack = create_stack(out, nominal_view_dir=vd, nominal_light_dir=ld, resolution=res, dtype=settings["dtype"],
-                         pixels_per_mm=res / (DEFAULT_HOLDER.opening_size * 1000), overwrite=True,
+    summ_path = summary_path(out)
+    replacing = check_stack_output(out)
+    _check_summary_output(summ_path)
+    _check_settings(settings, out, len(vd), len(ld), replacing)
+    res = int(settings["resolution"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for name in (out.name, summ_path.name):
+        clean_stale_temporaries(out.parent, name)
+    partial, summ_tmp = temp_path(out, "partial"), temp_path(summ_path, "tmp")
+    try:
+        summary, stack_ok = _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_stream,
+                                         t_start, create_stack, finalize_stack)
+        problem = unusable_reason(stack_ok, summary["counts"]["missing"])
+        if problem is not None:
+            remove_own(partial)
+            where = unusable_summary_path(out) if replacing else summ_path
+            summary.update(installed=False, unusable=problem)
+            atomic_write_bytes(where, json.dumps(summary, indent=1, default=_jsonable).encode())
+            raise UnusableOutputError(
+                f"{run.path}: postprocess output is unusable: {problem}; the stack was not installed"
+                f"{' (the previous one is kept)' if replacing else ''}; see the flags in {where}, fix their "
+                f"cause (a stalled or faulty rig: btfrig status RUN, remeasure; or loosen the postprocess "
+                f"settings) and rerun")
+        with open(summ_tmp, "wb") as f:
+            f.write(json.dumps(summary, indent=1, default=_jsonable).encode())
+            f.flush()
+            os.fsync(f.fileno())
+        swap_in(partial, out)
+        os.replace(summ_tmp, summ_path)
+        fsync_dir(summ_path.parent)
+    except BaseException as exc:
+        remove_own(partial)
+        remove_own(summ_tmp)
+        if _disk_full(exc):
+            raise DiskFullError(f"{out}: the disk filled while postprocessing ({exc.strerror or exc}); nothing "
+                                f"was replaced and no partial stack is left: free space and rerun") from None
+        raise
+    return summary
+
+
+def _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_stream, t_start, create_stack,
+                 finalize_stack):
+    """Calibrate, process every sample shot into the stack at ``partial``; returns (summary, shot_ok)."""
+    cal = prepare_calibration(run, settings=settings, out_dir=out.parent)
+    t_cal = time.perf_counter() - t_start
+    stack = create_stack(partial, nominal_view_dir=vd, nominal_light_dir=ld, resolution=res,
+                         dtype=settings["dtype"], pixels_per_mm=res / (DEFAULT_HOLDER.opening_size * 1000),
                          colour_space="linear sRGB (D65)",
                          provenance={"run": str(run.path), "run_id": run.start.get("run_id"),
                                      "software": "btfrig.postprocess", "colour_calibrated": cal.colour is not None})
@@ -183,11 +308,9 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
     flags = list(cal.summary["flags"])
     flags += [{"file": f, "role": "?", "reason": "file missing or failed its sha256 check"}
               for f in run.status().bad_files]
-    preview_keys = set()
     if previews and shots:
         for i in np.unique(np.linspace(0, len(shots) - 1, min(4, len(shots))).astype(int)):
             shots[i] = {**shots[i], "_preview": True}
-            preview_keys.add(i)
     prog = Progress("postprocess", len(shots), stream=progress_stream)
     results = []
     t_cluster = 0.0
@@ -200,13 +323,13 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
                 Client(cl) as client:
             cal_f = client.scatter(cal, broadcast=True)
             t_cluster = time.perf_counter() - t_c
-            futs = [client.submit(_task, s, cal_f, res, str(out), pure=False) for s in shots]
+            futs = [client.submit(_task, s, cal_f, res, str(partial), pure=False) for s in shots]
             for f in as_completed(futs):
                 results.append(f.result())
                 prog.advance()
     else:
         for s in shots:
-            results.append(_task(s, cal, res, str(out)))
+            results.append(_task(s, cal, res, str(partial)))
             prog.advance()
     shot_ok = np.zeros((len(vd), len(ld)), bool)
     vdir = np.broadcast_to(vd[:, None, :], (len(vd), len(ld), 3)).copy()
@@ -223,14 +346,13 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
             prev_dir.mkdir(exist_ok=True)
             for ext in ("png", "exr"):
                 write_preview(prev_dir / f"v{v:03d}_l{l:03d}.{ext}", tex)
-    stack.group["shot_ok"][...] = shot_ok
-    stack.group["view_dir"][...] = vdir
-    stack.group["light_dir"][...] = ldir
+    stack.shot_ok[...] = shot_ok
+    stack.view_dir[...] = vdir
+    stack.light_dir[...] = ldir
     summary = _summary(run, settings, cal, per_shot, flags, shot_ok, t_cal, time.perf_counter() - t_start, out)
     summary["timing_s"]["cluster_start"] = round(t_cluster, 3)
     finalize_stack(stack, postprocess={k: summary[k] for k in ("settings", "counts", "colour_chart")})
-    atomic_write_bytes(summary_path(out), json.dumps(summary, indent=1, default=_jsonable).encode())
-    return summary
+    return summary, shot_ok
 
 
 def _cfg(run):

@@ -27,7 +27,10 @@ def cmd_compress(args) -> int:
     from btfrig.compress.codecs import encode, raw_nbytes  # noqa: PLC0415
     from btfrig.stackformat import open_stack  # noqa: PLC0415
 
-    stack = open_stack(resolve_stack(args.stack))
+    from btfrig.fileio import clean_stale_temporaries  # noqa: PLC0415
+
+    stack = open_stack(resolve_stack(args.stack), require_complete=not args.allow_incomplete)
+    clean_stale_temporaries(Path(args.output).parent, Path(args.output).name)
     opts = {"components": args.components, "dtype": args.dtype}
     if args.error_target is not None:
         opts["error_target"] = args.error_target
@@ -50,6 +53,9 @@ def cmd_export(args) -> int:
     from btfrig.compress.codecs import DecodedSource, encode  # noqa: PLC0415
     from btfrig.compress.ubo2014 import write_ubo2014  # noqa: PLC0415
 
+    from btfrig.fileio import clean_stale_temporaries  # noqa: PLC0415
+
+    clean_stale_temporaries(Path(args.output).parent, Path(args.output).name)
     if args.format != "ubo2014":
         raise ValueError(f"unknown export format {args.format!r} (supported: ubo2014)")
     btf = open_btf(args.file)
@@ -108,6 +114,8 @@ def register(subparsers) -> None:
     p.add_argument("--transform", default=None, choices=("linear", "log"), help="pvpca only")
     p.add_argument("--clusters", type=int, default=None, help="clusterpca / pvcluster")
     p.add_argument("-o", "--output", required=True, help="output .btfz file")
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="encode a stack whose writing was interrupted (its unwritten shots are filled)")
     p.set_defaults(func=cmd_compress)
 
     p = subparsers.add_parser("export", help="export a BTF file to another format (Bonn UBO2014 .btf)")

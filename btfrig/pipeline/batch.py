@@ -24,14 +24,13 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from btfrig.fileio import atomic_write_bytes, sha256_file
+from btfrig.fileio import atomic_write_bytes, sha256_file, swap_in
 from btfrig.pipeline import shotwork
 from btfrig.pipeline.batchsummary import batch_summary
 from btfrig.pipeline.compressout import assemble_pvpca, write_compressed
@@ -110,7 +109,7 @@ def _shot_unit(processor, run_dir, shot, calib, stack_path, work_dir):
     from btfrig.stackformat import open_stack
 
     v, l = int(shot["view_index"]), int(shot["light_index"])
-    marker = shotwork.verify_shot(open_stack(stack_path), work_dir, v, l)
+    marker = shotwork.verify_shot(open_stack(stack_path, require_complete=False), work_dir, v, l)
     if marker is not None:
         return {**marker, "reused": True}
     return {**shotwork.run_shot(processor, run_dir, shot, calib, stack_path, work_dir), "reused": False}
@@ -138,23 +137,11 @@ def _sample_shots(run):
     return out
 
 
-def _swap_in(tmp: Path, final: Path) -> None:
-    """Rename a finished directory over ``final``; the old one is moved aside first, then removed."""
-    old = final.with_name(final.name + ".old")
-    if old.exists():
-        shutil.rmtree(old)
-    if final.exists():
-        os.replace(final, old)
-    os.replace(tmp, final)
-    if old.exists():
-        shutil.rmtree(old)
-
-
 def _postprocess_runs(client, states, processor, progress_stream):
     """Stage 1 for all runs at once: shot tasks, then each run's stack is finalized and renamed."""
     from distributed import as_completed
 
-    from btfrig.stackformat import create_stack, finalize_stack, open_stack
+    from btfrig.stackformat import check_stack_output, create_stack, finalize_stack, open_stack
 
     futures = {}
     # calibrations of all runs in parallel (one task per run), before any shot needs them
@@ -163,6 +150,7 @@ def _postprocess_runs(client, states, processor, progress_stream):
     for st in states:
         out, run = st["outcome"], st["run"]
         try:
+            check_stack_output(run.path / STACK_NAME)  # only a finished stack is ever replaced
             calib = prep[id(st)].result()
             grid = processor.grid(str(run.path), calib)
             work = run.path / WORK
@@ -170,7 +158,7 @@ def _postprocess_runs(client, states, processor, progress_stream):
             partial = work / PARTIAL
             vd, ld = run.sampling.view_dirs, run.sampling.light_dirs
             if partial.exists():
-                stack = open_stack(partial)
+                stack = open_stack(partial, require_complete=False)
                 if stack.shape != (len(vd), len(ld), *grid["resolution"], 3):
                     raise ValueError(f"{partial}: shape {stack.shape} does not match this batch; remove it")
             else:
@@ -223,14 +211,14 @@ def _postprocess_runs(client, states, processor, progress_stream):
             ok[v, l], vdir[v, l], ldir[v, l] = m["ok"], m["view_dir"], m["light_dir"]
             if m.get("info"):
                 info.append({"view_index": v, "light_index": l, **m["info"]})
-        stack.group["shot_ok"][...] = ok
-        stack.group["view_dir"][...] = vdir
-        stack.group["light_dir"][...] = ldir
+        stack.shot_ok[...] = ok
+        stack.view_dir[...] = vdir
+        stack.light_dir[...] = ldir
         finalize_stack(stack, n_shots_ok=int(ok.sum()))
         summary = batch_summary(st["run"], st["markers"], ok, calib=st.get("calib"),
                                 processor=st.get("processor_name"))
         atomic_write_bytes(st["work"] / "summary.json", json.dumps(summary, indent=1, default=str).encode())
-        _swap_in(st["partial"], st["run"].path / STACK_NAME)
+        swap_in(st["partial"], st["run"].path / STACK_NAME)
         os.replace(st["work"] / "summary.json", st["run"].path / SUMMARY_NAME)
         out.outputs["stack"] = STACK_NAME
         out.outputs["summary"] = SUMMARY_NAME

@@ -50,6 +50,17 @@ zarr.config.set({"array.write_empty_chunks": True})
 _SMALL = ("shot_ok", "view_dir", "light_dir", "nominal_view_dir", "nominal_light_dir")
 
 
+_CHAIN = [("bytes", "little"), ("zstd", None), ("crc32c", None)]
+
+
+def _codec_chain(a) -> list:
+    try:
+        d = a.metadata.to_dict()["codecs"]
+        return [(c["name"], (c.get("configuration") or {}).get("endian")) for c in d]
+    except Exception:  # noqa: BLE001 - damaged metadata
+        return []
+
+
 def _codecs() -> dict:
     return {"compressors": (ZstdCodec(level=0), Crc32cCodec()), "config": _CONFIG}
 
@@ -121,10 +132,10 @@ class NormtextureStack:
             raise FileFormatError(f"{self.path}: shot_ok has shape {ok.shape}, expected {self.shape[:2]}")
         return ok.astype(bool)
 
-    def _check_present(self, name, v, lights=None):
+    def _check_present(self, name, v):
         ok = self.shot_ok_mask()[v]
         nd = len(self.group[name].shape)
-        for l in (np.flatnonzero(ok) if lights is None else [l for l in lights if ok[l]]):
+        for l in np.flatnonzero(ok):
             f = self.chunk_file(name, (v, l) + (0,) * (nd - 2))
             if not f.exists():
                 raise FileFormatError(f"{self.path}: {self.describe_shot(v, int(l))} is marked ok but its "
@@ -138,10 +149,11 @@ class NormtextureStack:
         self._check_present(name, v)
         try:
             return np.asarray(self.group[name][v], dtype=dtype)
-        except Exception:  # noqa: BLE001 - find the damaged shot and name it
+        except Exception as exc:  # noqa: BLE001 - find the damaged shot and name it
             for l in range(self.shape[1]):
                 self._read(name, (v, l), self.describe_shot(v, l))
-            raise
+            raise FileFormatError(f"{self.path}: view slot {v}: array {name!r} is damaged "
+                                  f"({type(exc).__name__}: {str(exc)[:120]})") from None
 
     def view_slot(self, v: int) -> np.ndarray:
         """All light images of view slot ``v`` as float32 (L, H, W, 3), verified (see the module)."""
@@ -342,6 +354,11 @@ def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -
     for name in ("normtex", "valid"):
         if tuple(arrays[name].chunks[2:]) != shape[2:len(arrays[name].shape)] or arrays[name].chunks[:2] != (1, 1):
             raise FileFormatError(f"{path}: {name} is not chunked one shot per chunk ({arrays[name].chunks})")
+    if attrs.get("version", 1) >= 2:  # the chain that carries the CRC (and the byte order) is part of the format
+        for name, a in arrays.items():
+            chain = _CHAIN if np.dtype(str(a.dtype)).itemsize > 1 else [("bytes", None)] + _CHAIN[1:]
+            if _codec_chain(a) != chain:
+                raise FileFormatError(f"{path}: array {name!r} has codecs {_codec_chain(a)}, expected {chain}")
     if require_complete and attrs.get("complete") is not True:
         raise FileFormatError(f"{path}: the stack is incomplete (its writing was interrupted or is still running); "
                               f"rerun btfrig postprocess, or pass --allow-incomplete (require_complete=False) "

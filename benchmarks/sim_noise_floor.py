@@ -229,7 +229,7 @@ CAMERAS = ("true", "own")
 
 def _stack_complete(path: Path) -> bool:
     try:
-        return bool(open_stack(path).attrs.get("complete", False))
+        return bool(open_stack(path, require_complete=False).attrs.get("complete", False))
     except Exception:  # noqa: BLE001 - missing or partial
         return False
 

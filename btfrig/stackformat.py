@@ -18,12 +18,14 @@ import itertools
 import json
 import math
 import shutil
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec, ZstdCodec
+from zarr.errors import ZarrUserWarning
 
 from btfrig.errors import BtfrigError, FileFormatError, OutputExistsError
 
@@ -85,9 +87,18 @@ class NormtextureStack:
     path: Path
     group: zarr.Group
 
+    def _arr(self, name):
+        """Array ``name`` of the group, opened once per handle (a group lookup costs milliseconds)."""
+        cache = self.__dict__.setdefault("_arrays", {})
+        if name not in cache:
+            cache[name] = self.group[name].with_config(_CONFIG)
+        return cache[name]
+
     def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
         if name in ("normtex", "valid", "shot_ok", "view_dir", "light_dir"):
-            return self.group[name].with_config(_CONFIG)
+            return self._arr(name)
         if name in ("nominal_view_dir", "nominal_light_dir"):
             return self._read(name, Ellipsis, "its nominal directions")
         raise AttributeError(name)
@@ -98,15 +109,17 @@ class NormtextureStack:
 
     @property
     def shape(self) -> tuple:
-        return tuple(self.group["normtex"].shape)
+        return tuple(self._arr("normtex").shape)
 
     def describe_shot(self, v: int, l: int) -> str:
         """``shot (view slot v, light slot l; view theta/phi .., light theta/phi ..)`` for messages."""
         try:
             from btfrig.frames import angles_from_dir
 
-            tv, pv = np.rad2deg(angles_from_dir(self.group["nominal_view_dir"][v]))
-            tl, pl = np.rad2deg(angles_from_dir(self.group["nominal_light_dir"][l]))
+            nv = self.__dict__.get("_nominal") or (self._arr("nominal_view_dir")[...],
+                                                    self._arr("nominal_light_dir")[...])
+            tv, pv = np.rad2deg(angles_from_dir(nv[0][v]))
+            tl, pl = np.rad2deg(angles_from_dir(nv[1][l]))
             dirs = f"; view theta {tv:.1f} phi {pv:.1f} deg, light theta {tl:.1f} phi {pl:.1f} deg"
         except Exception:  # noqa: BLE001 - the directions may be what is damaged
             dirs = ""
@@ -114,7 +127,7 @@ class NormtextureStack:
 
     def _read(self, name, index, what):
         try:
-            return np.asarray(self.group[name][index])
+            return np.asarray(self._arr(name)[index])
         except BtfrigError:
             raise
         except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise many types for damage
@@ -123,18 +136,25 @@ class NormtextureStack:
 
     def chunk_file(self, name: str, coords) -> Path:
         """The file of chunk ``coords`` (chunk-grid indices) of array ``name``."""
-        return self.path / name / self.group[name].metadata.encode_chunk_key(tuple(int(c) for c in coords))
+        try:
+            key = self._arr(name).metadata.encode_chunk_key(tuple(int(c) for c in coords))
+        except Exception as exc:  # noqa: BLE001 - damaged metadata
+            raise FileFormatError(f"{self.path}: array {name!r} has a damaged chunk key encoding ({exc})") from None
+        return self.path / name / key
 
     def shot_ok_mask(self) -> np.ndarray:
-        """``shot_ok`` (V, L) as a verified read."""
+        """``shot_ok`` (V, L) as a verified read (read once by a read-only handle)."""
+        cached = self.__dict__.get("_shot_ok")
+        if cached is not None:
+            return cached.copy()
         ok = self._read("shot_ok", Ellipsis, "its shot_ok table")
         if ok.shape != self.shape[:2]:
             raise FileFormatError(f"{self.path}: shot_ok has shape {ok.shape}, expected {self.shape[:2]}")
         return ok.astype(bool)
 
-    def _check_present(self, name, v):
-        ok = self.shot_ok_mask()[v]
-        nd = len(self.group[name].shape)
+    def _check_present(self, name, v, ok=None):
+        ok = self.shot_ok_mask()[v] if ok is None else ok
+        nd = len(self._arr(name).shape)
         for l in np.flatnonzero(ok):
             f = self.chunk_file(name, (v, l) + (0,) * (nd - 2))
             if not f.exists():
@@ -148,7 +168,7 @@ class NormtextureStack:
             raise IndexError(f"{self.path}: view slot {v} out of range (0..{self.shape[0] - 1})")
         self._check_present(name, v)
         try:
-            return np.asarray(self.group[name][v], dtype=dtype)
+            return np.asarray(self._arr(name)[v], dtype=dtype)
         except Exception as exc:  # noqa: BLE001 - find the damaged shot and name it
             for l in range(self.shape[1]):
                 self._read(name, (v, l), self.describe_shot(v, l))
@@ -166,7 +186,9 @@ class NormtextureStack:
     def verify_small_arrays(self) -> None:
         """Read every chunk of the per-shot tables and direction arrays (a complete stack has them all)."""
         for name in _SMALL:
-            a = self.group[name]
+            a = self._arr(name)
+            if len(a.chunks) != len(a.shape) or min(a.chunks, default=1) < 1:
+                raise FileFormatError(f"{self.path}: array {name!r} has chunks {a.chunks} for shape {a.shape}")
             grid = [range(math.ceil(s / c)) for s, c in zip(a.shape, a.chunks)]
             for coords in itertools.product(*grid):
                 if not self.chunk_file(name, coords).exists():
@@ -182,7 +204,7 @@ class NormtextureStack:
         texture = np.asarray(texture)
         if not np.all(np.isfinite(texture)):
             raise ValueError(f"{self.path}: shot (view {v}, light {l}) has NaN/Inf texels")
-        self.normtex[v, l] = texture.astype(self.group["normtex"].dtype)
+        self.normtex[v, l] = texture.astype(self.normtex.dtype)
         self.valid[v, l] = np.ones(texture.shape[:2], bool) if valid is None else valid
         if view_dir is not None:
             self.view_dir[v, l] = view_dir
@@ -319,6 +341,12 @@ def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -
         require_complete = mode == "r"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such normtexture stack")
+    with warnings.catch_warnings():  # zarr warns about what it cannot parse; the checks below say it in one line
+        warnings.simplefilter("ignore", ZarrUserWarning)
+        return _open_stack(path, mode, require_complete)
+
+
+def _open_stack(path: Path, mode: str, require_complete: bool) -> NormtextureStack:
     try:
         g = zarr.open_group(str(path), mode=mode)
         attrs = dict(g.attrs)
@@ -326,10 +354,14 @@ def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -
         raise FileFormatError(f"{path}: not a zarr group ({type(exc).__name__}: {str(exc)[:120]})") from None
     if attrs.get("format") != FORMAT:
         raise FileFormatError(f"{path}: not a btfrig normtexture stack (format={attrs.get('format')!r})")
+    try:
+        members = dict(g.members())  # one round trip for every child
+    except Exception:  # noqa: BLE001 - a damaged child: find it below, by name
+        members = {}
     arrays = {}
     for name in ARRAYS:
         try:
-            a = g[name]
+            a = members[name] if name in members else g[name]
         except KeyError:
             raise FileFormatError(f"{path}: missing array {name!r}") from None
         except Exception as exc:  # noqa: BLE001 - a damaged zarr.json of the array
@@ -354,7 +386,10 @@ def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -
     for name in ("normtex", "valid"):
         if tuple(arrays[name].chunks[2:]) != shape[2:len(arrays[name].shape)] or arrays[name].chunks[:2] != (1, 1):
             raise FileFormatError(f"{path}: {name} is not chunked one shot per chunk ({arrays[name].chunks})")
-    if attrs.get("version", 1) >= 2:  # the chain that carries the CRC (and the byte order) is part of the format
+    version = attrs.get("version", 1)
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= VERSION:
+        raise FileFormatError(f"{path}: stack format version {version!r} is not one this btfrig reads (1..{VERSION})")
+    if version >= 2:  # the chain that carries the CRC (and the byte order) is part of the format
         for name, a in arrays.items():
             chain = _CHAIN if np.dtype(str(a.dtype)).itemsize > 1 else [("bytes", None)] + _CHAIN[1:]
             if _codec_chain(a) != chain:
@@ -364,11 +399,15 @@ def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -
                               f"rerun btfrig postprocess, or pass --allow-incomplete (require_complete=False) "
                               f"to read it anyway")
     st = NormtextureStack(path, g)
+    st.__dict__["_arrays"] = {k: a.with_config(_CONFIG) for k, a in arrays.items()}
     if attrs.get("complete") is True:
         st.verify_small_arrays()
         ok = st.shot_ok_mask()
+        if mode == "r":
+            st.__dict__["_shot_ok"] = ok
+            st.__dict__["_nominal"] = (st.nominal_view_dir, st.nominal_light_dir)
         for v in range(V):
             if ok[v].any():
-                st._check_present("normtex", v)
-                st._check_present("valid", v)
+                st._check_present("normtex", v, ok[v])
+                st._check_present("valid", v, ok[v])
     return st

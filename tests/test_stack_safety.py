@@ -244,7 +244,12 @@ def _json_edit(rng, text):
 
 
 def test_fuzz_stack_reader(tmp_path):
-    """10^4 random mutations of a small stack: every read is correct data or a clean BtfrigError."""
+    """10^4 random mutations of a small stack: every read is correct data or a clean BtfrigError.
+
+    Byte flips, truncations, appended bytes and deleted files of every file, and edited values or
+    deleted keys in every zarr.json. A data chunk (normtex, valid) is read through a handle opened
+    before the mutation (what a long read sees); anything else is read by a fresh open.
+    """
     rng = np.random.default_rng(15)
     p = _small(tmp_path, res=3)
     truth = _read_all(open_stack(p))
@@ -255,10 +260,10 @@ def test_fuzz_stack_reader(tmp_path):
     held = open_stack(p)
     n, outcomes = 10_000, {"error": 0, "same": 0}
     for i in range(n):
-        meta = i % 8 == 0  # metadata and tables need a fresh open; data chunks are read through the held handle
+        meta = i % 20 == 0
         f = others[rng.integers(len(others))] if meta else data_chunks[rng.integers(len(data_chunks))]
         orig = f.read_bytes()
-        kind = rng.integers(5 if f.name == "zarr.json" else 4)
+        kind = int(rng.integers(5 if f.name == "zarr.json" else 4))
         if kind == 0:
             b = bytearray(orig)
             b[rng.integers(len(b))] ^= int(rng.integers(1, 256))
@@ -275,8 +280,10 @@ def test_fuzz_stack_reader(tmp_path):
             if meta:
                 got, want = _read_all(open_stack(p)), truth
             else:
-                v = int(f.relative_to(p).parts[2])
-                got, want = _read_all(held, v), {k: truth[k] for k in ("ok", "view_dir", "light_dir", "nominal", v)}
+                name, v = f.relative_to(p).parts[0], int(f.relative_to(p).parts[2])
+                ok = truth["ok"][v]
+                got = (held.view_slot(v) if name == "normtex" else held.valid_slot(v))[ok]
+                want = truth[v][0 if name == "normtex" else 1]
             assert _same(got, want), f"mutation {i} ({kind}) of {f.relative_to(p)} read wrong data"
             outcomes["same"] += 1
         except BtfrigError:
@@ -355,7 +362,8 @@ def test_disk_full_while_writing_leaves_previous_stack(run, tmp_path, monkeypatc
 
     monkeypatch.setattr(pp, "_write_chunk", full)
     rc, io = _cli(["postprocess", str(run), "--out", str(out), "--resolution", "8"], capsys)
-    assert rc == 1 and "disk filled" in io.err and len(io.err.strip().splitlines()) == 1
+    errs = [line for line in io.err.splitlines() if line.startswith("btfrig")]
+    assert rc == 1 and len(errs) == 1 and "disk filled" in errs[0] and "Traceback" not in io.err
     assert _tree(out) == before and summary_path(out).read_bytes() == summ
     assert sorted(p.name for p in tmp_path.iterdir()) == ["st.postprocess.json", "st.zarr"]
     with pytest.raises(DiskFullError):

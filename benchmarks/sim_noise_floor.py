@@ -615,7 +615,7 @@ def main(argv=None) -> int:
             gtp = work / f"{tag}_{args.material}_{args.resolution}_{spp}spp_d{args.gt_max_depth}.zarr"
             timing = gtp.with_suffix(".timing.json")
             try:
-                done = args.reuse and open_stack(gtp).attrs.get("complete", False) and timing.exists()
+                done = args.reuse and open_stack(gtp, require_complete=False).attrs.get("complete", False) and timing.exists()
             except Exception:  # noqa: BLE001 - missing or partial: render it
                 done = False
             if not done:

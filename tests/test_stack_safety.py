@@ -258,7 +258,7 @@ def test_fuzz_stack_reader(tmp_path):
                    ("normtex", "valid")]
     others = [f for f in files if f not in data_chunks]
     held = open_stack(p)
-    n, outcomes = 10_000, {"error": 0, "same": 0}
+    n, outcomes = int(os.environ.get("FUZZ_N", 10_000)), {"error": 0, "same": 0}
     for i in range(n):
         meta = i % 20 == 0
         f = others[rng.integers(len(others))] if meta else data_chunks[rng.integers(len(data_chunks))]

@@ -96,6 +96,7 @@ def check_usable(stack, name) -> None:
 def cmd_compress(args) -> int:
     from btfrig.compress.btffile import save_btf  # noqa: PLC0415
     from btfrig.compress.codecs import encode, raw_nbytes  # noqa: PLC0415
+    from btfrig.fileio import clean_stale_temporaries  # noqa: PLC0415
     from btfrig.stackformat import open_stack  # noqa: PLC0415
 
     components = _positive(args.components, "--components")
@@ -103,7 +104,8 @@ def cmd_compress(args) -> int:
         _positive(args.clusters, "--clusters")
     out = check_output(args.output, "btfz")
     path = resolve_stack(args.stack)
-    stack = open_stack(path)
+    stack = open_stack(path, require_complete=not args.allow_incomplete)
+    clean_stale_temporaries(out.parent, out.name)
     check_usable(stack, path)
     opts = {"components": components, "dtype": args.dtype}
     if args.error_target is not None:
@@ -127,7 +129,9 @@ def cmd_compress(args) -> int:
 def cmd_export(args) -> int:
     from btfrig.compress.btffile import open_btf  # noqa: PLC0415
     from btfrig.compress.export import export_ubo2014  # noqa: PLC0415
+    from btfrig.fileio import clean_stale_temporaries  # noqa: PLC0415
 
+    clean_stale_temporaries(Path(args.output).parent, Path(args.output).name)
     if args.format != "ubo2014":
         raise ConfigError(f"--format: unknown export format {args.format!r} (supported: ubo2014)")
     components = _positive(args.components, "--components")
@@ -188,6 +192,8 @@ def register(subparsers) -> None:
     p.add_argument("--transform", default=None, choices=("linear", "log"), help="pvpca only")
     p.add_argument("--clusters", type=int, default=None, help="clusterpca / pvcluster")
     p.add_argument("-o", "--output", required=True, help="output .btfz file (replaced only if it is one)")
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="encode a stack whose writing was interrupted (its unwritten shots are filled)")
     p.set_defaults(func=cmd_compress)
 
     p = subparsers.add_parser("export", help="export a BTF file to another format (Bonn UBO2014 .btf)")

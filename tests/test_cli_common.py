@@ -119,6 +119,8 @@ def test_closed_pipe_exits_quietly(tmp_path):
     st = create_stack(tmp_path / "st.zarr", nominal_view_dir=d, nominal_light_dir=d, resolution=x.shape[2],
                       pixels_per_mm=4.0, provenance={})
     st.group["normtex"][...] = x
+    st.group["valid"][...] = True
+    st.group["shot_ok"][...] = True
     finalize_stack(st)
     f = tmp_path / "s.btfz"
     assert main(["compress", str(tmp_path / "st.zarr"), "--components", "2", "-o", str(f)]) == 0

@@ -19,6 +19,7 @@ def run_dir(tmp_path_factory):
     st = create_stack(run / "normtextures.zarr", nominal_view_dir=d, nominal_light_dir=d, resolution=x.shape[2],
                       pixels_per_mm=4.0, provenance={"config_fingerprint": "f00d"})
     st.group["normtex"][...] = x
+    st.group["valid"][...] = True
     st.group["shot_ok"][...] = True
     finalize_stack(st)
     return run

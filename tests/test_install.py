@@ -125,8 +125,11 @@ def test_installed_demo_with_a_relative_output_from_another_directory(installed,
     """``btfrig demo`` from the wheel: shipped config and material by name, the cheapest settings."""
     py, _, _ = installed
     (tmp_path / "tiny.csv").write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n40,240\n")
-    r = _run(py.parent / "btfrig", "demo", "--out", "out", "--config", "sim-rig-fast.yaml", "--sampling", "tiny.csv",
-             "--resolution", "16", "--brackets", "1", "--material", "plaster", "-q", cwd=tmp_path, timeout=600)
+    # sim-rig.yaml (Mitsuba camera, 2 spp): the planar stand-in's 128x96 camera of sim-rig-fast.yaml is too small
+    # for the holder's markers, so postprocessing (rightly) refuses every shot of it
+    r = _run(py.parent / "btfrig", "demo", "--out", "out", "--config", "sim-rig.yaml", "--sampling", "tiny.csv",
+             "--resolution", "16", "--spp", "2", "--brackets", "1", "--material", "plaster", "--components", "2",
+             "-q", cwd=tmp_path, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     (demo,) = (tmp_path / "out").glob("demo-*")
     for name in ("sample.btfz", "sample.btf", "report.html", "demo.json"):

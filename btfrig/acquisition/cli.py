@@ -137,6 +137,7 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
             as_json=False) -> int:
     """``btfrig measure``; returns the process exit code (``as_json``: the dry run's summary as JSON)."""
     from btfrig.acquisition.preflight import check_runnable
+    from btfrig.sim.preflight import check_sim_config
     from btfrig.errors import DiskFullError
     from btfrig.runformat import RunWriter, plan_digest, software_versions
 
@@ -147,7 +148,7 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
-    check_runnable(cfg, time_scale=time_scale)  # before the run directory exists
+    check_runnable(cfg, time_scale=time_scale, sim_check=check_sim_config)  # before the run directory exists
     plan = prepare_plan(cfg)
     if dry_run:
         return _dry_run(cfg, plan, as_json=as_json)
@@ -297,6 +298,7 @@ def _close_debug_log(h):
 def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
     """``btfrig resume``: continue from the first frame without a verified ``shot`` record."""
     from btfrig.acquisition.preflight import check_runnable
+    from btfrig.sim.preflight import check_sim_config
     from btfrig.config import Config, load_config
     from btfrig.runformat import CONFIG, RunFormatError, RunWriter, read_run
 
@@ -314,7 +316,7 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
         if not isinstance(run.start.get("config"), dict) or not isinstance(run.start.get("config_fingerprint"), str):
             raise RunFormatError(f"{run_dir / 'journal.jsonl'}: line 1: the start record has no config or "
                                  f"config_fingerprint; this run cannot be resumed")
-        check_runnable(run.config, time_scale=time_scale, faults=keep_faults)
+        check_runnable(run.config, time_scale=time_scale, faults=keep_faults, sim_check=check_sim_config)
     except BaseException:
         writer.close()
         raise

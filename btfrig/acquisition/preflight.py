@@ -29,7 +29,7 @@ def check_time_scale(time_scale, *, simulated: bool) -> None:
                           "leave it out")
 
 
-def check_runnable(cfg, *, time_scale=None, faults=True) -> None:
+def check_runnable(cfg, *, time_scale=None, faults=True, sim_check=None) -> None:
     """Everything about ``cfg`` that the schemas cannot check alone.
 
     Parameters
@@ -39,6 +39,10 @@ def check_runnable(cfg, *, time_scale=None, faults=True) -> None:
         The ``--time-scale`` option.
     faults : bool
         Check ``sim.faults`` (``resume`` drops them unless ``--keep-faults``).
+    sim_check : callable, optional
+        ``sim_check(cfg, faults=...)``: the simulator's own checks (its materials and fault rules), run when
+        every device is simulated. The command that assembles the program passes
+        :func:`btfrig.sim.preflight.check_sim_config`; acquisition itself knows nothing of the simulator.
 
     Raises
     ------
@@ -48,20 +52,5 @@ def check_runnable(cfg, *, time_scale=None, faults=True) -> None:
     devices = cfg.section("rig")["devices"]
     simulated = bool(devices) and all(d.get("simulate") for d in devices.values())
     check_time_scale(time_scale, simulated=simulated)
-    sim = cfg.data.get("sim")
-    if not simulated or not isinstance(sim, dict):
-        return
-    from btfrig.sim.faults import check_fault_rules
-    from btfrig.sim.materials import load_material
-
-    if faults:
-        try:
-            check_fault_rules(sim.get("faults") or [], devices)
-        except ValueError as exc:
-            raise ConfigError(f"{cfg.path}: {exc}") from None
-    import yaml
-
-    try:
-        load_material(sim["material"])
-    except (OSError, ValueError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{cfg.path}: sim.material: {exc}") from None
+    if simulated and sim_check is not None:
+        sim_check(cfg, faults=faults)

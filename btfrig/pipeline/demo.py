@@ -38,6 +38,7 @@ import yaml
 from btfrig.fileio import atomic_write_bytes
 from btfrig.pipeline.progress import Progress, fmt_duration
 from btfrig.resources import resolve, shipped_names
+from btfrig.errors import BtfrigError
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +55,7 @@ FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 8, "tim
 DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))
 
 
-class StageFailed(RuntimeError):
+class StageFailed(BtfrigError):
     """A demo stage exited non-zero; the message names the stage and its log."""
 
 

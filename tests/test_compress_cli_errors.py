@@ -20,6 +20,7 @@ def _stack(run, ok=True):
     st = create_stack(run / "normtextures.zarr", nominal_view_dir=d, nominal_light_dir=d, resolution=x.shape[2],
                       pixels_per_mm=4.0, provenance={})
     st.group["normtex"][...] = x
+    st.group["valid"][...] = True
     st.group["shot_ok"][...] = ok
     finalize_stack(st)
     return run

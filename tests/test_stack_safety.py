@@ -154,6 +154,7 @@ def test_incomplete_stack_refused_by_readers_and_compress(tmp_path, capsys):
     st = create_stack(tmp_path / "s.zarr", nominal_view_dir=DIRS, nominal_light_dir=DIRS, resolution=4,
                       pixels_per_mm=1.0)
     st.write_shot(0, 0, np.full((4, 4, 3), 0.5, np.float32))
+    st.write_shot(1, 0, np.full((4, 4, 3), 0.25, np.float32))  # every view slot has a usable shot
     with pytest.raises(FileFormatError, match="incomplete.*--allow-incomplete"):
         open_stack(tmp_path / "s.zarr")
     assert open_stack(tmp_path / "s.zarr", require_complete=False).shape == (2, 2, 4, 4, 3)

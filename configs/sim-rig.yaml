@@ -63,3 +63,10 @@ sim:
   lamp: {spectrum: D65, irradiance: 1.0}
   sensor: {camera_model: "Nikon 5100 (NPL)", read_noise_e: 3.0}
   positioning_error: {settle_deg: 0.05, error_deg: 0.02, offset_deg: 0.1, noise_deg: 0.02}
+acquisition:
+  pose_check:
+    # A simulated frame costs ~55 ms and a pose check ~150 ms (512x384, 2 shared cores): checking every
+    # lit frame doubled the demo's measure stage (61 s -> 128 s). Every 8th (and the last before each
+    # target or lamp change) catches a stalled rail within 8 frames, which are then retaken. A real rig
+    # spends ~1.5 s per frame on the camera download, so the default (every frame) costs it ~10 %.
+    every_n: 8

@@ -111,7 +111,10 @@ def test_check_pose_without_enough_markers_is_unknown_not_an_alarm(renderer):
 def test_pose_check_config_is_validated_at_load():
     d = yaml.safe_load((ROOT / "configs" / "sim-rig.yaml").read_text())
     assert Config.from_dict(d, "x.yaml").section("acquisition")["pose_check"] == {
-        "enabled": True, "every_n": 1, "tolerance_deg": 2.0, "min_markers": 4}
+        "enabled": True, "every_n": 8, "tolerance_deg": 2.0, "min_markers": 4}  # the simulated rig's cadence
+    del d["acquisition"]
+    assert Config.from_dict(d, "x.yaml").section("acquisition")["pose_check"] == {
+        "enabled": True, "every_n": 1, "tolerance_deg": 2.0, "min_markers": 4}  # the default: every lit frame
     for bad in ({"tolerance_deg": 0.0}, {"every_n": 0}, {"min_markers": 2}, {"tolerance": 2}):
         d["acquisition"] = {"pose_check": bad}
         with pytest.raises(ConfigError, match="pose_check"):

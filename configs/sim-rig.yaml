@@ -65,8 +65,9 @@ sim:
   positioning_error: {settle_deg: 0.05, error_deg: 0.02, offset_deg: 0.1, noise_deg: 0.02}
 acquisition:
   pose_check:
-    # A simulated frame costs ~55 ms and a pose check ~150 ms (512x384, 2 shared cores): checking every
-    # lit frame doubled the demo's measure stage (61 s -> 128 s). Every 8th (and the last before each
-    # target or lamp change) catches a stalled rail within 8 frames, which are then retaken. A real rig
-    # spends ~1.5 s per frame on the camera download, so the default (every frame) costs it ~10 %.
+    # A pose check costs ~77 ms CPU (274 ms wall, loaded) per 512x384 frame, about what the simulator spends
+    # rendering it (benchmarks/posecheck_cost.py: 24 lit frames, measure 24.8 s with the check off, 40.6 s
+    # with it on every frame). Every 8th lit frame (and the last before each target or lamp change) catches
+    # a stalled rail within 8 frames, which are then retaken. A real rig spends ~1.5 s per frame on the
+    # camera download, so the default (every frame) costs it a few per cent.
     every_n: 8

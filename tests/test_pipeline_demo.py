@@ -124,3 +124,20 @@ def test_default_components_compress_the_demo_and_too_many_are_warned_about():
     assert demo.components_warning(demo.FULL["components"], 81) is None  # --full: H2's 81 lights
     assert "not compressed" in demo.components_warning(16, 13)
     assert demo.components_warning(13, 13) is not None and demo.components_warning(12, 13) is None
+
+
+def test_postprocess_progress_counts_the_stack_being_written(tmp_path):
+    """postprocess writes ``.normtextures.zarr.partial-PID`` and swaps it in at the end: the progress line
+    (and the stall watchdog, which kills a stage whose progress does not move) must count that one."""
+    final = tmp_path / "normtextures.zarr"
+    final.mkdir()  # a previous stack under the final name does not count as progress
+    (final / "normtex" / "c" / "0" / "0").mkdir(parents=True)
+    for i in range(5):
+        (final / "normtex" / "c" / "0" / "0" / str(i)).write_bytes(b"x")
+    poll = demo._stack_progress(final, 9)
+    assert poll() == (0, 9)
+    part = tmp_path / ".normtextures.zarr.partial-4242" / "normtex" / "c" / "1" / "2"
+    part.mkdir(parents=True)
+    for i in range(3):
+        (part / str(i)).write_bytes(b"x")
+    assert poll() == (3, 9)

@@ -175,9 +175,15 @@ def _measure_progress(run_dir):
 
 
 def _stack_progress(stack_path, n_shots):
+    """Shots written so far: chunks of the stack being written (``.NAME.partial-PID``, swapped in at the end)."""
+    stack_path = Path(stack_path)
+
     def poll():
-        chunks = Path(stack_path) / "normtex" / "c"
-        return (sum(1 for _ in chunks.rglob("*") if _.is_file()) if chunks.exists() else 0), n_shots
+        def count(p):
+            chunks = p / "normtex" / "c"
+            return sum(1 for _ in chunks.rglob("*") if _.is_file()) if chunks.exists() else 0
+        partials = stack_path.parent.glob(f".{stack_path.name}.partial-*")
+        return max([count(p) for p in partials] + [0]), n_shots
     return poll
 
 

@@ -301,10 +301,8 @@ def test_arrays_carry_dimension_names(tmp_path):
         meta = json.loads((p / name / "zarr.json").read_text())
         assert meta["dimension_names"] == list(dims)
         assert len(dims) == len(meta["shape"])
-    try:
-        import xarray
-    except ImportError:  # not in the venv: the metadata above is what xarray reads
-        return
+    import xarray  # a test dependency (pyproject's test extra)
+
     ds = xarray.open_zarr(p, consolidated=False)
     assert ds["normtex"].dims == DIMS["normtex"]
 

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from btfrig.acquisition.poses import solve_all
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.config import Config, load_config
 from btfrig.frames import angle_between
 from btfrig.rig.kinematics import RigModel, separate

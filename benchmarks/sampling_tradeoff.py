@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=str(ROOT / "configs" / "sim-rig.yaml"))
     a = ap.parse_args(argv)
 
-    from btfrig.acquisition.sampling import get_sampling, ring_sampling
+    from btfrig.sampling import get_sampling, ring_sampling
     from btfrig.compress.codecs import encode
     from btfrig.compress.evaluate import BTF, direction_weights
     from btfrig.sim.groundtruth import GroundTruthRenderer

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from btfrig.acquisition.plan import chain_poses
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.acquisition.schedule import AxisModel, lexicographic_order, lower_bound, predict_time, schedule_order
 from btfrig.config import load_config
 from btfrig.rig.kinematics import RigModel, Unreachable

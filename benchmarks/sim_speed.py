@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.config import load_config
 from btfrig.sim.camera import SimCamera
 from btfrig.sim.cli import _StillRig, shot_geometry

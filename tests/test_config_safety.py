@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from acq_testing import ROOT, five_csv, tiny_config
-from btfrig.acquisition.sampling import SamplingError, get_sampling
+from btfrig.sampling import SamplingError, get_sampling
 from btfrig.cli import main
 from btfrig.config import ConfigError, load_config
 from btfrig.errors import BtfrigError

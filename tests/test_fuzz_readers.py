@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.config import load_config
 from btfrig.errors import BtfrigError
 from btfrig.runformat import JOURNAL, RunWriter, read_run

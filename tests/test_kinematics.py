@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.config import Config, load_config
 from btfrig.frames import angle_between, angles_from_dir, dir_from_angles
 from btfrig.rig.kinematics import RigModel, Unreachable, hidden_fraction, look_at, rot_y, rot_z, separate

@@ -41,11 +41,7 @@ ALLOWED = {
 
 # Known debt, to be removed as it is paid (issue 14). The set must match exactly: a new violation fails, and so
 # does a fixed one that is still listed here.
-KNOWN_VIOLATIONS: set[tuple[str, str]] = {
-    ("btfrig.compress.synthetic", "btfrig.acquisition.sampling"),
-    ("btfrig.rig.topologies.dome", "btfrig.acquisition.sampling"),
-    ("btfrig.postprocess.pipeline", "btfrig.pipeline.shotwork"),
-}
+KNOWN_VIOLATIONS: set[tuple[str, str]] = set()
 
 
 def layer_of(module: str) -> str:

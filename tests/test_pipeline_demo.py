@@ -24,7 +24,7 @@ def test_new_demo_dir_never_reuses_an_existing_one(tmp_path):
 
 
 def test_demo_sampling_csv_is_a_valid_scheme(tmp_path):
-    from btfrig.acquisition.sampling import get_sampling
+    from btfrig.sampling import get_sampling
 
     s = get_sampling(str(demo.demo_sampling_csv(tmp_path / "s.csv")))
     assert len(s.dirs) == 13

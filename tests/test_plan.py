@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from btfrig.acquisition.plan import build_shots, plan_steps
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.config import Config, load_config
 from btfrig.rig.kinematics import RigModel, Unreachable
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from btfrig.acquisition.poses import PosesUnreachable, UnreachablePair, format_unreachable, solve_all
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.config import Config, load_config
 from btfrig.frames import angle_between
 from btfrig.rig.kinematics import RigModel

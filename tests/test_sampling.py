@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from btfrig.acquisition.sampling import Sampling, SamplingError, get_sampling, ring_sampling
+from btfrig.sampling import Sampling, SamplingError, get_sampling, ring_sampling
 from btfrig.frames import angle_between, dir_from_angles
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,6 +113,6 @@ def test_from_angles_validates():
 def test_docstring_examples():
     import doctest
 
-    from btfrig.acquisition import sampling
+    from btfrig import sampling
 
     assert doctest.testmod(sampling).failed == 0

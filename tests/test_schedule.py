@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from btfrig.acquisition.sampling import get_sampling
+from btfrig.sampling import get_sampling
 from btfrig.acquisition.schedule import (
     AxisModel,
     lexicographic_order,

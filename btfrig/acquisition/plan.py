@@ -256,7 +256,7 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
         ``predicted`` ({"lexicographic_s", "scheduled_s", "lower_bound_s", "run_s"}: the first
         three for the sample shots, the last for the whole plan).
     """
-    from btfrig.acquisition.sampling import get_sampling
+    from btfrig.sampling import get_sampling
     from btfrig.rig.kinematics import RigModel, Unreachable
 
     acq = cfg.section("acquisition")

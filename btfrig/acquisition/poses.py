@@ -8,7 +8,7 @@ Examples
 --------
 >>> from btfrig.config import load_config
 >>> from btfrig.rig.kinematics import RigModel
->>> from btfrig.acquisition.sampling import get_sampling
+>>> from btfrig.sampling import get_sampling
 >>> rig = RigModel.from_config(load_config("configs/sim-rig.yaml"))
 >>> s = get_sampling("h1")
 >>> poses, unreachable = solve_all(rig, s.dirs[:3], s.dirs[:3])

@@ -18,39 +18,20 @@ import logging
 import numpy as np
 from scipy import ndimage
 
-from btfrig.frames import dir_from_angles
+from btfrig.sampling import get_sampling
 
 log = logging.getLogger(__name__)
 
 __all__ = ["h2_directions", "sampling_directions", "WovenMaterial", "write_synthetic_stack"]
 
-# Seed Table 5.1: (theta_deg, number of directions on the ring) for H1 and H2.
-_RINGS = {"h1": [(0, 1), (17, 6), (34, 12), (51, 18), (68, 20), (85, 24)],
-          "h2": [(0, 1), (15, 6), (30, 12), (45, 18), (60, 20), (75, 24)]}
-
-
 def sampling_directions(name: str = "h2") -> np.ndarray:
     """The 81 hemisphere directions of sampling ``name`` ("h1" or "h2") as (81, 3) unit vectors.
 
-    Uses :func:`btfrig.acquisition.sampling.get_sampling` when it exists, else
-    builds the rings of the seed's Table 5.1 (phi starting at 0, step 360/n).
+    The seed's Table 5.1 rings, from :func:`btfrig.sampling.get_sampling` (the one definition of them).
     """
-    try:
-        from btfrig.acquisition.sampling import get_sampling  # noqa: PLC0415
-
-        s = get_sampling(name)
-        d = np.asarray(getattr(s, "view_dirs", getattr(s, "directions", s)), np.float64).reshape(-1, 3)
-        if d.shape == (81, 3):
-            return d
-    except Exception:  # noqa: BLE001 - the sampling module is optional (being written)
-        pass
-    if name not in _RINGS:
-        raise ValueError(f"unknown sampling {name!r} (expected one of {sorted(_RINGS)})")
-    dirs = []
-    for theta_deg, n in _RINGS[name]:
-        phi = np.arange(n) * 2 * np.pi / n
-        dirs.append(dir_from_angles(np.full(n, np.deg2rad(theta_deg)), phi))
-    return np.concatenate(dirs)
+    if name not in ("h1", "h2"):
+        raise ValueError(f"unknown sampling {name!r} (expected one of ['h1', 'h2'])")
+    return np.asarray(get_sampling(name).dirs, np.float64).reshape(-1, 3)
 
 
 def h2_directions() -> np.ndarray:

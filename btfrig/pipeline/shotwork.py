@@ -6,7 +6,8 @@ can verify a finished unit by reading it back instead of trusting that a file ex
 
 Shot processors
 ---------------
-A processor turns the raw frames of one planned shot into a normtexture. Interface::
+A processor turns the raw frames of one planned shot into a normtexture; the interface and
+:class:`ShotResult` belong to postprocessing (:mod:`btfrig.postprocess.result`)::
 
     prepare(run_dir) -> calib                       # once per run (white, dark, chart, geometry)
     grid(run_dir, calib) -> dict(resolution=(H, W), pixels_per_mm=float, colour_space=str)
@@ -24,31 +25,17 @@ import hashlib
 import importlib
 import json
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from btfrig.fileio import atomic_write_bytes
+from btfrig.postprocess.result import ShotResult
 
 log = logging.getLogger(__name__)
 
 __all__ = ["ShotResult", "StandInRawProcessor", "PROCESSORS", "get_processor", "shot_marker_path",
            "run_shot", "verify_shot", "run_slot", "verify_slot", "array_sha"]
-
-
-@dataclass
-class ShotResult:
-    """One processed shot. ``texture`` (H, W, 3) float32 reflectance factor, ``valid`` (H, W) bool,
-    actual sample-local ``view_dir``/``light_dir`` (3,), ``ok`` False for a flagged shot,
-    ``info`` JSON-able per-shot diagnostics (e.g. registration residual)."""
-
-    texture: np.ndarray
-    valid: np.ndarray
-    view_dir: np.ndarray
-    light_dir: np.ndarray
-    ok: bool = True
-    info: dict | None = None
 
 
 class StandInRawProcessor:

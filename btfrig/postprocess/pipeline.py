@@ -79,7 +79,7 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=DEFAULT_HOLD
 
 
 class ShotProcessor:
-    """The real postprocessing behind ``btfrig.pipeline.shotwork``'s processor interface."""
+    """The real postprocessing behind the processor interface of :mod:`btfrig.postprocess.result`."""
 
     name = "postprocess"
 
@@ -99,7 +99,7 @@ class ShotProcessor:
                 "colour_space": "linear sRGB (D65)"}
 
     def process_shot(self, run_dir, shot, calib):
-        from btfrig.pipeline.shotwork import ShotResult
+        from btfrig.postprocess.result import ShotResult
 
         tex, valid, vd, ld, ok, info = process_sample_shot(shot, calib, resolution=int(calib.settings["resolution"]))
         return ShotResult(tex, valid, vd, ld, ok=ok, info=info)

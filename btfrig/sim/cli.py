@@ -102,7 +102,7 @@ def _sim_render(args) -> int:
 
 
 def _groundtruth(args) -> int:
-    from btfrig.acquisition.sampling import get_sampling
+    from btfrig.sampling import get_sampling
     from btfrig.sim.groundtruth import groundtruth
 
     s = get_sampling(args.sampling)

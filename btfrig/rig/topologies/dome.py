@@ -27,7 +27,7 @@ class Dome(Topology):
     name = "dome"
 
     def __init__(self, rig, model):
-        from btfrig.acquisition.sampling import get_sampling
+        from btfrig.sampling import get_sampling
 
         super().__init__(rig, model)
         g = rig["dome"]

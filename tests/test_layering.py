@@ -26,7 +26,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "btfrig"
 
 BOTTOM = {"frames", "config", "runformat", "stackformat", "holder", "fileio", "errors", "sampling", "resources",
-          "_configs", "data"}
+          "progress", "_configs", "data"}
 ALLOWED = {
     "bottom": {"bottom"},
     "rig": {"bottom", "rig"},

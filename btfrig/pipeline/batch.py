@@ -34,7 +34,7 @@ from btfrig.fileio import atomic_write_bytes, sha256_file, swap_in
 from btfrig.pipeline import shotwork
 from btfrig.pipeline.batchsummary import batch_summary
 from btfrig.pipeline.compressout import assemble_pvpca, write_compressed
-from btfrig.pipeline.progress import Progress
+from btfrig.progress import ProgressLine
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +177,7 @@ def _postprocess_runs(client, states, processor, progress_stream):
                 futures[f] = st
         except Exception as exc:  # noqa: BLE001 - one bad run must not stop the batch
             out.status, out.reason = "failed", f"{type(exc).__name__}: {exc}"
-    prog = Progress("batch postprocess", len(futures), stream=progress_stream, unit="shots")
+    prog = ProgressLine("batch postprocess", len(futures), stream=progress_stream, unit="shots")
     for f in as_completed(list(futures)):
         st = futures[f]
         out = st["outcome"]
@@ -241,8 +241,8 @@ def _compress_runs(client, states, *, codec, components, transform, progress_str
                 f = client.submit(_slot_unit, str(stack_path), v, str(st["work"]), components, transform,
                                   key=f"slot-{st['key']}-{v}", pure=False)
                 futures[f] = st
-    prog = Progress("batch compress", len(futures) or len(live), stream=progress_stream,
-                    unit="view slots" if codec == "pvpca" else "runs")
+    prog = ProgressLine("batch compress", len(futures) or len(live), stream=progress_stream,
+                        unit="view slots" if codec == "pvpca" else "runs")
     for f in as_completed(list(futures)):
         st = futures[f]
         out = st["outcome"]

@@ -36,7 +36,7 @@ from pathlib import Path
 import yaml
 
 from btfrig.fileio import atomic_write_bytes
-from btfrig.pipeline.progress import Progress, fmt_duration
+from btfrig.progress import ProgressLine, format_eta
 from btfrig.resources import resolve, shipped_names
 from btfrig.errors import BtfrigError
 
@@ -131,7 +131,7 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
     """
     logs.mkdir(exist_ok=True)
     log_path = logs / f"{stage}.log"
-    prog = Progress(stage, total, stream=stream, unit=unit, every_s=10.0)
+    prog = ProgressLine(stage, total, stream=stream, unit=unit, every_s=10.0)
     with open(log_path, "w") as lf:
         lf.write("$ " + " ".join(argv) + "\n")
         lf.flush()
@@ -255,13 +255,13 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
                                                           "-o", exported), logs=logs, stream=stream)
     from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
 
-    prog = Progress("fidelity", 1, stream=stream, unit="files")
+    prog = ProgressLine("fidelity", 1, stream=stream, unit="files")
     fid = compression_fidelity(stack, compressed, exported)
     write_fidelity(run / "fidelity.json", fid)
     timings["fidelity"] = prog.finish()
     for line in fidelity_lines(fid):
         stream.write(f"btfrig demo: {line}\n")
-    prog = Progress("trade", 1, stream=stream, unit="tables")
+    prog = ProgressLine("trade", 1, stream=stream, unit="tables")
     from btfrig.pipeline.trade import codec_trade
 
     trade = run / "codec_trade.json"
@@ -281,5 +281,5 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     atomic_write_bytes(d / "demo.json", json.dumps(
         {"settings": {**base, "sampling": samp}, "timings_s": timings, "total_s": total,
          "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())
-    stream.write(f"btfrig demo: done in {fmt_duration(total)}; report: {report}\n")
+    stream.write(f"btfrig demo: done in {format_eta(total)}; report: {report}\n")
     return result

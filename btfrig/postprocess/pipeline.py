@@ -17,7 +17,6 @@ import json
 import logging
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 
@@ -29,11 +28,12 @@ from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.calibrate import group_shots, prepare_calibration
 from btfrig.postprocess.normtextures import edge_blend, write_preview
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
+from btfrig.progress import ProgressLine
 
 log = logging.getLogger(__name__)
 
 __all__ = ["ShotProcessor", "postprocess_run", "process_sample_shot", "resolve_settings", "summary_path",
-           "Progress", "unusable_reason", "unusable_summary_path"]
+           "unusable_reason", "unusable_summary_path"]
 
 
 def resolve_settings(config_data: dict | None = None, **overrides) -> dict:
@@ -103,29 +103,6 @@ class ShotProcessor:
 
         tex, valid, vd, ld, ok, info = process_sample_shot(shot, calib, resolution=int(calib.settings["resolution"]))
         return ShotResult(tex, valid, vd, ld, ok=ok, info=info)
-
-
-class Progress:
-    """``label: done/total (pct), s/shot, ETA h:mm:ss`` on a stream, at most once a second."""
-
-    def __init__(self, label: str, total: int, *, stream=None):
-        self.label, self.total, self.done = label, max(int(total), 0), 0
-        self.stream = sys.stderr if stream is None else stream
-        self.t0 = time.monotonic()
-        self._last = 0.0
-
-    def advance(self, n: int = 1) -> None:
-        self.done += n
-        now = time.monotonic()
-        if now - self._last >= 1.0 or self.done >= self.total:
-            self._last = now
-            el = now - self.t0
-            per = el / self.done if self.done else float("nan")
-            eta = per * (self.total - self.done) if self.done else float("nan")
-            eta_s = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "?"
-            pct = 100.0 * self.done / self.total if self.total else 100.0
-            print(f"{self.label}: {self.done}/{self.total} shots ({pct:.1f} %), {per:.2f} s/shot, ETA {eta_s}",
-                  file=self.stream, flush=True)
 
 
 def summary_path(stack_path) -> Path:
@@ -311,7 +288,7 @@ def _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_st
     if previews and shots:
         for i in np.unique(np.linspace(0, len(shots) - 1, min(4, len(shots))).astype(int)):
             shots[i] = {**shots[i], "_preview": True}
-    prog = Progress("postprocess", len(shots), stream=progress_stream)
+    prog = ProgressLine("postprocess", len(shots), stream=progress_stream, every_s=1.0, unit="shots")
     results = []
     t_cluster = 0.0
     nw = int(settings["workers"])

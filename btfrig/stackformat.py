@@ -198,14 +198,46 @@ class NormtextureStack:
             if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
                 raise FileFormatError(f"{self.path}: array {name!r} has NaN/Inf directions")
 
-    def write_shot(self, v: int, l: int, texture, valid=None, *, view_dir=None, light_dir=None,
-                   ok: bool = True) -> None:
-        """Write one shot's normtexture (H, W, 3), its validity mask and its actual directions."""
+    def write_shot_chunks(self, v: int, l: int | slice, texture, valid=None) -> None:
+        """Write the chunks that belong to shot (v, l) alone: its normtexture and its validity mask.
+
+        The one chunk writer of the stack: postprocessing's workers, the batch's shot tasks,
+        :meth:`write_shot` and the test stacks of :mod:`btfrig.testing.woven` all store shots
+        through it. ``shot_ok`` and the direction arrays span many shots per chunk, so concurrent
+        writers leave them to the one process that owns the whole stack (it writes them once at
+        the end), and there is no read-modify-write of a shared chunk.
+
+        Parameters
+        ----------
+        v : int
+            View slot.
+        l : int or slice
+            Light slot, or a slice of them (``slice(None)``: the whole view slot in one call, one
+            chunk per shot all the same).
+        texture : array (H, W, 3), or (n, H, W, 3) for a slice
+            Reflectance factors, any float dtype; stored in the stack's dtype.
+        valid : array (H, W) bool (or (n, H, W)), optional
+            Default: every texel valid.
+
+        Raises
+        ------
+        ValueError
+            ``texture`` has a NaN or infinite texel (nothing is written).
+        """
         texture = np.asarray(texture)
         if not np.all(np.isfinite(texture)):
             raise ValueError(f"{self.path}: shot (view {v}, light {l}) has NaN/Inf texels")
         self.normtex[v, l] = texture.astype(self.normtex.dtype)
-        self.valid[v, l] = np.ones(texture.shape[:2], bool) if valid is None else valid
+        self.valid[v, l] = np.ones(texture.shape[:-1], bool) if valid is None else np.asarray(valid, bool)
+
+    def write_shot(self, v: int, l: int, texture, valid=None, *, view_dir=None, light_dir=None,
+                   ok: bool = True) -> None:
+        """Write one shot's normtexture (H, W, 3), its validity mask and its actual directions.
+
+        For a single writer (the simulator's ground truth, tests): the shot's chunks go through
+        :meth:`write_shot_chunks`, then its entries of the shared tables are set.
+        """
+        self.write_shot_chunks(v, l, texture, valid)
         if view_dir is not None:
             self.view_dir[v, l] = view_dir
         if light_dir is not None:

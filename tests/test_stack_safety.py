@@ -165,6 +165,23 @@ def test_incomplete_stack_refused_by_readers_and_compress(tmp_path, capsys):
     assert rc == 0, io.err
 
 
+def test_the_one_chunk_writer_stores_a_shot_or_a_view_slot_and_nothing_shared(tmp_path):
+    st = create_stack(tmp_path / "s.zarr", nominal_view_dir=DIRS, nominal_light_dir=DIRS, resolution=4,
+                      pixels_per_mm=1.0, dtype="float16")
+    valid = np.ones((4, 4), bool)
+    valid[0, 0] = False
+    st.write_shot_chunks(0, 1, np.full((4, 4, 3), 0.5, np.float64), valid)
+    st.write_shot_chunks(1, slice(None), np.stack([np.full((4, 4, 3), 0.25), np.full((4, 4, 3), 0.75)]))
+    assert st.normtex.dtype == np.float16 and float(st.normtex[0, 1, 2, 2, 0]) == 0.5
+    assert np.asarray(st.valid[0, 1]).sum() == 15 and not st.valid[0, 1, 0, 0]
+    assert float(st.normtex[1, 0, 0, 0, 1]) == 0.25 and float(st.normtex[1, 1, 3, 3, 2]) == 0.75
+    assert np.asarray(st.valid[1]).all()
+    assert not np.asarray(st.shot_ok[...]).any()  # the shared table is left to the stack's owner
+    with pytest.raises(ValueError, match=r"shot \(view 0, light 0\) has NaN/Inf texels"):
+        st.write_shot_chunks(0, 0, np.full((4, 4, 3), np.inf))
+    assert not st.chunk_file("normtex", (0, 0, 0, 0, 0)).exists()  # refused before anything is written
+
+
 # 4. damaged stacks -----------------------------------------------------------------------------------
 
 def _small(tmp_path, res=4):

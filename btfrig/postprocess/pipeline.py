@@ -179,9 +179,7 @@ def _disk_full(exc: BaseException) -> bool:
 def _write_chunk(stack_path, v, l, tex, valid):
     from btfrig.stackformat import open_stack
 
-    st = open_stack(stack_path, mode="r+")
-    st.normtex[v, l] = tex.astype(st.normtex.dtype)
-    st.valid[v, l] = valid
+    open_stack(stack_path, mode="r+").write_shot_chunks(v, l, tex, valid)
 
 
 def _task(shot, cal, resolution, stack_path):

@@ -5,7 +5,7 @@ real DNG frames, the named stand-in shot processor, per-view PCA split by view s
 1 worker and with 2 workers, from scratch each time, and prints wall time and speed-up.
 
 Part 2 writes a synthetic stack larger than one worker's memory limit
-(``btfrig.compress.synthetic``), runs the full-matrix PCA (``fullpca``, Dask
+(``btfrig.testing.woven``), runs the full-matrix PCA (``fullpca``, Dask
 ``svd_compressed`` out of core) on a 2-worker local cluster with that limit, and samples
 each worker's RSS every 0.2 s to report its peak.
 
@@ -60,7 +60,7 @@ def part2(tmp: Path, *, stack_res: int, limit: str) -> None:
     from dask.utils import format_bytes, parse_bytes
 
     from btfrig.compress.codecs import as_source, decoder, encode
-    from btfrig.compress.synthetic import write_synthetic_stack
+    from btfrig.testing.woven import write_synthetic_stack
     from btfrig.pipeline.batch import make_client
     from btfrig.stackformat import open_stack
 

@@ -20,7 +20,7 @@ import numpy as np
 from btfrig.compress.codecs import encode
 from btfrig.compress.evaluate import BTF, INTERPOLATIONS
 from btfrig.compress.metrics import data_range, psnr, rmse
-from btfrig.compress.synthetic import WovenMaterial, h2_directions
+from btfrig.testing.woven import WovenMaterial, h2_directions
 
 
 def main(argv=None):

@@ -22,8 +22,8 @@ import numpy as np
 
 from btfrig.compress.codecs import Source, blas_threads, decoder, encode
 from btfrig.compress.pvpca import slot_pca, slot_pca_svd
-from btfrig.compress.synthetic import WovenMaterial, h2_directions
 from btfrig.compress.ubo2014 import read_ubo2014, write_ubo2014
+from btfrig.testing.woven import WovenMaterial, h2_directions
 
 BTFX_PY = Path(__file__).resolve().parents[1] / ".venv-btfx" / "bin" / "python"
 _BTFX = r"""

@@ -23,7 +23,7 @@ import numpy as np
 from btfrig.compress.btffile import open_btf, write_btf
 from btfrig.compress.codecs import blas_threads, encode, raw_nbytes
 from btfrig.compress.metrics import data_range, psnr, rmse, ssim
-from btfrig.compress.synthetic import WovenMaterial, h2_directions
+from btfrig.testing.woven import WovenMaterial, h2_directions
 
 SETTINGS = [
     ("pvpca", {"components": 4}), ("pvpca", {"components": 8}), ("pvpca", {"components": 16}),

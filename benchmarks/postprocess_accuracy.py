@@ -45,7 +45,7 @@ from btfrig.postprocess.pipeline import postprocess_run, process_sample_shot
 from btfrig.postprocess.raw import decode_raw
 from btfrig.postprocess.registration import Registration, RegistrationError, estimate_registration, image_to_plane
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
-from btfrig.postprocess.synthetic import (SAMPLE_PATCHES, SynthCamera, look_at_pose, perturb_pose, project_points,
+from btfrig.testing.synthetic import (SAMPLE_PATCHES, SynthCamera, look_at_pose, perturb_pose, project_points,
                                           render_cfa, sample_truth, sample_weights, write_dng)
 
 
@@ -114,7 +114,7 @@ def radiometry(cam, res, tmp, thetas):
     for noise in (True, False):
         d = tmp / f"run_noise{int(noise)}"
         t0 = time.perf_counter()
-        from btfrig.postprocess.synthrun import make_synthetic_run
+        from btfrig.testing.synthrun import make_synthetic_run
 
         truth = make_synthetic_run(d, cam=cam, view_dirs=vd, light_dirs=ld, white="all", seed=5, noise=noise)
         print(f"(rendered {'noisy' if noise else 'noise-free'} run in {time.perf_counter() - t0:.0f} s)", flush=True)

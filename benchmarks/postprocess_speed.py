@@ -31,8 +31,8 @@ from btfrig.postprocess.markers import detect_markers  # noqa: E402
 from btfrig.postprocess.pipeline import postprocess_run  # noqa: E402
 from btfrig.postprocess.raw import decode_raw  # noqa: E402
 from btfrig.postprocess.registration import estimate_registration, rectify  # noqa: E402
-from btfrig.postprocess.synthetic import SynthCamera, look_at_pose, render_cfa, write_dng  # noqa: E402
-from btfrig.postprocess.synthrun import make_synthetic_run  # noqa: E402
+from btfrig.testing.synthetic import SynthCamera, look_at_pose, render_cfa, write_dng  # noqa: E402
+from btfrig.testing.synthrun import make_synthetic_run  # noqa: E402
 
 
 def _t(fn, repeat):

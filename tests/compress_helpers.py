@@ -6,7 +6,7 @@ import functools
 
 import numpy as np
 
-from btfrig.compress.synthetic import WovenMaterial, h2_directions
+from btfrig.testing.woven import WovenMaterial, h2_directions
 
 #: 12 of the 81 H2 directions, spread over the first three rings
 DIR_IDX = [0, 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 27]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from btfrig.frames import dir_from_angles
-from btfrig.postprocess.synthetic import SynthCamera, look_at_pose, perturb_pose, render_cfa, write_dng
+from btfrig.testing.synthetic import SynthCamera, look_at_pose, perturb_pose, render_cfa, write_dng
 
 #: 606 x 402 px, plate about 325 px across: small but every marker has > 40 px
 SMALL_CAM = SynthCamera().scaled(0.2)

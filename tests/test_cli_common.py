@@ -99,7 +99,7 @@ def test_shipped_config_by_name_from_another_directory(tmp_path, monkeypatch, ca
 
 def test_postprocess_json(tmp_path, capsys):
     from btfrig.frames import dir_from_angles
-    from btfrig.postprocess.synthrun import make_synthetic_run
+    from btfrig.testing.synthrun import make_synthetic_run
     from pp_helpers import SMALL_CAM
 
     dirs = np.array([dir_from_angles(0, 0), dir_from_angles(np.deg2rad(45), 0.3)])

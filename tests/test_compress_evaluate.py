@@ -6,7 +6,7 @@ import pytest
 from btfrig.compress.btffile import open_btf, save_btf
 from btfrig.compress.codecs import encode
 from btfrig.compress.evaluate import BTF, direction_weights
-from btfrig.compress.synthetic import WovenMaterial, h2_directions
+from btfrig.testing.woven import WovenMaterial, h2_directions
 
 
 @pytest.fixture(scope="module")

@@ -3,14 +3,16 @@
 Layers (a module may import its own layer and the ones listed for it):
 
 - bottom (``btfrig.frames``, ``config``, ``runformat``, ``stackformat``, ``holder``, ``fileio``, ``errors``,
-  ``sampling``, ``resources``): bottom only;
+  ``sampling``, ``resources``, ``progress``): bottom only;
 - ``btfrig.rig``: bottom;
 - ``btfrig.sim``: bottom and ``rig`` (it speaks the rig's protocols; it never sees postprocess or compress);
 - ``btfrig.acquisition``: bottom and ``rig``;
 - ``btfrig.postprocess`` and ``btfrig.compress``: bottom only (no hardware, plans or simulator);
-- ``btfrig.pipeline``: everything above but the command modules;
+- ``btfrig.pipeline``: everything above but the command modules and ``testing``;
 - command modules (``btfrig.cli`` and every ``btfrig.*.cli``): they assemble the program and may import
-  anything; no other module imports them.
+  anything but ``testing``; no other module imports them;
+- ``btfrig.testing`` (stand-ins for tests and benchmarks): everything but ``pipeline`` and the command
+  modules; no production module imports it, command modules included.
 
 Every import counts: module level, inside functions (lazy), ``importlib.import_module("...")`` with a literal
 name, and relative imports.
@@ -35,7 +37,7 @@ ALLOWED = {
     "postprocess": {"bottom", "postprocess"},
     "compress": {"bottom", "compress"},
     "testing": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "testing"},
-    "pipeline": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "pipeline", "testing"},
+    "pipeline": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "pipeline"},
     "mitsuba": {"bottom", "compress", "mitsuba"},
 }
 
@@ -101,9 +103,11 @@ def violations(package_dir: Path = PACKAGE) -> list[tuple[str, str, str]]:
         src = layer_of(mod)
         for target, line in imports_of(path, mod):
             dst = layer_of(target)
-            if target == "btfrig" or src in ("command", "package"):
+            if dst == "testing" and src != "testing":
+                ok = False  # stand-ins never reach production code, not even through a command module
+            elif target == "btfrig" or src in ("command", "package"):
                 continue
-            if dst == "command":
+            elif dst == "command":
                 ok = False
             elif dst == "package":
                 ok = True
@@ -130,10 +134,15 @@ def test_layers_hold():
     ("frames_bad.py", "from .compress import codecs\n"),
     ("sim/bad.py", "from ..postprocess import markers\n"),
     ("compress/bad.py", "from btfrig.acquisition import cli\n"),
+    ("sim/bad.py", "from btfrig.testing.standin_camera import StandInCamera\n"),
+    ("pipeline/bad.py", "def f():\n    from btfrig.testing import synthrun\n"),
+    ("acquisition/cli.py", "from btfrig.testing import woven\n"),
+    ("frames_bad.py", "from .testing import synthetic\n"),
+    ("testing/bad.py", "from btfrig.pipeline import batch\n"),
 ])
 def test_a_planted_violation_fails(tmp_path, planted, text):
     pkg = tmp_path / "btfrig"
-    for sub in ("compress", "postprocess", "rig", "sim", "acquisition", "pipeline"):
+    for sub in ("compress", "postprocess", "rig", "sim", "acquisition", "pipeline", "testing"):
         (pkg / sub).mkdir(parents=True)
         (pkg / sub / "__init__.py").write_text("")
     (pkg / "__init__.py").write_text("")
@@ -149,4 +158,13 @@ def test_command_modules_and_pipeline_may_wire_everything(tmp_path):
         (pkg / sub).mkdir(parents=True)
     (pkg / "acquisition" / "cli.py").write_text("from btfrig.sim import rig\n")
     (pkg / "pipeline" / "demo.py").write_text("from btfrig.sim import rig\nfrom btfrig.compress import pvpca\n")
+    assert violations(pkg) == []
+
+
+def test_testing_may_use_every_part_below_the_pipeline(tmp_path):
+    pkg = tmp_path / "btfrig"
+    (pkg / "testing").mkdir(parents=True)
+    (pkg / "testing" / "ok.py").write_text("from btfrig.sim import rig\nfrom btfrig.postprocess import spectra\n"
+                                           "from btfrig.compress import codecs\nfrom btfrig import progress\n"
+                                           "from . import synthetic\n")
     assert violations(pkg) == []

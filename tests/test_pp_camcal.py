@@ -6,7 +6,7 @@ from btfrig.holder import DEFAULT_HOLDER as L
 from btfrig.postprocess.markers import detect_markers
 from btfrig.postprocess.raw import decode_raw
 from btfrig.postprocess.registration import estimate_registration, image_to_plane
-from btfrig.postprocess.synthetic import SynthCamera, project_points
+from btfrig.testing.synthetic import SynthCamera, project_points
 from pp_helpers import render_dng
 
 CAM = SynthCamera(dist=(-0.08, 0.05, 0.0, 0.0, 0.0)).scaled(0.25)

@@ -9,9 +9,9 @@ import pytest
 
 from btfrig.frames import angle_between, dir_from_angles
 from btfrig.postprocess.pipeline import postprocess_run, resolve_settings, summary_path
-from btfrig.postprocess.synthetic import sample_truth
-from btfrig.postprocess.synthrun import make_synthetic_run
 from btfrig.stackformat import open_stack
+from btfrig.testing.synthetic import sample_truth
+from btfrig.testing.synthrun import make_synthetic_run
 from pp_helpers import SMALL_CAM
 
 DIRS = np.array([dir_from_angles(0, 0), dir_from_angles(np.deg2rad(45), 0.3), dir_from_angles(np.deg2rad(45), 3.4)])

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from btfrig.postprocess.raw import RawDecodeError, decode_raw, demosaic_bilinear, read_cfa
-from btfrig.postprocess.synthetic import write_dng
+from btfrig.testing.synthetic import write_dng
 
 
 def _cfa(h=64, w=96, seed=0):

@@ -9,7 +9,7 @@ from btfrig.postprocess.markers import detect_markers
 from btfrig.postprocess.raw import decode_raw
 from btfrig.postprocess.registration import (Registration, RegistrationError, corrected_directions,
                                              estimate_registration, image_to_plane, rectify)
-from btfrig.postprocess.synthetic import SynthCamera, project_points
+from btfrig.testing.synthetic import SynthCamera, project_points
 from pp_helpers import SMALL_CAM, render_dng
 
 

@@ -3,7 +3,7 @@ import pytest
 
 from btfrig.frames import dir_from_angles
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
-from btfrig.postprocess.synthetic import write_dng
+from btfrig.testing.synthetic import write_dng
 from pp_helpers import SMALL_CAM, render_dng
 
 

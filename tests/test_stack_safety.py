@@ -15,8 +15,8 @@ from btfrig.fileio import clean_stale_temporaries, swap_in
 from btfrig.frames import dir_from_angles
 from btfrig.postprocess import pipeline as pp
 from btfrig.postprocess.pipeline import postprocess_run, summary_path, unusable_reason, unusable_summary_path
-from btfrig.postprocess.synthrun import make_synthetic_run
 from btfrig.stackformat import DIMS, create_stack, open_stack
+from btfrig.testing.synthrun import make_synthetic_run
 from pipeline_synth import make_stack, ring_dirs
 from pp_helpers import SMALL_CAM
 

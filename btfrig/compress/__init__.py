@@ -9,5 +9,9 @@
 - :mod:`~btfrig.compress.evaluate`: the :class:`BTF` object (``texture``, ``eval`` with
   ``interp="nearest" | "nearest4" | "barycentric"``); ``btfrig.open(path)`` returns one.
 - :mod:`~btfrig.compress.metrics`: RMSE, PSNR (explicit data range), SSIM on tone-mapped images.
-- :mod:`~btfrig.compress.synthetic`: the hard woven test material.
+
+The hard woven test material its tests and benchmarks use is :mod:`btfrig.testing.woven`.
+
+May import: the bottom modules only (it reads stacks through ``btfrig.stackformat``); never
+``rig``, ``sim``, ``acquisition``, ``postprocess`` or ``pipeline``.
 """

@@ -15,10 +15,17 @@ Stages, each a plain function over arrays:
 :mod:`.shots`          one shot through decode, HDR, registration, resampling
 :mod:`.calibrate`      the run's calibration (darks, camera, white, colour)
 :mod:`.pipeline`       the whole run: stack + JSON summary, progress/ETA, Dask option
-:mod:`.synthetic`,     a stand-in renderer and run writer with exact truth (tests,
-:mod:`.synthrun`       benchmarks); not the rig simulator
+:mod:`.result`         ``ShotResult`` and the ``ShotProcessor`` protocol ``btfrig batch`` drives
+:mod:`.posecheck`      the capture-time pose check (passed into the engine by its command)
+:mod:`.spectra`        chart reflectances, lamp spectra, camera sensitivities
+:mod:`.schema`         the ``postprocess`` config section
 =====================  ==========================================================
 
 Entry points: ``btfrig postprocess RUN`` (:mod:`.cli`), :func:`.pipeline.postprocess_run`,
-and :class:`.pipeline.ShotProcessor` for ``btfrig batch``.
+and :class:`.pipeline.ShotProcessor` for ``btfrig batch``. The stand-in renderer and synthetic
+runs with exact truth its tests use live in :mod:`btfrig.testing`.
+
+May import: the bottom modules only (never ``rig``, ``sim``, ``acquisition``, ``compress`` or
+``pipeline``): it reads the run directory through ``btfrig.runformat`` and writes the stack
+through ``btfrig.stackformat``.
 """

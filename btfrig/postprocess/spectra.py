@@ -1,7 +1,7 @@
 """Spectral data for colour calibration: ColorChecker reflectances, lamp spectra, camera sensitivities.
 
 Shared by colour calibration (the chart's reference values) and the synthetic
-stand-in renderer (camera RGB of a reflectance spectrum), so both integrate on the
+stand-in renderer :mod:`btfrig.testing.synthetic` (camera RGB of a reflectance spectrum), so both integrate on the
 same wavelength grid (400-700 nm, 10 nm, where every data set here is defined).
 """
 

@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 
 from btfrig.frames import dir_from_angles
-from btfrig.postprocess.synthetic import SynthCamera, look_at_pose, perturb_pose, render_cfa, write_dng
+from btfrig.testing.synthetic import SynthCamera, look_at_pose, perturb_pose, render_cfa, write_dng
 
 log = logging.getLogger(__name__)
 

@@ -185,13 +185,11 @@ def write_synthetic_stack(path, *, resolution: int = 64, sampling: str = "h2", d
     mat = WovenMaterial(resolution=resolution, **material)
     stack = create_stack(path, nominal_view_dir=dirs, nominal_light_dir=dirs, resolution=resolution,
                          dtype=dtype, pixels_per_mm=resolution / 20.0, overwrite=overwrite,
-                         provenance={"source": "btfrig.compress.synthetic.WovenMaterial",
+                         provenance={"source": "btfrig.testing.woven.WovenMaterial",
                                      "resolution": resolution, "sampling": sampling, **material})
     for v, vd in enumerate(dirs):
-        imgs = mat.render_view(vd, dirs)
         # one zarr call per view slot (81 chunks) instead of 81 write_shot calls
-        stack.group["normtex"][v] = imgs.astype(stack.group["normtex"].dtype)
-        stack.group["valid"][v] = True
+        stack.write_shot_chunks(v, slice(None), mat.render_view(vd, dirs))
     stack.group["shot_ok"][...] = True
     finalize_stack(stack, material="woven (synthetic)")
     log.info("wrote synthetic woven stack %s (%d texels)", path, resolution)

@@ -1,47 +1,27 @@
-"""A stand-in camera for the simulated rig, used until/unless ``btfrig.sim.camera.SimCamera`` exists.
+"""A stand-in camera for the simulated rig (tests): the capture path without a renderer.
 
-It renders nothing: it writes a small but valid Bayer DNG (RGGB, 12 bit, readable by rawpy)
-whose flat level follows exposure, gain, lamp state and target, so the capture path (timing on
-the sim clock, atomic file writing, faults, journal) can be exercised without Mitsuba. Its frames
-carry no geometry and are not for postprocessing.
+Unlike :class:`btfrig.sim.camera.SimCamera` (what ``SimRig`` builds) it renders nothing: it
+writes a small but valid Bayer DNG (RGGB, 12 bit, readable by rawpy) whose flat level follows
+exposure, gain, lamp state and target, so the capture path (timing on the sim clock, atomic file
+writing, faults, journal) can be exercised without a renderer. Its frames carry no geometry and
+are not for postprocessing.
 """
 
 from __future__ import annotations
 
-import io
 import logging
 
 import numpy as np
 
 from btfrig.rig.camera import Camera, CaptureFailed, DiskFull
 from btfrig.rig.device import Limits, Status
+from btfrig.sim.dng import dng_bytes
 
 log = logging.getLogger(__name__)
 
-__all__ = ["StandInCamera", "dng_bytes"]
+__all__ = ["StandInCamera"]
 
 _TARGET_LEVEL = {"sample": 0.3, "white": 0.9, "chart": 0.5, "geocal": 0.5}
-
-
-def dng_bytes(raw: np.ndarray, *, black: int = 256, white: int = 4095, model: str = "btfrig stand-in") -> bytes:
-    """A minimal CFA DNG (RGGB) of ``raw`` (uint16, H x W, even sizes)."""
-    import tifffile
-
-    raw = np.ascontiguousarray(raw, dtype=np.uint16)
-    tags = [
-        (33421, "H", 2, (2, 2), True),  # CFARepeatPatternDim
-        (33422, "B", 4, (0, 1, 1, 2), True),  # CFAPattern RGGB
-        (50706, "B", 4, (1, 4, 0, 0), True),  # DNGVersion
-        (50708, "s", 0, model, True),  # UniqueCameraModel
-        (50714, "H", 1, black, True),  # BlackLevel
-        (50717, "H", 1, white, True),  # WhiteLevel
-        (50721, "2i", 9, (10000, 10000, 0, 10000, 0, 10000, 0, 10000, 10000, 10000, 0, 10000,
-                          0, 10000, 0, 10000, 10000, 10000), True),  # ColorMatrix1 (identity)
-        (50728, "2I", 3, (1, 1, 1, 1, 1, 1), True),  # AsShotNeutral
-    ]
-    buf = io.BytesIO()
-    tifffile.imwrite(buf, raw, photometric=32803, extratags=tags, subfiletype=0)
-    return buf.getvalue()
 
 
 class StandInCamera(Camera):
@@ -95,7 +75,8 @@ class StandInCamera(Camera):
         level = _TARGET_LEVEL.get(getattr(self.sim_rig, "target", "sample"), 0.3) * (1.0 if lit else 0.0)
         signal = np.clip(level * exposure_s / 0.01 * gain, 0.0, 1.0) * (4095 - 256)
         raw = 256 + signal + self._rng.normal(0.0, 3.0, (self.height, self.width))
-        data = dng_bytes(np.clip(np.round(raw), 0, 4095).astype(np.uint16))
+        data = dng_bytes(np.clip(np.round(raw), 0, 4095).astype(np.uint16), black_level=256, white_level=4095,
+                         model="btfrig stand-in")
         if "corrupt_file" in kinds:
             data = data[: len(data) // 2]
         return data

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from btfrig.compress.synthetic import WovenMaterial, h2_directions, sampling_directions, write_synthetic_stack
 from btfrig.frames import angles_from_dir
 from btfrig.stackformat import open_stack
+from btfrig.testing.woven import WovenMaterial, h2_directions, sampling_directions, write_synthetic_stack
 
 
 def test_h2_rings():

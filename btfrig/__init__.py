@@ -1,15 +1,21 @@
 """btfrig: measure bidirectional texture functions (BTFs) of flat material samples.
 
-Subpackages, with dependencies pointing down only:
+Subpackages, with dependencies pointing down only (docs/architecture.md, checked by
+tests/test_layering.py):
 
-- ``btfrig.rig``: device protocols, drivers, rig kinematics.
-- ``btfrig.acquisition``: sampling schemes, pose solving, scheduling, the run engine and journal.
+- ``btfrig.pipeline``: the demo, Dask batches, the report (wires everything below).
+- ``btfrig.acquisition``: pose solving, plans, scheduling, auto-exposure, the run engine.
+- ``btfrig.sim``: simulated devices on the rig's protocols and the Mitsuba-rendered camera.
+- ``btfrig.rig``: device interface, drivers, rig kinematics, the station.
 - ``btfrig.postprocess``: raw decoding, HDR, calibration, registration, normtextures.
-- ``btfrig.compress``: PCA codecs, BTF files, evaluation.
-- ``btfrig.sim``: simulated devices and the Mitsuba-rendered camera.
+- ``btfrig.compress``: BTF codecs, BTF files, evaluation.
+- ``btfrig.testing``: stand-ins with exact truth for tests and benchmarks (no production module
+  imports it).
 
-Shared, hardware-free modules at the top level: :mod:`btfrig.frames` (direction
-conventions) and :mod:`btfrig.fileio` (atomic writes).
+The bottom layer, hardware-free and shared by all: :mod:`btfrig.frames`, :mod:`btfrig.holder`,
+:mod:`btfrig.sampling`, :mod:`btfrig.config`, :mod:`btfrig.errors`, :mod:`btfrig.fileio`,
+:mod:`btfrig.resources`, :mod:`btfrig.runformat`, :mod:`btfrig.stackformat` and
+:mod:`btfrig.progress`. Command modules (:mod:`btfrig.cli`, every ``btfrig.*.cli``) sit on top.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ Stages, each a plain function over arrays:
 :mod:`.shots`          one shot through decode, HDR, registration, resampling
 :mod:`.calibrate`      the run's calibration (darks, camera, white, colour)
 :mod:`.pipeline`       the whole run: stack + JSON summary, progress/ETA, Dask option
-:mod:`.result`         ``ShotResult`` and the ``ShotProcessor`` protocol ``btfrig batch`` drives
+:mod:`.result`         ``ShotResult`` and ``ShotProcessorProtocol`` (what ``btfrig batch`` drives)
 :mod:`.posecheck`      the capture-time pose check (passed into the engine by its command)
 :mod:`.spectra`        chart reflectances, lamp spectra, camera sensitivities
 :mod:`.schema`         the ``postprocess`` config section

@@ -1,4 +1,4 @@
-"""Subcommands ``demo``, ``batch`` and ``report`` (registered by :mod:`btfrig.cli`)."""
+"""Subcommands ``demo``, ``batch``, ``report`` and ``view`` (registered by :mod:`btfrig.cli`)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,18 @@ def _report(args) -> int:
     out = build_report(args.run, out=args.output, stack=args.stack, summary=args.summary,
                        compressed=args.btf, exported=args.exported, trade=args.trade,
                        fidelity=args.fidelity)
+    print(out)
+    return 0
+
+
+def _view(args) -> int:
+    from btfrig.pipeline.viewer import build_viewer
+
+    if args.max_mb <= 0:
+        from btfrig.errors import ConfigError
+
+        raise ConfigError(f"--max-mb: must be positive, not {args.max_mb:g}")
+    out = build_viewer(args.file, args.output, max_bytes=int(args.max_mb * 1e6), run=args.run, stack=args.stack)
     print(out)
     return 0
 
@@ -58,6 +70,16 @@ def register(subparsers) -> None:
     p.add_argument("--fidelity", default=None, help="fidelity JSON of the compressed and exported files "
                    "(btfrig demo writes RUN/fidelity.json; otherwise measured for the report)")
     p.set_defaults(func=_report)
+
+    p = subparsers.add_parser("view", help="write a self-contained interactive HTML viewer of a BTF file")
+    p.add_argument("file", help="BTF file (.btfz or Bonn .btf)")
+    p.add_argument("-o", "--output", default="viewer.html", help="output HTML file (default viewer.html)")
+    p.add_argument("--run", default=None, help="run directory: show its missing and flagged shots "
+                   "(default: the run named in the file's provenance, when it is there)")
+    p.add_argument("--stack", default=None, help="normtexture stack: show the shots it marks not usable")
+    p.add_argument("--max-mb", type=float, default=24.0, help="texture data the page may embed, in MB "
+                   "(default 24); larger files are box-subsampled and the page says so")
+    p.set_defaults(func=_view)
 
     p = subparsers.add_parser("batch", help="postprocess and compress many runs on Dask (resumable)")
     p.add_argument("runs", nargs="+", metavar="RUN", help="run directories")

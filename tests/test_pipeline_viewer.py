@@ -197,3 +197,16 @@ def test_viewer_in_chromium_scripted_interaction(sample, tmp_path):
     assert shot.stat().st_size > 30_000
     if os.environ.get("BTFRIG_VIEWER_SHOT"):
         shutil.copy(shot, os.environ["BTFRIG_VIEWER_SHOT"])
+
+
+def test_report_links_to_the_viewer_beside_it(sample, tmp_path):
+    from btfrig.pipeline.report import build_report
+
+    root, path = sample
+    out = tmp_path / "r" / "report.html"
+    out.parent.mkdir()
+    assert 'id="viewer-link"' not in build_report(root, out=out, compressed=path).read_text()
+    build_viewer(path, out.parent / "viewer.html", run=root)
+    assert '<a id="viewer-link" href="viewer.html">' in build_report(root, out=out, compressed=path).read_text()
+    elsewhere = build_viewer(path, tmp_path / "v.html")
+    assert 'href="../v.html"' in build_report(root, out=out, compressed=path, viewer=elsewhere).read_text()

@@ -13,7 +13,7 @@ def _report(args) -> int:
 
     out = build_report(args.run, out=args.output, stack=args.stack, summary=args.summary,
                        compressed=args.btf, exported=args.exported, trade=args.trade,
-                       fidelity=args.fidelity)
+                       fidelity=args.fidelity, viewer=args.viewer)
     print(out)
     return 0
 
@@ -69,6 +69,8 @@ def register(subparsers) -> None:
     p.add_argument("--trade", default=None, help="codec trade table JSON")
     p.add_argument("--fidelity", default=None, help="fidelity JSON of the compressed and exported files "
                    "(btfrig demo writes RUN/fidelity.json; otherwise measured for the report)")
+    p.add_argument("--viewer", default=None, help="btfrig view page to link to (default viewer.html beside "
+                   "the report, when it is there)")
     p.set_defaults(func=_report)
 
     p = subparsers.add_parser("view", help="write a self-contained interactive HTML viewer of a BTF file")

@@ -12,7 +12,8 @@ memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
 5. in process: the files' fidelity (ratio and PSNR of the ``.btfz`` against the stack, PSNR
    of the ``.btf`` read back by btfrig's Bonn reader against the ``.btfz``:
    :mod:`btfrig.pipeline.fidelity`), printed and written to ``RUN/fidelity.json``, and the
-   codec trade table; then ``btfrig report``'s HTML report.
+   codec trade table; then ``btfrig view``'s interactive ``viewer.html`` and ``btfrig report``'s
+   HTML report (which links to the viewer).
 
 ``RUN/artefacts.json`` lists every product by a path relative to the run directory, so the
 report finds them from any working directory.
@@ -273,11 +274,14 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         ("stack", stack), ("compressed", compressed), ("exported", exported), ("trade", trade),
         ("summary", summary), ("fidelity", run / "fidelity.json"))}
     atomic_write_bytes(run / "artefacts.json", json.dumps(manifest, indent=1).encode())
+    viewer = d / "viewer.html"  # before the report, which links to it
+    timings["view"] = _run_stage("view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run), logs=logs,
+                                 stream=stream)
     report = d / "report.html"
     timings["report"] = _run_stage("report", _btfrig_argv("report", run, "-o", report), logs=logs, stream=stream)
     total = time.monotonic() - t0
     result = {"dir": d, "run": run, "stack": stack, "compressed": compressed, "exported": exported,
-              "report": report, "seconds": round(total, 1)}
+              "report": report, "viewer": viewer, "seconds": round(total, 1)}
     atomic_write_bytes(d / "demo.json", json.dumps(
         {"settings": {**base, "sampling": samp}, "timings_s": timings, "total_s": total,
          "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())

@@ -18,6 +18,7 @@ import datetime
 import html
 import json
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +87,9 @@ def _pct(x):
 
 
 def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=None, trade=None,
-                fidelity=None, n_directions: int = 3) -> str:
-    """The report for ``run_dir`` as an HTML string (see :func:`build_report`)."""
+                fidelity=None, n_directions: int = 3, viewer_href: str | None = None) -> str:
+    """The report for ``run_dir`` as an HTML string (see :func:`build_report`); ``viewer_href``: a link
+    to the interactive viewer page, relative to the report."""
     art = find_artefacts(run_dir, stack=stack, summary=summary, compressed=compressed, exported=exported,
                          trade=trade, fidelity=fidelity)
     records = read_journal(art.run)
@@ -107,7 +109,10 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
         if st is not None:
             rows.append(("stack shape (V, L, H, W, 3)", st.shape))
         notes = "".join(f'<p class="absent">{html.escape(n)}</p>' for n in art.notes)
-        return notes + '<table class="kv">' + "".join(
+        link = (f'<p>Interactive viewer (texture at any view/light, ABRDF of a texel, tone mapping, tiling): '
+                f'<a id="viewer-link" href="{html.escape(viewer_href)}">{html.escape(viewer_href)}</a></p>'
+                if viewer_href else "")
+        return notes + link + '<table class="kv">' + "".join(
             f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in rows) + "</table>"
 
     def sampling():
@@ -272,7 +277,7 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
 
 
 def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None, exported=None, trade=None,
-                 fidelity=None) -> Path:
+                 fidelity=None, viewer=None) -> Path:
     """Write the HTML report for ``run_dir`` atomically and return its path.
 
     Parameters
@@ -286,10 +291,14 @@ def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None
         run) or the default names: the normtexture stack, the postprocess summary JSON, the
         compressed ``.btfz``, the exported Bonn ``.btf``, the codec trade table JSON and the
         demo's ``fidelity.json``.
+    viewer : path, optional
+        The ``btfrig view`` page to link to (default ``viewer.html`` beside the report, if there).
     """
     out = Path(out) if out is not None else Path(run_dir) / "report.html"
+    viewer = Path(viewer) if viewer is not None else out.parent / "viewer.html"
+    href = Path(os.path.relpath(viewer.resolve(), out.resolve().parent)).as_posix() if viewer.exists() else None
     text = render_html(run_dir, stack=stack, summary=summary, compressed=compressed, exported=exported,
-                       trade=trade, fidelity=fidelity)
+                       trade=trade, fidelity=fidelity, viewer_href=href)
     with atomic_write(out, "w") as f:
         f.write(text)
     log.info("report written to %s", out)

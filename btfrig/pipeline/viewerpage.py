@@ -164,6 +164,7 @@ var pa = panel('ABRDF of the clicked texel (rows: view slots, columns: light slo
 var cell = Math.max(3, Math.min(24, Math.floor(420 / Math.max(V, L))));
 var abrdfC = el('canvas', {id: 'abrdf', width: L * cell, height: V * cell}, pa);
 var abrdfTxt = el('div', {'class': 'note', id: 'abrdf-note'}, pa, 'click a texel of the texture');
+abrdfTxt.style.maxWidth = Math.max(abrdfC.width, 320) + 'px';
 var pr = panel('This image', bottom);
 var readout = el('div', {id: 'readout'}, pr);
 

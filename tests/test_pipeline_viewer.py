@@ -21,7 +21,7 @@ from btfrig.cli import main
 from btfrig.compress.btffile import save_btf
 from btfrig.compress.codecs import encode
 from btfrig.compress.evaluate import direction_weights
-from btfrig.errors import ConfigError, OutputExistsError
+from btfrig.errors import BtfrigError, ConfigError, OutputExistsError
 from btfrig.pipeline import plots
 from btfrig.pipeline.viewer import (MAX_BYTES, box_subsample, build_viewer, choose_stride, dequantize,
                                     quantize_slot, slot_status, viewer_data)
@@ -210,3 +210,20 @@ def test_report_links_to_the_viewer_beside_it(sample, tmp_path):
     assert '<a id="viewer-link" href="viewer.html">' in build_report(root, out=out, compressed=path).read_text()
     elsewhere = build_viewer(path, tmp_path / "v.html")
     assert 'href="../v.html"' in build_report(root, out=out, compressed=path, viewer=elsewhere).read_text()
+
+
+def test_status_from_the_files_own_run_only_when_it_is_that_run(sample, tmp_path):
+    root, _ = sample
+    st = open_stack(root / "normtextures.zarr")
+    enc = encode(st, method="pvpca", components=2, dtype="float32")
+    for run_id, found in (("synthetic", True), ("another-run", False)):
+        p = save_btf(enc, tmp_path / f"{run_id}.btfz", attrs={**st.attrs, "provenance": {"run": str(root),
+                                                                                           "run_id": run_id}})
+        status, note = slot_status(btfrig.open(p))
+        assert (status is not None) == found, note
+        assert ("journal and stack" in note) if found else ("another run" in note)
+    with pytest.raises(ConfigError, match="sampling is not the file's"):
+        other, _, _ = make_run(tmp_path / "other", res=RES, views=np.eye(3)[[2]], lights=np.eye(3)[[2]])
+        slot_status(btfrig.open(p), run=other)
+    with pytest.raises(BtfrigError):
+        slot_status(btfrig.open(p), run=tmp_path / "no-such-run")

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay
 
-from btfrig.errors import ConfigError, DiskFullError, OutputExistsError
+from btfrig.errors import BtfrigError, ConfigError, DiskFullError, OutputExistsError
 from btfrig.fileio import atomic_write
 from btfrig.pipeline.plots import STATUS_FLAGGED, STATUS_MEASURED
 from btfrig.pipeline.viewerpage import PAGE_CSS, PAGE_JS
@@ -131,29 +131,46 @@ def slot_status(btf, *, run=None, stack=None) -> tuple[np.ndarray | None, str]:
 
     ``run``: the run directory (journal + its stack: missing and flagged told apart); ``stack``:
     a normtexture stack alone (``shot_ok``: not usable shots count as flagged); neither: the
-    run named in the file's provenance when it is there and its run id matches. A BTF file
-    itself records only the counts.
+    run named in the file's provenance when it is there and its run id matches (a run there that
+    cannot be used is only noted). A BTF file itself records only the counts.
+
+    Raises
+    ------
+    ConfigError
+        A ``run`` or ``stack`` given whose sampling is not the file's.
     """
+    prov = btf.meta.get("provenance") or {}
+    if run is None and stack is None:
+        if not (isinstance(prov.get("run"), str) and (Path(prov["run"]) / "journal.jsonl").exists()):
+            counts = (btf.meta.get("postprocess") or {}).get("counts")
+            extra = f" (its postprocess counts: {json.dumps(counts)})" if counts else ""
+            return None, (f"the file records no per-shot status{extra}; pass --run or --stack to show "
+                          "flagged/missing slots")
+        try:  # the file's own run: a help, not a request, so a run that cannot be read is only noted
+            return _status(btf, Path(prov["run"]), None, prov.get("run_id"))
+        except (BtfrigError, OSError, ValueError) as exc:
+            return None, f"the run named in the file ({prov['run']}) could not be read ({exc}): no per-shot status"
+    return _status(btf, run, stack, None)
+
+
+def _status(btf, run, stack, run_id):
     from btfrig.pipeline.reportdata import find_artefacts, shot_status
     from btfrig.runformat import read_journal
     from btfrig.stackformat import open_stack
 
     V, L = btf.shape[:2]
-    prov = btf.meta.get("provenance") or {}
-    auto = run is None and stack is None
-    if auto and isinstance(prov.get("run"), str) and (Path(prov["run"]) / "journal.jsonl").exists():
-        run = Path(prov["run"])
     if run is not None:
         records = read_journal(run)
         start = next((r for r in records if r.get("type") == "start"), {})
-        if auto and prov.get("run_id") is not None and start.get("run_id") != prov.get("run_id"):
+        if run_id is not None and start.get("run_id") != run_id:
             return None, (f"the file's run {run} now holds another run ({start.get('run_id')!r}, the file says "
-                          f"{prov.get('run_id')!r}): no per-shot status")
+                          f"{run_id!r}): no per-shot status")
         st_path = stack if stack is not None else find_artefacts(run).stack
         ok = np.asarray(open_stack(st_path).shot_ok[...], bool) if st_path is not None else None
         vd, ld, status = shot_status(records, shot_ok=ok)
         if status.shape != (V, L) or not (_same(vd, btf.view_dir) and _same(ld, btf.light_dir)):
-            return None, f"run {run} has a {status.shape[0]} x {status.shape[1]} sampling that is not this file's"
+            raise ConfigError(f"{run}: this run's {status.shape[0]} x {status.shape[1]} sampling is not the file's "
+                              f"{V} x {L}")
         how = "journal and stack" if ok is not None else "journal only (no stack: flagged shots not known)"
         return status, f"per-shot status from run {run} ({how})"
     if stack is not None:
@@ -161,12 +178,12 @@ def slot_status(btf, *, run=None, stack=None) -> tuple[np.ndarray | None, str]:
         ok = np.asarray(st.shot_ok[...], bool)
         if ok.shape != (V, L) or not (_same(st.nominal_view_dir[...], btf.view_dir)
                                       and _same(st.nominal_light_dir[...], btf.light_dir)):
-            return None, f"stack {stack} has another sampling than this file: no per-shot status"
-        return np.where(ok, STATUS_MEASURED, STATUS_FLAGGED).astype(np.int8), (f"per-shot status from stack {stack} (shots it marks not usable "
-                                                    "shown as flagged; missing ones are not told apart)")
-    counts = (btf.meta.get("postprocess") or {}).get("counts")
-    extra = f" (its postprocess counts: {json.dumps(counts)})" if counts else ""
-    return None, f"the file records no per-shot status{extra}; pass --run or --stack to show flagged/missing slots"
+            raise ConfigError(f"{stack}: this stack's {ok.shape[0]} x {ok.shape[1]} sampling is not the file's "
+                              f"{V} x {L}")
+        return (np.where(ok, STATUS_MEASURED, STATUS_FLAGGED).astype(np.int8),
+                f"per-shot status from stack {stack} (shots it marks not usable shown as flagged; missing ones are "
+                "not told apart)")
+    raise ValueError("_status needs a run or a stack")
 
 
 def _same(a, b, tol_deg: float = 1.0) -> bool:

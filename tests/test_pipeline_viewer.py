@@ -117,6 +117,12 @@ def test_cli_writes_a_page_and_guards_its_output(sample, tmp_path, capsys):
     assert "--max-mb" in capsys.readouterr().err
 
 
+#: the RGB of the displayed texture canvas, as the browser drew it
+_CANVAS = ("(function(){var c=document.getElementById('texture');var d=c.getContext('2d')"
+           ".getImageData(0,0,c.width,c.height).data;var o=[];for(var i=0;i<d.length;i+=4)o.push(d[i],d[i+1],d[i+2]);"
+           "return o;})()")
+
+
 def _exact_blend(d, vd, ld, interp):
     """The embedded (dequantized) slots blended with btfrig's own interpolation weights."""
     iv, wv = direction_weights(np.asarray(vd)[None], d.view_dir, interp=interp)
@@ -145,6 +151,7 @@ def test_viewer_in_chromium_scripted_interaction(sample, tmp_path):
         assert c.evaluate("document.body.getAttribute('data-ready')") == "1", "the page's script did not run"
         before = np.asarray(c.evaluate("btfViewer.image()"))
         assert before.shape == (RES * RES * 3,) and before.max() > 0
+        shown_before = np.asarray(c.evaluate(_CANVAS))
 
         # changing the light (a real click on the light picker) changes the displayed image
         target = [np.sin(np.radians(37)) * np.cos(np.radians(23)), np.sin(np.radians(37)) * np.sin(np.radians(23)),
@@ -155,9 +162,17 @@ def test_viewer_in_chromium_scripted_interaction(sample, tmp_path):
         assert np.degrees(np.arccos(np.clip(light @ target, -1, 1))) < 2.0, light
         after = np.asarray(c.evaluate("btfViewer.image()"))
         assert np.abs(after - before).max() > 0.01
-        pixels = c.evaluate("Array.from(document.getElementById('texture').getContext('2d')"
-                            ".getImageData(0, 0, 320, 320).data.slice(0, 4000))")
-        assert len(set(pixels)) > 3  # something was drawn
+        shown = np.asarray(c.evaluate(_CANVAS))
+        assert len(np.unique(shown)) > 3 and np.abs(shown - shown_before).max() > 5  # the drawn image changed too
+
+        # exposure: +2 EV brightens what is drawn (the slider's own input event)
+        c.evaluate("(function(){var e=document.getElementById('exposure'); e.value=2;"
+                   "e.dispatchEvent(new Event('input'));})()")
+        brighter = np.asarray(c.evaluate(_CANVAS))
+        assert brighter.mean() > shown.mean() + 10
+        c.evaluate("(function(){var e=document.getElementById('exposure'); e.value=0;"
+                   "e.dispatchEvent(new Event('input'));})()")
+        assert np.array_equal(np.asarray(c.evaluate(_CANVAS)), shown)
 
         # the page's image is Python's BTF.texture for the same query, within the quantization
         view = np.asarray(c.evaluate("btfViewer.state.view"))

@@ -195,7 +195,25 @@ def _same(a, b, tol_deg: float = 1.0) -> bool:
 
 
 def viewer_data(btf, *, max_bytes: int = MAX_BYTES, run=None, stack=None, name: str | None = None) -> ViewerData:
-    """Decode, subsample and quantize every slot of ``btf`` (a :class:`~btfrig.compress.evaluate.BTF`)."""
+    """Decode, subsample and quantize every slot of ``btf`` for the page.
+
+    Parameters
+    ----------
+    btf : :class:`~btfrig.compress.evaluate.BTF`
+        The opened file; its slots are decoded one at a time (``slot_texture``, clamped at zero).
+    max_bytes : int
+        Budget of the quantized slots (V * L * h * w * 3 bytes); sets the stride (:func:`choose_stride`).
+    run, stack : path, optional
+        Where the per-shot status comes from (:func:`slot_status`).
+    name : str, optional
+        The name the page shows (default the file's name).
+
+    Returns
+    -------
+    ViewerData
+        ``q`` (V, L, h, w, 3) uint8 with row 0 the top edge, ``scale`` (V, L) float32 in the file's
+        units (reflectance factor), the measured sample-local directions, the status and the notes.
+    """
     V, L, H, W = btf.shape
     s = choose_stride(btf.shape, max_bytes)
     h, w = math.ceil(H / s), math.ceil(W / s)

@@ -42,6 +42,9 @@ class Chromium:
                "about:blank"]
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE, preexec_fn=fds, pass_fds=(3, 4))
+        # 3 and 4 must be kept through Popen's closing of inherited fds, which runs after preexec_fn; Popen
+        # needs them open here too, and they are: either already, or among the pipes just made (os.pipe takes
+        # the lowest free numbers)
         os.close(to_chrome_r)
         os.close(from_chrome_w)
         self._buf = b""

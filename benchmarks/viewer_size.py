@@ -22,7 +22,7 @@ import numpy as np
 def full_size_btf(path: Path, *, res: int = 256, components: int = 2) -> Path:
     from btfrig.compress.btffile import write_btf
     from btfrig.compress.pvpca import pack_slots
-    from btfrig.compress.synthetic import h2_directions
+    from btfrig.testing.woven import h2_directions
 
     d = h2_directions()
     V = L = len(d)

@@ -48,6 +48,7 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Mapping, TypedDict
 
 import numpy as np
 
@@ -75,6 +76,17 @@ __all__ = [
     "read_journal",
     "frame_name",
     "software_versions",
+    "PlanShot",
+    "ExposureSetting",
+    "StartRecord",
+    "PlanRecord",
+    "ExposureRecord",
+    "ShotRecord",
+    "FaultRecord",
+    "PauseRecord",
+    "ResumeRecord",
+    "StopRecord",
+    "ProgressDoc",
 ]
 
 JOURNAL = "journal.jsonl"
@@ -85,6 +97,139 @@ RECORD_TYPES = ("start", "plan", "exposure", "shot", "fault", "pause", "resume",
 EXIT_STATUSES = ("success", "error", "aborted", "paused")
 _VERSION_PACKAGES = ("btfrig", "numpy", "scipy", "mitsuba", "drjit", "dynamixel-sdk", "pyserial",
                      "rawpy", "tifffile", "opencv-contrib-python-headless")
+
+
+# -- the records, typed -------------------------------------------------------------------------
+# What each journal record holds besides ``type``, ``seq`` and ``time`` (the writer adds those); the engine
+# emits these as documents (``Engine.subscribe``) and :meth:`RunWriter.record` appends them. TypedDicts, not
+# dataclasses: a record is the JSON object on disk, and readers index it like one. Directions are sample-local
+# unit vectors, positions axis name -> degrees (or a selector's index), times seconds.
+class PlanShot(TypedDict, total=False):
+    """One shot of the ``plan`` record (``shot`` numbers the plan, 0..N-1, in capture order)."""
+
+    shot: int
+    role: str  # sample | white | chart | geocal | dark
+    target: str | None  # what is in the holder (None: whatever is there, dark frames)
+    lamp: bool
+    view_index: int | None
+    light_index: int | None
+    view_dir: list[float] | None  # what the commanded pose achieves
+    light_dir: list[float] | None
+    positions: dict[str, float] | None
+    requested_view_dir: list[float]  # what the sampling asked for (absent for dark frames)
+    requested_light_dir: list[float]
+    pose_notes: list[str]
+
+
+class ExposureSetting(TypedDict):
+    """One bracket exposure: seconds and the camera's gain."""
+
+    exposure_s: float
+    gain: float
+
+
+class StartRecord(TypedDict, total=False):
+    run_id: str
+    config_fingerprint: str
+    config: dict
+    config_source: str
+    software: dict
+    seed: int
+    sampling: dict  # name, view_dirs, light_dirs
+    plan_sha256: str
+    plan_shots: int
+
+
+class PlanRecord(TypedDict, total=False):
+    shots: list[PlanShot]
+    unreachable: list[list]  # [view_index, light_index, reason]
+    notes: list[str]
+    predicted: dict[str, float]
+    axes: list[str]
+
+
+class ExposureRecord(TypedDict, total=False):
+    """The auto-exposure's decision (:func:`btfrig.acquisition.exposure.choose_exposure`)."""
+
+    exposures: list[ExposureSetting]  # shortest first
+    t_short: float
+    t_long: float
+    t_short_by_role: dict[str, float]
+    tests: list[dict]  # every test shot: config, role, exposure_s, its statistics, file, sha256
+    warnings: list[str]
+    policy: str  # auto | fixed
+    bright_configs: list[int]
+    dark_configs: list[int]
+    calibration_configs: dict[str, list[int]]
+
+
+class ShotRecord(TypedDict, total=False):
+    """One verified frame: the plan shot's fields, its exposure and file."""
+
+    shot: int
+    role: str
+    view_index: int | None
+    light_index: int | None
+    view_dir: list[float] | None
+    light_dir: list[float] | None
+    exposure_s: float
+    gain: float
+    bracket_index: int
+    target: str | None
+    lamp: bool
+    file: str  # run-relative, e.g. shots/000012_b0.dng
+    sha256: str
+    commanded: dict[str, float] | None
+    readback: dict[str, float] | None
+    attempt: int
+    sim_time_s: float  # the trigger's time on a virtual (simulated) clock only
+    retake: int  # > 0: a retake of a frame a pose fault superseded
+    requested_view_dir: list[float]
+    requested_light_dir: list[float]
+    pose_notes: list[str]
+
+
+class FaultRecord(TypedDict, total=False):
+    device: str
+    kind: str  # timeout | device_fault | capture_failed | disk_full | limit | device_error | pose | rehomed | connect
+    message: str
+    shot: int | None
+    code: int
+    retry: int
+    superseded: list[list[int]]  # [[shot, bracket_index], ...] (pose faults)
+
+
+class PauseRecord(TypedDict, total=False):
+    reason: str
+    device: str
+    kind: str
+    shot: int | None
+
+
+class ResumeRecord(TypedDict, total=False):
+    frames_done: int
+    frames_total: int
+    bad_files: list[str]
+    keep_faults: bool
+
+
+class StopRecord(TypedDict, total=False):
+    exit_status: str  # one of EXIT_STATUSES
+    message: str
+    frames_done: int
+    frames_total: int
+    signal: str
+    pose_checks: dict[str, int]
+
+
+class ProgressDoc(TypedDict):
+    """The engine's ``progress`` document (not journaled): frames counted over the whole run."""
+
+    frames_done: int
+    frames_total: int
+    frames_this_run: int  # taken by this process (the rate's numerator)
+    elapsed_s: float  # wall seconds since this process's engine started
+    final: bool
 
 
 class RunFormatError(BtfrigError, ValueError):
@@ -273,6 +418,12 @@ class RunWriter:
             raise
         self.next_seq += 1
         return rec
+
+    def record(self, name: str, doc: Mapping[str, Any]) -> None:
+        """An engine subscriber (``Engine.subscribe(writer.record)``): append documents that are journal
+        records (``name`` in :data:`RECORD_TYPES`), ignore the others (``progress``)."""
+        if name in RECORD_TYPES:
+            self.append(name, **doc)
 
     def temp_path(self, name: str) -> Path:
         """Absolute temporary path for a frame that will be committed as ``name`` (run-relative)."""

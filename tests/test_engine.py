@@ -95,7 +95,8 @@ def _engine(tmp_path, log, *, acq=ACQ, **kw):
     w.append("plan", shots=shots)
     w.append("exposure", exposures=[{"exposure_s": 0.001, "gain": 1.0}])
     rig = RigHandles(StandInStation(log, **kw), StandInCamera(log), lambda t: log.append(("target", t)))
-    eng = Engine(w, shots, [{"exposure_s": 0.001, "gain": 1.0}], rig, acq, total_frames=3, progress=False)
+    eng = Engine(w, shots, [{"exposure_s": 0.001, "gain": 1.0}], rig, acq, total_frames=3)
+    eng.subscribe(w.record)  # the journal subscribes to the engine's documents
     return eng, shots, w
 
 

@@ -181,8 +181,9 @@ def test_white_brighter_than_sample_is_not_saturated_at_the_bracket(tmp_path):
 
 
 class StandInEngine:
-    """Stand-in for AcquisitionEngine's auto-exposure interface (step, test_capture, writer, rig.camera):
-    a linear camera whose radiance is the reflectance of the target *in the holder* x cos theta_l."""
+    """Stand-in for the engine executing the auto-exposure plan (its steps set_target, lamp, exposure_limits,
+    test_capture, exposure): a linear camera whose radiance is the reflectance of the target *in the holder*
+    x cos theta_l."""
 
     REFLECTANCE = {"sample": 0.25, "white": 0.95, "chart": 0.6}
 
@@ -190,9 +191,29 @@ class StandInEngine:
         from types import SimpleNamespace
 
         self.shots, self.target, self.lamp, self.log = shots, None, False, []
-        self.writer = SimpleNamespace(run_dir=tmp_path, append=lambda kind, **rec: {"type": kind, **rec})
-        self.rig = SimpleNamespace(camera=SimpleNamespace(exposure_limits=SimpleNamespace(low=1e-4, high=30.0)))
+        self.camera = SimpleNamespace(exposure_limits=SimpleNamespace(low=1e-4, high=30.0))
         self.texture = np.random.default_rng(2).uniform(0.3, 1.0, (64, 64))
+        self.journaled = []
+
+    def run(self, plan):
+        """Execute a generator plan as the engine does: each step's result is sent back into it."""
+        result = None
+        try:
+            while True:
+                step = plan.send(result)
+                result = self.execute(step.kind, **step.args)
+        except StopIteration as stop:
+            return stop.value
+
+    def execute(self, kind, **a):
+        if kind == "exposure_limits":
+            return self.camera.exposure_limits.low, self.camera.exposure_limits.high
+        if kind == "test_capture":
+            return self.test_capture(self.shots[a["shot"]], a["exposure_s"], a["gain"], a["path"])
+        if kind == "exposure":
+            self.journaled.append(a)
+            return None
+        return self.step(kind, **a)
 
     def step(self, kind, **a):
         if kind == "set_target":
@@ -212,13 +233,15 @@ class StandInEngine:
         self.write(shot, self.target, exposure_s, path)
 
 
-def test_run_test_shots_covers_the_white_target_with_it_in_the_holder(tmp_path):
-    from btfrig.acquisition.exposure import run_test_shots
+def test_auto_exposure_plan_covers_the_white_target_with_it_in_the_holder(tmp_path):
+    from btfrig.acquisition.exposure import auto_exposure_plan
 
     p = _policy(exposure_s=0.01, test_configs=1)
     shots = _cfg_shots()
     eng = StandInEngine(tmp_path, shots)
-    rec = run_test_shots(eng, p)
+    rec = eng.run(auto_exposure_plan(shots, p, run_dir=tmp_path))
+    assert eng.journaled == [rec]  # the plan's last step hands the decision to the engine (which journals it)
+    assert [t["file"] for t in rec["tests"]] == [f"exposure/test_{i:03d}.dng" for i in range(len(rec["tests"]))]
     assert all(role == target for role, target in eng.log)  # each test frame with its own target in
     assert {r for r, _ in eng.log} == {"white", "chart", "sample"} and eng.target == "sample"
     assert rec["calibration_configs"] == {"white": [5], "chart": [7]}

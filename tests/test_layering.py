@@ -8,6 +8,9 @@ Layers (a module may import its own layer and the ones listed for it):
 - ``btfrig.sim``: bottom and ``rig`` (it speaks the rig's protocols; it never sees postprocess or compress);
 - ``btfrig.acquisition``: bottom and ``rig``;
 - ``btfrig.postprocess`` and ``btfrig.compress``: bottom only (no hardware, plans or simulator);
+- ``btfrig.assemble`` (the composition root): bottom, ``rig``, ``sim``, ``acquisition``, ``postprocess``; it is
+  the one module that decides real versus simulated, so the only one that imports both ``btfrig.sim`` and the
+  rig's station (``btfrig.rig.station``);
 - ``btfrig.pipeline``: everything above but the command modules;
 - command modules (``btfrig.cli`` and every ``btfrig.*.cli``): they assemble the program and may import
   anything; no other module imports them.
@@ -26,7 +29,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "btfrig"
 
 BOTTOM = {"frames", "config", "runformat", "stackformat", "holder", "fileio", "errors", "sampling", "resources",
-          "_configs", "data"}
+          "clock", "_configs", "data"}
 ALLOWED = {
     "bottom": {"bottom"},
     "rig": {"bottom", "rig"},
@@ -35,7 +38,9 @@ ALLOWED = {
     "postprocess": {"bottom", "postprocess"},
     "compress": {"bottom", "compress"},
     "testing": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "testing"},
-    "pipeline": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "pipeline", "testing"},
+    "assemble": {"bottom", "rig", "sim", "acquisition", "postprocess", "assemble"},
+    "pipeline": {"bottom", "rig", "sim", "acquisition", "postprocess", "compress", "pipeline", "testing",
+                 "assemble"},
     "mitsuba": {"bottom", "compress", "mitsuba"},
 }
 
@@ -150,3 +155,71 @@ def test_command_modules_and_pipeline_may_wire_everything(tmp_path):
     (pkg / "acquisition" / "cli.py").write_text("from btfrig.sim import rig\n")
     (pkg / "pipeline" / "demo.py").write_text("from btfrig.sim import rig\nfrom btfrig.compress import pvpca\n")
     assert violations(pkg) == []
+
+
+#: The composition root: the one module that imports both the simulator and the rig's station.
+COMPOSITION_ROOT = "btfrig.assemble"
+
+
+def imported_names(path: Path, module: str) -> set[str]:
+    """:func:`imports_of`, plus ``pkg.name`` for every ``from pkg import name`` (``from btfrig.rig import
+    station`` imports the module ``btfrig.rig.station``)."""
+    names = {t for t, _ in imports_of(path, module)}
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    for t, _ in imports_of(path, module):
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and not node.level and node.module == t:
+                names |= {f"{t}.{a.name}" for a in node.names}
+    for node in ast.walk(tree):  # relative ``from ..rig import station``
+        if isinstance(node, ast.ImportFrom) and node.level:
+            base = module.split(".")
+            base = base[: len(base) - node.level + (1 if path.name == "__init__.py" else 0)]
+            pkg = ".".join(base + ([node.module] if node.module else []))
+            names |= {f"{pkg}.{a.name}" for a in node.names}
+    return names
+
+
+def wiring_modules(package_dir: Path = PACKAGE) -> list[str]:
+    """Modules that import both ``btfrig.sim`` (or a module of it) and ``btfrig.rig.station``."""
+    out = []
+    for path in sorted(package_dir.rglob("*.py")):
+        mod = module_name(path, package_dir)
+        names = imported_names(path, mod)
+        sim = any(n == "btfrig.sim" or n.startswith("btfrig.sim.") for n in names)
+        station = any(n == "btfrig.rig.station" or n.startswith("btfrig.rig.station.") for n in names)
+        if sim and station:
+            out.append(mod)
+    return out
+
+
+def test_one_composition_root():
+    assert wiring_modules() == [COMPOSITION_ROOT]
+
+
+@pytest.mark.parametrize("planted, text", [
+    ("acquisition/cli.py", "from btfrig.sim.rig import SimRig\nfrom btfrig.rig.station import Station\n"),
+    ("rig/cli.py", "def f():\n    from btfrig.rig import station\n    import btfrig.sim.rig\n"),
+    ("pipeline/demo.py", "from ..sim import clock\nfrom ..rig import station\n"),
+])
+def test_a_second_composition_root_fails(tmp_path, planted, text):
+    pkg = tmp_path / "btfrig"
+    for sub in ("acquisition", "pipeline", "rig", "sim"):
+        (pkg / sub).mkdir(parents=True)
+        (pkg / sub / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "assemble.py").write_text("from btfrig.sim.rig import SimRig\nfrom btfrig.rig.station import Station\n")
+    assert wiring_modules(pkg) == ["btfrig.assemble"]
+    (pkg / planted).write_text(text)
+    assert len(wiring_modules(pkg)) == 2, wiring_modules(pkg)
+    assert violations(pkg) == []  # the layering alone allows it: this rule is its own
+
+
+def test_the_composition_root_is_a_layer_below_pipeline(tmp_path):
+    pkg = tmp_path / "btfrig"
+    for sub in ("acquisition", "pipeline", "rig", "sim", "compress"):
+        (pkg / sub).mkdir(parents=True)
+    (pkg / "pipeline" / "demo.py").write_text("from btfrig import assemble\n")
+    (pkg / "assemble.py").write_text("from btfrig.compress import codecs\n")
+    (pkg / "acquisition" / "engine.py").write_text("from btfrig.assemble import open_rig\n")
+    bad = {(a, b) for a, b, _ in violations(pkg)}
+    assert bad == {("btfrig.assemble", "btfrig.compress"), ("btfrig.acquisition.engine", "btfrig.assemble")}

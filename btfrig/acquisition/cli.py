@@ -5,8 +5,10 @@ creates the run directory (never an existing one), runs the auto-exposure, and e
 the plan with :class:`btfrig.acquisition.engine.Engine`. ``--dry-run`` stops after the
 schedule and prints its summary: shots, unreachable pairs, and the predicted duration of
 the lexicographic order, of the scheduled order, and a lower bound. ``resume RUN`` continues
-a run from its journal (refusing a changed config, naming the fields). A config whose
-devices all say ``simulate: true`` runs on :class:`btfrig.sim.rig.SimRig`.
+a run from its journal (refusing a changed config, naming the fields). The composition root
+:mod:`btfrig.assemble` decides real versus simulated (a config whose devices all say
+``simulate: true`` runs on the simulated rig) and wires the rig and the engine; this module
+parses the command, owns the run directory's life and prints.
 """
 
 from __future__ import annotations
@@ -17,14 +19,15 @@ import sys
 import time
 from pathlib import Path
 
-from btfrig.acquisition.engine import EXIT_CODES, Engine, RigHandles
+from btfrig import assemble
+from btfrig.acquisition.engine import EXIT_CODES
 from btfrig.acquisition.plan import plan_steps, prepare_plan, settle_function
 from btfrig.acquisition.schedule import AxisModel
 from btfrig.rig.device import DeviceError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["register", "open_rig", "measure", "resume", "run_status"]
+__all__ = ["register", "measure", "resume", "run_status"]
 
 
 class AcqError(ValueError):
@@ -34,59 +37,6 @@ class AcqError(ValueError):
 def _hms(s: float) -> str:
     s = int(round(s))
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
-
-
-# -- the rig ----------------------------------------------------------------------------------
-def _all_simulated(cfg) -> bool:
-    devs = cfg.section("rig")["devices"].values()
-    return all(d.get("simulate") for d in devs)
-
-
-def open_rig(cfg, *, seed: int, time_scale: float | None = None, faults=None) -> RigHandles:
-    """Connect the station: on :class:`btfrig.sim.rig.SimRig` when every device is simulated."""
-    from btfrig.rig.station import Station
-
-    cam = cfg.section("camera")
-    latency = float(cam.get("trigger_latency_s", 0.0))
-    if _all_simulated(cfg):
-        from btfrig.sim.rig import SimRig
-
-        sim = SimRig(cfg, seed=seed, time_scale=time_scale, faults=faults)
-        try:
-            station = Station.from_config(cfg, ports=sim.ports, camera=sim.camera, idle=sim.clock.idle).connect()
-        except BaseException:
-            sim.close()
-            raise
-        sim.clock.drive()  # the engine's thread moves simulated time; the camera's transfer waits on it
-
-        def close():
-            try:
-                station.close()
-            finally:
-                sim.close()
-
-        return RigHandles(station, sim.camera, sim.set_target, sleep=sim.clock.sleep, idle=sim.clock.idle,
-                          time_scale=sim.clock.time_scale, trigger_latency_s=latency, close=close, sim=sim)
-    if any(d.get("simulate") for d in cfg.section("rig")["devices"].values()):
-        raise AcqError(f"{cfg.path}: rig.devices: mixing simulated and real devices is not supported")
-    station = Station.from_config(cfg).connect()
-
-    def operator_target(name):
-        print(f"btfrig: put the {name!r} target in the holder, then press Enter", file=sys.stderr)
-        input()
-
-    return RigHandles(station, station.camera, operator_target, trigger_latency_s=latency, close=station.close)
-
-
-def _connect(cfg, acq, *, time_scale, faults):
-    """:func:`open_rig`, retried ``read_retries`` times (connecting is idempotent)."""
-    for attempt in range(acq["read_retries"] + 1):
-        try:
-            return open_rig(cfg, seed=acq["seed"], time_scale=time_scale, faults=faults)
-        except DeviceError as exc:
-            if attempt == acq["read_retries"]:
-                raise
-            log.warning("connecting failed (%s); retrying", exc)
 
 
 # -- commands ---------------------------------------------------------------------------------
@@ -136,8 +86,6 @@ def _dry_run(cfg, plan, *, as_json=False) -> int:
 def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True,
             as_json=False) -> int:
     """``btfrig measure``; returns the process exit code (``as_json``: the dry run's summary as JSON)."""
-    from btfrig.acquisition.preflight import check_runnable
-    from btfrig.sim.preflight import check_sim_config
     from btfrig.errors import DiskFullError
     from btfrig.runformat import RunWriter, plan_digest, software_versions
 
@@ -148,7 +96,7 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
-    check_runnable(cfg, time_scale=time_scale, sim_check=check_sim_config)  # before the run directory exists
+    assemble.check_runnable(cfg, time_scale=time_scale)  # before the run directory exists
     plan = prepare_plan(cfg)
     if dry_run:
         return _dry_run(cfg, plan, as_json=as_json)
@@ -179,7 +127,7 @@ def _remove_unstarted(writer) -> None:
 
 
 def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress, superseded=()) -> int:
-    from btfrig.acquisition.plan import Step
+    from btfrig.acquisition.exposure import auto_exposure_plan
     from btfrig.rig.kinematics import RigModel
 
     acq = cfg.section("acquisition")
@@ -189,7 +137,7 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
     rig = None
     try:
         try:
-            rig = _connect(cfg, acq, time_scale=time_scale, faults=faults)
+            rig = assemble.connect(cfg, acq, time_scale=time_scale, faults=faults)
         except DeviceError as exc:
             writer.append("fault", device=exc.device, kind="connect", message=str(exc), shot=None)
             writer.append("pause", reason=f"cannot connect: {exc}", device=exc.device, kind="connect", shot=None)
@@ -197,17 +145,16 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
             print(f"btfrig: paused: cannot connect: {exc}; fix it, then run: btfrig resume {writer.run_dir}",
                   file=sys.stderr)
             return EXIT_CODES["paused"]
-        engine = Engine(writer, shots, [], rig, acq, progress=progress, settle_for=settle,
-                        shot_check=_pose_check(cfg, acq), superseded=set(superseded))
-        if exposure_rec is not None:
-            engine.exposures = exposure_rec["exposures"]
+        engine = assemble.make_engine(cfg, writer, shots, rig, settle_for=settle, superseded=superseded,
+                                      exposures=[] if exposure_rec is None else exposure_rec["exposures"],
+                                      progress=progress)
         engine.total_frames = len(shots) * max(len(engine.exposures), 1)
         engine.done_frames = len(done)
 
         def steps():
-            if exposure_rec is None:
-                yield Step("auto_exposure", {"policy": acq["exposure"], "rig_model": rig_model,
-                                             "camera": cfg.section("camera")})
+            if exposure_rec is None:  # one engine path: the auto-exposure is a plan like the shots'
+                yield from auto_exposure_plan(shots, acq["exposure"], run_dir=writer.run_dir, rig_model=rig_model,
+                                              camera=cfg.section("camera"))
             yield from plan_steps(shots, len(engine.exposures), settle_s=settle, done=done)
 
         engine.run(steps())
@@ -217,16 +164,6 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
             rig.close()
         writer.close()
         _close_debug_log(debug)
-
-
-def _pose_check(cfg, acq):
-    """The engine's ``shot_check``: the holder-marker pose check (None when ``pose_check.enabled`` is off)."""
-    pc = acq["pose_check"]
-    if not pc["enabled"]:
-        return None
-    from btfrig.postprocess.posecheck import pose_checker
-
-    return pose_checker(cfg.data, tolerance_deg=pc["tolerance_deg"], min_markers=pc["min_markers"])
 
 
 def _report(engine, writer) -> int:
@@ -297,8 +234,6 @@ def _close_debug_log(h):
 
 def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
     """``btfrig resume``: continue from the first frame without a verified ``shot`` record."""
-    from btfrig.acquisition.preflight import check_runnable
-    from btfrig.sim.preflight import check_sim_config
     from btfrig.config import Config, load_config
     from btfrig.runformat import CONFIG, RunFormatError, RunWriter, read_run
 
@@ -316,7 +251,7 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
         if not isinstance(run.start.get("config"), dict) or not isinstance(run.start.get("config_fingerprint"), str):
             raise RunFormatError(f"{run_dir / 'journal.jsonl'}: line 1: the start record has no config or "
                                  f"config_fingerprint; this run cannot be resumed")
-        check_runnable(run.config, time_scale=time_scale, faults=keep_faults, sim_check=check_sim_config)
+        assemble.check_runnable(run.config, time_scale=time_scale, faults=keep_faults)
     except BaseException:
         writer.close()
         raise

@@ -38,15 +38,20 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
+from btfrig.clock import Clock, WallClock
 from btfrig.fileio import sha256_file
 from btfrig.runformat import is_disk_full
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Engine", "RigHandles", "PauseRun", "ShotCheck", "EXIT_CODES"]
+__all__ = ["Engine", "RigHandles", "PauseRun", "ShotCheck", "EXIT_CODES", "ProgressLine", "Subscriber",
+           "format_progress"]
+
+#: An engine subscriber: ``fn(name, doc)`` (see :meth:`Engine.subscribe`).
+Subscriber = Callable[[str, Mapping[str, Any]], None]
 
 #: Process exit codes by exit status (SIGINT/SIGTERM use 130/143).
 EXIT_CODES = {"success": 0, "error": 1, "paused": 3, "aborted": 130}
@@ -78,27 +83,37 @@ class _Abort(BaseException):
 
 @dataclass
 class RigHandles:
-    """What the engine drives. ``sleep(seconds)`` waits on the rig's clock (simulated or real);
-    ``idle(wall_s)``, where set (the simulated rig), lets the rig's clock move to its next event while
-    the engine waits for a Status (else the engine blocks on the Status for slices of 0.05 s);
-    ``exposure_done_s(exposure_s)`` is how long after trigger the rig may move again (rig clock);
-    ``set_target(name)`` puts a target in the holder (operator, or ``SimRig.set_target``)."""
+    """What the engine drives, as the composition root (:mod:`btfrig.assemble`) wired it.
 
-    station: object
-    camera: object
+    ``clock`` is the rig's :class:`btfrig.clock.Clock` (settle and exposure waits, the trigger/download
+    hand-off, timeouts scaled by its ``time_scale``; a ``virtual`` clock's trigger times are journaled as
+    ``sim_time_s``); ``set_target(name)`` puts a target in the holder (the operator, or the simulated rig);
+    ``trigger_latency_s`` is how long after the trigger the exposure starts (rig seconds); ``close()``
+    releases everything."""
+
+    station: Any
+    camera: Any
     set_target: Callable[[str], None]
-    sleep: Callable[[float], None] = time.sleep
-    idle: Callable[[float], None] | None = None
-    time_scale: float = 1.0
+    clock: Clock = field(default_factory=WallClock)
     trigger_latency_s: float = 0.0
     close: Callable[[], None] = lambda: None
-    sim: object = None
+
+
+#: Fallback classification by class name, for device errors without a ``kind`` class attribute.
+#: TODO(issue 14, merge): remove once every DeviceError subclass carries ``kind`` (the ``devices`` work).
+_KIND_BY_CLASS_NAME = {"DeviceTimeout": "timeout", "DeviceFault": "device_fault", "CaptureFailed": "capture_failed",
+                       "DiskFull": "disk_full", "LimitError": "limit"}
 
 
 def _fault_kind(exc: BaseException) -> str:
-    name = type(exc).__name__
-    return {"DeviceTimeout": "timeout", "DeviceFault": "device_fault", "CaptureFailed": "capture_failed",
-            "DiskFull": "disk_full", "LimitError": "limit"}.get(name, "device_error")
+    """The journal's fault ``kind`` of ``exc``: its class's ``kind`` attribute (the DeviceError family), else
+    the name-based fallback, else ``"device_error"``. A generic ``"device_error"`` inherited from the base
+    class still consults the fallback, so a subclass not yet given its own ``kind`` (e.g. the camera's
+    ``DiskFull``, which must stay ``"disk_full"``: the engine never retries it) keeps its classification."""
+    kind = getattr(exc, "kind", None)
+    if isinstance(kind, str) and kind and kind != "device_error":
+        return kind
+    return _KIND_BY_CLASS_NAME.get(type(exc).__name__, "device_error")
 
 
 def _check_frame(path) -> None:
@@ -121,7 +136,7 @@ class _Pending:
     commanded: dict | None
     readback: dict | None
     attempt: int = 0
-    sim_time_s: float | None = None  # simulated trigger time (the simulated rig only)
+    sim_time_s: float | None = None  # trigger time on a virtual clock (the simulated rig only)
     retake: int = 0  # > 0: a retake of a superseded frame (after a failed pose check)
 
 
@@ -156,7 +171,6 @@ class Engine:
     acq: dict
     total_frames: int = 0
     done_frames: int = 0
-    progress: bool = True
     settle_for: Callable = lambda prev, pos: 0.0
     shot_check: Callable | None = None
     superseded: set = field(default_factory=set)
@@ -170,7 +184,7 @@ class Engine:
     _abort_sig: int | None = None
     _t0: float = 0.0
     _n0: int = 0
-    _last_progress: float = 0.0
+    subscribers: list = field(default_factory=list)
     _stopped: bool = False
     exit_status: str | None = None
     message: str = ""
@@ -180,6 +194,30 @@ class Engine:
     _retaking: bool = False
     _last_file: str | None = None  # the frame journaled last
     pose_checks: dict = field(default_factory=lambda: {"ok": 0, "failed": 0, "unknown": 0})
+
+    # -- documents ---------------------------------------------------------------------------
+    def subscribe(self, fn: Subscriber) -> Subscriber:
+        """Send every document to ``fn(name, doc)`` from now on (bluesky's ``RunEngine.subscribe``).
+
+        Names: the journal record types (``shot``, ``fault``, ``pause``, ``exposure``, ``stop``; ``doc`` is the
+        record's fields, :mod:`btfrig.runformat`'s TypedDicts) and ``progress``
+        (:class:`btfrig.runformat.ProgressDoc`). Subscribers run in order, synchronously: a record is on disk
+        when the engine goes on (the crash contract), and a subscriber's exception is the engine's (a full
+        disk pauses the run). Returns ``fn`` (for :meth:`unsubscribe`).
+        """
+        self.subscribers.append(fn)
+        return fn
+
+    def unsubscribe(self, fn: Subscriber) -> None:
+        self.subscribers.remove(fn)
+
+    def _emit(self, name: str, doc: Mapping[str, Any]) -> None:
+        for fn in list(self.subscribers):
+            fn(name, doc)
+
+    def _record(self, type: str, **fields) -> None:  # noqa: A002 - the record field is named "type"
+        """Emit a journal record's document (the journal subscriber appends it)."""
+        self._emit(type, fields)
 
     # -- signals -----------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -204,7 +242,8 @@ class Engine:
     def _wait(self, status, timeout: float | None, what: str, *, advance: bool = False):
         """Wait for a Status in short slices so that a signal aborts promptly. ``advance``: the
         Status's worker waits passively on the simulated clock (a camera's transfer), so the
-        engine's wait moves simulated time (``rig.idle``); drivers' workers move it themselves."""
+        engine's wait moves simulated time (``clock.idle`` of a virtual clock); drivers' workers move
+        it themselves."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             self._check_abort()
@@ -212,8 +251,8 @@ class Engine:
                 return status.wait(0)
             if deadline is not None and time.monotonic() > deadline:
                 raise DeviceTimeout(getattr(status, "device", "") or what, f"{what} not finished within {timeout:g} s")
-            if advance and self.rig.idle is not None:
-                self.rig.idle(0.002)
+            if advance and self.rig.clock.virtual:
+                self.rig.clock.idle(0.002)
                 continue
             try:
                 return status.wait(0.05)
@@ -222,14 +261,25 @@ class Engine:
 
     # -- running -----------------------------------------------------------------------------
     def run(self, steps) -> str:
-        """Execute ``steps`` (an iterable of :class:`btfrig.acquisition.plan.Step`); return the exit status."""
+        """Execute ``steps`` (an iterable of :class:`btfrig.acquisition.plan.Step`); return the exit status.
+
+        A generator plan receives each step's result as the value of its ``yield`` (the auto-exposure's
+        ``exposure_limits`` step returns the camera's limits, :func:`btfrig.acquisition.exposure.auto_exposure_plan`).
+        """
         self.state = "running"
         self._t0, self._n0 = time.monotonic(), self.done_frames
         self._install_signals()
+        it = iter(steps)
+        send = getattr(it, "send", None)  # a generator plan receives each step's result (``r = yield step``)
+        result = None
         try:
-            for step in steps:
+            while True:
+                try:
+                    step = next(it) if send is None else send(result)
+                except StopIteration:
+                    break
                 self._check_abort()
-                getattr(self, f"_do_{step.kind}")(step.args)
+                result = getattr(self, f"_do_{step.kind}")(step.args)
                 self._report_progress()
             self._finish_pending()
             self._close_window()
@@ -259,8 +309,7 @@ class Engine:
             self._cleanup()
             self._restore_signals()
             self.state = "idle"
-        if self.progress:
-            self._report_progress(final=True)
+        self._report_progress(final=True)
         return self.exit_status
 
     def _pause_disk_full(self, exc):
@@ -272,7 +321,7 @@ class Engine:
     def _append_unless_disk_full(self, type, **fields):  # noqa: A002
         """Journal a closing record; on a full disk the run ends without it (``resume`` needs none)."""
         try:
-            self.writer.append(type, **fields)
+            self._record(type, **fields)
         except Exception as exc:  # noqa: BLE001
             if not is_disk_full(exc):
                 raise
@@ -332,18 +381,25 @@ class Engine:
         self._move(a["positions"], a["shot"])
 
     def _do_settle(self, a):
-        self.rig.sleep(a["seconds"])
+        self.rig.clock.sleep(a["seconds"])
 
     def step(self, kind: str, **args):
-        """Execute one step now (used by phases such as the auto-exposure)."""
+        """Execute one step now and return its result."""
         self._check_abort()
-        getattr(self, f"_do_{kind}")(args)
+        return getattr(self, f"_do_{kind}")(args)
 
-    def _do_auto_exposure(self, a):
-        from btfrig.acquisition.exposure import run_test_shots
+    def _do_exposure_limits(self, a):
+        """The camera's exposure limits ``(low_s, high_s)`` (``(1e-5, 60.0)`` when it states none)."""
+        lim = getattr(self.rig.camera, "exposure_limits", None)
+        return (lim.low, lim.high) if lim is not None else (1e-5, 60.0)
 
-        rec = run_test_shots(self, a["policy"], rig_model=a.get("rig_model"), camera=a.get("camera"))
-        self.exposures = rec["exposures"]
+    def _do_test_capture(self, a):
+        self.test_capture(self.shots[a["shot"]], a["exposure_s"], a["gain"], a["path"])
+
+    def _do_exposure(self, a):
+        """The auto-exposure's decision: journal it and take every later frame at its exposures."""
+        self._record("exposure", **a)
+        self.exposures = list(a["exposures"])
         self.total_frames = len(self.shots) * len(self.exposures)
 
     def test_capture(self, shot: dict, exposure_s: float, gain: float, path):
@@ -351,7 +407,7 @@ class Engine:
         self._finish_pending()
         if shot["positions"] is not None and shot["positions"] != self._pos:
             self._move(shot["positions"], shot["shot"])
-            self.rig.sleep(self._settle_for(shot["positions"]))
+            self.rig.clock.sleep(self._settle_for(shot["positions"]))
         for attempt in range(self.acq["capture_retries"] + 1):
             try:
                 self._wait(self.rig.camera.capture(exposure_s, gain, path), 60.0 + 10 * exposure_s, "test capture",
@@ -377,7 +433,7 @@ class Engine:
         self._finish_pending()  # may retry the previous frame, moving back to its pose
         if shot["positions"] is not None and shot["positions"] != self._pos:
             self._move(shot["positions"], shot["shot"])
-            self.rig.sleep(self._settle_for(shot["positions"]))
+            self.rig.clock.sleep(self._settle_for(shot["positions"]))
         self._capture(shot, a["bracket_index"], attempt=0)
 
     # -- motion ------------------------------------------------------------------------------
@@ -394,7 +450,7 @@ class Engine:
             try:
                 status = st.move(positions)
                 predicted = getattr(st, "predicted_move_s", lambda p: 0.0)(positions)
-                timeout = self.acq["move_timeout_s"] + 2.0 * predicted / max(self.rig.time_scale, 1e-9)
+                timeout = self.acq["move_timeout_s"] + 2.0 * predicted / max(self.rig.clock.time_scale, 1e-9)
                 readback = dict(self._wait(status, timeout, "move") or {})
                 if self._within(positions, readback):
                     break
@@ -447,15 +503,14 @@ class Engine:
         if not retake and (shot["shot"], b) in self.superseded:
             retake = 1  # superseded before a pause: resume retakes it
         name = self._frame_file(shot["shot"], b, retake)
-        sim = getattr(self.rig, "sim", None)
-        n0 = None if sim is None else sim.clock.waits_started
-        status = self.rig.camera.capture(exp["exposure_s"], exp["gain"], self.writer.run_dir / name)
-        if sim is not None:  # the camera's worker starts its transfer at the trigger, not later
-            sim.clock.wait_for_waiter(n0, done=lambda: status.done)
+        clock = self.rig.clock
+        # the camera's worker starts its transfer at the trigger, not later
+        status = clock.start_worker(lambda: self.rig.camera.capture(exp["exposure_s"], exp["gain"],
+                                                                    self.writer.run_dir / name))
         self._pending = _Pending(shot, b, exp, status, name, self._pos, self._readback, attempt,
-                                 None if sim is None else round(sim.clock.now(), 6), retake)
+                                 round(clock.now(), 6) if clock.virtual else None, retake)
         # the rig must hold still until the exposure is over; the download may overlap the next move
-        self.rig.sleep(self.rig.trigger_latency_s + exp["exposure_s"])
+        self.rig.clock.sleep(self.rig.trigger_latency_s + exp["exposure_s"])
         if status.done and not status.success:
             self._finish_pending()
 
@@ -491,7 +546,7 @@ class Engine:
                 raise PauseRun(f"{exc}{extra}", device=exc.device, kind=kind, shot=sid) from exc
             if p.shot["positions"] is not None and p.shot["positions"] != self._pos:
                 self._move(p.shot["positions"], sid)
-                self.rig.sleep(self._settle_for(p.shot["positions"]))
+                self.rig.clock.sleep(self._settle_for(p.shot["positions"]))
             self._capture(p.shot, p.bracket_index, attempt=p.attempt + 1, retake=p.retake)
             self._finish_pending()
             return
@@ -503,7 +558,7 @@ class Engine:
         path = self.writer.run_dir / p.file
         info = p.status.result or {}
         sha = info.get("sha256") or sha256_file(path)
-        self.writer.append(
+        self._record(
             "shot", shot=s["shot"], role=s["role"], view_index=s["view_index"], light_index=s["light_index"],
             view_dir=s["view_dir"], light_dir=s["light_dir"], exposure_s=p.exposure["exposure_s"],
             gain=p.exposure["gain"], bracket_index=p.bracket_index, target=s["target"], lamp=s["lamp"],
@@ -559,7 +614,7 @@ class Engine:
                 f"{d['tolerance_deg']:g} deg)")
         msg = f"pose check: {what}; {len(frames)} frame(s) since the last good check superseded"
         log.warning("%s", msg)
-        self.writer.append("fault", device="pose_check", kind="pose", message=msg, shot=sid,
+        self._record("fault", device="pose_check", kind="pose", message=msg, shot=sid,
                            superseded=[[s["shot"], b] for s, b, _ in frames], **d)
         self.done_frames -= len(frames)
         return what
@@ -583,7 +638,7 @@ class Engine:
             raise PauseRun(f"pose check: {what}; no axis can be re-homed: check the axes' positions ({later})",
                            device="pose_check", kind="pose", shot=sid)
         self._pos = self._prev_pos = None  # where the axes are is known again only after the next move
-        self.writer.append("fault", device=",".join(homed), kind="rehomed", shot=sid,
+        self._record("fault", device=",".join(homed), kind="rehomed", shot=sid,
                            message=f"re-homed {', '.join(homed)} after the pose check; retaking {len(frames)} frame(s)")
         retaken = self._retake(frames)
         shot, _, file = retaken[-1]
@@ -606,7 +661,7 @@ class Engine:
             for shot, b, _ in frames:
                 if shot["positions"] is not None and shot["positions"] != self._pos:
                     self._move(shot["positions"], shot["shot"])
-                    self.rig.sleep(self._settle_for(shot["positions"]))
+                    self.rig.clock.sleep(self._settle_for(shot["positions"]))
                 self._capture(shot, b, attempt=0, retake=1)
                 self._finish_pending()  # retries a failed download like any frame
                 out.append((shot, b, self._last_file))
@@ -621,23 +676,46 @@ class Engine:
         if retry is not None:
             rec["retry"] = retry
         log.warning("fault at shot %s: %s%s", shot, exc, f" (retry {retry})" if retry else "")
-        self.writer.append("fault", **rec)
+        self._record("fault", **rec)
 
     # -- progress ----------------------------------------------------------------------------
     def _report_progress(self, final: bool = False):
-        if not self.progress:
+        now = time.monotonic()
+        self._emit("progress", {"frames_done": self.done_frames, "frames_total": self.total_frames,
+                                "frames_this_run": self.done_frames - self._n0, "elapsed_s": now - self._t0,
+                                "final": final})
+
+
+def format_eta(seconds: float) -> str:
+    """The progress line's ETA (``?`` when unknown). TODO(issue 14, merge): point at btfrig.progress.format_eta
+    (this one wraps at 24 h, as before)."""
+    return "?" if seconds == float("inf") else time.strftime("%H:%M:%S", time.gmtime(seconds))
+
+
+def format_progress(doc: Mapping[str, Any]) -> str:
+    """The progress line of a ``progress`` document."""
+    rate = doc["frames_this_run"] / max(doc["elapsed_s"], 1e-9)
+    left = doc["frames_total"] - doc["frames_done"]
+    eta = left / rate if rate > 0 else float("inf")
+    pct = 100.0 * doc["frames_done"] / max(doc["frames_total"], 1)
+    return (f"btfrig: {doc['frames_done']}/{doc['frames_total']} frames ({pct:.1f}%), "
+            f"{rate:.1f} frames/s, ETA {format_eta(eta)}")
+
+
+class ProgressLine:
+    """An engine subscriber: prints the progress line to stderr at most every ``every_s`` wall seconds
+    (and at the end), overwriting itself on a terminal."""
+
+    def __init__(self, every_s: float = 2.0):
+        self.every_s = float(every_s)
+        self._last = 0.0
+
+    def __call__(self, name: str, doc: Mapping[str, Any]) -> None:
+        if name != "progress":
             return
         now = time.monotonic()
-        if not final and now - self._last_progress < self.acq.get("progress_every_s", 2.0):
+        if not doc["final"] and now - self._last < self.every_s:
             return
-        self._last_progress = now
-        n = self.done_frames - self._n0
-        rate = n / max(now - self._t0, 1e-9)
-        left = self.total_frames - self.done_frames
-        eta = left / rate if rate > 0 else float("inf")
-        eta_s = "?" if eta == float("inf") else time.strftime("%H:%M:%S", time.gmtime(eta))
-        pct = 100.0 * self.done_frames / max(self.total_frames, 1)
-        line = (f"btfrig: {self.done_frames}/{self.total_frames} frames ({pct:.1f}%), "
-                f"{rate:.1f} frames/s, ETA {eta_s}")
-        end = "\n" if final or not sys.stderr.isatty() else "\r"
-        print(line, file=sys.stderr, end=end, flush=True)
+        self._last = now
+        end = "\n" if doc["final"] or not sys.stderr.isatty() else "\r"
+        print(format_progress(doc), file=sys.stderr, end=end, flush=True)

@@ -27,13 +27,16 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Callable
+from pathlib import Path
+from typing import Any, Callable, Generator
 
 import numpy as np
 
+from btfrig.acquisition.plan import Step
+
 log = logging.getLogger(__name__)
 
-__all__ = ["read_raw", "frame_stats", "opening_mask", "run_test_shots", "brightness_score", "test_configurations",
+__all__ = ["read_raw", "frame_stats", "opening_mask", "auto_exposure_plan", "brightness_score", "test_configurations",
            "calibration_configurations", "choose_exposure"]
 
 
@@ -175,12 +178,13 @@ def calibration_configurations(shots: list[dict], n: int) -> dict[str, list[int]
     return out
 
 
-def _longest_unsaturated(test, cfgs, t, *, lo, hi, policy, warnings, label) -> float:
-    """The longest exposure (s) in [lo, hi] at which ``cfgs`` stay within the saturation policy."""
+def _longest_unsaturated(test, cfgs, t, *, lo, hi, policy, warnings, label) -> Generator[Any, Any, float]:
+    """The longest exposure (s) in [lo, hi] at which ``cfgs`` stay within the saturation policy
+    (a generator: ``test(cfgs, t)`` is one too, see :func:`_decide`)."""
     sat_max = policy["saturated_max_frac"]
     t_ok = None
     for _ in range(policy["max_iterations"]):
-        st = test(cfgs, t)
+        st = yield from test(cfgs, t)
         sat = max(s["saturated_frac"] for s in st)
         q_hi = max(s["q_hi"] for s in st)
         if sat > sat_max:
@@ -203,6 +207,10 @@ def _longest_unsaturated(test, cfgs, t, *, lo, hi, policy, warnings, label) -> f
 def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, policy: dict,
                     exposure_range=(1e-5, 60.0), calibration: dict[str, list[int]] | None = None) -> dict:
     """Run the test shots and decide the exposure(s).
+
+    The decision is a closed loop (each test exposure depends on the frames before it); :func:`_decide`
+    holds it as a generator of test-shot requests, which this function answers with ``shoot`` and
+    :func:`auto_exposure_plan` answers with the engine's steps.
 
     Parameters
     ----------
@@ -228,6 +236,19 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
         searched before it}), ``tests`` (every test shot: config, role,
         exposure_s, stats), ``warnings``, ``policy``.
     """
+    gen = _decide(bright, dark, policy=policy, exposure_range=exposure_range, calibration=calibration)
+    try:
+        config, t = next(gen)
+        while True:
+            config, t = gen.send(shoot(config, t))
+    except StopIteration as stop:
+        return stop.value
+
+
+def _decide(bright: list[int], dark: list[int], *, policy: dict, exposure_range,
+            calibration: dict[str, list[int]] | None) -> Generator[tuple[int, float], dict, dict]:
+    """:func:`choose_exposure` as a generator: yields ``(config_index, exposure_s)`` test-shot requests,
+    receives each one's :func:`frame_stats`, returns the decision."""
     lo = max(policy["min_s"], exposure_range[0])
     hi = min(policy["max_s"], exposure_range[1])
     gain = policy["gain"]
@@ -239,7 +260,7 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
     def test(cfgs, t, role):
         stats = []
         for c in cfgs:
-            s = shoot(c, t)
+            s = yield (c, t)
             tests.append({"config": c, "role": role, "exposure_s": t, **s})
             stats.append(s)
         return stats
@@ -257,8 +278,8 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
         # when they are dimmer (their entry is then that cap), a shorter search when brighter
         cap = min(by_role.values()) if by_role else hi
         start = cap if by_role else t
-        by_role[role] = _longest_unsaturated(lambda c, x, r=role: test(c, x, r), cfgs, start, lo=lo, hi=cap,
-                                             policy=policy, warnings=warnings, label=role)
+        by_role[role] = yield from _longest_unsaturated(lambda c, x, r=role: test(c, x, r), cfgs, start, lo=lo,
+                                                        hi=cap, policy=policy, warnings=warnings, label=role)
     t_short = min(by_role.values())
 
     t_long = t_short
@@ -266,7 +287,7 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
     for _ in range(policy["max_iterations"]):
         if not dark:
             break
-        st = test(dark, t_long, "sample")
+        st = yield from test(dark, t_long, "sample")
         und = max(s["underexposed_frac"] for s in st)
         q_lo = min(s["q_lo"] for s in st)
         if und <= und_max:
@@ -297,22 +318,26 @@ def choose_exposure(shoot: Callable, bright: list[int], dark: list[int], *, poli
             "calibration_configs": {r: list(c) for r, c in (calibration or {}).items()}}
 
 
-def run_test_shots(engine, policy: dict, *, rig_model=None, camera: dict | None = None) -> dict:
-    """The auto-exposure phase of a run, executed by the engine's ``auto_exposure`` step.
+def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=None,
+                       camera: dict | None = None) -> Generator[Step, Any, dict]:
+    """The auto-exposure phase of a run as a plan, executed by the engine like the shots' plan.
 
-    Switches the lamp on and shoots test frames into ``RUN/exposure/``: the brightest white
-    and chart configurations the plan holds (each with its target in the holder), then the
-    brightest and darkest sample configurations (the sample stays in). Frames are
-    numbered in shooting order (so a repeated phase reproduces them), journals the
-    ``exposure`` record and returns it. With ``rig_model`` (RigModel) and ``camera`` (the
-    config section) the statistics cover the sample opening only.
+    Switches the lamp on and shoots test frames into ``RUN/exposure/``: the brightest white and chart
+    configurations the plan holds (each with its target in the holder), then the brightest and darkest
+    sample configurations (the sample stays in). Frames are numbered in shooting order (so a repeated
+    phase reproduces them). Its last step, ``exposure``, hands the decision to the engine (which journals
+    the ``exposure`` record and takes every later frame at its exposures); the plan returns it too. With
+    ``rig_model`` (RigModel) and ``camera`` (the config section) the statistics cover the sample opening only.
+
+    Steps (:class:`btfrig.acquisition.plan.Step`): ``set_target``, ``lamp``, ``exposure_limits`` (its result:
+    the camera's ``(low_s, high_s)``), ``test_capture`` (shot: the index into ``shots``, exposure_s, gain,
+    path: a synchronous, verified frame with capture retries), ``exposure`` (the decision).
     """
     from btfrig.fileio import sha256_file
 
-    shots = engine.shots
     bright, dark = test_configurations(shots, policy["test_configs"])
     calibration = calibration_configurations(shots, policy["test_configs"])
-    test_dir = engine.writer.run_dir / "exposure"
+    test_dir = Path(run_dir) / "exposure"
     test_dir.mkdir(exist_ok=True)
     files = []
     stat_kw = {k: policy[k] for k in ("saturation_level", "underexposed_level", "roi_frac", "saturated_max_frac",
@@ -320,25 +345,26 @@ def run_test_shots(engine, policy: dict, *, rig_model=None, camera: dict | None 
     auto = policy["policy"] == "auto" and (bright or calibration)
     if auto:
         first = next(iter(calibration.values()), bright)[0]
-        engine.step("set_target", target=shots[first]["target"])
-        engine.step("lamp", on=True)
-
-    masks = {}
-
-    def shoot(config, exposure_s):
-        path = test_dir / f"test_{len(files):03d}.dng"
-        engine.step("set_target", target=shots[config]["target"])  # no-op when already in
-        engine.test_capture(shots[config], exposure_s, policy["gain"], path)
-        files.append({"file": f"exposure/{path.name}", "sha256": sha256_file(path)})
-        if config not in masks and rig_model is not None:
-            shape = read_raw(path)[0].shape
-            masks[config] = opening_mask(rig_model.forward(shots[config]["positions"]), camera, shape=shape)
-        return frame_stats(path, **stat_kw, mask=masks.get(config))
-
-    cam = engine.rig.camera
-    lim = getattr(cam, "exposure_limits", None)
-    rng = (lim.low, lim.high) if lim is not None else (1e-5, 60.0)
-    decision = choose_exposure(shoot, bright, dark, policy=policy, exposure_range=rng, calibration=calibration)
+        yield Step("set_target", {"target": shots[first]["target"]})
+        yield Step("lamp", {"on": True})
+    rng = yield Step("exposure_limits")
+    masks: dict[int, np.ndarray] = {}
+    gen = _decide(bright, dark, policy=policy, exposure_range=tuple(rng), calibration=calibration)
+    try:
+        config, exposure_s = next(gen)
+        while True:
+            path = test_dir / f"test_{len(files):03d}.dng"
+            yield Step("set_target", {"target": shots[config]["target"]})  # no-op when already in
+            yield Step("test_capture", {"shot": config, "exposure_s": exposure_s, "gain": policy["gain"],
+                                        "path": path})
+            files.append({"file": f"exposure/{path.name}", "sha256": sha256_file(path)})
+            if config not in masks and rig_model is not None:
+                shape = read_raw(path)[0].shape
+                masks[config] = opening_mask(rig_model.forward(shots[config]["positions"]), camera, shape=shape)
+            config, exposure_s = gen.send(frame_stats(path, **stat_kw, mask=masks.get(config)))
+    except StopIteration as stop:
+        decision = stop.value
     for t, f in zip(decision["tests"], files):
         t.update(f)
-    return engine.writer.append("exposure", **decision)
+    yield Step("exposure", decision)
+    return decision

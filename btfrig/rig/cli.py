@@ -1,7 +1,8 @@
 """``btfrig check CONFIG``: connect to every device of a rig and print its state.
 
-Devices marked ``simulate: true`` are started as a :class:`btfrig.sim.rig.SimRig` first, so the
-same command checks a real rig and the simulated one. Exit status 0 when every device answered
+Devices marked ``simulate: true`` are started on the simulated rig first (the composition root
+:func:`btfrig.assemble.build_parts` decides), so the same command checks a real rig and the
+simulated one. Exit status 0 when every device answered
 and reports no fault, 1 otherwise.
 """
 
@@ -55,19 +56,12 @@ def check_rig(config, *, seed: int | None = None, time_scale: float | None = Non
 
     A device that cannot be connected gets a row with its error instead of stopping the check.
     """
-    from btfrig.rig.station import Station
+    from btfrig import assemble
 
-    rig = config.section("rig")
-    sim_rig = None
+    sim = config.data.get("sim") or {}
+    parts = assemble.build_parts(config, seed=sim.get("seed", 0) if seed is None else seed, time_scale=time_scale)
     try:
-        if any(d.get("simulate") for d in rig["devices"].values()):
-            from btfrig.sim.rig import SimRig
-
-            sim = config.data.get("sim") or {}
-            sim_rig = SimRig(config, seed=sim.get("seed", 0) if seed is None else seed, time_scale=time_scale)
-        station = Station.from_config(config, ports=sim_rig.ports if sim_rig else None,
-                                      camera=sim_rig.camera if sim_rig else None,
-                                      idle=sim_rig.clock.idle if sim_rig else None)
+        station = parts.station
         failed = {}
         for name, dev in station.devices.items():
             try:
@@ -90,8 +84,7 @@ def check_rig(config, *, seed: int | None = None, time_scale: float | None = Non
         station.close()
         return rows
     finally:
-        if sim_rig is not None:
-            sim_rig.close()
+        parts.release()
 
 
 def _run(args) -> int:

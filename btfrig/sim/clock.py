@@ -18,6 +18,8 @@ durations agree at any scale, and simulated times do not depend on how loaded th
 While an acquisition engine drives the rig (:meth:`SimClock.drive`), sleeps of other threads
 (a camera's transfer in its worker thread) wait passively for the time to come; only the
 driving thread's sleeps and the drivers' idles move time. Otherwise every sleep moves time.
+
+:class:`SimClock` implements the rig's :class:`btfrig.clock.Clock` protocol (``virtual`` is True).
 """
 
 from __future__ import annotations
@@ -27,8 +29,11 @@ import itertools
 import math
 import threading
 import time
+from typing import Callable, TypeVar
 
 __all__ = ["SimClock"]
+
+T = TypeVar("T")
 
 
 class SimClock:
@@ -47,6 +52,9 @@ class SimClock:
     >>> t0 = c.now(); c.sleep(0.5); c.now() - t0
     0.5
     """
+
+    #: time moves only while someone waits on it (:class:`btfrig.clock.Clock`)
+    virtual = True
 
     def __init__(self, time_scale: float = 1.0):
         time_scale = float(time_scale)
@@ -126,6 +134,16 @@ class SimClock:
                     return False
                 self._cond.wait(min(left, 0.005))
             return True
+
+    def start_worker(self, start: Callable[[], T]) -> T:
+        """:meth:`btfrig.clock.Clock.start_worker`: call ``start()`` (it starts a worker thread that
+        will wait on this clock, e.g. a camera's transfer) and return its result once that worker's
+        wait has begun, or the result's ``done`` is true (at most 1 s wall clock): the worker then
+        anchors its wait at the trigger's simulated time, not at a later one."""
+        since = self.waits_started
+        result = start()
+        self.wait_for_waiter(since, done=lambda: bool(getattr(result, "done", False)))
+        return result
 
     def next_event(self) -> float | None:
         """The earliest pending event after now: a device's, a timer's or a waiter's deadline."""

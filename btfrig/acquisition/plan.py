@@ -256,22 +256,15 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
         ``predicted`` ({"lexicographic_s", "scheduled_s", "lower_bound_s", "run_s"}: the first
         three for the sample shots, the last for the whole plan).
     """
+    from btfrig.acquisition.poses import PoseSolver
     from btfrig.sampling import get_sampling
-    from btfrig.rig.kinematics import RigModel, Unreachable
+    from btfrig.rig.kinematics import RigModel
 
     acq = cfg.section("acquisition")
     samp = get_sampling(sampling or acq["sampling"])
     rig = RigModel.from_config(cfg)
     model = AxisModel.from_rig(rig)
-    reasons = {}
-
-    def solve(v, l):
-        try:
-            return rig.solve(v, l)
-        except Unreachable as exc:
-            reasons[(tuple(np.round(v, 9)), tuple(np.round(l, 9)))] = exc.reason
-            return None
-
+    solve = PoseSolver(rig)
     ps = build_shots(samp.dirs, solve, calibration=acq["calibration"])
     cam = cfg.section("camera")
     transfer = float(cam.get("transfer_time_s", 0.0))
@@ -303,10 +296,7 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
         start = p[order[-1]]
     shots = [{"shot": i, **s} for i, s in enumerate(ordered)]
     pred["run_s"] = predict_run_time(model, shots, exposures_s=ex, transfer_s=transfer, start=home)
-    unreachable = []
-    for v, li in ps.unreachable:
-        key = (tuple(np.round(samp.dirs[v], 9)), tuple(np.round(samp.dirs[li], 9)))
-        unreachable.append((v, li, reasons.get(key, "unreachable")))
+    unreachable = [(v, li, solve.reason(samp.dirs[v], samp.dirs[li])) for v, li in ps.unreachable]
     return {"sampling": samp, "shots": shots, "unreachable": unreachable, "notes": ps.notes, "model": model,
             "rig": rig, "predicted": pred, "exposures_guess": [acq["exposure"]["exposure_s"]], "transfer_s": transfer}
 
@@ -316,16 +306,14 @@ def chain_poses(rig, shots: list[dict], *, start: dict) -> list[dict]:
     ``start`` (axis positions): the solver then keeps branch choices continuous along the order
     instead of picking the solution nearest home. Shots without requested directions, or that the
     chained solve cannot reach, keep their pose."""
-    from btfrig.rig.kinematics import Unreachable
+    from btfrig.acquisition.poses import PoseSolver
 
+    solve = PoseSolver(rig)
     out, prev = [], dict(start)
     for s in shots:
         if s["positions"] is not None and s.get("requested_view_dir") is not None:
             vd, ld = np.asarray(s["requested_view_dir"]), np.asarray(s["requested_light_dir"])
-            try:
-                pose = rig.solve(vd, ld, previous=prev)
-            except Unreachable:
-                pose = None
+            pose = solve(vd, ld, previous=prev)
             if pose is not None:
                 s = {**_shot(s["role"], vd, ld, pose, view_index=s["view_index"], light_index=s["light_index"],
                              lamp=s["lamp"]), "target": s["target"]}

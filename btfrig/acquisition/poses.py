@@ -1,5 +1,10 @@
 """Solve every (view, light) pair of a measurement before anything moves.
 
+:class:`PoseSolver` is acquisition's one pose-solving path: the rig's solver
+(:meth:`btfrig.rig.kinematics.RigModel.solve`) with an unreachable pair answered ``None`` and its
+reason kept; the plan (:func:`btfrig.acquisition.plan.prepare_plan`, ``chain_poses``) and
+:func:`solve_all` all go through it.
+
 :func:`solve_all` runs the rig's pose solver over all pairs (or a given shot order), chaining
 each solution to the previous one so that branch choices stay continuous and moves short,
 and collects every unreachable pair with its reason instead of stopping at the first.
@@ -27,7 +32,7 @@ import numpy as np
 from btfrig.frames import angles_from_dir
 from btfrig.rig.kinematics import Pose, Unreachable
 
-__all__ = ["UnreachablePair", "solve_all", "format_unreachable", "PosesUnreachable"]
+__all__ = ["PoseSolver", "UnreachablePair", "solve_all", "format_unreachable", "PosesUnreachable"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +61,43 @@ class PosesUnreachable(Exception):
         self.unreachable = list(unreachable)
         first = self.unreachable[0] if self.unreachable else "none"
         super().__init__(f"{len(self.unreachable)} unreachable (view, light) pair(s); first: {first}")
+
+
+def _pair_key(view_dir, light_dir) -> tuple:
+    return tuple(np.round(np.asarray(view_dir, np.float64), 9)), tuple(np.round(np.asarray(light_dir, np.float64), 9))
+
+
+class PoseSolver:
+    """Solve (view, light) pairs on ``rig``; ``None`` for an unreachable pair, whose reason is kept.
+
+    Parameters
+    ----------
+    rig : btfrig.rig.kinematics.RigModel
+
+    Examples
+    --------
+    >>> from btfrig.config import load_config
+    >>> from btfrig.rig.kinematics import RigModel
+    >>> solver = PoseSolver(RigModel.from_config(load_config("configs/sim-rig.yaml")))
+    >>> solver([0, 0, 1], [0, 0, -1]) is None, solver.reason([0, 0, 1], [0, 0, -1])[:9]
+    (True, 'light_dir')
+    """
+
+    def __init__(self, rig):
+        self.rig = rig
+        self._reasons: dict[tuple, str] = {}
+
+    def __call__(self, view_dir, light_dir, *, previous=None) -> Pose | None:
+        """The pose realizing the pair (chained to ``previous``: a Pose or axis positions), or None."""
+        try:
+            return self.rig.solve(view_dir, light_dir, previous=previous)
+        except Unreachable as exc:
+            self._reasons[_pair_key(view_dir, light_dir)] = exc.reason
+            return None
+
+    def reason(self, view_dir, light_dir) -> str:
+        """Why the pair was unreachable when last solved (``"unreachable"`` when not recorded)."""
+        return self._reasons.get(_pair_key(view_dir, light_dir), "unreachable")
 
 
 def _dirs(a, what) -> np.ndarray:
@@ -91,13 +133,13 @@ def solve_all(rig, view_dirs, light_dirs, *, pairs=None, previous=None):
     poses: dict[tuple[int, int], Pose] = {}
     unreachable: list[UnreachablePair] = []
     last = previous
+    solve = PoseSolver(rig)
     for i, j in pairs:
         if not (0 <= i < len(v) and 0 <= j < len(l)):
             raise IndexError(f"solve_all: pair ({i}, {j}) out of range ({len(v)} views, {len(l)} lights)")
-        try:
-            pose = rig.solve(v[i], l[j], previous=last)
-        except Unreachable as exc:
-            unreachable.append(UnreachablePair(i, j, tuple(v[i]), tuple(l[j]), exc.reason))
+        pose = solve(v[i], l[j], previous=last)
+        if pose is None:
+            unreachable.append(UnreachablePair(i, j, tuple(v[i]), tuple(l[j]), solve.reason(v[i], l[j])))
             continue
         poses[(i, j)] = pose
         last = pose

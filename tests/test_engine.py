@@ -115,6 +115,24 @@ def test_success_cleans_up_and_overlaps_download_with_next_move(tmp_path):
     assert read_run(tmp_path / "run").status().done == 3
 
 
+def test_subscribers_get_every_document_and_the_progress_line_prints_once_at_the_end(tmp_path, capsys):
+    from btfrig.acquisition.engine import ProgressLine
+
+    log, docs = [], []
+    eng, shots, w = _engine(tmp_path, log)
+    eng.subscribe(lambda name, doc: docs.append((name, dict(doc))))
+    eng.subscribe(ProgressLine(every_s=3600.0))
+    assert eng.run(plan_steps(shots, 1, settle_s=0.0)) == "success"
+    journaled = [(r["type"], r.get("shot")) for r in read_journal(tmp_path / "run")[3:]]
+    assert [(n, d.get("shot")) for n, d in docs if n != "progress"] == journaled  # the same records, in order
+    progress = [d for n, d in docs if n == "progress"]
+    assert progress[-1] == {**progress[-1], "frames_done": 3, "frames_total": 3, "frames_this_run": 3, "final": True}
+    assert not any(d["final"] for d in progress[:-1])
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[-1].startswith("btfrig: 3/3 frames (100.0%), ") and lines[-1].endswith("ETA 00:00:00")
+    assert len(lines) == 2  # throttled: the first report and the final one
+
+
 def test_device_fault_pauses_with_cleanup_and_torque_policy(tmp_path):
     log = []
     eng, shots, w = _engine(tmp_path, log, acq={**ACQ, "torque_off_at_end": True}, fail_move_at=2)

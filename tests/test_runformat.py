@@ -130,3 +130,14 @@ def test_unknown_record_type_refused(tmp_path):
 def test_not_a_run(tmp_path):
     with pytest.raises(RunFormatError, match="no journal"):
         read_run(tmp_path)
+
+
+def test_the_writer_subscribes_to_journal_documents_only(tmp_path):
+    with RunWriter.create(tmp_path / "run", config_text="{}\n") as w:
+        w.record("start", {"run_id": "t", "sampling": {"name": "t", "view_dirs": [], "light_dirs": []}})
+        w.record("progress", {"frames_done": 0, "frames_total": 1, "frames_this_run": 0, "elapsed_s": 0.0,
+                              "final": False})
+        w.record("stop", {"exit_status": "success"})
+    recs = read_journal(tmp_path / "run")
+    assert [(r["type"], r["seq"]) for r in recs] == [("start", 0), ("stop", 1)]
+    assert recs[0]["run_id"] == "t" and recs[1]["exit_status"] == "success"

@@ -57,7 +57,7 @@ def _load(config_path, *, sampling=None, seed=None):
 
 def _dry_run(cfg, plan, *, as_json=False) -> int:
     pred, shots = plan["predicted"], plan["shots"]
-    roles = {}
+    roles: dict[str, int] = {}
     for s in shots:
         roles[s["role"]] = roles.get(s["role"], 0) + 1
     if as_json:
@@ -277,7 +277,7 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
     except BaseException:  # a full disk: one line, the run is untouched
         writer.close()
         raise
-    faults = None if keep_faults else []
+    faults: list | None = None if keep_faults else []
     superseded = {(k[0], k[1]) for r in run.records if r["type"] == "fault"
                   for k in (r.get("superseded") or []) if isinstance(k, list) and len(k) == 2}
     return _execute(snap, writer, run.plan, run.exposure, done, time_scale=time_scale, faults=faults,

@@ -42,7 +42,7 @@ from typing import Any, Callable, Mapping, Protocol
 
 from btfrig.clock import Clock, WallClock
 from btfrig.fileio import sha256_file
-from btfrig.runformat import is_disk_full
+from btfrig.runformat import RunWriter, is_disk_full
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
@@ -131,7 +131,7 @@ class _Pending:
     shot: dict
     bracket_index: int
     exposure: dict
-    status: object
+    status: Any
     file: str
     commanded: dict | None
     readback: dict | None
@@ -164,7 +164,7 @@ class Engine:
         Frames a pose fault superseded before this process (``resume``): taken again as retakes.
     """
 
-    writer: object
+    writer: RunWriter  # the frames' run directory (``writer.run_dir``); records go to subscribers
     shots: list
     exposures: list
     rig: RigHandles
@@ -235,6 +235,9 @@ class Engine:
             signal.signal(sig, h)
         self._old_handlers.clear()
 
+    def _signal_name(self) -> str:
+        return signal.Signals(self._abort_sig).name if self._abort_sig is not None else "?"
+
     def _check_abort(self):
         if self._abort_sig is not None:
             raise _Abort()
@@ -293,13 +296,13 @@ class Engine:
                                           shot=exc.shot)
         except _Abort:
             self.exit_status = "aborted"
-            self.message = f"aborted by signal {signal.Signals(self._abort_sig).name}"
+            self.message = f"aborted by signal {self._signal_name()}"
             self._safe(self.rig.station.stop_all)
             self._safe(self._finish_pending_quietly)
         except Exception as exc:  # noqa: BLE001 - every failure must still close the run
             if is_disk_full(exc):  # journal, frame or exposure file: nothing lost, the run is resumable
                 self._pause_disk_full(exc)
-                return self.exit_status  # (after the cleanup below)
+                return "paused"  # (after the cleanup below)
             log.exception("run failed")
             self.exit_status = "error"
             self.message = f"{type(exc).__name__}: {exc}"
@@ -310,7 +313,7 @@ class Engine:
             self._restore_signals()
             self.state = "idle"
         self._report_progress(final=True)
-        return self.exit_status
+        return self.exit_status or "error"
 
     def _pause_disk_full(self, exc):
         self.state = self.exit_status = "paused"
@@ -340,7 +343,7 @@ class Engine:
         rec = {"exit_status": self.exit_status, "message": self.message, "frames_done": self.done_frames,
                "frames_total": self.total_frames}
         if self._abort_sig is not None:
-            rec["signal"] = signal.Signals(self._abort_sig).name
+            rec["signal"] = self._signal_name()
         if self.shot_check is not None:
             rec["pose_checks"] = dict(self.pose_checks)
             if self.pose_checks["unknown"] and not (self.pose_checks["ok"] or self.pose_checks["failed"]):
@@ -351,7 +354,7 @@ class Engine:
     def exit_code(self) -> int:
         if self.exit_status == "aborted" and self._abort_sig == signal.SIGTERM:
             return 143
-        return EXIT_CODES.get(self.exit_status, 1)
+        return EXIT_CODES.get(self.exit_status or "error", 1)
 
     # -- steps -------------------------------------------------------------------------------
     def _do_set_target(self, a):
@@ -600,7 +603,9 @@ class Engine:
             log.debug("pose check of %s: no verdict (%s)", file, getattr(res, "reason", ""))
 
     def _shot_check(self, file: str, shot: dict):
-        res = self.shot_check(self.writer.run_dir / file, shot["view_dir"])
+        check = self.shot_check
+        assert check is not None  # _checkable() said so
+        res = check(self.writer.run_dir / file, shot["view_dir"])
         self.pose_checks[res.status] = self.pose_checks.get(res.status, 0) + 1
         return res
 
@@ -671,8 +676,9 @@ class Engine:
 
     def _fault(self, exc: BaseException, shot, *, retry=None):
         rec = {"device": getattr(exc, "device", ""), "kind": _fault_kind(exc), "message": str(exc), "shot": shot}
-        if getattr(exc, "code", None) is not None:
-            rec["code"] = exc.code
+        code = getattr(exc, "code", None)
+        if code is not None:
+            rec["code"] = code
         if retry is not None:
             rec["retry"] = retry
         log.warning("fault at shot %s: %s%s", shot, exc, f" (retry {retry})" if retry else "")

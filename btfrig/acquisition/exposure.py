@@ -58,7 +58,7 @@ def read_raw(path) -> tuple[np.ndarray, float, float]:
     import tifffile
 
     with tifffile.TiffFile(str(path)) as tif:
-        page = tif.pages[0]
+        page: Any = tif.pages[0]
         img = np.array(page.asarray(), dtype=np.float64)
         tags = page.tags
         black = float(np.mean(tags["BlackLevel"].value)) if "BlackLevel" in tags else 0.0
@@ -252,7 +252,8 @@ def _decide(bright: list[int], dark: list[int], *, policy: dict, exposure_range,
     lo = max(policy["min_s"], exposure_range[0])
     hi = min(policy["max_s"], exposure_range[1])
     gain = policy["gain"]
-    tests, warnings = [], []
+    tests: list[dict] = []
+    warnings: list[str] = []
     groups = [(role, list(c)) for role, c in (calibration or {}).items() if c]
     if bright:
         groups.append(("sample", list(bright)))
@@ -272,7 +273,7 @@ def _decide(bright: list[int], dark: list[int], *, policy: dict, exposure_range,
 
     und_max = policy["underexposed_max_frac"]
     t = min(max(policy["exposure_s"], lo), hi)
-    by_role = {}
+    by_role: dict[str, float] = {}
     for role, cfgs in groups:
         # later roles search only up to the shortest exposure found so far: one confirming round
         # when they are dimmer (their entry is then that cap), a shorter search when brighter
@@ -339,7 +340,7 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
     calibration = calibration_configurations(shots, policy["test_configs"])
     test_dir = Path(run_dir) / "exposure"
     test_dir.mkdir(exist_ok=True)
-    files = []
+    files: list[dict[str, str]] = []
     stat_kw = {k: policy[k] for k in ("saturation_level", "underexposed_level", "roi_frac", "saturated_max_frac",
                                       "underexposed_max_frac")}
     auto = policy["policy"] == "auto" and (bright or calibration)
@@ -358,7 +359,7 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
             yield Step("test_capture", {"shot": config, "exposure_s": exposure_s, "gain": policy["gain"],
                                         "path": path})
             files.append({"file": f"exposure/{path.name}", "sha256": sha256_file(path)})
-            if config not in masks and rig_model is not None:
+            if config not in masks and rig_model is not None and camera is not None:
                 shape = read_raw(path)[0].shape
                 masks[config] = opening_mask(rig_model.forward(shots[config]["positions"]), camera, shape=shape)
             config, exposure_s = gen.send(frame_stats(path, **stat_kw, mask=masks.get(config)))

@@ -148,11 +148,11 @@ def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_d
         for v in range(len(views)):
             if v == frontal_v:
                 continue
-            li = next((int(li) for li in by_z_light if pose[v, li] is not None), None)
-            if li is None:
+            best = next((int(li) for li in by_z_light if pose[v, li] is not None), None)
+            if best is None:
                 notes.append(f"white: no reachable light for view {v}")
             else:
-                pairs.append((v, li))
+                pairs.append((v, best))
     else:
         pairs = []
     for v, li in pairs:

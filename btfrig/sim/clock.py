@@ -67,8 +67,8 @@ class SimClock:
         self._waits: list[tuple[float, int]] = []  # (deadline, seq) of every waiting thread
         self._timers: list[tuple[float, int, object]] = []  # (time, seq, callback)
         self._sources: list = []
-        self._pacer = None  # the thread now pacing time forward
-        self._driver = None
+        self._pacer: threading.Thread | None = None  # the thread now pacing time forward
+        self._driver: threading.Thread | None = None
         self.waits_started = 0  # how many waits began (see wait_for_waiter)
 
     # -- reading -----------------------------------------------------------------------------

@@ -42,7 +42,7 @@ from typing import Any, Callable, Mapping, Protocol
 
 from btfrig.clock import Clock, WallClock
 from btfrig.fileio import sha256_file
-from btfrig.runformat import RunWriter, is_disk_full
+from btfrig.runformat import ExposureSetting, PlanShot, RunWriter, ShotRecord, is_disk_full
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
@@ -128,9 +128,9 @@ def _check_frame(path) -> None:
 
 @dataclass
 class _Pending:
-    shot: dict
+    shot: PlanShot
     bracket_index: int
-    exposure: dict
+    exposure: ExposureSetting
     status: Any
     file: str
     commanded: dict | None
@@ -165,8 +165,8 @@ class Engine:
     """
 
     writer: RunWriter  # the frames' run directory (``writer.run_dir``); records go to subscribers
-    shots: list
-    exposures: list
+    shots: list[PlanShot]
+    exposures: list[ExposureSetting]
     rig: RigHandles
     acq: dict
     total_frames: int = 0
@@ -405,7 +405,7 @@ class Engine:
         self.exposures = list(a["exposures"])
         self.total_frames = len(self.shots) * len(self.exposures)
 
-    def test_capture(self, shot: dict, exposure_s: float, gain: float, path):
+    def test_capture(self, shot: PlanShot, exposure_s: float, gain: float, path):
         """One synchronous test frame at ``shot``'s pose (auto-exposure), with capture retries."""
         self._finish_pending()
         if shot["positions"] is not None and shot["positions"] != self._pos:
@@ -494,7 +494,7 @@ class Engine:
             name = f"{stem}_r{k}.{ext}"
         return name
 
-    def _capture(self, shot: dict, b: int, *, attempt: int, retake: int = 0):
+    def _capture(self, shot: PlanShot, b: int, *, attempt: int, retake: int = 0):
         self._check_abort()
         if shot["lamp"] and hasattr(self.rig.station, "lamp") and self.rig.station.lamp is not None:
             try:
@@ -561,19 +561,27 @@ class Engine:
         path = self.writer.run_dir / p.file
         info = p.status.result or {}
         sha = info.get("sha256") or sha256_file(path)
-        self._record(
-            "shot", shot=s["shot"], role=s["role"], view_index=s["view_index"], light_index=s["light_index"],
-            view_dir=s["view_dir"], light_dir=s["light_dir"], exposure_s=p.exposure["exposure_s"],
-            gain=p.exposure["gain"], bracket_index=p.bracket_index, target=s["target"], lamp=s["lamp"],
-            file=p.file, sha256=sha, commanded=p.commanded, readback=p.readback, attempt=p.attempt,
-            **({} if p.sim_time_s is None else {"sim_time_s": p.sim_time_s}),
-            **({"retake": p.retake} if p.retake else {}),
-            **{k: s[k] for k in ("requested_view_dir", "requested_light_dir", "pose_notes") if k in s})
+        rec: ShotRecord = {
+            "shot": s["shot"], "role": s["role"], "view_index": s["view_index"], "light_index": s["light_index"],
+            "view_dir": s["view_dir"], "light_dir": s["light_dir"], "exposure_s": p.exposure["exposure_s"],
+            "gain": p.exposure["gain"], "bracket_index": p.bracket_index, "target": s["target"], "lamp": s["lamp"],
+            "file": p.file, "sha256": sha, "commanded": p.commanded, "readback": p.readback, "attempt": p.attempt}
+        if p.sim_time_s is not None:
+            rec["sim_time_s"] = p.sim_time_s
+        if p.retake:
+            rec["retake"] = p.retake
+        if "requested_view_dir" in s:
+            rec["requested_view_dir"] = s["requested_view_dir"]
+        if "requested_light_dir" in s:
+            rec["requested_light_dir"] = s["requested_light_dir"]
+        if "pose_notes" in s:
+            rec["pose_notes"] = s["pose_notes"]
+        self._emit("shot", rec)
         self.done_frames += 1
         self._last_file = p.file
 
     # -- pose check (faults no device reports) -------------------------------------------------
-    def _checkable(self, shot: dict) -> bool:
+    def _checkable(self, shot: PlanShot) -> bool:
         return self.shot_check is not None and bool(shot.get("lamp")) and shot.get("view_dir") is not None
 
     def _after_frame(self, p: _Pending):

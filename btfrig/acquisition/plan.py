@@ -33,6 +33,7 @@ import numpy as np
 
 from btfrig.acquisition.schedule import AxisModel, lexicographic_order, lower_bound, predict_time, schedule_order
 from btfrig.frames import angles_from_dir, dir_from_angles
+from btfrig.runformat import PlanShot
 
 log = logging.getLogger(__name__)
 
@@ -194,12 +195,12 @@ def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_d
     return PlanShots([g for g in groups if g.shots], unreachable, notes)
 
 
-def frame_count(shots: list[dict], n_brackets: int) -> int:
+def frame_count(shots: list[PlanShot], n_brackets: int) -> int:
     """Frames a plan takes: one per exposure of each shot."""
     return len(shots) * int(n_brackets)
 
 
-def plan_steps(shots: list[dict], n_brackets: int, *, settle_s: float, done=frozenset()) -> Iterator[Step]:
+def plan_steps(shots: list[PlanShot], n_brackets: int, *, settle_s: float, done=frozenset()) -> Iterator[Step]:
     """The messages that take ``shots`` (ordered, each with its ``shot`` number).
 
     Parameters

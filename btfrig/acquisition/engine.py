@@ -28,6 +28,13 @@ check (``superseded``: :mod:`btfrig.runformat` no longer counts them as taken). 
 then re-homes the open-loop axes (``station.home_open_loop()``), retakes those frames (new
 files, ``retake`` in their records; the last record of a frame wins) and checks again; when
 nothing can be re-homed or the check fails again the run pauses, and ``resume`` retakes them.
+
+Documents (after bluesky's RunEngine): the engine writes nothing and prints nothing itself. Every
+journal record (``shot``, ``fault``, ``pause``, ``exposure``, ``stop``) and a ``progress`` document
+after each step go to its subscribers (:meth:`Engine.subscribe`): the journal
+(:meth:`btfrig.runformat.RunWriter.record`) and the progress line (:class:`ProgressLine`), wired by
+:func:`btfrig.assemble.make_engine`. The engine waits on the rig's :class:`btfrig.clock.Clock` and
+never learns whether the rig is simulated.
 """
 
 from __future__ import annotations
@@ -162,6 +169,9 @@ class Engine:
         Checks lit frames (module docstring); ``acq["pose_check"]["every_n"]`` sets how often.
     superseded : set of (shot, bracket_index)
         Frames a pose fault superseded before this process (``resume``): taken again as retakes.
+    subscribers : list of callable
+        ``fn(name, doc)`` for every document (:meth:`subscribe`); without the journal's subscriber
+        nothing is journaled.
     """
 
     writer: RunWriter  # the frames' run directory (``writer.run_dir``); records go to subscribers

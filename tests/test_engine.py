@@ -196,3 +196,19 @@ def test_signal_to_a_simulated_measurement(tmp_path, sig, code):
     r = run_btfrig("resume", out, "--quiet")
     assert r.returncode == 0, r.stderr
     assert read_run(out).status().exit_status == "success"
+
+
+def test_fault_kind_is_the_class_kind_with_the_name_mapping_as_fallback():
+    from btfrig.acquisition.engine import _fault_kind
+    from btfrig.rig.device import DeviceError, DeviceTimeout
+
+    class Jammed(DeviceError):
+        kind = "limit"
+
+    class DiskFull(DeviceError):  # inherits only the family's generic kind: the name still decides
+        kind = "device_error"
+
+    assert _fault_kind(Jammed("rail", "end stop")) == "limit"
+    assert _fault_kind(DiskFull("camera", "no space")) == "disk_full"
+    assert _fault_kind(DeviceTimeout("tilt", "late")) == "timeout"
+    assert _fault_kind(DeviceError("tilt", "odd")) == "device_error"

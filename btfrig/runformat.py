@@ -214,7 +214,7 @@ class ResumeRecord(TypedDict, total=False):
 
 
 class StopRecord(TypedDict, total=False):
-    exit_status: str  # one of EXIT_STATUSES
+    exit_status: str | None  # one of EXIT_STATUSES (None only if the engine died without one)
     message: str
     frames_done: int
     frames_total: int

@@ -190,6 +190,7 @@ class _DebugLogHandler(logging.FileHandler):
     """``RUN/debug.log``: a write error (a full disk) is reported once, not one traceback per record."""
 
     failed = False
+    saved: tuple = ()  # the btfrig.rig logger's (level, propagate, forwarder) before the run
 
     def handleError(self, record):
         if not self.failed:

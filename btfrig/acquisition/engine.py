@@ -49,7 +49,7 @@ from typing import Any, Callable, Mapping, Protocol
 
 from btfrig.clock import Clock, WallClock
 from btfrig.fileio import sha256_file
-from btfrig.runformat import ExposureSetting, PlanShot, RunWriter, ShotRecord, is_disk_full
+from btfrig.runformat import ExposureSetting, PlanShot, RunWriter, ShotRecord, StopRecord, is_disk_full
 from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
@@ -350,8 +350,8 @@ class Engine:
         self._safe(self.rig.station.lamp_off)
         if self.acq.get("torque_off_at_end"):
             self._safe(self.rig.station.torque, False)
-        rec = {"exit_status": self.exit_status, "message": self.message, "frames_done": self.done_frames,
-               "frames_total": self.total_frames}
+        rec: StopRecord = {"exit_status": self.exit_status, "message": self.message,
+                           "frames_done": self.done_frames, "frames_total": self.total_frames}
         if self._abort_sig is not None:
             rec["signal"] = self._signal_name()
         if self.shot_check is not None:

@@ -244,7 +244,7 @@ def _improve(model, p, tour, nbr, transfer_s, start, deadline, max_passes=0):
     extra = [float(a + b) for a, b in zip(model.settle, model.fixed)]
     pts = p.tolist()
     k = len(vmax)
-    start_pt = None if start is None else [float(x) for x in start]
+    start_pt: list[float] = [] if start is None else [float(x) for x in start]  # -2 occurs only with a start
 
     def cost(a, b):  # a, b: node ids; -1 = open end (free), -2 = start pose
         if a == -1 or b == -1:

@@ -41,7 +41,7 @@ def check_runnable(cfg, *, time_scale=None, faults=True, sim_check=None) -> None
         Check ``sim.faults`` (``resume`` drops them unless ``--keep-faults``).
     sim_check : callable, optional
         ``sim_check(cfg, faults=...)``: the simulator's own checks (its materials and fault rules), run when
-        every device is simulated. The command that assembles the program passes
+        every device is simulated. The composition root (:func:`btfrig.assemble.check_runnable`) passes
         :func:`btfrig.sim.preflight.check_sim_config`; acquisition itself knows nothing of the simulator.
 
     Raises

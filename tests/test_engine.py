@@ -95,7 +95,8 @@ def _engine(tmp_path, log, *, acq=ACQ, **kw):
     w.append("plan", shots=shots)
     w.append("exposure", exposures=[{"exposure_s": 0.001, "gain": 1.0}])
     rig = RigHandles(StandInStation(log, **kw), StandInCamera(log), lambda t: log.append(("target", t)))
-    eng = Engine(w, shots, [{"exposure_s": 0.001, "gain": 1.0}], rig, acq, total_frames=3, progress=False)
+    eng = Engine(w, shots, [{"exposure_s": 0.001, "gain": 1.0}], rig, acq, total_frames=3)
+    eng.subscribe(w.record)  # the journal subscribes to the engine's documents
     return eng, shots, w
 
 
@@ -112,6 +113,24 @@ def test_success_cleans_up_and_overlaps_download_with_next_move(tmp_path):
     assert [r["type"] for r in recs][-4:] == ["shot", "shot", "shot", "stop"]
     assert recs[-1]["exit_status"] == "success"
     assert read_run(tmp_path / "run").status().done == 3
+
+
+def test_subscribers_get_every_document_and_the_progress_line_prints_once_at_the_end(tmp_path, capsys):
+    from btfrig.acquisition.engine import ProgressLine
+
+    log, docs = [], []
+    eng, shots, w = _engine(tmp_path, log)
+    eng.subscribe(lambda name, doc: docs.append((name, dict(doc))))
+    eng.subscribe(ProgressLine(every_s=3600.0))
+    assert eng.run(plan_steps(shots, 1, settle_s=0.0)) == "success"
+    journaled = [(r["type"], r.get("shot")) for r in read_journal(tmp_path / "run")[3:]]
+    assert [(n, d.get("shot")) for n, d in docs if n != "progress"] == journaled  # the same records, in order
+    progress = [d for n, d in docs if n == "progress"]
+    assert progress[-1] == {**progress[-1], "frames_done": 3, "frames_total": 3, "frames_this_run": 3, "final": True}
+    assert not any(d["final"] for d in progress[:-1])
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[-1].startswith("btfrig: 3/3 frames (100.0%), ") and lines[-1].endswith("ETA 00:00:00")
+    assert len(lines) == 2  # throttled: the first report and the final one
 
 
 def test_device_fault_pauses_with_cleanup_and_torque_policy(tmp_path):
@@ -177,3 +196,19 @@ def test_signal_to_a_simulated_measurement(tmp_path, sig, code):
     r = run_btfrig("resume", out, "--quiet")
     assert r.returncode == 0, r.stderr
     assert read_run(out).status().exit_status == "success"
+
+
+def test_fault_kind_is_the_class_kind_with_the_name_mapping_as_fallback():
+    from btfrig.acquisition.engine import _fault_kind
+    from btfrig.rig.device import DeviceError, DeviceTimeout
+
+    class Jammed(DeviceError):
+        kind = "limit"
+
+    class DiskFull(DeviceError):  # inherits only the family's generic kind: the name still decides
+        kind = "device_error"
+
+    assert _fault_kind(Jammed("rail", "end stop")) == "limit"
+    assert _fault_kind(DiskFull("camera", "no space")) == "disk_full"
+    assert _fault_kind(DeviceTimeout("tilt", "late")) == "timeout"
+    assert _fault_kind(DeviceError("tilt", "odd")) == "device_error"

@@ -18,6 +18,8 @@ durations agree at any scale, and simulated times do not depend on how loaded th
 While an acquisition engine drives the rig (:meth:`SimClock.drive`), sleeps of other threads
 (a camera's transfer in its worker thread) wait passively for the time to come; only the
 driving thread's sleeps and the drivers' idles move time. Otherwise every sleep moves time.
+
+:class:`SimClock` implements the rig's :class:`btfrig.clock.Clock` protocol (``virtual`` is True).
 """
 
 from __future__ import annotations
@@ -27,8 +29,11 @@ import itertools
 import math
 import threading
 import time
+from typing import Callable, TypeVar
 
 __all__ = ["SimClock"]
+
+T = TypeVar("T")
 
 
 class SimClock:
@@ -48,6 +53,9 @@ class SimClock:
     0.5
     """
 
+    #: time moves only while someone waits on it (:class:`btfrig.clock.Clock`)
+    virtual = True
+
     def __init__(self, time_scale: float = 1.0):
         time_scale = float(time_scale)
         if not time_scale > 0:
@@ -59,8 +67,8 @@ class SimClock:
         self._waits: list[tuple[float, int]] = []  # (deadline, seq) of every waiting thread
         self._timers: list[tuple[float, int, object]] = []  # (time, seq, callback)
         self._sources: list = []
-        self._pacer = None  # the thread now pacing time forward
-        self._driver = None
+        self._pacer: threading.Thread | None = None  # the thread now pacing time forward
+        self._driver: threading.Thread | None = None
         self.waits_started = 0  # how many waits began (see wait_for_waiter)
 
     # -- reading -----------------------------------------------------------------------------
@@ -126,6 +134,16 @@ class SimClock:
                     return False
                 self._cond.wait(min(left, 0.005))
             return True
+
+    def start_worker(self, start: Callable[[], T]) -> T:
+        """:meth:`btfrig.clock.Clock.start_worker`: call ``start()`` (it starts a worker thread that
+        will wait on this clock, e.g. a camera's transfer) and return its result once that worker's
+        wait has begun, or the result's ``done`` is true (at most 1 s wall clock): the worker then
+        anchors its wait at the trigger's simulated time, not at a later one."""
+        since = self.waits_started
+        result = start()
+        self.wait_for_waiter(since, done=lambda: bool(getattr(result, "done", False)))
+        return result
 
     def next_event(self) -> float | None:
         """The earliest pending event after now: a device's, a timer's or a waiter's deadline."""

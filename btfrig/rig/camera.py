@@ -14,6 +14,7 @@ import errno
 import logging
 import time
 from pathlib import Path
+from typing import Callable, Mapping, Sequence
 
 from btfrig.fileio import atomic_write, sha256_file
 from btfrig.rig.device import DeviceError, Limits, Status
@@ -26,9 +27,13 @@ __all__ = ["Camera", "CameraSelector", "CaptureFailed", "DiskFull", "finish_fram
 class CaptureFailed(DeviceError):
     """The camera did not deliver a frame (trigger error, transfer error, timeout)."""
 
+    kind = "capture_failed"
+
 
 class DiskFull(DeviceError):
     """The frame could not be stored: no space left on the destination file system."""
+
+    kind = "disk_full"
 
 
 def write_frame(dest_path, data: bytes, *, device: str) -> dict:
@@ -61,7 +66,11 @@ def finish_frame(dest_path, **extra) -> dict:
 
 
 class Camera:
-    """Base class of camera backends (a :class:`btfrig.rig.device.Device`).
+    """Base class of camera backends.
+
+    A camera is :class:`~btfrig.rig.device.Readable`, :class:`~btfrig.rig.device.Stoppable` and
+    :class:`~btfrig.rig.device.Connectable`, and captures (:meth:`capture`); it has no set-point,
+    so it is not :class:`~btfrig.rig.device.Movable`.
 
     Attributes
     ----------
@@ -95,12 +104,6 @@ class Camera:
 
     def read(self) -> dict:
         return {"value": None}
-
-    def set(self, value) -> Status:  # cameras have no set-point
-        return Status.failed(self.name, DeviceError(self.name, "a camera has no set-point; use capture()"))
-
-    def trigger(self) -> Status:
-        return Status.failed(self.name, DeviceError(self.name, "use capture(exposure_s, gain, dest_path)"))
 
     def stop(self) -> None:
         """Abort a capture in progress where the backend can (no-op by default)."""
@@ -152,12 +155,12 @@ class Camera:
             log.debug("%s: captured %s (%d bytes)", self.name, dest, info["bytes"])
             return info
 
-        return Status.run_in_thread(self.name, work, timeout=timeout or exposure_s + 60.0)
-
+        return Status.run_in_thread(self.name, work, timeout=timeout or exposure_s + 60.0, stop=self.stop)
 
 
 class CameraSelector:
-    """A selector axis choosing which camera of a multi-camera backend captures (a Device).
+    """A selector axis choosing which camera of a multi-camera backend captures (a Device; its
+    own :class:`~btfrig.rig.device.GroupMover`, selecting is immediate).
 
     Parameters
     ----------
@@ -175,6 +178,20 @@ class CameraSelector:
     def check_index(self, value) -> int:
         """``value`` as an index, or :class:`LimitError` (nothing is selected)."""
         return self.limits.check_index(value, device=self.name)
+
+    goal = check_index
+
+    @property
+    def mover(self) -> CameraSelector:
+        return self
+
+    def start_move(self, goals: Mapping[CameraSelector, int]) -> Callable[[], bool]:
+        for sel, index in goals.items():
+            sel.camera.select(index)
+        return lambda: True
+
+    def positions(self, axes: Sequence[CameraSelector]) -> dict[str, int]:
+        return {a.name: a.position() for a in axes}
 
     def connect(self) -> None:
         """The camera is connected by its owner (the Station)."""

@@ -1,16 +1,25 @@
-"""The small device interface shared by every driver (after bluesky/ophyd ``protocols.py``).
+"""The small device interfaces shared by every driver (after bluesky/ophyd ``protocols.py``).
 
-Code above the drivers (the acquisition engine, ``btfrig check``) only sees this interface, so it
-never knows whether a device is real hardware or a simulated twin on a pseudo-terminal.
+Code above the drivers (the acquisition engine, ``btfrig check``, the :class:`~btfrig.rig.station.Station`)
+only sees these interfaces, so it never knows whether a device is real hardware or a simulated
+twin on a pseudo-terminal.
 
-- :class:`Status` tracks one asynchronous operation (a move, a warm-up, a capture): ``done``,
-  ``success``, ``exception``, ``result``, ``wait(timeout)`` and progress callbacks.
-- :class:`Device` is the protocol: ``name``, ``read()``, ``describe()``, ``set(value)``,
-  ``trigger()``, ``stop()``, ``connect()``, ``close()``.
+- :class:`Status` tracks one asynchronous operation (a move, a warm-up, a capture) with ophyd's
+  semantics: it fails itself on its timeout and stops its device first, refuses a second
+  completion (:class:`InvalidState`), and composes (``a & b``: :class:`AndStatus`).
+- Small protocols, each a capability: :class:`Readable` (``read``, ``describe``),
+  :class:`Movable` (``set(value) -> Status``, ``position``), :class:`Triggerable`
+  (``trigger``), :class:`Stoppable` (``stop``), :class:`Connectable` (``connect``, ``close``);
+  :class:`Device` is all of them (an axis, the lamp). A camera is readable, stoppable and
+  captures; it is not movable.
+- Group moves: an axis that moves together with its siblings (:class:`GroupAxis`) names its
+  :class:`GroupMover`, the driver that sends all their goals in one transaction and tells when
+  they are at rest. :func:`wait_until_done` is the one move-completion loop.
 - :class:`Limits` is a declarative range; :meth:`Limits.check` refuses a value before anything
   is sent to the device.
-- Errors: :class:`DeviceError` (base), :class:`DeviceTimeout`, :class:`DeviceFault`,
-  :class:`LimitError`. Each carries the device name and a one-line human message.
+- Errors: :class:`DeviceError` (base, a :class:`btfrig.errors.BtfrigError`), :class:`DeviceTimeout`,
+  :class:`DeviceFault`, :class:`LimitError`. Each carries the device name, a one-line human
+  message and a class attribute ``kind`` that classifies the fault for the run journal.
 """
 
 from __future__ import annotations
@@ -20,7 +29,9 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Callable, Iterable, Mapping, Protocol, Sequence, runtime_checkable
+
+from btfrig.errors import BtfrigError
 
 log = logging.getLogger(__name__)
 
@@ -28,21 +39,40 @@ log = logging.getLogger(__name__)
 traffic_log = logging.getLogger("btfrig.rig.traffic")
 
 __all__ = [
+    "AndStatus",
+    "Connectable",
     "Device",
     "DeviceError",
     "DeviceFault",
     "DeviceTimeout",
+    "GroupAxis",
+    "GroupMover",
+    "Homing",
+    "InvalidState",
     "LimitError",
     "Limits",
+    "Movable",
+    "Readable",
     "Status",
+    "Stoppable",
+    "TorqueSwitch",
+    "Triggerable",
     "poll_intervals",
     "traffic_log",
     "wait_all",
+    "wait_until_done",
 ]
 
 
-class DeviceError(Exception):
+class DeviceError(BtfrigError):
     """A device did not do what it was asked.
+
+    Attributes
+    ----------
+    kind : str
+        The class of fault, as the run journal records it: ``"device_error"`` here; each subclass
+        sets its own (``"timeout"``, ``"device_fault"``, ``"limit"``, ``"capture_failed"``,
+        ``"disk_full"``). Classify by ``exc.kind``, never by the class name.
 
     Parameters
     ----------
@@ -51,6 +81,8 @@ class DeviceError(Exception):
     message : str
         A one-line human explanation; ``str(exc)`` is ``"DEVICE: MESSAGE"``.
     """
+
+    kind = "device_error"
 
     def __init__(self, device: str, message: str):
         self.device = str(device)
@@ -64,6 +96,8 @@ class DeviceError(Exception):
 class DeviceTimeout(DeviceError):
     """No (or no timely) answer, or an operation did not finish within its timeout."""
 
+    kind = "timeout"
+
 
 class DeviceFault(DeviceError):
     """The device reported a fault (hardware error bits, alarm, error code, lamp failure).
@@ -73,6 +107,8 @@ class DeviceFault(DeviceError):
     code : str or int or None
         The device's own fault code or names (e.g. ``"overload"``, ``"ALARM:1"``).
     """
+
+    kind = "device_fault"
 
     def __init__(self, device: str, message: str, code: Any = None):
         super().__init__(device, message)
@@ -84,6 +120,8 @@ class DeviceFault(DeviceError):
 
 class LimitError(DeviceError, ValueError):
     """A value was outside the device's configured limits; nothing was sent."""
+
+    kind = "limit"
 
 
 @dataclass(frozen=True)
@@ -123,39 +161,69 @@ class Limits:
         return {"low": self.low, "high": self.high, "units": self.units}
 
 
+class InvalidState(RuntimeError):
+    """A Status was completed twice (``set_finished`` / ``set_exception`` called again): a driver bug."""
+
+
 class Status:
-    """The state of one asynchronous operation.
+    """The state of one asynchronous operation (after ophyd's ``StatusBase``).
 
     A driver creates a Status, starts the work (often in a thread) and calls
-    :meth:`set_finished` or :meth:`set_exception` once. Callers wait with :meth:`wait`, or
-    register callbacks.
+    :meth:`set_finished` or :meth:`set_exception` exactly once; a second call raises
+    :class:`InvalidState`. Callers wait with :meth:`wait`, register callbacks, or compose
+    statuses: ``a & b`` (:class:`AndStatus`) finishes when both have, and fails as soon as one fails.
+
+    With a ``timeout`` the Status fails itself with :class:`DeviceTimeout` when the work has not
+    finished that many seconds after it was created, and calls ``stop()`` first (the device stops
+    before any waiter learns of the failure, so a caller that retries does not race the stop).
+    The driver's completion that comes after the timeout is accepted once and ignored.
 
     Parameters
     ----------
     device : str
         Name of the device doing the work (used in timeout messages).
     timeout : float or None
-        Default timeout of :meth:`wait`, seconds (wall clock).
+        Seconds (wall clock, from creation) after which the Status fails itself; None: never.
+    stop : callable() or None
+        Called once when the Status times out (normally the device's ``stop``); its errors are
+        logged, not raised.
     """
 
-    def __init__(self, device: str = "", *, timeout: float | None = None):
+    def __init__(self, device: str = "", *, timeout: float | None = None,
+                 stop: Callable[[], None] | None = None):
         self.device = device
-        self.timeout = timeout
+        self.timeout = None if timeout is None else float(timeout)
+        self._stop = stop
         self._event = threading.Event()
         self._lock = threading.Lock()
+        self._reported = False  # set_finished / set_exception was called
         self._exception: BaseException | None = None
         self._result: Any = None
         self._callbacks: list[Callable[[Status], None]] = []
         self._progress_cbs: list[Callable[[float], None]] = []
+        self._progress: float | None = None
         self.started = time.monotonic()
+        self._timer: threading.Timer | None = None
+        if self.timeout is not None:
+            self._timer = threading.Timer(self.timeout, self._expire)
+            self._timer.name, self._timer.daemon = f"status-timeout-{device}", True
+            self._timer.start()
 
     # -- driver side -----------------------------------------------------------------------
     def set_finished(self, result: Any = None) -> None:
-        """Mark success, with an optional result (e.g. file info of a capture)."""
+        """Mark success, with an optional result (e.g. file info of a capture).
+
+        Raises
+        ------
+        InvalidState
+            When the Status was already completed by :meth:`set_finished` or :meth:`set_exception`.
+        """
         self._complete(None, result)
 
     def set_exception(self, exc: BaseException) -> None:
-        """Mark failure with ``exc`` (normally a :class:`DeviceError`)."""
+        """Mark failure with ``exc`` (normally a :class:`DeviceError`); :class:`InvalidState` on a second call."""
+        if not isinstance(exc, BaseException):
+            raise TypeError(f"set_exception needs an exception, got {exc!r}")
         self._complete(exc, None)
 
     def report_progress(self, fraction: float) -> None:
@@ -172,13 +240,39 @@ class Status:
         except Exception:  # a broken callback must not kill the driver
             log.exception("progress callback failed")
 
-    def _complete(self, exc, result) -> None:
+    def _complete(self, exc: BaseException | None, result: Any) -> None:
+        with self._lock:
+            if self._reported:
+                raise InvalidState(f"{self!r}: set_finished() or set_exception() was already called")
+            self._reported = True
+            if self._event.is_set():
+                return  # timed out already: the late report is accepted once, and ignored
+            self._exception, self._result = exc, result
+            self._event.set()
+            cbs, self._callbacks = self._callbacks, []
+        if self._timer is not None:
+            self._timer.cancel()
+        self._run_callbacks(cbs)
+
+    def _expire(self) -> None:
+        """The timeout passed: stop the device, then fail (unless the work finished meanwhile)."""
+        if self._event.is_set():
+            return
+        log.warning("%s: operation not finished within %g s: stopping it", self.device or "status", self.timeout)
+        if self._stop is not None:
+            try:
+                self._stop()
+            except Exception:
+                log.exception("%s: stop after the timeout failed", self.device)
         with self._lock:
             if self._event.is_set():
                 return
-            self._exception, self._result = exc, result
+            self._exception = DeviceTimeout(self.device, f"operation not finished within {self.timeout:g} s")
             self._event.set()
-            cbs = list(self._callbacks)
+            cbs, self._callbacks = self._callbacks, []
+        self._run_callbacks(cbs)
+
+    def _run_callbacks(self, cbs) -> None:
         for cb in cbs:
             try:
                 cb(self)
@@ -215,24 +309,34 @@ class Status:
         """Call ``cb(fraction)`` on each progress report; at once with the latest one, if any
         (work may report before the caller subscribes, e.g. when simulated time jumps ahead)."""
         self._progress_cbs.append(cb)
-        latest = getattr(self, "_progress", None)
+        latest = self._progress
         if latest is not None:
             self._call_progress(cb, latest)
 
     def wait(self, timeout: float | None = None) -> Any:
         """Block until done; return the result or raise the operation's exception.
 
+        Parameters
+        ----------
+        timeout : float or None
+            Seconds to wait (wall clock, from now). None: until done, which a Status with its
+            own timeout always is by then.
+
         Raises
         ------
         DeviceTimeout
-            When not done within ``timeout`` seconds (default: the Status's own timeout).
+            When not done within ``timeout`` seconds (the Status itself goes on), or when the
+            Status failed itself on its own timeout.
         """
-        timeout = self.timeout if timeout is None else timeout
         if not self._event.wait(timeout):
             raise DeviceTimeout(self.device, f"operation not finished within {timeout:g} s")
         if self._exception is not None:
             raise self._exception
         return self._result
+
+    def __and__(self, other: Status) -> AndStatus:
+        """A Status that finishes when both have finished and fails when either fails."""
+        return AndStatus(self, other)
 
     @classmethod
     def finished(cls, device: str = "", result: Any = None) -> Status:
@@ -248,22 +352,63 @@ class Status:
         return st
 
     @classmethod
-    def run_in_thread(cls, device: str, fn: Callable[[Status], Any], *, timeout: float | None = None) -> Status:
-        """Run ``fn(status)`` in a daemon thread; its return value becomes the result."""
-        st = cls(device, timeout=timeout)
+    def run_in_thread(cls, device: str, fn: Callable[[Status], Any], *, timeout: float | None = None,
+                      stop: Callable[[], None] | None = None) -> Status:
+        """Run ``fn(status)`` in a daemon thread; its return value becomes the result.
+
+        ``timeout`` and ``stop`` as for :class:`Status`: past the timeout the Status calls ``stop()``
+        and fails; ``fn`` then still runs to its end (``stop`` should make it end soon).
+        """
+        st = cls(device, timeout=timeout, stop=stop)
 
         def target():
             try:
-                st.set_finished(fn(st))
+                result = fn(st)
             except BaseException as exc:  # noqa: BLE001 - delivered to the waiter
                 st.set_exception(exc)
+            else:
+                st.set_finished(result)
 
         threading.Thread(target=target, name=f"status-{device}", daemon=True).start()
         return st
 
     def __repr__(self) -> str:
         state = "pending" if not self.done else ("ok" if self.success else f"failed: {self._exception}")
-        return f"Status({self.device!r}, {state})"
+        return f"{type(self).__name__}({self.device!r}, {state})"
+
+
+class AndStatus(Status):
+    """Two statuses as one (``left & right``, after ophyd's ``AndStatus``).
+
+    Fails with the first failure of either (without waiting for the other), finishes when both
+    have finished. Its :attr:`result` is the list of the results of its parts (:attr:`parts`,
+    flattened: ``(a & b & c).result == [a.result, b.result, c.result]``).
+    """
+
+    def __init__(self, left: Status, right: Status):
+        super().__init__(f"{left.device} & {right.device}")
+        self.left, self.right = left, right
+        self.parts: list[Status] = [*_parts(left), *_parts(right)]
+        self._decide_lock = threading.Lock()
+        left.add_callback(self._child_done)
+        right.add_callback(self._child_done)
+
+    def _child_done(self, _child: Status) -> None:
+        with self._decide_lock:
+            if self._reported:
+                return
+            failed = next((p for p in self.parts if p.done and not p.success), None)
+            if failed is not None:
+                self.set_exception(failed.exception)  # type: ignore[arg-type]
+            elif all(p.done for p in self.parts):
+                self.set_finished([p.result for p in self.parts])
+
+    def __contains__(self, status: Status) -> bool:
+        return any(p is status for p in self.parts)
+
+
+def _parts(st: Status) -> list[Status]:
+    return list(st.parts) if isinstance(st, AndStatus) else [st]
 
 
 def wait_all(statuses, timeout: float | None = None) -> list:
@@ -297,27 +442,121 @@ def poll_intervals(first: float = 0.0005, longest: float = 0.01):
         t = min(2.0 * t, longest)
 
 
+def wait_until_done(checks: Iterable[Callable[[], bool]], idle: Callable[[float], None], *,
+                    longest: float = 0.01) -> None:
+    """The move-completion loop: poll every ``check()`` until each has returned True once.
+
+    Each driver supplies its own check (one Sync Read of the servos' ``moving`` flags, one GRBL
+    ``?`` report); a check raises (:class:`DeviceFault` on an alarm) to end the wait with that
+    error. Between rounds the loop waits ``idle(seconds)`` (:func:`poll_intervals`, up to
+    ``longest`` s); the simulated rig's ``idle`` moves simulated time to the devices' next event.
+    """
+    pending = list(checks)
+    sleeps = poll_intervals(longest=longest)
+    while pending:
+        pending = [check for check in pending if not check()]
+        if pending:
+            idle(next(sleeps))
+
+
 @runtime_checkable
-class Device(Protocol):
-    """What every device offers. Positions/values are in the device's declared ``units``.
+class Readable(Protocol):
+    """A device that reports readings.
 
     ``read()`` returns ``{"value": ..., ...}`` plus device-specific readings (e.g. ``moving``,
-    ``hardware_error``); ``describe()`` returns at least ``model``, ``firmware``, ``units`` and
-    ``limits`` (a :meth:`Limits.as_dict` or None).
+    ``hardware_error``); ``describe()`` returns at least ``model``, ``firmware`` and, for a
+    positioner, ``units`` and ``limits`` (a :meth:`Limits.as_dict` or None).
     """
 
     name: str
-
-    def connect(self) -> None: ...
-
-    def close(self) -> None: ...
 
     def read(self) -> dict: ...
 
     def describe(self) -> dict: ...
 
-    def set(self, value) -> Status: ...
+
+@runtime_checkable
+class Movable(Protocol):
+    """A device with a set-point: ``set(value)`` goes there (the Status finishes on arrival)."""
+
+    def set(self, value: Any) -> Status: ...
+
+    def position(self) -> Any: ...
+
+
+@runtime_checkable
+class Triggerable(Protocol):
+    """A device that acquires on request (the Status result is its reading)."""
 
     def trigger(self) -> Status: ...
 
+
+@runtime_checkable
+class Stoppable(Protocol):
+    """A device that can be stopped where it is (motion) or put in its safe state (lamp off)."""
+
     def stop(self) -> None: ...
+
+
+@runtime_checkable
+class Connectable(Protocol):
+    """A device with a connection to open and release."""
+
+    def connect(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class Device(Readable, Movable, Triggerable, Stoppable, Connectable, Protocol):
+    """A positioner-like device: all of the small protocols (an axis, a selector, the lamp).
+    Positions/values are in the device's declared ``units``."""
+
+
+@runtime_checkable
+class GroupMover(Protocol):
+    """A driver that moves several of its axes in one transaction (a Dynamixel bus: one Sync Write).
+
+    ``start_move({axis: goal})`` sends the goals (from :meth:`GroupAxis.goal`) and returns the
+    completion check for :func:`wait_until_done`: ``check() -> bool``, True once they are all at
+    rest, raising :class:`DeviceError` on a fault. ``positions(axes)`` reads them all,
+    ``{axis name: position}``. Errors name the axis, not only the driver.
+    """
+
+    name: str
+
+    def start_move(self, goals: Mapping[Any, Any]) -> Callable[[], bool]: ...
+
+    def positions(self, axes: Sequence[Any]) -> dict: ...
+
+
+@runtime_checkable
+class GroupAxis(Device, Protocol):
+    """An axis that moves together with the other axes of its :attr:`mover`.
+
+    ``goal(value)`` validates a target and turns it into what the mover sends (ticks, a G-code
+    line, an index); it raises :class:`LimitError` and sends nothing.
+    """
+
+    limits: Limits
+
+    @property
+    def mover(self) -> GroupMover: ...
+
+    def goal(self, value: Any) -> Any: ...
+
+
+@runtime_checkable
+class TorqueSwitch(Protocol):
+    """A mover whose axes hold only with their motor power on (servo torque)."""
+
+    def set_torque(self, axes: Sequence[Any], on: bool) -> None: ...
+
+
+@runtime_checkable
+class Homing(Protocol):
+    """An open-loop driver that re-references its axes on their home switches (GRBL ``$H``)."""
+
+    name: str
+
+    def home(self) -> None: ...

@@ -3,9 +3,10 @@
 :class:`DynamixelBus` owns one serial port and every transaction on it (one lock); reads are
 retried (bounded, they are safe to repeat), writes never are. :class:`DynamixelAxis` is one
 servo as a :class:`~btfrig.rig.device.Device` in degrees: 4096 ticks per turn, axis 0 deg at
-``zero_tick`` (2048 = the servo's centre). Several axes move in one transaction with
-:meth:`DynamixelBus.sync_write` (``GroupSyncWrite``) and are polled with
-:meth:`DynamixelBus.sync_read`.
+``zero_tick`` (2048 = the servo's centre). The bus is the axes' :class:`~btfrig.rig.device.GroupMover`:
+several axes move in one transaction (:meth:`DynamixelBus.start_move`: one Sync Write,
+``GroupSyncWrite``) and are polled with one Sync Read (:meth:`DynamixelBus.sync_read`); errors of
+such group transactions name the axis.
 
 Control table addresses used (XM430-W350 / X-series, Protocol 2.0): model number 0 (2 B),
 firmware 6, operating mode 11, torque enable 64, hardware error status 70, profile acceleration
@@ -22,8 +23,10 @@ import logging
 import struct
 import threading
 import time
+from typing import Callable, Mapping, Sequence
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, poll_intervals, traffic_log
+from btfrig.rig.device import (DeviceError, DeviceFault, DeviceTimeout, Limits, Status, traffic_log,
+                              wait_until_done)
 
 log = logging.getLogger(__name__)
 
@@ -112,8 +115,10 @@ class DynamixelBus:
     idle = staticmethod(time.sleep)
 
     def __init__(self, port: str, *, baudrate: int = 1_000_000, name: str = "servos",
-                 timeout_s: float | None = None):
+                 timeout_s: float | None = None, idle: Callable[[float], None] | None = None):
         self.port_name, self.baudrate, self.name = port, int(baudrate), name
+        if idle is not None:
+            self.idle = idle
         self.timeout_s = None if timeout_s is None else float(timeout_s)
         self._lock = threading.RLock()
         self._port = None
@@ -270,6 +275,44 @@ class DynamixelBus:
         return out
 
 
+    # -- group moves (the axes' GroupMover) ----------------------------------------------------
+    def _named(self, axes: Sequence[DynamixelAxis], fn, *args):
+        """``fn(*args)``; a bus error about ``id N`` of one of ``axes`` is re-raised with the axis name."""
+        try:
+            return fn(*args)
+        except DeviceError as exc:
+            for ax in axes:
+                if exc.device == self.name and exc.message.startswith(f"id {ax.id}:"):
+                    raise ax.relabel(exc) from exc
+            raise
+
+    def start_move(self, goals: Mapping[DynamixelAxis, int]) -> Callable[[], bool]:
+        """Send every goal (ticks, :meth:`DynamixelAxis.goal`) in one Sync Write; return the check
+        that is True once none of them is moving (one Sync Read of ``moving`` per call)."""
+        axes = list(goals)
+        self._named(axes, self.sync_write, ADDR["goal_position"], 4, {a.id: goals[a] for a in axes})
+
+        def at_rest() -> bool:
+            data = self._named(axes, self.sync_read, ADDR["moving"], 1, [a.id for a in axes])
+            return not any(data[a.id][0] for a in axes)
+
+        return at_rest
+
+    def positions(self, axes: Sequence[DynamixelAxis]) -> dict[str, float]:
+        """Present position of each axis, degrees, in one Sync Read."""
+        data = self._named(axes, self.sync_read, ADDR["present_position"], 4, [a.id for a in axes])
+        return {a.name: ticks_to_deg(int.from_bytes(data[a.id], "little", signed=True), a.zero_tick) for a in axes}
+
+    def set_torque(self, axes: Sequence[DynamixelAxis], on: bool) -> None:
+        """Torque on/off for ``axes`` in one Sync Write, confirmed by reading it back (a Sync Write
+        has no status packet)."""
+        self._named(axes, self.sync_write, ADDR["torque_enable"], 1, {a.id: 1 if on else 0 for a in axes})
+        data = self._named(axes, self.sync_read, ADDR["torque_enable"], 1, [a.id for a in axes])
+        bad = [a.name for a in axes if bool(data[a.id][0]) != bool(on)]
+        if bad:
+            raise DeviceError(self.name, f"torque {'on' if on else 'off'} did not take on {bad}")
+
+
 class DynamixelAxis:
     """One servo as a positioner axis, in degrees (a :class:`~btfrig.rig.device.Device`).
 
@@ -297,10 +340,16 @@ class DynamixelAxis:
         self.limits, self.zero_tick = limits, int(zero_tick)
         self.velocity_deg_s, self.accel_deg_s2, self.poll_s = float(velocity_deg_s), float(accel_deg_s2), poll_s
         self.operating_mode = int(operating_mode)
-        self.model = self.firmware = None
+        self.model: int | None = None
+        self.firmware: int | None = None
 
-    def _err(self, exc: DeviceError) -> DeviceError:
-        """Re-label a bus error with the axis name."""
+    @property
+    def mover(self) -> DynamixelBus:
+        """The bus: it moves this axis together with the others on it (one Sync Write)."""
+        return self.bus
+
+    def relabel(self, exc: DeviceError) -> DeviceError:
+        """The bus error ``exc`` re-labelled with the axis name (same class, code and message)."""
         out = type(exc).__new__(type(exc))
         DeviceError.__init__(out, f"{self.name} (dynamixel id {self.id} on {exc.device})",
                              exc.message.removeprefix(f"id {self.id}: "))
@@ -312,7 +361,7 @@ class DynamixelAxis:
         try:
             return fn(*args, **kw)
         except DeviceError as exc:
-            raise self._err(exc) from exc
+            raise self.relabel(exc) from exc
 
     @property
     def profile_units(self) -> tuple[int, int]:
@@ -360,6 +409,12 @@ class DynamixelAxis:
         """Goal register value for ``deg``; :class:`LimitError` (nothing sent) when outside the limits."""
         return deg_to_ticks(self.limits.check(deg, device=self.name, what="goal"), self.zero_tick)
 
+    goal = goal_ticks  # what the bus sends for a group move
+
+    def _at_rest(self) -> bool:
+        """One read of ``moving`` (a single axis's completion check)."""
+        return not self._call(self.bus.read_uint, self.id, ADDR["moving"], 1)
+
     def set(self, value: float, *, timeout: float | None = None) -> Status:
         """Move to ``value`` degrees; the Status finishes when the servo reports not moving."""
         try:
@@ -368,13 +423,12 @@ class DynamixelAxis:
             return Status.failed(self.name, exc)
 
         def work(status):
+            # a write with a status packet (not the group's Sync Write): a refused goal fails here
             self._call(self.bus.write_uint, self.id, ADDR["goal_position"], 4, ticks)
-            sleeps = poll_intervals(longest=self.poll_s)
-            while self._call(self.bus.read_uint, self.id, ADDR["moving"], 1):
-                self.bus.idle(next(sleeps))
+            wait_until_done([self._at_rest], self.bus.idle, longest=self.poll_s)
             return self.position()
 
-        return Status.run_in_thread(self.name, work, timeout=timeout or 60.0)
+        return Status.run_in_thread(self.name, work, timeout=timeout or 60.0, stop=self.stop)
 
     def trigger(self) -> Status:
         return Status.finished(self.name, self.read())

@@ -4,7 +4,8 @@
 ``$I`` build info, ``$$`` settings, ``$X`` unlock, ``$H`` homing, ``G90``, motion lines, the
 ``?`` status report, feed hold ``!`` / resume ``~``. :class:`GrblAxis` is one rotary axis,
 mapped to a GRBL axis letter in degrees (the controller's "mm" are degrees), as a
-:class:`~btfrig.rig.device.Device`. Every line sent and received is logged to
+:class:`~btfrig.rig.device.Device`; the controller is its axes' :class:`~btfrig.rig.device.GroupMover`
+(one motion line per axis, one ``?`` report tells when all are at rest). Every line sent and received is logged to
 ``btfrig.rig.traffic`` at DEBUG.
 
 Positions are machine positions (``MPos``), whatever the controller's work offsets: moves are
@@ -19,8 +20,9 @@ import logging
 import re
 import threading
 import time
+from typing import Callable, Mapping, Sequence
 
-from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, poll_intervals
+from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status, wait_until_done
 from btfrig.rig.serialline import SerialLine
 
 log = logging.getLogger(__name__)
@@ -85,8 +87,10 @@ class GrblController(SerialLine):
     idle = staticmethod(time.sleep)
 
     def __init__(self, port: str, *, baudrate: int = 115200, name: str = "rail", timeout: float = 2.0,
-                 home_on_connect: bool = False):
+                 home_on_connect: bool = False, idle: Callable[[float], None] | None = None):
         self.port_name, self.baudrate, self.name, self.timeout = port, int(baudrate), name, float(timeout)
+        if idle is not None:
+            self.idle = idle
         self.home_on_connect = bool(home_on_connect)
         self._ser = None
         self._lock = threading.RLock()
@@ -94,6 +98,7 @@ class GrblController(SerialLine):
         self.settings: dict[str, float] = {}
         self.alarm: int | None = None
         self.wco: list[float] | None = None  # the last work coordinate offset reported
+        self.last_status: dict | None = None  # the last ``?`` report, ``mpos`` completed
 
     # -- line I/O ----------------------------------------------------------------------------
     def connect(self, *, home: bool | None = None) -> None:
@@ -109,7 +114,8 @@ class GrblController(SerialLine):
         self.alarm = int(line.split(":", 1)[1])
         log.warning("%s: ALARM:%d %s", self.name, self.alarm, ALARMS.get(self.alarm, ""))
 
-    def _alarm_fault(self, code: int) -> DeviceFault:
+    def alarm_fault(self, code: int) -> DeviceFault:
+        """The :class:`DeviceFault` of alarm ``code`` (code ``ALARM:N``, the alarm's meaning in the message)."""
         return DeviceFault(self.name, f"ALARM:{code} {ALARMS.get(code, 'unknown alarm')}", code=f"ALARM:{code}")
 
     def command(self, line: str, *, timeout: float | None = None, idle: bool = False) -> list[str]:
@@ -142,7 +148,7 @@ class GrblController(SerialLine):
                     raise DeviceError(self.name, f"{line!r} refused: error:{code} {ERRORS.get(code, '')}".rstrip())
                 if reply.startswith("ALARM:"):
                     self._note_alarm(reply)
-                    raise self._alarm_fault(self.alarm)
+                    raise self.alarm_fault(self.alarm)
                 if reply.startswith("<") or reply.startswith("Grbl"):
                     continue  # a stray status report / welcome
                 lines.append(reply)
@@ -163,10 +169,10 @@ class GrblController(SerialLine):
                 st = self._status_report()
                 if "wco" in st:
                     self.wco = st["wco"]
-                if "mpos" in st:
-                    return st
-                if self.wco is not None:
+                if "mpos" not in st and self.wco is not None:
                     st["mpos"] = [w + o for w, o in zip(st["wpos"], self.wco)]
+                if "mpos" in st:
+                    self.last_status = st
                     return st
             raise DeviceError(self.name, f"reports the work position (WPos, $10=0) but no work coordinate "
                                          f"offset (WCO) in {WCO_REPORTS_MAX} status reports")
@@ -212,6 +218,25 @@ class GrblController(SerialLine):
         self.command("$H", timeout=timeout, idle=True)
         self.alarm = None
 
+    # -- group moves (the axes' GroupMover) ----------------------------------------------------
+    def at_rest(self) -> bool:
+        """One ``?`` report: True when Idle; an Alarm raises :class:`DeviceFault` (the completion check)."""
+        st = self.status()
+        if st["state"] == "Alarm":
+            raise self.alarm_fault(self.alarm or 0)
+        return st["state"] == "Idle"
+
+    def start_move(self, goals: Mapping[GrblAxis, str]) -> Callable[[], bool]:
+        """Send each axis's motion line (:meth:`GrblAxis.goal`); return :meth:`at_rest`."""
+        for line in goals.values():
+            self.command(line)
+        return self.at_rest
+
+    def positions(self, axes: Sequence[GrblAxis]) -> dict[str, float]:
+        """Machine position of each axis, degrees, from one ``?`` report."""
+        mpos = self.status()["mpos"]
+        return {a.name: mpos[a.index] for a in axes}
+
     def feed_hold(self) -> None:
         with self._lock:
             self._write(b"!")
@@ -235,42 +260,50 @@ class GrblAxis:
         Allowed angles, degrees; moves outside are refused before anything is sent.
     velocity_deg_s : float
         Feed of ``G1`` moves (sent as ``F`` in deg/min).
+    accel_deg_s2 : float or None
+        The acceleration the plan assumes; connect warns when the controller's ``$12N`` differs.
     """
 
     def __init__(self, name: str, controller: GrblController, letter: str = "X", *, limits: Limits,
-                 velocity_deg_s: float = 30.0, poll_s: float = 0.01):
+                 velocity_deg_s: float = 30.0, accel_deg_s2: float | None = None, poll_s: float = 0.01):
         self.name, self.ctl, self.letter = name, controller, letter.upper()
         self.limits, self.velocity_deg_s, self.poll_s = limits, float(velocity_deg_s), poll_s
-        self._index = "XYZ".index(self.letter)
+        self.accel_deg_s2 = None if accel_deg_s2 is None else float(accel_deg_s2)
+        self.index = "XYZ".index(self.letter)  # in the controller's position lists
+
+    @property
+    def mover(self) -> GrblController:
+        """The controller: it moves this axis together with its other axes."""
+        return self.ctl
 
     def connect(self) -> None:
         self.ctl.connect()
         if self.ctl.alarm is not None:
             self.ctl.unlock()
         self.ctl.command("G90")
-        rate, accel = self.ctl.settings.get(f"$11{self._index}"), self.ctl.settings.get(f"$12{self._index}")
+        rate, accel = self.ctl.settings.get(f"$11{self.index}"), self.ctl.settings.get(f"$12{self.index}")
         if rate is not None and rate / 60.0 < self.velocity_deg_s - 1e-9:
             log.warning("%s: controller max rate $11%d=%g deg/min caps the configured %g deg/s: moves take longer "
-                        "than planned", self.name, self._index, rate, self.velocity_deg_s)
-        want = getattr(self, "accel_deg_s2", None)
+                        "than planned", self.name, self.index, rate, self.velocity_deg_s)
+        want = self.accel_deg_s2
         if accel is not None and want is not None and abs(accel - want) > 1e-6 * max(1.0, want):
             log.warning("%s: controller acceleration $12%d=%g deg/s^2 differs from the configured %g: planned move "
-                        "times will be off", self.name, self._index, accel, want)
+                        "times will be off", self.name, self.index, accel, want)
 
     def close(self) -> None:
         """The controller is closed by its owner (the Station)."""
 
     def position(self) -> float:
-        return self.ctl.status()["mpos"][self._index]
+        return self.ctl.status()["mpos"][self.index]
 
     def read(self) -> dict:
         st = self.ctl.status()
-        return {"value": st["mpos"][self._index], "moving": st["state"] in ("Run", "Home", "Jog"),
+        return {"value": st["mpos"][self.index], "moving": st["state"] in ("Run", "Home", "Jog"),
                 "state": st["state"], "alarm": self.ctl.alarm}
 
     def describe(self) -> dict:
         ver = next((ln for ln in self.ctl.build_info if ln.startswith("[VER:")), "")
-        idx = self._index
+        idx = self.index
         return {"model": "GRBL motion controller", "firmware": ver.strip("[]").removeprefix("VER:") or None,
                 "units": "deg", "limits": self.limits.as_dict(), "letter": self.letter,
                 "max_rate_deg_s": self.ctl.settings.get(f"$11{idx}", float("nan")) / 60.0,
@@ -281,16 +314,14 @@ class GrblAxis:
         v = self.limits.check(value, device=self.name, what="target")
         return f"G53 G1 {self.letter}{v:.3f} F{self.velocity_deg_s * 60.0:.1f}"
 
-    def wait_idle(self, status: Status | None = None) -> float:
-        """Poll ``?`` until Idle; return the position (deg). An Alarm raises :class:`DeviceFault`."""
-        sleeps = poll_intervals(longest=self.poll_s)
-        while True:
-            st = self.ctl.status()
-            if st["state"] == "Alarm":
-                raise self.ctl._alarm_fault(self.ctl.alarm or 0)
-            if st["state"] == "Idle":
-                return st["mpos"][self._index]
-            self.ctl.idle(next(sleeps))
+    goal = move_line  # what the controller sends for a group move
+
+    def wait_idle(self) -> float:
+        """Poll ``?`` until Idle; return the position (deg) the Idle report gave. An Alarm raises
+        :class:`DeviceFault`."""
+        wait_until_done([self.ctl.at_rest], self.ctl.idle, longest=self.poll_s)
+        assert self.ctl.last_status is not None  # at_rest read one
+        return self.ctl.last_status["mpos"][self.index]
 
     def set(self, value: float, *, timeout: float | None = None) -> Status:
         """Move to ``value`` degrees; the Status finishes when the controller is Idle again."""
@@ -301,9 +332,9 @@ class GrblAxis:
 
         def work(status):
             self.ctl.command(line)
-            return self.wait_idle(status)
+            return self.wait_idle()
 
-        return Status.run_in_thread(self.name, work, timeout=timeout or 120.0)
+        return Status.run_in_thread(self.name, work, timeout=timeout or 120.0, stop=self.stop)
 
     def trigger(self) -> Status:
         return Status.finished(self.name, self.read())

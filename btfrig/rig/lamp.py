@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Callable, Mapping, Sequence
 
 from btfrig.rig.device import DeviceError, DeviceFault, DeviceTimeout, Limits, Status
 from btfrig.rig.serialline import SerialLine
@@ -39,8 +40,10 @@ class Lamp(SerialLine):
 
     def __init__(self, name: str, port: str, *, baudrate: int = 9600, power_w: float | None = None,
                  power_limits: Limits = Limits(0.0, 250.0, "W"), warmup_timeout_s: float = 600.0,
-                 timeout: float = 1.0, poll_s: float = 0.02):
+                 timeout: float = 1.0, poll_s: float = 0.02, idle: Callable[[float], None] | None = None):
         self.name, self.port_name, self.baudrate = name, port, int(baudrate)
+        if idle is not None:
+            self.idle = idle
         self.power_w, self.power_limits = power_w, power_limits
         self.warmup_timeout_s, self.timeout, self.poll_s = warmup_timeout_s, float(timeout), poll_s
         self._ser = None
@@ -98,6 +101,10 @@ class Lamp(SerialLine):
             err = self.query("SYST:ERR?")
             raise DeviceFault(self.name, f"lamp failure (state FAIL, {err}); replace the bulb", code="FAIL")
 
+    def position(self) -> bool:
+        """Whether the output is on (``OUTP?``)."""
+        return self.query("OUTP?") == "1"
+
     def read(self) -> dict:
         state = self.state()
         return {"value": self.query("OUTP?") == "1", "state": state, "power_w": float(self.query("SOUR:POW?"))}
@@ -129,7 +136,7 @@ class Lamp(SerialLine):
                 status.report_progress(min(0.99, (time.monotonic() - t0) / max(self.warmup_timeout_s, 1e-9)))
                 self.idle(self.poll_s)
 
-        return Status.run_in_thread(self.name, work, timeout=timeout or self.warmup_timeout_s)
+        return Status.run_in_thread(self.name, work, timeout=timeout or self.warmup_timeout_s, stop=self.stop)
 
     def check_lit(self) -> None:
         """Raise :class:`DeviceFault` unless the lamp is on and ``READY`` (before each shot)."""
@@ -152,7 +159,8 @@ class Lamp(SerialLine):
 class LampSelector:
     """A selector axis choosing which lamp of a multi-lamp unit (e.g. a dome's flashes) fires.
 
-    ``SOUR:SEL <n>`` / ``SOUR:SEL?`` on the :class:`Lamp`'s line; positions 0..count-1.
+    ``SOUR:SEL <n>`` / ``SOUR:SEL?`` on the :class:`Lamp`'s line; positions 0..count-1. A group of
+    one: the selector is its own :class:`~btfrig.rig.device.GroupMover` (selecting is immediate).
     """
 
     def __init__(self, name: str, lamp: Lamp, count: int):
@@ -162,6 +170,20 @@ class LampSelector:
     def check_index(self, value) -> int:
         """``value`` as an index, or :class:`LimitError` (nothing is sent)."""
         return self.limits.check_index(value, device=self.name)
+
+    goal = check_index
+
+    @property
+    def mover(self) -> LampSelector:
+        return self
+
+    def start_move(self, goals: Mapping[LampSelector, int]) -> Callable[[], bool]:
+        for sel, index in goals.items():
+            sel.lamp.command(f"SOUR:SEL {index}")
+        return lambda: True
+
+    def positions(self, axes: Sequence[LampSelector]) -> dict[str, int]:
+        return {a.name: a.position() for a in axes}
 
     def connect(self) -> None:
         self.lamp.connect()

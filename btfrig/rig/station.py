@@ -19,10 +19,12 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import Any, Callable
 
 from btfrig.rig.camera import CameraSelector
-from btfrig.rig.device import DeviceError, Limits, Status, poll_intervals
-from btfrig.rig.dynamixel import ADDR, DynamixelAxis, DynamixelBus, ticks_to_deg
+from btfrig.rig.device import (DeviceError, GroupAxis, GroupMover, Homing, Limits, Status, TorqueSwitch,
+                               wait_until_done)
+from btfrig.rig.dynamixel import DynamixelAxis, DynamixelBus
 from btfrig.rig.grbl import GrblAxis, GrblController
 from btfrig.rig.lamp import Lamp, LampSelector
 from btfrig.rig.motion import trapezoid_time
@@ -36,27 +38,75 @@ def _rig_section(config) -> dict:
     return config.section("rig") if hasattr(config, "section") else config["rig"]
 
 
+# -- building: one function per rig.devices type, one per (device type, axis kind) -------------------
+def _dynamixel(name, port, dev, opts, timeout, idle):
+    return DynamixelBus(port, baudrate=dev.get("baudrate") or 1_000_000, name=name, timeout_s=timeout, idle=idle)
+
+
+def _grbl(name, port, dev, opts, timeout, idle):
+    return GrblController(port, baudrate=dev.get("baudrate") or 115200, name=name, timeout=max(timeout, 1.0),
+                          home_on_connect=bool(opts.get("home_on_connect", False)), idle=idle)
+
+
+def _lamp(name, port, dev, opts, timeout, idle):
+    kw = {k: opts[k] for k in ("power_w", "warmup_timeout_s") if k in opts}
+    if "max_power_w" in opts:
+        kw["power_limits"] = Limits(0.0, float(opts["max_power_w"]), "W")
+    return Lamp(name, port, baudrate=dev.get("baudrate") or 9600, timeout=max(timeout, 0.2), idle=idle, **kw)
+
+
+_DEVICE_BUILDERS: dict[str, Callable[..., Any]] = {"dynamixel": _dynamixel, "grbl": _grbl, "lamp": _lamp}
+
+
+def _limits(ax) -> Limits:
+    return Limits(float(ax["limits_deg"][0]), float(ax["limits_deg"][1]), "deg")
+
+
+def _servo_axis(name, drv, ax, opts):
+    return DynamixelAxis(name, drv, int(ax["channel"]), limits=_limits(ax), zero_tick=int(opts.get("zero_tick", 2048)),
+                         velocity_deg_s=ax["max_speed_deg_s"], accel_deg_s2=float(ax["accel_deg_s2"]))
+
+
+def _stepper_axis(name, drv, ax, opts):
+    return GrblAxis(name, drv, str(ax["channel"]), limits=_limits(ax), velocity_deg_s=ax["max_speed_deg_s"],
+                    accel_deg_s2=float(ax["accel_deg_s2"]))
+
+
+_AXIS_BUILDERS: dict[tuple[str, str], Callable[..., GroupAxis]] = {
+    ("dynamixel", "rotary"): _servo_axis,
+    ("grbl", "rotary"): _stepper_axis,
+    ("lamp", "selector"): lambda name, drv, ax, opts: LampSelector(name, drv, ax["count"]),
+    ("camera", "selector"): lambda name, drv, ax, opts: CameraSelector(name, drv, ax["count"]),
+}
+
+
 class Station:
     """All devices of one rig.
+
+    The station programs against the small protocols of :mod:`btfrig.rig.device`: every axis is a
+    :class:`~btfrig.rig.device.GroupAxis`, moved together with the other axes of its mover (one
+    Sync Write per servo bus, one line per stepper axis); movers that hold by motor power are a
+    :class:`~btfrig.rig.device.TorqueSwitch`, open-loop controllers a :class:`~btfrig.rig.device.Homing`.
 
     Attributes
     ----------
     devices : dict[str, object]
         Device name (``rig.devices``) -> driver (:class:`DynamixelBus`, :class:`GrblController`,
         :class:`Lamp`, a camera).
-    axes : dict[str, Device]
-        Axis name (``rig.axes``) -> :class:`DynamixelAxis` or :class:`GrblAxis` (degrees).
+    axes : dict[str, GroupAxis]
+        Axis name (``rig.axes``) -> :class:`DynamixelAxis`, :class:`GrblAxis` (degrees) or a selector.
     lamp, camera : Device or None
     """
 
-    #: How a poll loop waits for busy devices: ``idle(seconds)``; the simulated rig's clock jumps to
-    #: the devices' next event instead (``Station.from_config(..., idle=sim.clock.idle)``).
-    idle = staticmethod(time.sleep)
+    #: How the move-completion loop waits for busy devices: ``idle(seconds)``; the simulated rig's
+    #: clock jumps to the devices' next event instead (``Station.from_config(..., idle=sim.clock.idle)``).
+    idle: Callable[[float], None] = staticmethod(time.sleep)
 
     def __init__(self, devices: dict, axes: dict, *, lamp=None, camera=None):
         self.devices, self.axes, self.lamp, self.camera = devices, axes, lamp, camera
         self._connected = False
         self._torque_on = False
+        self._last: dict[str, Any] = {}  # axis -> last read position (for predicted_move_s)
 
     @classmethod
     def from_config(cls, config, *, ports: dict | None = None, camera=None, idle=None) -> Station:
@@ -75,7 +125,8 @@ class Station:
             passes ``sim.clock.idle`` so that waiting moves simulated time, and nothing else does.
         """
         rig, ports = _rig_section(config), dict(ports or {})
-        devices, lamp = {}, None
+        devices: dict[str, Any] = {}
+        lamp = None
         for name, dev in rig["devices"].items():
             kind, opts = dev["type"], dict(dev.get("options") or {})
             if kind == "camera":
@@ -90,51 +141,26 @@ class Station:
             if not port:
                 raise DeviceError(name, f"rig.devices.{name}.port: no port (a simulated device needs "
                                         "the SimRig's ports: Station.from_config(cfg, ports=sim.ports))")
-            baud = dev.get("baudrate")
-            timeout = float(dev.get("timeout_s") or 0.5)
-            if kind == "dynamixel":
-                devices[name] = DynamixelBus(port, baudrate=baud or 1_000_000, name=name, timeout_s=timeout)
-            elif kind == "grbl":
-                devices[name] = GrblController(port, baudrate=baud or 115200, name=name, timeout=max(timeout, 1.0),
-                                               home_on_connect=bool(opts.get("home_on_connect", False)))
-            elif kind == "lamp":
-                kw = {k: opts[k] for k in ("power_w", "warmup_timeout_s") if k in opts}
-                if "max_power_w" in opts:
-                    kw["power_limits"] = Limits(0.0, float(opts["max_power_w"]), "W")
-                lamp = devices[name] = Lamp(name, port, baudrate=baud or 9600, timeout=max(timeout, 0.2), **kw)
-            else:
+            build = _DEVICE_BUILDERS.get(kind)
+            if build is None:
                 raise DeviceError(name, f"rig.devices.{name}.type: unknown device type {kind!r}")
+            devices[name] = build(name, port, dev, opts, float(dev.get("timeout_s") or 0.5), idle)
+            if kind == "lamp":
+                lamp = devices[name]
         axes = {}
         for name, ax in rig["axes"].items():
-            drv = devices.get(ax["device"])
-            if ax["kind"] == "selector":
-                if isinstance(drv, Lamp):
-                    axes[name] = LampSelector(name, drv, ax["count"])
-                elif drv is not None and drv is camera:
-                    axes[name] = CameraSelector(name, camera, ax["count"])
-                else:
-                    raise DeviceError(name, f"rig.axes.{name}.device: {ax['device']!r} cannot drive a selector")
-                continue
-            if ax["kind"] != "rotary":
-                raise DeviceError(name, f"rig.axes.{name}.kind: {ax['kind']} axes have no driver yet")
-            limits = Limits(float(ax["limits_deg"][0]), float(ax["limits_deg"][1]), "deg")
-            opts = dict(rig["devices"][ax["device"]].get("options") or {})
-            if isinstance(drv, DynamixelBus):
-                axes[name] = DynamixelAxis(name, drv, int(ax["channel"]), limits=limits,
-                                           zero_tick=int(opts.get("zero_tick", 2048)),
-                                           velocity_deg_s=ax["max_speed_deg_s"], accel_deg_s2=ax["accel_deg_s2"])
-            elif isinstance(drv, GrblController):
-                axes[name] = GrblAxis(name, drv, str(ax["channel"]), limits=limits,
-                                      velocity_deg_s=ax["max_speed_deg_s"])
-            else:
-                raise DeviceError(name, f"rig.axes.{name}.device: {ax['device']!r} cannot drive an axis")
-            axes[name].accel_deg_s2 = float(ax["accel_deg_s2"])
+            drv, kind = devices.get(ax["device"]), ax["kind"]
+            if kind not in ("selector", "rotary"):
+                raise DeviceError(name, f"rig.axes.{name}.kind: {kind} axes have no driver yet")
+            dev = rig["devices"][ax["device"]]
+            build_axis = _AXIS_BUILDERS.get((dev["type"], kind)) if drv is not None else None
+            if build_axis is None:
+                what = "a selector" if kind == "selector" else "an axis"
+                raise DeviceError(name, f"rig.axes.{name}.device: {ax['device']!r} cannot drive {what}")
+            axes[name] = build_axis(name, drv, ax, dict(dev.get("options") or {}))
         st = cls(devices, axes, lamp=lamp, camera=camera)
         if idle is not None:
             st.idle = idle
-            for drv in devices.values():
-                if isinstance(drv, (DynamixelBus, GrblController, Lamp)):
-                    drv.idle = idle
         return st
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -164,117 +190,69 @@ class Station:
         return self.axes[name] if name in self.axes else self.devices[name]
 
     # -- motion ------------------------------------------------------------------------------
-    def _by_bus(self, names):
-        buses: dict = {}
+    def _groups(self, names) -> dict[GroupMover, list[GroupAxis]]:
+        """The named axes by mover, in the order they are named."""
+        groups: dict[GroupMover, list[GroupAxis]] = {}
         for n in names:
-            ax = self.axes[n]
-            if isinstance(ax, DynamixelAxis):
-                buses.setdefault(ax.bus, []).append(ax)
-        return buses
+            groups.setdefault(self.axes[n].mover, []).append(self.axes[n])
+        return groups
 
     def predicted_move_s(self, pose_positions: dict) -> float:
         """Trapezoid time of the slowest axis from the last read positions (0 when unknown)."""
         t = 0.0
         for n, v in pose_positions.items():
-            ax, start = self.axes[n], getattr(self.axes[n], "_last", None)
-            if start is not None and hasattr(ax, "velocity_deg_s"):
-                t = max(t, trapezoid_time(v - start, ax.velocity_deg_s, ax.accel_deg_s2))
+            ax, start = self.axes[n], self._last.get(n)
+            speed, accel = getattr(ax, "velocity_deg_s", None), getattr(ax, "accel_deg_s2", None)
+            if start is not None and speed is not None and accel is not None:
+                t = max(t, trapezoid_time(v - start, speed, accel))
         return t
 
     def move(self, pose_positions: dict, *, timeout: float | None = None) -> Status:
-        """Move all named axes concurrently (one Sync Write per Dynamixel bus).
+        """Move all named axes concurrently (one group move per mover: one Sync Write per Dynamixel bus).
 
         Every target is checked against its axis limits first; one bad value refuses the whole
         move before anything is sent. Servo torque is switched on first if it is not on. The Status
-        result is the read-back ``{axis: deg}``; servo errors name the axis.
+        result is the read-back ``{axis: deg}``; servo errors name the axis. Past ``timeout``
+        (default twice the predicted time plus 30 s) the Status stops the moved axes and fails.
         """
         try:
             unknown = set(pose_positions) - set(self.axes)
             if unknown:
                 raise DeviceError("station", f"unknown axes {sorted(unknown)} (rig has {sorted(self.axes)})")
-            goals = {}
-            for n, v in pose_positions.items():
-                ax = self.axes[n]
-                if isinstance(ax, DynamixelAxis):
-                    goals[n] = ax.goal_ticks(v)
-                elif isinstance(ax, GrblAxis):
-                    goals[n] = ax.move_line(v)
-                else:
-                    goals[n] = ax.check_index(v)  # selectors
+            goals = {n: self.axes[n].goal(v) for n, v in pose_positions.items()}
         except DeviceError as exc:
             return Status.failed("station", exc)
         names = list(pose_positions)
         timeout = timeout or 2.0 * self.predicted_move_s(pose_positions) + 30.0
 
         def work(status):
-            try:
-                return moving()
-            except DeviceError as exc:
-                raise self._relabel(exc) from exc
-
-        def moving():
-            if self._by_bus(names) and not self._torque_on:
+            groups = self._groups(names)
+            if not self._torque_on and any(isinstance(m, TorqueSwitch) for m in groups):
                 self.torque(True)
-            for bus, axes in self._by_bus(names).items():
-                bus.sync_write(ADDR["goal_position"], 4, {a.id: goals[a.name] for a in axes})
-            grbl = [self.axes[n] for n in names if isinstance(self.axes[n], GrblAxis)]
-            for ax in grbl:
-                ax.ctl.command(goals[ax.name])
-            selectors = [self.axes[n].set(goals[n]) for n in names
-                         if not isinstance(self.axes[n], (DynamixelAxis, GrblAxis))]
-            pending_bus = self._by_bus(names)
-            pending_grbl = list(grbl)
-            sleeps = poll_intervals()
-            while pending_bus or pending_grbl:
-                for bus, axes in list(pending_bus.items()):
-                    data = bus.sync_read(ADDR["moving"], 1, [a.id for a in axes])
-                    if not any(data[a.id][0] for a in axes):
-                        del pending_bus[bus]
-                for ax in list(pending_grbl):
-                    st = ax.ctl.status()
-                    if st["state"] == "Alarm":
-                        raise ax.ctl._alarm_fault(ax.ctl.alarm or 0)
-                    if st["state"] == "Idle":
-                        pending_grbl.remove(ax)
-                if pending_bus or pending_grbl:
-                    self.idle(next(sleeps))
-            for st in selectors:
-                st.wait()
+            checks = [mover.start_move({ax: goals[ax.name] for ax in axes}) for mover, axes in groups.items()]
+            wait_until_done(checks, self.idle)
             return self.read_positions(names)
 
-        return Status.run_in_thread("station", work, timeout=timeout)
+        def stop():
+            for n in names:
+                self.axes[n].stop()
 
-    def _relabel(self, exc: DeviceError) -> DeviceError:
-        """A bus error about ``id N`` re-labelled with the axis name."""
-        for ax in self.axes.values():
-            if isinstance(ax, DynamixelAxis) and exc.device == ax.bus.name and exc.message.startswith(f"id {ax.id}:"):
-                return ax._err(exc)
-        return exc
+        return Status.run_in_thread("station", work, timeout=timeout, stop=stop)
 
     def read_positions(self, names=None) -> dict:
-        """Present position of each axis, degrees (one Sync Read per Dynamixel bus)."""
+        """Present position of each axis, degrees (one read per mover: one Sync Read per Dynamixel bus)."""
         names = list(self.axes) if names is None else list(names)
-        out = {}
-        for bus, axes in self._by_bus(names).items():
-            data = bus.sync_read(ADDR["present_position"], 4, [a.id for a in axes])
-            for a in axes:
-                out[a.name] = ticks_to_deg(int.from_bytes(data[a.id], "little", signed=True), a.zero_tick)
-        for n in names:
-            if n not in out:
-                out[n] = self.axes[n].position()
-        for n, v in out.items():
-            self.axes[n]._last = v
+        out: dict[str, Any] = {}
+        for mover, axes in self._groups(names).items():
+            out.update(mover.positions(axes))
+        self._last.update(out)
         return {n: out[n] for n in names}
 
     def torque(self, on: bool) -> None:
-        """Torque on/off for every Dynamixel axis (one Sync Write per bus)."""
-        for bus, axes in self._by_bus(list(self.axes)).items():
-            bus.sync_write(ADDR["torque_enable"], 1, {a.id: 1 if on else 0 for a in axes})
-            # sync write has no status packet: confirm by reading back
-            data = bus.sync_read(ADDR["torque_enable"], 1, [a.id for a in axes])
-            bad = [a.name for a in axes if bool(data[a.id][0]) != bool(on)]
-            if bad:
-                raise DeviceError(bus.name, f"torque {'on' if on else 'off'} did not take on {bad}")
+        """Torque on/off for every axis whose mover holds by motor power (one Sync Write per bus)."""
+        for mover, axes in self._groups(list(self.axes)).items():
+            if isinstance(mover, TorqueSwitch):
+                mover.set_torque(axes, on)
         self._torque_on = bool(on)
 
     def home_open_loop(self) -> list[str]:
@@ -286,7 +264,7 @@ class Station:
         """
         homed = []
         for name, dev in self.devices.items():
-            if isinstance(dev, GrblController):
+            if isinstance(dev, Homing):
                 dev.home()
                 homed.append(name)
         return homed

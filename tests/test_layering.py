@@ -1,4 +1,4 @@
-"""The layering rule, executable: dependencies inside btfrig point down.
+"""The layering rule, executable: dependencies inside btfrig point down, and no modules import each other in a cycle.
 
 Layers (a module may import its own layer and the ones listed for it):
 
@@ -150,3 +150,107 @@ def test_command_modules_and_pipeline_may_wire_everything(tmp_path):
     (pkg / "acquisition" / "cli.py").write_text("from btfrig.sim import rig\n")
     (pkg / "pipeline" / "demo.py").write_text("from btfrig.sim import rig\nfrom btfrig.compress import pvpca\n")
     assert violations(pkg) == []
+
+
+# -- import cycles ------------------------------------------------------------------------------------------------
+# Known cycles, as sorted tuples of module names, to be removed as they are broken. The set must match exactly.
+KNOWN_CYCLES: set[tuple[str, ...]] = {
+    # btfrig.open() imports btffile lazily, btffile imports btfrig.__version__ (a bottom version module ends it)
+    ("btfrig", "btfrig.compress.btffile"),
+    # the codec registry and the codecs import each other (issue 14 goal 4: a codec base module ends it)
+    ("btfrig.compress.clusterpca", "btfrig.compress.codecs", "btfrig.compress.dfmf", "btfrig.compress.fullpca",
+     "btfrig.compress.pvcluster", "btfrig.compress.pvpca"),
+}
+
+
+def import_graph(package_dir: Path = PACKAGE) -> dict[str, set[str]]:
+    """Module -> the btfrig modules it imports (every import, lazy ones included, as :func:`imports_of`).
+
+    ``from btfrig.rig import motion`` is an edge to ``btfrig.rig.motion`` when that is a module, else to
+    the package ``btfrig.rig``; an import of a package is an edge to its ``__init__``.
+    """
+    paths = {module_name(p, package_dir): p for p in sorted(package_dir.rglob("*.py"))}
+    graph: dict[str, set[str]] = {}
+    for mod, path in paths.items():
+        edges = set()
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        names_of = {}  # line -> imported names, to resolve ``from PKG import submodule``
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                names_of.setdefault(node.lineno, []).extend(a.name for a in node.names)
+        for target, line in imports_of(path, mod):
+            subs = [f"{target}.{n}" for n in names_of.get(line, []) if f"{target}.{n}" in paths]
+            edges.update(subs or ([target] if target in paths else []))
+            if subs and target in paths and len(subs) < len(names_of.get(line, [])):
+                edges.add(target)  # names that are not submodules come from the package itself
+        edges.discard(mod)
+        graph[mod] = edges
+    return graph
+
+
+def import_cycles(package_dir: Path = PACKAGE) -> set[tuple[str, ...]]:
+    """Every set of btfrig modules that import each other in a cycle (strongly connected components of more
+    than one module, Tarjan's algorithm), each as a sorted tuple."""
+    graph = import_graph(package_dir)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: set[tuple[str, ...]] = set()
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.add(tuple(sorted(comp)))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_cycles():
+    found = import_cycles()
+    new, fixed = sorted(found - KNOWN_CYCLES), sorted(KNOWN_CYCLES - found)
+    assert not new, "import cycles inside btfrig:\n" + "\n".join("  " + " <-> ".join(c) for c in new)
+    assert not fixed, f"broken, remove from KNOWN_CYCLES: {fixed}"
+
+
+@pytest.mark.parametrize("files, cycle", [
+    # a lazy import closes the cycle (the old kinematics <-> topologies shape)
+    ({"rig/a.py": "from btfrig.rig.b import f\n", "rig/b.py": "def f():\n    from btfrig.rig import a\n"},
+     ("btfrig.rig.a", "btfrig.rig.b")),
+    # a package and its submodule (the old topologies/__init__ <-> dome shape), through a relative import
+    ({"rig/t/__init__.py": "def make():\n    from .d import D\n", "rig/t/d.py": "from btfrig.rig.t import make\n"},
+     ("btfrig.rig.t", "btfrig.rig.t.d")),
+    # three modules, one via importlib
+    ({"x.py": "import btfrig.y\n", "y.py": "from btfrig import z\n",
+      "z.py": "import importlib\nimportlib.import_module('btfrig.x')\n"}, ("btfrig.x", "btfrig.y", "btfrig.z")),
+])
+def test_a_planted_import_cycle_is_found(tmp_path, files, cycle):
+    pkg = tmp_path / "btfrig"
+    (pkg / "rig").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "rig" / "__init__.py").write_text("")
+    for rel, text in files.items():
+        (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+        (pkg / rel).write_text(text)
+    assert import_cycles(pkg) == {cycle}
+    (pkg / next(iter(files))).write_text("")  # break it
+    assert import_cycles(pkg) == set()

@@ -40,63 +40,14 @@ import numpy as np
 
 from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
 from btfrig.holder import DEFAULT_HOLDER
+from btfrig.rig.geometry import Axis, Unreachable, cross3, look_at, rot_x, rot_y, rot_z
 from btfrig.rig.motion import axis_move_time
+from btfrig.rig.topologies import make_topology
 
 __all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_x", "rot_y",
            "rot_z", "look_at", "cross3"]
 
 log = logging.getLogger(__name__)
-
-
-class Unreachable(Exception):
-    """The rig cannot take this (view, light) pair; ``reason`` says why (axis, limit, holder...)."""
-
-    def __init__(self, reason: str):
-        super().__init__(reason)
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class Axis:
-    """One configured axis. Limits, speeds and home are in axis units (deg, mm or index)."""
-
-    name: str
-    kind: str  # rotary | linear | selector
-    device: str
-    channel: object
-    lower: float
-    upper: float
-    max_speed: float
-    accel: float
-    settle: float
-    home: float
-    tolerance: float
-    switch_time: float = 0.0
-
-    @property
-    def unit(self) -> str:
-        return {"rotary": "deg", "linear": "mm", "selector": ""}[self.kind]
-
-    @classmethod
-    def from_config(cls, name: str, ax: dict) -> "Axis":
-        kind = ax["kind"]
-        if kind == "selector":
-            return cls(name, kind, ax["device"], ax["channel"], 0, ax["count"] - 1, math.inf, math.inf,
-                       ax["settle_s"], ax["home_index"], 0.0, ax["switch_time_s"])
-        u = "deg" if kind == "rotary" else "mm"
-        lo, hi = ax[f"limits_{u}"]
-        return cls(name, kind, ax["device"], ax["channel"], lo, hi, ax[f"max_speed_{u}_s"], ax[f"accel_{u}_s2"],
-                   ax["settle_s"], ax[f"home_{u}"], ax["tolerance"])
-
-    def violation(self, x: float) -> str | None:
-        """None when ``x`` is within the limits, else a one-line reason naming the axis and limit."""
-        eps = 1e-9
-        if self.kind == "selector" and (x != int(x) or not 0 <= x < self.upper + 1):
-            return f"axis {self.name}: index {x} not in 0..{int(self.upper)}"
-        if x < self.lower - eps or x > self.upper + eps:
-            side = "lower" if x < self.lower else "upper"
-            return f"axis {self.name}: {x:.3f} {self.unit} beyond {side} limit [{self.lower:g}, {self.upper:g}]"
-        return None
 
 
 @dataclass
@@ -134,43 +85,6 @@ class Pose:
                 "achieved_light_dir": [float(x) for x in self.achieved_light_dir],
                 "notes": list(self.notes), "camera_index": int(self.camera_index),
                 "lamp_index": int(self.lamp_index)}
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def look_at(position, target=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Camera-to-world (4, 4) of an OpenCV camera at ``position`` looking at ``target``.
-
-    Image up is world +z (world +y for a camera looking straight up or down).
-    """
-    p = np.asarray(position, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - p
-    z /= np.linalg.norm(z)
-    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 1 - 1e-9 else np.array([0.0, 1.0, 0.0])
-    x = cross3(z, up)
-    x /= np.linalg.norm(x)
-    y = cross3(z, x)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, p
-    return m
-
-
-def cross3(a, b) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross is slow for single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _unit(d, what: str) -> np.ndarray:
@@ -261,8 +175,6 @@ class RigModel:
     """
 
     def __init__(self, rig: dict):
-        from btfrig.rig.topologies import make_topology
-
         self.config = rig
         self.name = rig["name"]
         self.axes = {n: Axis.from_config(n, a) for n, a in rig["axes"].items()}
@@ -274,7 +186,7 @@ class RigModel:
         self.max_hidden_fraction = h["max_hidden_fraction"]
         self.opening_half_size = DEFAULT_HOLDER.opening_size / 2
         self._direction_cache: dict = {}
-        self.topology = make_topology(rig["topology"], rig, self)
+        self.topology = make_topology(rig["topology"], rig, self.axes)
 
     @classmethod
     def from_config(cls, config) -> "RigModel":

@@ -17,8 +17,8 @@ import math
 import numpy as np
 
 from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
-from btfrig.rig.kinematics import Unreachable, look_at
-from btfrig.rig.topologies import Topology
+from btfrig.rig.geometry import Unreachable, look_at
+from btfrig.rig.topologies.base import Topology
 
 __all__ = ["Dome"]
 
@@ -26,10 +26,10 @@ __all__ = ["Dome"]
 class Dome(Topology):
     name = "dome"
 
-    def __init__(self, rig, model):
+    def __init__(self, rig, axes):
         from btfrig.sampling import get_sampling
 
-        super().__init__(rig, model)
+        super().__init__(rig, axes)
         g = rig["dome"]
         self.sampling = get_sampling(g["sampling"])
         self.radius = g["radius_m"]
@@ -37,7 +37,7 @@ class Dome(Topology):
         self.tol = math.radians(g["match_tolerance_deg"])
         n = len(self.sampling)
         for ax in (self.camera_axis, self.lamp_axis):
-            count = int(model.axes[ax].upper) + 1
+            count = int(axes[ax].upper) + 1
             if count != n:
                 raise ValueError(f"rig.axes.{ax}.count: {count} positions but the dome sampling "
                                  f"{self.sampling.name} has {n} directions")

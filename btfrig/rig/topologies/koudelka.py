@@ -22,8 +22,8 @@ import math
 import numpy as np
 
 from btfrig.frames import ShotGeometry
-from btfrig.rig.kinematics import look_at, rot_y, rot_z
-from btfrig.rig.topologies import Topology, wrap_deg
+from btfrig.rig.geometry import look_at, rot_y, rot_z, wrap_deg
+from btfrig.rig.topologies.base import Topology
 
 __all__ = ["Koudelka", "R0"]
 
@@ -34,8 +34,8 @@ R0 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 class Koudelka(Topology):
     name = "koudelka"
 
-    def __init__(self, rig, model):
-        super().__init__(rig, model)
+    def __init__(self, rig, axes):
+        super().__init__(rig, axes)
         g = rig["koudelka"]
         self.az, self.el = g["arm_axes"]
         self.pan, self.tilt = g["positioner_axes"]

@@ -26,8 +26,8 @@ import math
 import numpy as np
 
 from btfrig.frames import ShotGeometry, angle_between
-from btfrig.rig.kinematics import Unreachable, look_at, rot_y, rot_z
-from btfrig.rig.topologies import Topology, frame_from_pair, wrap_deg
+from btfrig.rig.geometry import Unreachable, frame_from_pair, look_at, rot_y, rot_z, wrap_deg
+from btfrig.rig.topologies.base import Topology
 
 __all__ = ["Reference", "zyz_branches"]
 
@@ -51,8 +51,8 @@ def zyz_branches(r: np.ndarray, previous_yaw_deg: float) -> list[tuple[float, fl
 class Reference(Topology):
     name = "reference"
 
-    def __init__(self, rig, model):
-        super().__init__(rig, model)
+    def __init__(self, rig, axes):
+        super().__init__(rig, axes)
         g = rig["reference"]
         self.rail = g["rail_axis"]
         self.yaw, self.tilt, self.roll = g["positioner_axes"]

@@ -23,7 +23,7 @@ import logging
 import struct
 import threading
 import time
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from btfrig.rig.device import (DeviceError, DeviceFault, DeviceTimeout, Limits, Status, traffic_log,
                               wait_until_done)
@@ -112,7 +112,7 @@ class DynamixelBus:
     """
 
     #: How poll loops wait for the device (``Station.from_config(..., idle=...)`` replaces it).
-    idle = staticmethod(time.sleep)
+    idle: Callable[[float], None] = staticmethod(time.sleep)
 
     def __init__(self, port: str, *, baudrate: int = 1_000_000, name: str = "servos",
                  timeout_s: float | None = None, idle: Callable[[float], None] | None = None):
@@ -121,8 +121,8 @@ class DynamixelBus:
             self.idle = idle
         self.timeout_s = None if timeout_s is None else float(timeout_s)
         self._lock = threading.RLock()
-        self._port = None
-        self._ph = None
+        self._port: Any = None  # the SDK's PortHandler when connected
+        self._ph: Any = None  # its PacketHandler
 
     def connect(self) -> None:
         if self._port is not None:
@@ -353,7 +353,7 @@ class DynamixelAxis:
         out = type(exc).__new__(type(exc))
         DeviceError.__init__(out, f"{self.name} (dynamixel id {self.id} on {exc.device})",
                              exc.message.removeprefix(f"id {self.id}: "))
-        if isinstance(exc, DeviceFault):
+        if isinstance(exc, DeviceFault) and isinstance(out, DeviceFault):
             out.code = exc.code
         return out
 

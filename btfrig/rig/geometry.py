@@ -130,19 +130,3 @@ def wrap_deg(a: float) -> float:
     elif w > 180.0:
         w -= 360.0
     return w
-
-
-def frame_from_pair(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Orthonormal frame (3, 3), columns ``[a, b_perp, a x b_perp]``; ``b_perp`` is ``b``'s part normal to ``a``.
-
-    When ``b`` is parallel to ``a`` a fixed perpendicular is used (the rotation about ``a``
-    is then arbitrary but deterministic).
-    """
-    e2 = b - np.dot(b, a) * a
-    n = np.linalg.norm(e2)
-    if n < 1e-12:
-        ref = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        e2 = cross3(a, ref)
-        n = np.linalg.norm(e2)
-    e2 = e2 / n
-    return np.stack([a, e2, cross3(a, e2)], axis=1)

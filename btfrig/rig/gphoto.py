@@ -80,7 +80,7 @@ class GPhotoCamera(Camera):
         self._gp = None
         self._camera = None
         self._lock = threading.Lock()
-        self._summary = {}
+        self._summary: dict[str, str] = {}
 
     def _error(self, exc, what: str) -> CaptureFailed:
         return CaptureFailed(self.name, f"{what}: {exc}")

@@ -84,7 +84,7 @@ class GrblController(SerialLine):
     """
 
     #: How poll loops wait for the device (``Station.from_config(..., idle=...)`` replaces it).
-    idle = staticmethod(time.sleep)
+    idle: Callable[[float], None] = staticmethod(time.sleep)
 
     def __init__(self, port: str, *, baudrate: int = 115200, name: str = "rail", timeout: float = 2.0,
                  home_on_connect: bool = False, idle: Callable[[float], None] | None = None):
@@ -136,7 +136,7 @@ class GrblController(SerialLine):
         with self._lock:
             self._write(line.encode("ascii") + b"\n")
             deadline = time.monotonic() + (timeout or self.timeout)
-            lines = []
+            lines: list[str] = []
             while True:
                 reply = self._readline(deadline, idle=idle)
                 if reply is None:
@@ -148,7 +148,7 @@ class GrblController(SerialLine):
                     raise DeviceError(self.name, f"{line!r} refused: error:{code} {ERRORS.get(code, '')}".rstrip())
                 if reply.startswith("ALARM:"):
                     self._note_alarm(reply)
-                    raise self.alarm_fault(self.alarm)
+                    raise self.alarm_fault(self.alarm or 0)
                 if reply.startswith("<") or reply.startswith("Grbl"):
                     continue  # a stray status report / welcome
                 lines.append(reply)

@@ -36,7 +36,7 @@ class Lamp(SerialLine):
     """
 
     #: How poll loops wait for the device (``Station.from_config(..., idle=...)`` replaces it).
-    idle = staticmethod(time.sleep)
+    idle: Callable[[float], None] = staticmethod(time.sleep)
 
     def __init__(self, name: str, port: str, *, baudrate: int = 9600, power_w: float | None = None,
                  power_limits: Limits = Limits(0.0, 250.0, "W"), warmup_timeout_s: float = 600.0,

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import threading
 import time
+from typing import Any, Callable
 
 from btfrig.rig.device import DeviceError, traffic_log
 
@@ -15,6 +17,14 @@ class SerialLine:
     Subclasses set ``name``, ``port_name``, ``baudrate``, ``_ser = None`` and ``_lock`` (an
     RLock) in their ``__init__``, and call :meth:`_open` from ``connect``.
     """
+
+    name: str
+    port_name: str
+    baudrate: int
+    _ser: Any  # serial.Serial when open, else None
+    _lock: threading.RLock
+    #: How waits for a reply that comes only when the device is done pass (``Station.from_config(..., idle=...)``).
+    idle: Callable[[float], None] = staticmethod(time.sleep)
 
     def _open(self) -> bool:
         """Open the port; False when it was already open. Raises :class:`DeviceError`."""

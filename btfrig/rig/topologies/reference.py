@@ -45,7 +45,7 @@ def zyz_branches(r: np.ndarray, previous_yaw_deg: float) -> list[tuple[float, fl
     c = math.atan2(n[1, 0], n[0, 0])
     one = (math.degrees(a), math.degrees(b), math.degrees(c))
     two = (one[0] + 180.0, -one[1], one[2] + 180.0)
-    return [tuple(wrap_deg(x) for x in one), tuple(wrap_deg(x) for x in two)]
+    return [(wrap_deg(one[0]), wrap_deg(one[1]), wrap_deg(one[2])), (wrap_deg(two[0]), wrap_deg(two[1]), wrap_deg(two[2]))]
 
 
 class Reference(Topology):

@@ -308,3 +308,13 @@ def test_rail_cannot_make_small_angles_when_lamp_is_high():
         r["reference"].update(lamp_position_m=[1.0, 0.0, 1.0])  # 45 deg up: the rail sees it at >= 45 deg
     with pytest.raises(Unreachable, match="the rail circle never makes a view-light angle of 20.00 deg"):
         rig_from("configs/sim-rig.yaml", edit2).solve(d(30, 0), d(50, 0))
+
+
+@pytest.mark.parametrize("path", ["configs/sim-rig.yaml", "configs/dome-rig.yaml"])
+def test_topologies_receive_their_axes_not_the_model(path):
+    from btfrig.rig import geometry, kinematics
+
+    rig = rig_from(path)
+    assert rig.topology.axes is rig.axes and not hasattr(rig.topology, "model")
+    assert all(isinstance(a, geometry.Axis) for a in rig.topology.axes.values())
+    assert kinematics.Unreachable is geometry.Unreachable and kinematics.look_at is geometry.look_at  # re-exported

@@ -1,6 +1,7 @@
 """Station (the real drivers) against SimRig (the simulated devices on ptys), from configs/sim-rig.yaml."""
 
 import copy
+import time
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 import yaml
 
 from btfrig.config import Config
-from btfrig.rig.device import Device, DeviceError, DeviceFault, LimitError
+from btfrig.rig.device import Device, DeviceError, DeviceFault, DeviceTimeout, LimitError
 from btfrig.rig.dynamixel import DynamixelAxis
 from btfrig.rig.grbl import GrblAxis
 from btfrig.rig.station import Station
@@ -172,3 +173,73 @@ def test_dome_selectors_pick_camera_and_flash():
         assert sim.true_positions() == {"camera": 17, "lamp": 40}  # refused as a whole
         rows = {r["device"]: r for r in st.check()}
         assert rows["camera"]["position"] == 17 and rows["lamp"]["position"] == 40
+
+
+class _FakeMover:
+    """A GroupMover (and TorqueSwitch) that is none of the real drivers: the Station needs only the protocols."""
+
+    name = "fake"
+
+    def __init__(self, polls=2):
+        self.log, self.at, self.polls = [], {}, polls
+
+    def set_torque(self, axes, on):
+        self.log.append(("torque", on, [a.name for a in axes]))
+
+    def start_move(self, goals):
+        self.log.append(("start", {a.name: g for a, g in goals.items()}))
+        left = [self.polls]
+
+        def check():
+            left[0] -= 1
+            if left[0] > 0 and not any(a.stopped for a in goals):  # a stopped axis is at rest
+                return False
+            self.at.update({a.name: g for a, g in goals.items()})
+            return True
+
+        return check
+
+    def positions(self, axes):
+        return {a.name: self.at.get(a.name, 0.0) for a in axes}
+
+
+class _FakeAxis:
+    def __init__(self, name, mover):
+        from btfrig.rig.device import Limits
+
+        self.name, self.mover, self.limits, self.stopped = name, mover, Limits(-10.0, 10.0, "deg"), 0
+
+    def goal(self, value):
+        return self.limits.check(value, device=self.name, what="goal")
+
+    def stop(self):
+        self.stopped += 1
+
+
+def test_station_drives_any_group_mover_through_the_protocols():
+    from btfrig.rig.device import GroupMover, TorqueSwitch
+
+    mover = _FakeMover()
+    assert isinstance(mover, GroupMover) and isinstance(mover, TorqueSwitch)
+    st = Station({}, {"a": _FakeAxis("a", mover), "b": _FakeAxis("b", mover)})
+    sleeps = []
+    st.idle = sleeps.append
+    assert st.move({"a": 1.0, "b": -2.0}).wait(5.0) == {"a": 1.0, "b": -2.0}
+    assert mover.log == [("torque", True, ["a", "b"]), ("start", {"a": 1.0, "b": -2.0})]  # one group, torque first
+    assert len(sleeps) == 1  # the one loop polled twice, waiting once between
+    with pytest.raises(LimitError, match="b: goal 11 deg"):
+        st.move({"a": 0.0, "b": 11.0}).wait(1.0)
+    assert len(mover.log) == 2  # refused as a whole: nothing started
+
+
+def test_station_move_timeout_stops_the_moved_axes_and_fails():
+    mover = _FakeMover(polls=10**9)  # never at rest
+    a, b = _FakeAxis("a", mover), _FakeAxis("b", mover)
+    st = Station({}, {"a": a, "b": b})
+    st.idle = lambda s: time.sleep(0.001)
+
+    with pytest.raises(DeviceTimeout, match="station: operation not finished within 0.2 s"):
+        st.move({"a": 1.0}, timeout=0.2).wait(5.0)
+    assert (a.stopped, b.stopped) == (1, 0)  # only what moved
+    time.sleep(0.05)
+    assert mover.at == {"a": 1.0}  # the worker saw the stopped axis at rest and ended; its late result is ignored

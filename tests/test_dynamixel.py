@@ -237,3 +237,16 @@ def test_positioning_error_is_seeded_and_hidden_from_the_driver(make_bus):
     assert np.all(np.abs(errors) < 1.0) and np.all(errors != 0.0)
     # the encoder reads truth + a fixed offset: the driver's read-back is not the truth
     assert all(abs(seen_a[i] - truth_a[i]) > 1e-6 for i in IDS)
+
+
+def test_a_move_past_its_timeout_stops_the_servo_and_fails(make_bus):
+    clock, plan, servos, bus, axes = make_bus(time_scale=10.0, settle_deg=0.0, offset_deg=0.0)
+    ax = axes[1]
+    ax.connect()
+    ax.torque(True)
+    st = ax.set(160.0, timeout=0.1)  # about 3 s of simulated time, 0.3 s of wall clock
+    with pytest.raises(DeviceTimeout, match=r"pos1: operation not finished within 0.1 s"):
+        st.wait(5.0)
+    assert st.exception.kind == "timeout"
+    clock.sleep(5.0)  # long enough for the whole move, had it not been stopped
+    assert ax.position() < 100.0 and not ax.read()["moving"]  # held where the stop caught it

@@ -1,11 +1,11 @@
-"""btfrig.rig: the real rig: device interface, drivers, kinematics and the station.
+"""btfrig.rig: the rig's geometry and its device drivers.
 
-:mod:`.device` (the small device interface, statuses, limits), drivers :mod:`.dynamixel`,
-:mod:`.grbl`, :mod:`.lamp`, :mod:`.camera` and :mod:`.gphoto` (with :mod:`.serialline`),
-:mod:`.kinematics` and :mod:`.topologies` (poses of a rig), :mod:`.motion` (motion profiles),
-:mod:`.station` (every device of a config behind one object), :mod:`.schema` (the ``rig`` and
-``camera`` config sections), :mod:`.cli` (``btfrig check``).
+Holds the hardware-free geometry (``geometry`` leaf, ``topologies``, ``kinematics`` pose solver,
+``motion`` trapezoid model, ``schema`` of the ``rig`` config section), the small device protocols and
+Status (``device``), the drivers (``dynamixel``, ``grbl``, ``lamp``, ``camera``, ``gphoto``,
+``serialline``) and the ``station`` that builds them from a config and moves their axes in groups.
 
-May import: the bottom modules only. Drivers never know whether the port they open is a device
-or the simulator's pseudo-terminal.
+May import only the bottom modules (``btfrig.frames``, ``holder``, ``config``, ``errors``, ``fileio``,
+``sampling``...); never ``btfrig.sim``, ``acquisition`` or a command module (``rig/cli.py`` is a command
+module and may). ``sim`` and ``acquisition`` import ``rig``, not the reverse.
 """

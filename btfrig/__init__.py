@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from btfrig.compress.evaluate import BTF
 
-__version__ = "0.1.0"
+from btfrig._version import __version__  # noqa: F401  (re-exported)
 
 
 def open(path: str | os.PathLike) -> BTF:  # noqa: A001 - mirrors the documented ``btfrig.open`` API

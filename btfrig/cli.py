@@ -69,7 +69,7 @@ def version() -> str:
     try:
         return metadata.version("btfrig")
     except metadata.PackageNotFoundError:
-        from btfrig import __version__
+        from btfrig._version import __version__
 
         return __version__
 

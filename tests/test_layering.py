@@ -31,7 +31,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "btfrig"
 
 BOTTOM = {"frames", "config", "runformat", "stackformat", "holder", "fileio", "errors", "sampling", "resources",
-          "progress", "clock", "_configs", "data"}
+          "progress", "clock", "_version", "_configs", "data"}
 ALLOWED = {
     "bottom": {"bottom"},
     "rig": {"bottom", "rig"},
@@ -245,8 +245,6 @@ def test_the_composition_root_is_a_layer_below_pipeline(tmp_path):
 # -- import cycles ------------------------------------------------------------------------------------------------
 # Known cycles, as sorted tuples of module names, to be removed as they are broken. The set must match exactly.
 KNOWN_CYCLES: set[tuple[str, ...]] = {
-    # btfrig.open() imports btffile lazily, btffile imports btfrig.__version__ (a bottom version module ends it)
-    ("btfrig", "btfrig.compress.btffile"),
     # the codec registry and the codecs import each other (issue 14 goal 4: a codec base module ends it)
     ("btfrig.compress.clusterpca", "btfrig.compress.codecs", "btfrig.compress.dfmf", "btfrig.compress.fullpca",
      "btfrig.compress.pvcluster", "btfrig.compress.pvpca"),

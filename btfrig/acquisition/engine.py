@@ -107,21 +107,12 @@ class RigHandles:
     close: Callable[[], None] = lambda: None
 
 
-#: Fallback classification by class name, for device errors without a ``kind`` class attribute.
-#: TODO(issue 14, merge): remove once every DeviceError subclass carries ``kind`` (the ``devices`` work).
-_KIND_BY_CLASS_NAME = {"DeviceTimeout": "timeout", "DeviceFault": "device_fault", "CaptureFailed": "capture_failed",
-                       "DiskFull": "disk_full", "LimitError": "limit"}
-
-
 def _fault_kind(exc: BaseException) -> str:
-    """The journal's fault ``kind`` of ``exc``: its class's ``kind`` attribute (the DeviceError family), else
-    the name-based fallback, else ``"device_error"``. A generic ``"device_error"`` inherited from the base
-    class still consults the fallback, so a subclass not yet given its own ``kind`` (e.g. the camera's
-    ``DiskFull``, which must stay ``"disk_full"``: the engine never retries it) keeps its classification."""
+    """The journal's fault ``kind`` of ``exc``: the ``kind`` class attribute of the DeviceError family
+    (``timeout``, ``device_fault``, ``capture_failed``, ``disk_full``, ``limit``, ``device_error``);
+    ``"device_error"`` for anything else."""
     kind = getattr(exc, "kind", None)
-    if isinstance(kind, str) and kind and kind != "device_error":
-        return kind
-    return _KIND_BY_CLASS_NAME.get(type(exc).__name__, "device_error")
+    return kind if isinstance(kind, str) and kind else "device_error"
 
 
 def _check_frame(path) -> None:

@@ -66,7 +66,7 @@ def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
     The sampling (``view_dir``, ``light_dir``: sample-local unit vectors) comes from
     ``encoded.params``. Returns the path.
     """
-    from btfrig import __version__  # noqa: PLC0415
+    from btfrig._version import __version__  # noqa: PLC0415
 
     path = Path(path)
     params = dict(encoded.params)

@@ -176,3 +176,30 @@ def test_export_refuses_a_btf_of_zeros(tmp_path, capsys):
     assert main(["export", str(tmp_path / "z.btfz"), "--components", "2", "-o", str(out)]) == 1
     _one_line_error(capsys, "zero everywhere")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("method, flag, value, takes", [
+    ("fullpca", "--transform", "log", "it takes --components, --dtype, --error-target"),
+    ("clusterpca", "--error-target", "0.01", "it takes --clusters, --components, --dtype"),
+    ("dfmf", "--error-target", "0.01", "it takes --components, --dtype"),
+    ("pvpca", "--clusters", "4", "it takes --components, --dtype, --error-target, --transform"),
+])
+def test_compress_refuses_a_flag_the_method_does_not_take(run_dir, tmp_path, capsys, method, flag, value, takes):
+    out = tmp_path / "x.btfz"
+    assert main(["compress", str(run_dir), "--method", method, flag, value, "-o", str(out)]) == 1
+    _one_line_error(capsys, f"{flag}: --method {method} does not take it ({takes})")
+    assert not out.exists()
+
+
+def test_compress_refuses_an_unknown_method(run_dir, tmp_path, capsys):
+    assert main(["compress", str(run_dir), "--method", "pvpac", "-o", str(tmp_path / "x.btfz")]) == 1
+    _one_line_error(capsys, "unknown compression method 'pvpac' (one of ['clusterpca', 'dfmf', 'fullpca'")
+
+
+@pytest.mark.parametrize("argv", [["inspect", "/nonexistent.btfz"], ["inspect", "/nonexistent.btf"],
+                                  ["export", "/nonexistent.btfz", "-o", "{tmp}/x.btf"],
+                                  ["compress", "/nonexistent-run", "-o", "{tmp}/x.btfz"]])
+def test_a_missing_input_is_one_line(tmp_path, capsys, argv):
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    assert main(argv) == 1
+    _one_line_error(capsys, "/nonexistent")

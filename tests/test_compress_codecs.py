@@ -1,10 +1,14 @@
-"""Every codec in the registry: round trip, texels == texture, storage dtypes, numerical stability."""
+"""Every codec in the registry: round trip, texels == texture, storage dtypes, numerical stability;
+the registry itself: checked options, no import cycle."""
+
+import ast
 
 import numpy as np
 import pytest
 
 from btfrig.compress import codecs
-from btfrig.compress.codecs import METHODS, decoder, encode, quantize, dequantize
+from btfrig.compress.codecs import BTF_ENCODING_METHODS, codec_options, decoder, encode, quantize, dequantize
+from btfrig.errors import ConfigError
 from compress_helpers import psnr, small_btf
 
 OPTS = {"pvpca": {"components": 6}, "fullpca": {"components": 12}, "clusterpca": {"components": 4, "clusters": 4},
@@ -19,7 +23,34 @@ def decode_all(dec, shape):
 
 
 def test_registry_lists_all_codecs():
-    assert set(OPTS) <= set(METHODS)
+    assert set(OPTS) == set(BTF_ENCODING_METHODS)
+    assert all(cls.name == name for name, cls in BTF_ENCODING_METHODS.items())
+
+
+def test_every_codec_takes_the_common_options():
+    for method in BTF_ENCODING_METHODS:
+        assert {"components", "dtype"} <= set(codec_options(method)), method
+
+
+@pytest.mark.parametrize("method", sorted(OPTS))
+def test_an_option_the_codec_does_not_take_is_refused(method):
+    x, d = small_btf()
+    with pytest.raises(ConfigError) as info:
+        encode(x, method=method, view_dir=d, light_dir=d, componets=4)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert f"compression method {method!r} takes no option 'componets'" in msg
+    assert f"(its options: {', '.join(codec_options(method))})" in msg
+    assert msg.endswith("did you mean 'components'?")
+
+
+def test_an_option_of_another_codec_is_refused():
+    x, d = small_btf()
+    with pytest.raises(ConfigError, match=r"^compression method 'fullpca' takes no option 'transform' \(its options: "
+                                          r"components, dtype, error_target, out_of_core\)$"):
+        encode(x, method="fullpca", view_dir=d, light_dir=d, transform="log")
+    with pytest.raises(ConfigError, match="'pvpca' takes no option 'clusters'"):
+        encode(x, method="pvpca", view_dir=d, light_dir=d, clusters=4)
 
 
 @pytest.mark.parametrize("method", sorted(OPTS))
@@ -51,7 +82,7 @@ def test_more_components_less_error(method):
 
 def test_unknown_method_refused():
     x, d = small_btf()
-    with pytest.raises(ValueError, match="unknown compression method 'nope'"):
+    with pytest.raises(ConfigError, match="unknown compression method 'nope'"):
         encode(x, method="nope", view_dir=d, light_dir=d)
 
 
@@ -112,7 +143,8 @@ def test_rank_deficient_slots(method):
 @pytest.mark.parametrize("method", sorted(OPTS))
 def test_one_view_one_light_one_texel(method):
     y = np.full((1, 1, 1, 1, 3), 0.25, np.float32)
-    enc = encode(y, method=method, view_dir=[[0, 0, 1]], light_dir=[[0, 0, 1]], components=5, clusters=3)
+    opts = {"components": 5, **({"clusters": 3} if "clusters" in codec_options(method) else {})}
+    enc = encode(y, method=method, view_dir=[[0, 0, 1]], light_dir=[[0, 0, 1]], **opts)
     rec = decoder(enc).texture(0, 0)
     np.testing.assert_allclose(rec, y[0, 0], rtol=2e-3)
 
@@ -156,3 +188,49 @@ def test_shots_not_ok_are_filled_from_the_nearest_light(tmp_path):
     nearest = int(np.argmax(np.where(np.arange(len(d)) == 5, -2, d @ d[5])))
     np.testing.assert_array_equal(slot[5], x[2, nearest])
     np.testing.assert_array_equal(slot[4], x[2, 4])
+
+
+def compress_import_cycles(package_dir=None) -> list[list[str]]:
+    """Import cycles among the non-command modules of ``btfrig.compress`` (every import counts, lazy ones too)."""
+    from test_layering import PACKAGE, imports_of, module_name
+
+    package_dir = package_dir or PACKAGE
+    graph = {}
+    for path in sorted((package_dir / "compress").glob("*.py")):
+        mod = module_name(path, package_dir)
+        if mod.endswith(".cli"):
+            continue
+        graph[mod] = {t for t, _ in imports_of(path, mod) if t.startswith("btfrig.compress.")}
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):  # from btfrig.compress import pvpca
+            if isinstance(node, ast.ImportFrom) and node.module == "btfrig.compress":
+                graph[mod] |= {f"btfrig.compress.{a.name}" for a in node.names
+                               if (package_dir / "compress" / f"{a.name}.py").exists()}
+    cycles, state = [], {}
+
+    def visit(m, stack):
+        state[m] = "open"
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == "open":
+                cycles.append(stack[stack.index(n):] + [n])
+            elif n in graph and n not in state:
+                visit(n, stack + [n])
+        state[m] = "done"
+
+    for m in graph:
+        if m not in state:
+            visit(m, [m])
+    return cycles
+
+
+def test_compress_imports_are_acyclic():
+    assert compress_import_cycles() == []
+
+
+def test_a_planted_cycle_is_found(tmp_path):
+    comp = tmp_path / "btfrig" / "compress"
+    comp.mkdir(parents=True)
+    (comp / "codecbase.py").write_text("def f():\n    from btfrig.compress.codecs import encode\n")
+    (comp / "codecs.py").write_text("from btfrig.compress import pvpca\n")
+    (comp / "pvpca.py").write_text("from btfrig.compress.codecbase import f\n")
+    assert compress_import_cycles(tmp_path / "btfrig") == [
+        ["btfrig.compress.codecbase", "btfrig.compress.codecs", "btfrig.compress.pvpca", "btfrig.compress.codecbase"]]

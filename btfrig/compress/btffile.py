@@ -24,9 +24,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded, decoder
+from btfrig.compress.codecbase import Encoded
+from btfrig.compress.codecs import decoder
+from btfrig.errors import FileFormatError, MissingInputError
 from btfrig.fileio import atomic_write
-from btfrig.errors import FileFormatError
 
 if TYPE_CHECKING:
     from btfrig.compress.evaluate import BTF
@@ -48,7 +49,7 @@ class BTFFileError(FileFormatError):
     """A BTF file is damaged, truncated or not a BTF file (message: one line naming the file)."""
 
 
-class MissingFileError(BTFFileError, FileNotFoundError):
+class MissingFileError(BTFFileError, MissingInputError):
     """The BTF file does not exist."""
 
 

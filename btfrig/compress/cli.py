@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.errors import ConfigError, DiskFullError, FileFormatError, OutputExistsError, UnusableOutputError
+from btfrig.errors import (ConfigError, DiskFullError, FileFormatError, MissingInputError, OutputExistsError,
+                           UnusableOutputError)
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +32,7 @@ def resolve_stack(path) -> Path:
     if (p / "normtextures.zarr").exists():
         return p / "normtextures.zarr"
     if not p.exists():
-        raise FileNotFoundError(f"{p}: no such stack or run directory")
+        raise MissingInputError(f"{p}: no such stack or run directory")
     return p
 
 
@@ -93,6 +94,25 @@ def check_usable(stack, name) -> None:
                                   f"({len(empty)} of {ok.shape[0]}); remeasure those views (btfrig resume) first")
 
 
+#: The codec options ``btfrig compress`` has a flag for.
+_CODEC_FLAGS = ("components", "error_target", "dtype", "transform", "clusters")
+
+
+def _flag(option: str) -> str:
+    return "--" + option.replace("_", "-")
+
+
+def _codec_flags(method: str, opts: dict) -> None:
+    """Refuse a ``btfrig compress`` option that codec ``method`` does not take, naming the flags it does."""
+    from btfrig.compress.codecs import codec_options  # noqa: PLC0415
+
+    takes = codec_options(method)  # an unknown method is a ConfigError naming the known ones
+    for name in opts:
+        if name not in takes:
+            flags = ", ".join(_flag(o) for o in takes if o in _CODEC_FLAGS)
+            raise ConfigError(f"{_flag(name)}: --method {method} does not take it (it takes {flags})")
+
+
 def cmd_compress(args) -> int:
     from btfrig.compress.btffile import save_btf  # noqa: PLC0415
     from btfrig.compress.codecs import encode, raw_nbytes  # noqa: PLC0415
@@ -102,11 +122,6 @@ def cmd_compress(args) -> int:
     components = _positive(args.components, "--components")
     if args.clusters is not None:
         _positive(args.clusters, "--clusters")
-    out = check_output(args.output, "btfz")
-    path = resolve_stack(args.stack)
-    stack = open_stack(path, require_complete=not args.allow_incomplete)
-    clean_stale_temporaries(out.parent, out.name)
-    check_usable(stack, path)
     opts = {"components": components, "dtype": args.dtype}
     if args.error_target is not None:
         if not args.error_target > 0:
@@ -116,6 +131,12 @@ def cmd_compress(args) -> int:
         opts["transform"] = args.transform
     if args.clusters:
         opts["clusters"] = args.clusters
+    _codec_flags(args.method, opts)
+    out = check_output(args.output, "btfz")
+    path = resolve_stack(args.stack)
+    stack = open_stack(path, require_complete=not args.allow_incomplete)
+    clean_stale_temporaries(out.parent, out.name)
+    check_usable(stack, path)
     t0 = time.perf_counter()
     enc = encode(stack, method=args.method, **opts)
     with writing(out):

@@ -18,7 +18,8 @@ import logging
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded, load, register_codec, store, texel_index
+from btfrig.compress.codecbase import Encoded, load, store, texel_index
+from btfrig.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -83,18 +84,18 @@ def local_pca(X, *, clusters, components, iterations=8, seed=0):
     return labels.astype(np.int32), means, bases, weights.astype(np.float32)
 
 
-@register_codec("clusterpca")
 class ClusterPCA:
     """Per-cluster PCA codec. Options: ``clusters`` (32), ``components`` per cluster (8), ``dtype``."""
 
+    name = "clusterpca"
+
     max_values = 400 * 2**20
 
-    def encode(self, src, *, components=8, clusters=32, iterations=8, dtype="float16", seed=0,
-               **_ignored) -> Encoded:
+    def encode(self, src, *, components=8, clusters=32, iterations=8, dtype="float16", seed=0) -> Encoded:
         V, L, H, W = src.V, src.L, src.H, src.W
         N, D = H * W, V * L * 3
         if N * D > self.max_values:
-            raise ValueError(f"{src.name}: clusterpca holds the ABRDF matrix in memory; {N} texels x {D} "
+            raise ConfigError(f"{src.name}: clusterpca holds the ABRDF matrix in memory; {N} texels x {D} "
                              f"values is above its limit of {self.max_values} (use a smaller stack)")
         X = np.empty((N, D), np.float32)
         for v in range(V):

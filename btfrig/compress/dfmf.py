@@ -21,8 +21,9 @@ import logging
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded, register_codec, texel_index
+from btfrig.compress.codecbase import Encoded, texel_index
 from btfrig.compress.fullpca import IN_MEMORY_LIMIT, truncated_svd
+from btfrig.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -60,25 +61,26 @@ def model11_to_rgb(c, *, clamp: bool = False):
     return np.clip(rgb, 0.0, 1.0) if clamp else rgb
 
 
-@register_codec("dfmf")
 class DFMF:
     """DFMF codec. Options: ``components`` (per channel, int or 3 ints), ``dtype``, ``out_of_core``,
     ``colour_model`` (11: log-luminance, the default; 0: linear RGB), ``rgb_scale`` (model 11: None =
     the data maximum when above 1, or a fixed divisor; 1 keeps values as they are and lets readers clip
     highlights above 1)."""
 
-    def encode(self, src, *, components=16, error_target=None, dtype="float16", out_of_core=None,
-               colour_model=11, rgb_scale=None, **_ignored) -> Encoded:
+    name = "dfmf"
+
+    def encode(self, src, *, components=16, dtype="float16", out_of_core=None,
+               colour_model=11, rgb_scale=None) -> Encoded:
         V, L, H, W = src.V, src.L, src.H, src.W
-        ks = [int(components)] * 3 if np.isscalar(components) else [int(k) for k in components]
+        ks = [int(components)] * 3 if np.ndim(components) == 0 else [int(k) for k in components]
         if len(ks) != 3 or min(ks) < 1:
-            raise ValueError(f"dfmf: components must be one positive int or three, not {components!r}")
+            raise ConfigError(f"dfmf: components must be one positive int or three, not {components!r}")
         if colour_model not in COLOUR_MODELS:
-            raise ValueError(f"dfmf: colour_model must be one of {COLOUR_MODELS}, not {colour_model!r}")
+            raise ConfigError(f"dfmf: colour_model must be one of {COLOUR_MODELS}, not {colour_model!r}")
         to_channels = _linear if colour_model == 0 else rgb_to_model11
         if rgb_scale is not None and not (np.isfinite(rgb_scale) and rgb_scale > 0
                                           and (colour_model == 11 or rgb_scale == 1)):
-            raise ValueError(f"dfmf: rgb_scale {rgb_scale!r} must be a positive number (1 for colour model 0)")
+            raise ConfigError(f"dfmf: rgb_scale {rgb_scale!r} must be a positive number (1 for colour model 0)")
         fixed = colour_model == 0 or rgb_scale is not None
         if out_of_core is None:
             out_of_core = V * L * H * W * 3 > IN_MEMORY_LIMIT
@@ -96,7 +98,7 @@ class DFMF:
                     scale = max(scale, float(c11[v].max()))
             for v in range(V):
                 c11[v] = to_channels(c11[v] / scale)
-        arrays = {}
+        arrays: dict[str, np.ndarray] = {}
         for ch in range(3):
             X = c11[..., ch].reshape(V * L, H * W)
             _, US, Vt = truncated_svd(X, components=ks[ch], error_target=None, center=False,
@@ -106,7 +108,7 @@ class DFMF:
             U = US / np.where(S > 0, S, 1)
             SxV = Vt.T * S
             if dtype == "float16" and (np.abs(SxV).max(initial=0) > 6e4 or np.abs(U).max(initial=0) > 6e4):
-                raise ValueError("dfmf: factors overflow float16; use dtype='float32'")
+                raise ConfigError("dfmf: factors overflow float16; use dtype='float32'")
             sd = np.float16 if dtype == "float16" else np.float32
             arrays[f"u{ch}"] = U.astype(sd)
             arrays[f"s{ch}"] = S.astype(np.float32)

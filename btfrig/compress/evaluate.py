@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import ConvexHull, Delaunay
 
-from btfrig.compress.codecs import Encoded, blas_threads, decoder
+from btfrig.compress.codecbase import Encoded, blas_threads
+from btfrig.compress.codecs import decoder
 from btfrig.errors import BtfrigError, FileFormatError
 from btfrig.frames import dir_from_angles
 
@@ -91,10 +92,10 @@ def check_directions(d: ArrayLike, what: str) -> np.ndarray:
 def _unit(d, what):
     d = np.asarray(d, np.float64)
     if d.shape[-1] != 3:
-        raise ValueError(f"{what}: expected 3-vectors, got shape {d.shape}")
+        raise QueryError(f"{what}: expected 3-vectors, got shape {d.shape}")
     n = np.linalg.norm(d, axis=-1, keepdims=True)
     if not np.all(np.isfinite(d)) or np.any(n == 0):
-        raise ValueError(f"{what}: directions must be finite and non-zero")
+        raise QueryError(f"{what}: directions must be finite and non-zero")
     return d / n
 
 
@@ -118,7 +119,7 @@ class _Interpolator:
         """Indices (N, k) into the measured directions and weights (N, k) summing to 1."""
         q = _unit(q, "query directions").reshape(-1, 3)
         if method not in INTERPOLATIONS:
-            raise ValueError(f"interp must be one of {INTERPOLATIONS}, not {method!r}")
+            raise QueryError(f"interp must be one of {INTERPOLATIONS}, not {method!r}")
         cosang = q @ self.dirs.T  # only compared (argmax/argsort); no clip needed
         if method == "nearest" or self.M == 1:
             return np.argmax(cosang, axis=1)[:, None], np.ones((len(q), 1))

@@ -18,9 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.compress.codecs import DecodedSource, Encoded, decoder, encode
+from btfrig.compress.codecbase import Encoded
+from btfrig.compress.codecs import decoder, encode
+from btfrig.compress.dfmf import DFMF
+from btfrig.compress.source import DecodedSource
 from btfrig.compress.ubo2014 import write_ubo2014
-from btfrig.errors import UnusableOutputError
+from btfrig.errors import ConfigError, UnusableOutputError
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +47,8 @@ def reader_psnr(btf, enc: Encoded) -> float:
     """PSNR (dB) of ``enc`` decoded as a public UBO2014 reader returns it (times ``rgb_scale``, 1 in
     exported files) against ``btf``'s clamped decode, over every measured shot; peak = the source maximum."""
     dec = decoder(enc)
+    if not isinstance(dec, DFMF.Decoder):
+        raise ValueError(f"reader_psnr: needs a 'dfmf' encoding, not {enc.method!r}")
     V, L = btf.shape[:2]
     sse, n, peak = 0.0, 0, 0.0
     for v in range(V):
@@ -89,7 +94,7 @@ def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: i
     """
     model = str(colour_model)
     if model not in COLOUR_MODEL_CHOICES:
-        raise ValueError(f"colour model must be one of {COLOUR_MODEL_CHOICES}, not {colour_model!r}")
+        raise ConfigError(f"colour model must be one of {COLOUR_MODEL_CHOICES}, not {colour_model!r}")
     models = [0, 11] if model == "auto" else [int(model)]
     tried = {}
     for m in models:

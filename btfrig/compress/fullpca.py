@@ -14,7 +14,7 @@ import logging
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded, choose_components, load, register_codec, store, texel_index
+from btfrig.compress.codecbase import Encoded, choose_components, load, store, texel_index
 
 log = logging.getLogger(__name__)
 
@@ -119,12 +119,12 @@ def truncated_svd(X, *, components, error_target=None, center=True, out_of_core=
             Vt[:kk].astype(np.float32))
 
 
-@register_codec("fullpca")
 class FullPCA:
     """Full-matrix PCA codec (see module docstring). Options as :class:`PerViewPCA`, plus ``out_of_core``."""
 
-    def encode(self, src, *, components=16, error_target=None, dtype="float16", out_of_core=None,
-               **_ignored) -> Encoded:
+    name = "fullpca"
+
+    def encode(self, src, *, components=16, error_target=None, dtype="float16", out_of_core=None) -> Encoded:
         V, L, H, W = src.V, src.L, src.H, src.W
         if out_of_core or (out_of_core is None and V * L * H * W * 3 > IN_MEMORY_LIMIT):
             src.check_finite()
@@ -133,7 +133,7 @@ class FullPCA:
             X = np.concatenate([src.view_slot(v).reshape(L, -1) for v in range(V)])
         mean, US, Vt = truncated_svd(X, components=components, error_target=error_target, center=True,
                                      out_of_core=out_of_core)
-        arrays = {}
+        arrays: dict[str, np.ndarray] = {}
         store(arrays, "mean", mean, dtype)
         store(arrays, "comps", Vt, dtype, axis=1)
         store(arrays, "weights", US, dtype, axis=0)

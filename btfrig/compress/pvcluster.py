@@ -20,20 +20,21 @@ import logging
 import numpy as np
 
 from btfrig.compress.clusterpca import local_pca
-from btfrig.compress.codecs import Encoded, load, register_codec, store, texel_index
+from btfrig.compress.codecbase import Encoded, load, store, texel_index
 
 log = logging.getLogger(__name__)
 
 __all__ = ["PerViewClusterPCA"]
 
 
-@register_codec("pvcluster")
 class PerViewClusterPCA:
     """Options: ``clusters`` per slot (32), ``components`` per cluster (4), ``iterations`` (6),
     ``dtype`` of means and bases, ``weight_dtype`` of the per-texel weights ("int8" default)."""
 
+    name = "pvcluster"
+
     def encode(self, src, *, components=4, clusters=32, iterations=6, dtype="float16",
-               weight_dtype="int8", seed=0, **_ignored) -> Encoded:
+               weight_dtype="int8", seed=0) -> Encoded:
         V, L, H, W = src.V, src.L, src.H, src.W
         N, D = H * W, L * 3
         K = int(min(clusters, N))

@@ -23,7 +23,8 @@ import logging
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded, choose_components, load, quantize, register_codec, store, texel_index
+from btfrig.compress.codecbase import Encoded, choose_components, load, quantize, store, texel_index
+from btfrig.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +100,8 @@ def pack_slots(shape, slots, *, dtype="float16", transform="linear", components=
     which computes the slots on workers.
     """
     V, L, H, W = shape
-    means, comps, weights, ncomp, cs, ws = [], [], [], [], [], []
+    means, comps, weights, cs, ws = [], [], [], [], []
+    ncomp: list[int] = []
     for m, C, Wt in slots:
         qc, sc = quantize(C, dtype, axis=1)
         qw, sw = quantize(Wt, dtype, axis=0)
@@ -111,28 +113,28 @@ def pack_slots(shape, slots, *, dtype="float16", transform="linear", components=
         ncomp.append(len(C))
     if len(ncomp) != V:
         raise ValueError(f"pvpca: {len(ncomp)} slots for {V} views")
-    ncomp = np.asarray(ncomp, np.int32)
-    arrays = {"ncomp": ncomp}
+    counts = np.asarray(ncomp, np.int32)
+    arrays = {"ncomp": counts}
     store(arrays, "mean", np.stack(means), dtype, axis=1)
     arrays["comps"] = np.concatenate(comps)
     arrays["weights"] = np.concatenate(weights, axis=1)
     if dtype != "float32":
         arrays["comps.scale"] = np.concatenate(cs).reshape(-1, 1)
         arrays["weights.scale"] = np.concatenate(ws, axis=1).reshape(1, -1)
-    log.info("pvpca: %d slots, components per slot %d..%d", V, ncomp.min(), ncomp.max())
+    log.info("pvpca: %d slots, components per slot %d..%d", V, counts.min(), counts.max())
     return Encoded("pvpca", (V, L, H, W), arrays,
                    {"dtype": dtype, "transform": transform, "components": components,
                     "error_target": error_target})
 
 
-@register_codec("pvpca")
 class PerViewPCA:
     """Per-view PCA codec (see module docstring)."""
 
-    def encode(self, src, *, components=16, error_target=None, dtype="float16", transform="linear",
-               **_ignored) -> Encoded:
+    name = "pvpca"
+
+    def encode(self, src, *, components=16, error_target=None, dtype="float16", transform="linear") -> Encoded:
         if transform not in ("linear", "log"):
-            raise ValueError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
+            raise ConfigError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
         V, L, H, W = src.V, src.L, src.H, src.W
 
         def slots():
@@ -162,7 +164,7 @@ class PerViewPCA:
             # a texel-major copy (H*W, components, 3), built on first use, so that one query
             # reads one contiguous run
             self.comps = C.reshape(-1, H * W, 3)
-            self._comps_t = None
+            self._comps_t: np.ndarray | None = None
             sc = a.get("comps.scale")
             self.cscale = np.ones(len(C), np.float32) if sc is None else np.asarray(sc, np.float32).reshape(-1)
             self.weights = load(a, "weights") * self.cscale[None, :]
@@ -193,5 +195,6 @@ class PerViewPCA:
                 w = np.where(mask, self.weights[l[:, None], idx], 0.0)
                 if self._comps_t is None:
                     self._comps_t = np.ascontiguousarray(self.comps.transpose(1, 0, 2))
-                out = out + np.einsum("nk,nkc->nc", w, self._comps_t[t[:, None], idx].astype(np.float32))
+                comps_t = self._comps_t
+                out = out + np.einsum("nk,nkc->nc", w, comps_t[t[:, None], idx].astype(np.float32))
             return self._out(out).astype(np.float32)

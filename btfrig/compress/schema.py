@@ -8,10 +8,10 @@ __all__ = ["COMPRESS_SECTION"]
 
 
 def _check(data, fail):
-    from btfrig.compress.codecs import METHODS  # noqa: PLC0415
+    from btfrig.compress.codecs import BTF_ENCODING_METHODS  # noqa: PLC0415
 
-    if data["method"] not in METHODS:
-        fail("method", f"unknown method {data['method']!r} (one of {sorted(METHODS)})")
+    if data["method"] not in BTF_ENCODING_METHODS:
+        fail("method", f"unknown method {data['method']!r} (one of {sorted(BTF_ENCODING_METHODS)})")
 
 
 COMPRESS_SECTION = Section({

@@ -190,9 +190,9 @@ def write_synthetic_stack(path, *, resolution: int = 64, sampling: str = "h2", d
     for v, vd in enumerate(dirs):
         imgs = mat.render_view(vd, dirs)
         # one zarr call per view slot (81 chunks) instead of 81 write_shot calls
-        stack.group["normtex"][v] = imgs.astype(stack.group["normtex"].dtype)
-        stack.group["valid"][v] = True
-    stack.group["shot_ok"][...] = True
+        stack.normtex[v] = imgs.astype(stack.normtex.dtype)
+        stack.valid[v] = True
+    stack.shot_ok[...] = True
     finalize_stack(stack, material="woven (synthetic)")
     log.info("wrote synthetic woven stack %s (%d texels)", path, resolution)
     return stack

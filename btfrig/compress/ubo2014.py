@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.compress.codecs import Encoded
+from btfrig.compress.codecbase import Encoded
 from btfrig.compress.dfmf import COLOUR_MODELS
 from btfrig.errors import FileFormatError
 from btfrig.fileio import atomic_write
@@ -70,7 +70,7 @@ def write_ubo2014(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
         raise ValueError(f"{path}: UBO2014 export needs a 'dfmf' encoding, not {encoded.method!r}")
     V, L, H, W = encoded.shape
     if V != L:
-        raise ValueError(f"{path}: UBO2014 readers need as many views as lights (have {V} x {L})")
+        raise FileFormatError(f"{path}: UBO2014 readers need as many views as lights (have {V} x {L})")
     meta = dict(meta or {})
     p = encoded.params
     scale = float(p.get("rgb_scale", 1.0))
@@ -214,6 +214,7 @@ def parse_ubo2014(data: bytes, name: str = "UBO2014 data") -> tuple[Encoded, dic
         ang = np.frombuffer(r.take(8 * L, f"light list of view {v}"), "<f4").reshape(L, 2)
         lights = ang if lights is None else lights
         views.append((t, ph))
+    assert L is not None and lights is not None  # V >= 1 views were read above
     W, H = r.unpack("II", "width and height")
     if rotations:
         (nrot,) = r.unpack("I", "rotation count")

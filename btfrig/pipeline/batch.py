@@ -267,9 +267,11 @@ def _compress_runs(client, states, *, codec, components, transform, progress_str
             if codec == "pvpca":
                 enc = assemble_pvpca(stack, st["work"], components=components, transform=transform)
             else:
-                from btfrig.compress.codecs import encode
+                from btfrig.compress.codecs import codec_options, encode
 
-                enc = encode(stack, method=codec, components=components, out_of_core=True)
+                # Dask out of core where the codec can (fullpca, dfmf); the others hold the stack in memory
+                ooc = {"out_of_core": True} if "out_of_core" in codec_options(codec) else {}
+                enc = encode(stack, method=codec, components=components, **ooc)
                 if codec != "pvpca":
                     prog.advance()
             name = write_compressed(enc, st["run"].path, stem=f"sample.{codec}", attrs=stack.attrs)
@@ -298,8 +300,10 @@ def run_batch(runs, *, scheduler=None, workers=None, memory_limit="1.5GiB", proc
         ``pvpca`` is split by view slot; other registered codecs run through
         ``btfrig.compress.codecs.encode`` (``fullpca`` as a Dask array computation).
     """
+    from btfrig.compress.codecs import validate_method
     from btfrig.runformat import read_run
 
+    validate_method(codec)  # before hours of postprocessing, not after
     proc = shotwork.get_processor(processor, **(processor_options or {}))
     t0 = time.monotonic()
     outcomes, states = [], []

@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_SETTINGS", "codec_trade", "stack_errors"]
 
-#: (method, options) rows of the default table; a method not registered is skipped.
+#: (method, options) rows of the default table.
 DEFAULT_SETTINGS = (
     ("pvpca", {"components": 4}), ("pvpca", {"components": 8}), ("pvpca", {"components": 16}),
     ("fullpca", {"components": 16}), ("fullpca", {"components": 64}),
@@ -55,13 +55,12 @@ def codec_trade(stack_path, *, out=None, settings=DEFAULT_SETTINGS) -> list[dict
     from btfrig.compress import codecs
     from btfrig.stackformat import open_stack
 
+    for method, opts in settings:  # a typo in the table is refused before hours of encoding
+        codecs.check_options(method, opts)
     src = codecs.as_source(open_stack(stack_path))
     raw = codecs.raw_nbytes((src.V, src.L, src.H, src.W), 2)
     rows = []
     for method, opts in settings:
-        if method not in codecs.METHODS:
-            log.info("codec %s not registered; skipped", method)
-            continue
         t = time.perf_counter()
         try:
             enc = codecs.encode(src, method=method, **opts)

@@ -1,0 +1,140 @@
+"""The codecs' input adapter: uniform read access to a normtexture stack or an in-memory array.
+
+A :class:`Source` holds V view slots x L lights x H x W texels x RGB (reflectance factor, linear)
+with the nominal unit view and light directions (sample-local frame, z up); ``view_slot(v)``
+returns one slot as float32 (L, H, W, 3) and refuses NaN/Inf, naming the shot.
+:class:`DecodedSource` reads through a decoder instead (transcoding, e.g. to DFMF for export).
+
+Imports nothing from btfrig.compress: every codec may import it.
+"""
+
+from __future__ import annotations
+
+import logging
+import numpy as np
+
+from btfrig.errors import FileFormatError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Source", "DecodedSource", "as_source"]
+
+
+class Source:
+    """Uniform read access to a stack or an in-memory array (V, L, H, W, 3).
+
+    ``view_slot(v)`` returns float32 (L, H, W, 3) and refuses NaN/Inf, naming the shot.
+    """
+
+    def __init__(self, *, data=None, stack=None, view_dir=None, light_dir=None, name="array",
+                 attrs=None):
+        self.stack = stack
+        self.data = data
+        if stack is not None:
+            self.shape5 = tuple(stack.normtex.shape)
+            self.view_dir = np.asarray(stack.nominal_view_dir, np.float64)
+            self.light_dir = np.asarray(stack.nominal_light_dir, np.float64)
+            self.name = str(stack.path)
+            self.attrs = stack.attrs
+        else:
+            data = np.asarray(data)
+            if data.ndim != 5 or data.shape[-1] != 3:
+                raise ValueError(f"{name}: expected an array (V, L, H, W, 3), got shape {data.shape}")
+            self.shape5 = data.shape
+            V, L = data.shape[:2]
+            self.view_dir = _dirs(view_dir, V, f"{name}: view_dir")
+            self.light_dir = _dirs(light_dir, L, f"{name}: light_dir")
+            self.name = name
+            self.attrs = dict(attrs or {})
+        self.V, self.L, self.H, self.W, _ = self.shape5
+        if min(self.shape5) < 1:
+            raise (ValueError if stack is None else FileFormatError)(f"{self.name}: empty stack {self.shape5}")
+
+    def view_slot(self, v: int) -> np.ndarray:
+        x = (self.stack.view_slot(v) if self.stack is not None
+             else np.asarray(self.data[v], dtype=np.float32))
+        if self.stack is not None:
+            x = self._fill_missing(v, x)
+        if not np.all(np.isfinite(x)):
+            bad = np.flatnonzero(~np.isfinite(x).reshape(self.L, -1).all(axis=1))[0]
+            # in a stack file this is damage the user can act on; in an array, the caller's bug
+            error = ValueError if self.stack is None else FileFormatError
+            raise error(f"{self.name}: shot (view {v}, light {bad}) has NaN/Inf texels")
+        return x
+
+    def _fill_missing(self, v, x):
+        """Shots not ok (flagged or missing: zeros in the stack) take the image of the nearest ok light.
+
+        Encoding them as black would spend components on holes; the nearest measured light is
+        what the renderer's interpolation would show there anyway.
+        """
+        if not hasattr(self, "_ok"):
+            self._ok = np.asarray(self.stack.shot_ok[...], bool)
+        ok = self._ok[v]
+        if ok.all() or not ok.any():
+            if not ok.any():
+                log.warning("%s: view slot %d has no usable shot", self.name, v)
+            return x
+        cos = self.light_dir @ self.light_dir[ok].T
+        src = np.flatnonzero(ok)[np.argmax(cos, axis=1)]
+        bad = np.flatnonzero(~ok)
+        log.info("%s: view slot %d: %d shots not ok, filled from the nearest ok light", self.name, v, len(bad))
+        x[bad] = x[src[bad]]
+        return x
+
+    def dask(self):
+        """The stack as a lazy float32 dask array (V, L, H, W, 3), one chunk per view slot."""
+        import dask.array as da  # noqa: PLC0415
+
+        if self.data is not None:
+            arr = da.from_array(np.asarray(self.data), chunks=(1, self.L, self.H, self.W, 3))
+        else:  # a zarr stack (through view_slot: checks, missing shots) or a decoder: one slot per chunk
+            import dask  # noqa: PLC0415
+
+            slots = [da.from_delayed(dask.delayed(self.view_slot)(v), (self.L, self.H, self.W, 3), np.float32)
+                     for v in range(self.V)]
+            arr = da.stack(slots)
+        return arr.astype(np.float32)
+
+    def check_finite(self) -> None:
+        for v in range(self.V):
+            self.view_slot(v)
+
+
+class DecodedSource(Source):
+    """A :class:`Source` whose view slots are reconstructed by a decoder (for transcoding).
+
+    ``dec`` is a decoder (``dec.texture(v, l)``, ``dec.shape``) or a function ``(v, l) -> (H, W, 3)``
+    with ``shape`` given (e.g. ``BTF.slot_texture``, which clamps at zero).
+    """
+
+    def __init__(self, dec, *, view_dir, light_dir, name="decoded", attrs=None, shape=None):
+        self.stack, self.data = None, None
+        self.texture = dec if callable(dec) else dec.texture
+        shape = tuple(shape if shape is not None else dec.shape)
+        self.shape5 = (*shape, 3)
+        self.V, self.L, self.H, self.W = shape
+        self.view_dir = _dirs(view_dir, self.V, f"{name}: view_dir")
+        self.light_dir = _dirs(light_dir, self.L, f"{name}: light_dir")
+        self.name, self.attrs = name, dict(attrs or {})
+
+    def view_slot(self, v: int) -> np.ndarray:
+        return np.stack([self.texture(v, l) for l in range(self.L)]).astype(np.float32)
+
+
+def _dirs(d, n, what):
+    if d is None:
+        raise ValueError(f"{what}: directions are required for an in-memory array")
+    d = np.asarray(d, np.float64).reshape(-1, 3)
+    if len(d) != n:
+        raise ValueError(f"{what}: {len(d)} directions for {n} slots")
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def as_source(x, *, view_dir=None, light_dir=None, name="array") -> Source:
+    """Wrap a :class:`~btfrig.stackformat.NormtextureStack`, a :class:`Source` or an ndarray."""
+    if isinstance(x, Source):
+        return x
+    if hasattr(x, "normtex") and hasattr(x, "view_slot"):
+        return Source(stack=x)
+    return Source(data=x, view_dir=view_dir, light_dir=light_dir, name=name)

@@ -18,7 +18,7 @@ import sys
 
 from btfrig.errors import BtfrigError
 
-# Modules that add subcommands; a module that does not exist yet is skipped.
+# Modules that add subcommands (each has ``register(subparsers)``).
 _COMMAND_MODULES = [
     "btfrig.rig.cli",  # check
     "btfrig.acquisition.cli",  # measure, resume, status
@@ -32,10 +32,6 @@ _COMMAND_MODULES = [
 EXIT_BROKEN_PIPE = 141
 
 _ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`~?([^`<]*?)(?:\s*<[^>]*>)?`")
-
-
-class CliError(BtfrigError):
-    """An error that the CLI reports as one line, without a traceback."""
 
 
 def plain_text(text: str) -> str:
@@ -88,13 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common_options(parser, default=0)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in _COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        mod.register(sub)
+        importlib.import_module(name).register(sub)
     for subparser in sub.choices.values():
         _add_common_options(subparser, default=argparse.SUPPRESS)
     return parser
@@ -136,7 +126,7 @@ def _dispatch(argv) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (BtfrigError, FileNotFoundError, ValueError) as exc:
+    except BtfrigError as exc:  # a user's mistake: one line; anything else is a bug and keeps its traceback
         print(f"btfrig {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

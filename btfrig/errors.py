@@ -1,6 +1,6 @@
 """The user-facing error family: what the ``btfrig`` command reports as one line.
 
-Every error a user can cause (a bad config, a damaged file, a run directory in the wrong state,
+Every error a user can cause (a bad config, a damaged or missing file, a run directory in the wrong state,
 an output path that must not be touched, a full disk) is a :class:`BtfrigError`. The command prints
 its message as one line and exits non-zero; anything else is a bug and keeps its traceback.
 
@@ -9,8 +9,8 @@ This module is at the bottom layer: it imports nothing from btfrig, and every pa
 
 from __future__ import annotations
 
-__all__ = ["BtfrigError", "ConfigError", "RunError", "FileFormatError", "OutputExistsError", "DiskFullError",
-           "UnusableOutputError"]
+__all__ = ["BtfrigError", "ConfigError", "RunError", "FileFormatError", "MissingInputError", "OutputExistsError",
+           "DiskFullError", "UnusableOutputError"]
 
 
 class BtfrigError(Exception):
@@ -27,6 +27,10 @@ class RunError(BtfrigError):
 
 class FileFormatError(BtfrigError, ValueError):
     """A file that is not what it claims (damaged, truncated, out of bounds); the message names the file."""
+
+
+class MissingInputError(BtfrigError, FileNotFoundError):
+    """A file or directory named as an input (on the command line, in a config) does not exist."""
 
 
 class OutputExistsError(BtfrigError, FileExistsError):

@@ -20,6 +20,7 @@ from pathlib import Path
 from btfrig.acquisition.engine import EXIT_CODES, Engine, RigHandles
 from btfrig.acquisition.plan import plan_steps, prepare_plan, settle_function
 from btfrig.acquisition.schedule import AxisModel
+from btfrig.errors import BtfrigError
 from btfrig.rig.device import DeviceError
 
 log = logging.getLogger(__name__)
@@ -27,7 +28,7 @@ log = logging.getLogger(__name__)
 __all__ = ["register", "open_rig", "measure", "resume", "run_status"]
 
 
-class AcqError(ValueError):
+class AcqError(BtfrigError, ValueError):
     """A refusal reported as one line (the CLI prints it without a traceback)."""
 
 

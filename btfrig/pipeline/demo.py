@@ -35,10 +35,10 @@ from pathlib import Path
 
 import yaml
 
+from btfrig.errors import BtfrigError, MissingInputError
 from btfrig.fileio import atomic_write_bytes
 from btfrig.pipeline.progress import Progress, fmt_duration
 from btfrig.resources import resolve, shipped_names
-from btfrig.errors import BtfrigError
 
 log = logging.getLogger(__name__)
 
@@ -220,7 +220,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
             base[k] = v
     config = resolve(config)  # the user's file, else a shipped config of that name
     if not config.exists():
-        raise FileNotFoundError(f"{config}: rig config not found (pass --config with a path or a shipped "
+        raise MissingInputError(f"{config}: rig config not found (pass --config with a path or a shipped "
                                 f"config: {', '.join(shipped_names())})")
     d = new_demo_dir(out)
     logs = d / "logs"

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.frames import angles_from_dir
-from btfrig.runformat import read_journal
 from btfrig.pipeline.plots import STATUS_FLAGGED, STATUS_MEASURED, STATUS_MISSING
+from btfrig.runformat import RunFormatError, read_journal
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +118,7 @@ def find_artefacts(run_dir, **override) -> Artefacts:
 def _sampling(records):
     start = next((r for r in records if r.get("type") == "start"), None)
     if start is None:
-        raise ValueError("journal has no start record")
+        raise RunFormatError("journal has no start record")
     s = start.get("sampling", {})
     return start, np.asarray(s["view_dirs"], np.float64), np.asarray(s["light_dirs"], np.float64)
 

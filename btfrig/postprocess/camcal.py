@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from btfrig.errors import ConfigError, FileFormatError
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chessboard_corners
 
 log = logging.getLogger(__name__)
@@ -142,7 +143,7 @@ def calibrate_camera(images, *, layout: HolderLayout = DEFAULT_HOLDER, image_siz
         K0 = np.array([[f0, 0, (size[0] - 1) / 2], [0, f0, (size[1] - 1) / 2], [0, 0, 1.0]])
         flags |= cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
     elif principal_point != "free":
-        raise ValueError(f"camera calibration: principal_point must be 'centre' or 'free', not {principal_point!r}")
+        raise ConfigError(f"camera calibration: principal_point must be 'centre' or 'free', not {principal_point!r}")
     rms, K, dist, _, _ = cv2.calibrateCamera(objs, img_pts, tuple(size), K0, None, flags=flags)
     log.info("camera calibration: %d boards, RMS reprojection %.3f px", len(img_pts), rms)
     return CameraModel(K, dist.ravel(), tuple(size), float(rms), len(img_pts))
@@ -159,4 +160,4 @@ def load_camera(path) -> CameraModel:
     try:
         return CameraModel.from_json(json.loads(Path(path).read_text()))
     except (KeyError, ValueError, TypeError) as exc:
-        raise ValueError(f"{path}: not a camera calibration ({exc})") from None
+        raise FileFormatError(f"{path}: not a camera calibration ({exc})") from None

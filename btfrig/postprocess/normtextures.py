@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from btfrig.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 __all__ = ["edge_blend", "write_preview", "encode_srgb"]
@@ -40,7 +42,7 @@ def edge_blend(texture, valid=None, *, width: int):
         return tex, val
     h, w = tex.shape[:2]
     if width > min(h, w) // 2:
-        raise ValueError(f"edge_blend: width {width} > half the texture side {min(h, w) // 2}")
+        raise ConfigError(f"edge_blend: width {width} > half the texture side {min(h, w) // 2}")
     out = tex.astype(np.float64)
     ok = val.copy()
     for axis, n in ((0, h), (1, w)):

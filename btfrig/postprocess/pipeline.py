@@ -29,6 +29,7 @@ from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.calibrate import group_shots, prepare_calibration
 from btfrig.postprocess.normtextures import edge_blend, write_preview
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
+from btfrig.runformat import RunFormatError
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def resolve_settings(config_data: dict | None = None, **overrides) -> dict:
     s.update({k: v for k, v in overrides.items() if v is not None})
     unknown = set(s) - set(DEFAULT_SETTINGS)
     if unknown:
-        raise ValueError(f"postprocess: unknown settings {sorted(unknown)}")
+        raise ConfigError(f"postprocess: unknown settings {sorted(unknown)}")
     return s
 
 
@@ -253,7 +254,7 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
     settings = resolve_settings(_cfg(run), resolution=resolution, dtype=dtype, workers=workers, **settings)
     vd, ld = run.sampling.view_dirs, run.sampling.light_dirs
     if len(vd) == 0 or len(ld) == 0:
-        raise ValueError(f"{run.path}: the start record has no sampling directions")
+        raise RunFormatError(f"{run.path}: the start record has no sampling directions")
     summ_path = summary_path(out)
     replacing = check_stack_output(out)
     _check_summary_output(summ_path)

@@ -12,6 +12,8 @@ import logging
 
 import numpy as np
 
+from btfrig.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 __all__ = ["SHAPE", "chart_reflectances", "lamp_spectrum", "camera_sensitivities", "camera_rgb",
@@ -36,7 +38,7 @@ def chart_reflectances(name: str = DEFAULT_CHART) -> np.ndarray:
     import colour
 
     if name not in colour.SDS_COLOURCHECKERS:
-        raise ValueError(f"unknown colour chart {name!r} (known: {list(colour.SDS_COLOURCHECKERS)})")
+        raise ConfigError(f"unknown colour chart {name!r} (known: {list(colour.SDS_COLOURCHECKERS)})")
     sds = colour.SDS_COLOURCHECKERS[name]
     return np.stack([sds[k].copy().align(_shape()).values for k in sds])
 
@@ -59,7 +61,7 @@ def lamp_spectrum(name="D65") -> np.ndarray:
         try:
             cct = float(str(name).rstrip("Kk"))
         except ValueError:
-            raise ValueError(f"unknown lamp spectrum {name!r} (a CIE illuminant name or a CCT in K)") from None
+            raise ConfigError(f"unknown lamp spectrum {name!r} (a CIE illuminant name or a CCT in K)") from None
         if 4000 <= cct <= 25000:
             xy = colour.temperature.CCT_to_xy_CIE_D(cct * 1.4388 / 1.4380)
             sd = colour.sd_CIE_illuminant_D_series(xy)
@@ -74,7 +76,7 @@ def camera_sensitivities(name: str = DEFAULT_CAMERA) -> np.ndarray:
     import colour
 
     if name not in colour.MSDS_CAMERA_SENSITIVITIES:
-        raise ValueError(f"unknown camera {name!r} (known: {list(colour.MSDS_CAMERA_SENSITIVITIES)})")
+        raise ConfigError(f"unknown camera {name!r} (known: {list(colour.MSDS_CAMERA_SENSITIVITIES)})")
     return colour.MSDS_CAMERA_SENSITIVITIES[name].copy().align(_shape()).values
 
 

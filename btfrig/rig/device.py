@@ -22,6 +22,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, runtime_checkable
 
+from btfrig.errors import BtfrigError
+
 log = logging.getLogger(__name__)
 
 #: Logger for raw device traffic (bytes on the wire), at DEBUG.
@@ -41,7 +43,7 @@ __all__ = [
 ]
 
 
-class DeviceError(Exception):
+class DeviceError(BtfrigError):
     """A device did not do what it was asked.
 
     Parameters

@@ -16,6 +16,7 @@ import logging
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.rig.camera import Camera, CaptureFailed, DiskFull, write_frame
 from btfrig.rig.device import DeviceTimeout, Limits, Status
 from btfrig.sim import spectral
@@ -51,7 +52,7 @@ def make_renderer(config=None, *, renderer: str | None = None):
 
         return RigScene(load_material(sim["material"]), cam, render=sim["render"], lamp=sim["lamp"],
                         camera_model_name=model)
-    raise ValueError(f"sim.renderer: must be 'mitsuba' or 'planar', not {renderer!r}")
+    raise ConfigError(f"sim.renderer: must be 'mitsuba' or 'planar', not {renderer!r}")
 
 
 def _rig_target(sim_rig) -> str:

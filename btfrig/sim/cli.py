@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from btfrig.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 __all__ = ["register", "shot_geometry"]
@@ -53,9 +55,9 @@ def _dir(text: str, what: str) -> np.ndarray:
     try:
         theta, phi = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"--{what}: expected THETA_DEG,PHI_DEG, got {text!r}") from None
+        raise ConfigError(f"--{what}: expected THETA_DEG,PHI_DEG, got {text!r}") from None
     if not 0 <= theta < 90:
-        raise ValueError(f"--{what}: theta {theta} deg must be in [0, 90)")
+        raise ConfigError(f"--{what}: theta {theta} deg must be in [0, 90)")
     return dir_from_angles(np.radians(theta), np.radians(phi))
 
 

@@ -4,7 +4,7 @@ Pure numpy (no Mitsuba): PLY files for the plate (a square frame around the open
 the marker texture's uv), the opening's walls, heightfield samples, and the bitmaps of
 the plate (grey + ArUco markers) and the chessboard.
 
-Texture orientation (NOTES.md's trap): Mitsuba looks a bitmap up with row 0 at
+Texture orientation (a known trap): Mitsuba looks a bitmap up with row 0 at
 ``v = 0``. Our meshes set ``v = (top - y) / extent``, so image row 0 is the *top*
 (+y) edge, as in :func:`btfrig.holder.marker_image`; the frontal view shows markers upright.
 """
@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chessboard_corners, marker_image
 
 __all__ = ["write_ply", "vertex_normals", "plate_mesh", "wall_mesh", "square_mesh", "grid_mesh", "plate_bitmap",
@@ -155,7 +156,7 @@ def plate_bitmap(*, texels_per_mm: float, layout: HolderLayout = DEFAULT_HOLDER)
     zpx = int(round(zone * 1e3 * tpm))
     if abs(zpx - zone * 1e3 * tpm) > 1e-6 or abs(layout.marker_size * 1e3 * tpm / 6 - round(
             layout.marker_size * 1e3 * tpm / 6)) > 1e-6:
-        raise ValueError(f"sim.render.plate_texels_per_mm: {tpm} does not divide the marker modules exactly")
+        raise ConfigError(f"sim.render.plate_texels_per_mm: {tpm} does not divide the marker modules exactly")
     for i, (cx, cy) in enumerate(layout.marker_centres):
         m = marker_image(i, zpx, layout=layout).astype(np.float32) / 255.0
         m = MARKER_BLACK + (MARKER_WHITE - MARKER_BLACK) * m

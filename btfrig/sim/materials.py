@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from btfrig.errors import ConfigError, MissingInputError
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout
 from btfrig.resources import data_dir
 
@@ -56,7 +57,7 @@ def load_material(name_or_path) -> Material:
         p = MATERIALS_DIR / f"{name_or_path}.yaml"
     if not p.is_file():
         known = sorted(q.stem for q in MATERIALS_DIR.glob("*.yaml"))
-        raise FileNotFoundError(f"{p}: no such material file (known materials: {known})")
+        raise MissingInputError(f"{p}: no such material file (known materials: {known})")
     data = yaml.safe_load(p.read_text()) or {}
     return material_from_dict(data, source=str(p))
 
@@ -65,26 +66,26 @@ def material_from_dict(data: dict, *, source: str = "<dict>") -> Material:
     """Validate a material mapping (``name``, ``kind``, ``params``, ``bsdfs``)."""
     for key in data:
         if key not in ("name", "kind", "params", "bsdfs", "doc"):
-            raise ValueError(f"{source}: {key}: unknown key")
+            raise ConfigError(f"{source}: {key}: unknown key")
     kind = data.get("kind")
     if kind not in KINDS:
-        raise ValueError(f"{source}: kind: must be one of {list(KINDS)}, not {kind!r}")
+        raise ConfigError(f"{source}: kind: must be one of {list(KINDS)}, not {kind!r}")
     bsdfs = data.get("bsdfs")
     n_labels = 2 if kind == "woven" else 1
     if not isinstance(bsdfs, list) or len(bsdfs) != n_labels or not all(isinstance(b, dict) for b in bsdfs):
-        raise ValueError(f"{source}: bsdfs: kind {kind!r} needs a list of {n_labels} Mitsuba BSDF mappings")
+        raise ConfigError(f"{source}: bsdfs: kind {kind!r} needs a list of {n_labels} Mitsuba BSDF mappings")
     params = dict(data.get("params") or {})
     defaults = _DEFAULTS[kind]
     for key in params:
         if key not in defaults:
-            raise ValueError(f"{source}: params.{key}: unknown parameter for kind {kind!r} "
+            raise ConfigError(f"{source}: params.{key}: unknown parameter for kind {kind!r} "
                              f"(known: {sorted(defaults)})")
     merged = {**defaults, **params}
     for key, v in merged.items():
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v < float("inf"):
-            raise ValueError(f"{source}: params.{key}: expected a finite non-negative number, got {v!r}")
+            raise ConfigError(f"{source}: params.{key}: expected a finite non-negative number, got {v!r}")
         if key in _POSITIVE and v <= 0:  # a zero period or size divides by zero: a NaN surface
-            raise ValueError(f"{source}: params.{key}: must be > 0, got {v!r}")
+            raise ConfigError(f"{source}: params.{key}: must be > 0, got {v!r}")
     return Material(name=str(data.get("name", Path(source).stem)), kind=kind, params=merged,
                     bsdfs=bsdfs, source=source)
 

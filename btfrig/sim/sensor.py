@@ -20,6 +20,8 @@ import hashlib
 
 import numpy as np
 
+from btfrig.errors import ConfigError
+
 __all__ = ["mosaic", "expose", "shot_seed", "sensor_levels", "sensor_settings", "CFA_PATTERN"]
 
 #: Below this many electrons a photosite's shot noise is drawn exactly (Poisson), above it
@@ -44,7 +46,7 @@ def sensor_settings(config=None) -> dict:
     sens = {**sim_defaults()["sensor"], **((data.get("sim") or {}).get("sensor") or {})}
     cam = (data.get("camera") or {}).get("sensor") or {}
     if cam.get("bayer_pattern", "RGGB") != "RGGB":
-        raise ValueError(f"camera.sensor.bayer_pattern: the simulator renders RGGB, not {cam['bayer_pattern']!r}")
+        raise ConfigError(f"camera.sensor.bayer_pattern: the simulator renders RGGB, not {cam['bayer_pattern']!r}")
     if "bit_depth" in cam:
         sens["bits"] = int(cam["bit_depth"])
     for k in ("black_level", "white_level"):
@@ -72,7 +74,7 @@ def sensor_levels(sensor: dict) -> tuple[int, int, float]:
     white = int(sensor.get("white_level") or 2 ** int(sensor["bits"]) - 1)
     black = int(sensor["black_level"])
     if black >= white:
-        raise ValueError(f"sim.sensor.black_level: {black} must be below the white level {white}")
+        raise ConfigError(f"sim.sensor.black_level: {black} must be below the white level {white}")
     return black, white, (white - black) / float(sensor["full_well_e"])
 
 

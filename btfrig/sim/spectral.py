@@ -19,6 +19,8 @@ import warnings
 
 import numpy as np
 
+from btfrig.errors import ConfigError
+
 __all__ = [
     "WAVELENGTHS", "DLAMBDA", "camera_sensitivities", "lamp_spectrum", "cie_xyz_cmfs",
     "colorchecker_reflectances", "camera_rgb", "xyz_white_scale", "XYZ_TO_LINEAR_SRGB",
@@ -61,7 +63,7 @@ def camera_sensitivities(model: str = "Nikon 5100 (NPL)") -> np.ndarray:
     """Measured R, G, B spectral sensitivities of a real camera, (N, 3) on WAVELENGTHS, peak 1."""
     colour = _colour()
     if model not in colour.MSDS_CAMERA_SENSITIVITIES:
-        raise ValueError(f"sim.sensor.camera_model: unknown camera {model!r}; "
+        raise ConfigError(f"sim.sensor.camera_model: unknown camera {model!r}; "
                          f"known: {list(colour.MSDS_CAMERA_SENSITIVITIES.keys())}")
     out = _on_grid(colour.MSDS_CAMERA_SENSITIVITIES[model])
     out.setflags(write=False)
@@ -85,7 +87,7 @@ def lamp_spectrum(kind: str = "D65", temperature_k: float = 6000.0) -> np.ndarra
     elif kind == "blackbody":
         s = colour.colorimetry.planck_law(WAVELENGTHS * 1e-9, float(temperature_k))
     else:
-        raise ValueError(f"sim.lamp.spectrum: must be 'D65' or 'blackbody', not {kind!r}")
+        raise ConfigError(f"sim.lamp.spectrum: must be 'D65' or 'blackbody', not {kind!r}")
     y = cie_xyz_cmfs()[:, 1]
     s = np.asarray(s, np.float64) / (np.sum(s * y) / np.sum(y))
     s.setflags(write=False)

@@ -1,7 +1,7 @@
 """Pick the Mitsuba variant: llvm when it really renders here, scalar otherwise.
 
 The llvm variants abort the whole process (uncatchably) when Dr.Jit finds an old
-libLLVM (NOTES.md: LLVM 14-16 on Debian 12 die with ``Cannot select fminimum``), so
+libLLVM (LLVM 14-16 on Debian 12 die with ``Cannot select fminimum``), so
 the probe renders a tiny scene in a *subprocess* first and caches the verdict for
 the life of this process. ``BTFRIG_MI_BACKEND=scalar|llvm`` forces a backend.
 """
@@ -13,6 +13,8 @@ import logging
 import os
 import subprocess
 import sys
+
+from btfrig.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +55,7 @@ def pick_variant(*, spectral: bool) -> str:
     colour = "spectral" if spectral else "rgb"
     forced = os.environ.get("BTFRIG_MI_BACKEND", "").strip().lower()
     if forced not in ("", "llvm", "scalar"):
-        raise ValueError(f"BTFRIG_MI_BACKEND must be 'llvm' or 'scalar', not {forced!r}")
+        raise ConfigError(f"BTFRIG_MI_BACKEND must be 'llvm' or 'scalar', not {forced!r}")
     use_llvm = forced == "llvm" or (forced == "" and llvm_works())
     return f"llvm_ad_{colour}" if use_llvm else f"scalar_{colour}"
 

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.rig.kinematics import cross3
 
 __all__ = ["Topology", "make_topology", "frame_from_pair", "wrap_deg"]
@@ -72,5 +73,5 @@ def make_topology(name: str, rig: dict, model) -> Topology:
 
     classes = {"reference": Reference, "koudelka": Koudelka, "dome": Dome}
     if name not in classes:
-        raise ValueError(f"rig.topology: unknown topology {name!r} (use one of {sorted(classes)})")
+        raise ConfigError(f"rig.topology: unknown topology {name!r} (use one of {sorted(classes)})")
     return classes[name](rig, model)

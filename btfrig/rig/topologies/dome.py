@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
 from btfrig.rig.kinematics import Unreachable, look_at
 from btfrig.rig.topologies import Topology
@@ -39,7 +40,7 @@ class Dome(Topology):
         for ax in (self.camera_axis, self.lamp_axis):
             count = int(model.axes[ax].upper) + 1
             if count != n:
-                raise ValueError(f"rig.axes.{ax}.count: {count} positions but the dome sampling "
+                raise ConfigError(f"rig.axes.{ax}.count: {count} positions but the dome sampling "
                                  f"{self.sampling.name} has {n} directions")
         self.parallel_cameras = n
 

@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.frames import ShotGeometry, angle_between
 from btfrig.rig.kinematics import Unreachable, look_at, rot_y, rot_z
 from btfrig.rig.topologies import Topology, frame_from_pair, wrap_deg
@@ -62,7 +63,7 @@ class Reference(Topology):
         self.lamp = np.asarray(g["lamp_position_m"], dtype=np.float64)
         self.aim = np.asarray(g["lamp_aim_m"], dtype=np.float64)
         if np.linalg.norm(self.lamp) == 0:
-            raise ValueError("rig.reference.lamp_position_m: the lamp cannot sit at the sample centre")
+            raise ConfigError("rig.reference.lamp_position_m: the lamp cannot sit at the sample centre")
         self.lamp_dir = self.lamp / np.linalg.norm(self.lamp)
 
     def camera_position(self, rail_deg: float) -> np.ndarray:

@@ -117,7 +117,7 @@ class _RunLock:
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         except OSError:
             pass  # the pid is only for the message; a full disk must not stop the lock
-        self.fd = fd
+        self.fd: int | None = fd
 
     def release(self) -> None:
         if self.fd is not None:
@@ -164,7 +164,7 @@ def frame_name(shot: int, bracket_index: int, *, ext: str = "dng") -> str:
 
 def software_versions() -> dict:
     """Versions of the packages a run depends on (``None`` where not installed)."""
-    out = {"python": platform.python_version()}
+    out: dict[str, str | None] = {"python": platform.python_version()}
     for name in _VERSION_PACKAGES:
         try:
             out[name] = importlib.metadata.version(name)

@@ -21,13 +21,17 @@ import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec, ZstdCodec
 from zarr.errors import ZarrUserWarning
 
-from btfrig.errors import BtfrigError, FileFormatError, OutputExistsError
+from btfrig.errors import BtfrigError, FileFormatError, MissingInputError, OutputExistsError
+
+if TYPE_CHECKING:
+    from zarr.core.array_spec import ArrayConfigParams
 
 __all__ = ["FORMAT", "create_stack", "open_stack", "NormtextureStack", "finalize_stack", "is_finished_stack",
            "check_stack_output", "stack_nbytes"]
@@ -43,7 +47,8 @@ DIMS = {"normtex": ("view", "light", "y", "x", "channel"), "valid": ("view", "li
 DTYPES = {"normtex": ("float16", "float32"), "valid": ("bool",), "shot_ok": ("bool",),
           "view_dir": ("float64",), "light_dir": ("float64",), "nominal_view_dir": ("float64",),
           "nominal_light_dir": ("float64",)}
-_CONFIG = {"write_empty_chunks": True}  # an all-zero shot is stored, so a missing chunk means damage
+# an all-zero shot is stored, so a missing chunk means damage
+_CONFIG: ArrayConfigParams = {"write_empty_chunks": True}
 # Also process-wide: writers that index ``stack.group[name]`` directly (tests, helpers, Dask workers,
 # which import this module to open a stack) must store chunks equal to the fill value too, or a
 # later reader would take a shot of zeros (or an all-False shot_ok) for a deleted chunk. btfrig
@@ -235,7 +240,7 @@ def is_finished_stack(path) -> bool:
     """Whether ``path`` is a directory holding a complete btfrig normtexture stack (by its attrs)."""
     path = Path(path)
     attrs = _group_attrs(path) if path.is_dir() and not path.is_symlink() else None
-    return bool(attrs) and attrs.get("format") == FORMAT and attrs.get("complete") is True
+    return attrs is not None and attrs.get("format") == FORMAT and attrs.get("complete") is True
 
 
 def check_stack_output(path) -> bool:
@@ -280,7 +285,7 @@ def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int |
         raise ValueError(f"{path}: dtype must be float16 or float32, not {dtype}")
     vd = np.asarray(nominal_view_dir, np.float64).reshape(-1, 3)
     ld = np.asarray(nominal_light_dir, np.float64).reshape(-1, 3)
-    h, w = (resolution, resolution) if np.isscalar(resolution) else tuple(resolution)
+    h, w = np.broadcast_to(np.asarray(resolution), (2,)).tolist()  # one side for both, or (h, w)
     V, L = len(vd), len(ld)
     if path.exists() or path.is_symlink():
         if not overwrite:
@@ -293,13 +298,13 @@ def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int |
                    dimension_names=DIMS["normtex"], **c)
     g.create_array("valid", shape=(V, L, h, w), chunks=(1, 1, h, w), dtype=bool, fill_value=False,
                    dimension_names=DIMS["valid"], **c)
-    g.create_array("shot_ok", shape=(V, L), chunks=(V, L), dtype=bool, fill_value=False,
-                   dimension_names=DIMS["shot_ok"], **c)
-    for name in ("view_dir", "light_dir"):
-        g.create_array(name, shape=(V, L, 3), chunks=(1, L, 3), dtype=np.float64, dimension_names=DIMS[name], **c)
-    g["view_dir"][...] = np.broadcast_to(vd[:, None, :], (V, L, 3))
-    g["light_dir"][...] = np.broadcast_to(ld[None, :, :], (V, L, 3))
-    g["shot_ok"][...] = np.zeros((V, L), bool)
+    shot_ok = g.create_array("shot_ok", shape=(V, L), chunks=(V, L), dtype=bool, fill_value=False,
+                             dimension_names=DIMS["shot_ok"], **c)
+    dirs = {name: g.create_array(name, shape=(V, L, 3), chunks=(1, L, 3), dtype=np.float64,
+                                 dimension_names=DIMS[name], **c) for name in ("view_dir", "light_dir")}
+    dirs["view_dir"][...] = np.broadcast_to(vd[:, None, :], (V, L, 3))
+    dirs["light_dir"][...] = np.broadcast_to(ld[None, :, :], (V, L, 3))
+    shot_ok[...] = np.zeros((V, L), bool)
     g.create_array("nominal_view_dir", data=vd, dimension_names=DIMS["nominal_view_dir"], **c)
     g.create_array("nominal_light_dir", data=ld, dimension_names=DIMS["nominal_light_dir"], **c)
     g.attrs.update({
@@ -317,7 +322,7 @@ def finalize_stack(stack: NormtextureStack, **extra_attrs) -> None:
     stack.group.attrs.update({**json.loads(json.dumps(extra_attrs)), "complete": True})
 
 
-def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -> NormtextureStack:
+def open_stack(path, *, mode: Literal["r", "r+"] = "r", require_complete: bool | None = None) -> NormtextureStack:
     """Open a stack, checking its format tag, array shapes and dtypes; errors name the path.
 
     Parameters
@@ -340,13 +345,13 @@ def open_stack(path, *, mode: str = "r", require_complete: bool | None = None) -
     if require_complete is None:
         require_complete = mode == "r"
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such normtexture stack")
+        raise MissingInputError(f"{path}: no such normtexture stack")
     with warnings.catch_warnings():  # zarr warns about what it cannot parse; the checks below say it in one line
         warnings.simplefilter("ignore", ZarrUserWarning)
         return _open_stack(path, mode, require_complete)
 
 
-def _open_stack(path: Path, mode: str, require_complete: bool) -> NormtextureStack:
+def _open_stack(path: Path, mode: Literal["r", "r+"], require_complete: bool) -> NormtextureStack:
     try:
         g = zarr.open_group(str(path), mode=mode)
         attrs = dict(g.attrs)

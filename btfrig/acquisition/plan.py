@@ -32,11 +32,11 @@ from typing import Callable, Iterator
 import numpy as np
 
 from btfrig.acquisition.schedule import AxisModel, lexicographic_order, lower_bound, predict_time, schedule_order
-from btfrig.frames import angles_from_dir, dir_from_angles
+from btfrig.frames import dir_from_angles
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Step", "ShotGroup", "PlanShots", "build_shots", "plan_steps", "frame_count", "prepare_plan",
+__all__ = ["Step", "ShotGroup", "PlanShots", "build_shots", "plan_steps", "prepare_plan",
            "settle_function", "ROLE_TARGET"]
 
 #: The target in the holder for each role (dark frames leave whatever is there).
@@ -194,11 +194,6 @@ def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_d
     return PlanShots([g for g in groups if g.shots], unreachable, notes)
 
 
-def frame_count(shots: list[dict], n_brackets: int) -> int:
-    """Frames a plan takes: one per exposure of each shot."""
-    return len(shots) * int(n_brackets)
-
-
 def plan_steps(shots: list[dict], n_brackets: int, *, settle_s: float, done=frozenset()) -> Iterator[Step]:
     """The messages that take ``shots`` (ordered, each with its ``shot`` number).
 
@@ -235,14 +230,6 @@ def plan_steps(shots: list[dict], n_brackets: int, *, settle_s: float, done=froz
         for b in todo:
             yield Step("capture", {"shot": s["shot"], "bracket_index": b})
         yield Step("checkpoint", {"shot": s["shot"]})
-
-
-def describe_dirs(view_dir, light_dir) -> str:
-    """``view (theta, phi) deg / light (theta, phi) deg`` for messages."""
-    tv, pv = angles_from_dir(view_dir)
-    tl, pl = angles_from_dir(light_dir)
-    return (f"view ({np.degrees(tv):.0f}, {np.degrees(pv):.0f}) deg / "
-            f"light ({np.degrees(tl):.0f}, {np.degrees(pl):.0f}) deg")
 
 
 def prepare_plan(cfg, *, sampling=None) -> dict:

@@ -30,7 +30,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 __all__ = ["AxisModel", "Schedule", "schedule_order", "lexicographic_order", "predict_time",
-           "lower_bound", "edge_cost_matrix"]
+           "lower_bound"]
 
 
 @dataclass(frozen=True)
@@ -90,11 +90,6 @@ class AxisModel:
         t = 2.0 * np.sqrt(np.minimum(d, d_full) / acc) + np.maximum(d - d_full, 0.0) / v
         t = np.where(d > 0, t + self.fixed + self.settle, 0.0)
         return t.max(axis=-1)
-
-
-def edge_cost_matrix(model: AxisModel, pa: np.ndarray, pb: np.ndarray, *, transfer_s: float) -> np.ndarray:
-    """Effective step costs ``max(move + settle, transfer)`` (n, m), seconds."""
-    return np.maximum(model.move_time(pa[:, None, :], pb[None, :, :]), transfer_s)
 
 
 @dataclass

@@ -26,8 +26,7 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chart_patch_centres
 
 log = logging.getLogger(__name__)
 
-__all__ = ["METHODS", "ColourCorrection", "fit_colour_correction", "delta_e00", "patch_means",
-           "chart_region"]
+__all__ = ["METHODS", "ColourCorrection", "fit_colour_correction", "delta_e00", "patch_means"]
 
 #: name -> (colour-science method, kwargs, homogeneous of degree 1)
 METHODS = {
@@ -133,17 +132,11 @@ def fit_colour_correction(camera_rgb, reference_srgb, *, methods=None, homogeneo
     return ColourCorrection(best, _fit(best, m_t, m_r), scores[best], scores)
 
 
-def chart_region(layout: HolderLayout = DEFAULT_HOLDER):
-    """The plane square (x0, y0, size) covering the chart (top-left corner, metres) for ``rectify``."""
-    c = chart_patch_centres(layout)
-    half = np.max(np.abs(c)) + layout.chart_patch
-    return (-half, half, 2 * half)
-
-
 def patch_means(texture, valid, region, *, layout: HolderLayout = DEFAULT_HOLDER, inner: float = 0.6):
     """Mean RGB (24, 3) over the central ``inner`` fraction of each patch of a rectified chart image.
 
-    ``texture`` (R, R, 3) covers ``region`` (from :func:`chart_region`); patches with fewer
+    ``texture`` (R, R, 3) covers ``region``, the plane square ``(x0, y0, size)`` (metres) it was rectified
+    to; patches with fewer
     than 4 valid texels come back NaN.
     """
     x0, y0, size = region

@@ -23,13 +23,14 @@ DEFAULT_CHART = "ColorChecker N Ohta"
 DEFAULT_CAMERA = "Nikon 5100 (NPL)"
 
 
+#: The spectral grid of every spectrum here: (start, end, interval), nm.
+SHAPE = (400, 700, 10)
+
+
 def _shape():
     import colour
 
-    return colour.SpectralShape(400, 700, 10)
-
-
-SHAPE = (400, 700, 10)
+    return colour.SpectralShape(*SHAPE)
 
 
 @functools.lru_cache(maxsize=8)

@@ -42,8 +42,8 @@ from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
 from btfrig.holder import DEFAULT_HOLDER
 from btfrig.rig.motion import axis_move_time
 
-__all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_x", "rot_y",
-           "rot_z", "look_at", "cross3"]
+__all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_y", "rot_z",
+           "look_at", "cross3"]
 
 log = logging.getLogger(__name__)
 
@@ -134,11 +134,6 @@ class Pose:
                 "achieved_light_dir": [float(x) for x in self.achieved_light_dir],
                 "notes": list(self.notes), "camera_index": int(self.camera_index),
                 "lamp_index": int(self.lamp_index)}
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
 def rot_y(a: float) -> np.ndarray:

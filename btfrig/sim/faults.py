@@ -158,8 +158,6 @@ class FaultPlan:
         with self._lock:
             return self._counts.get((device, id), 0)
 
-    def for_device(self, device: str) -> list[Fault]:
-        return [r for r in self.rules if r.device == device]
 
 
 #: The :data:`KINDS` family of each ``rig.devices`` type.

@@ -84,17 +84,6 @@ class PtyEndpoint:
             heapq.heappush(self._later, (time.monotonic() + delay_s, self._seq, bytes(data)))
         os.write(self._wake_w, b"x")
 
-    def discard_input(self) -> None:
-        """Drop bytes the driver sent that are not read yet."""
-        while True:
-            r, _, _ = select.select([self._master], [], [], 0)
-            if not r:
-                return
-            try:
-                os.read(self._master, 4096)
-            except OSError:
-                return
-
     # -- serving -----------------------------------------------------------------------------
     def _serve(self) -> None:
         while not self._stop.is_set():

@@ -22,15 +22,11 @@ import numpy as np
 
 from btfrig.errors import ConfigError
 
-__all__ = ["mosaic", "expose", "shot_seed", "sensor_levels", "sensor_settings", "CFA_PATTERN"]
+__all__ = ["mosaic", "expose", "shot_seed", "sensor_levels", "sensor_settings"]
 
 #: Below this many electrons a photosite's shot noise is drawn exactly (Poisson), above it
 #: as a normal of equal mean and variance.
 POISSON_EXACT_E = 100.0
-
-#: RGGB: (0,0) red, (0,1) green, (1,0) green, (1,1) blue; values are DNG CFA colour codes.
-CFA_PATTERN = (0, 1, 1, 2)
-
 
 def shot_seed(run_seed: int, name: str) -> int:
     """A 63-bit seed from the run seed and a shot's name (e.g. its file name)."""

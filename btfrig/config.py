@@ -8,8 +8,7 @@ with one line ``FILE: field.path: message``.
 Writing a schema (5 minutes)
 ----------------------------
 Create ``btfrig/<part>/schema.py`` (the module names are in :data:`SCHEMA_MODULES`;
-a module that does not exist yet is skipped, and a section without a registered schema
-passes through unchanged)::
+a section without a registered schema passes through unchanged)::
 
     from btfrig.config import Field, Section, ListOf, MapOf, register_section
 
@@ -301,12 +300,7 @@ def registered_sections() -> dict[str, Section]:
 
 def _import_schemas() -> None:
     for name in SCHEMA_MODULES:
-        try:
-            importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name is not None and name.startswith(exc.name):
-                continue  # that part has not landed its schema yet
-            raise
+        importlib.import_module(name)
 
 
 if yaml.__with_libyaml__:

@@ -158,10 +158,16 @@ def test_section_missing(sim_data):
 
 def test_unregistered_known_section_passes_through(monkeypatch, sim_data):
     monkeypatch.delitem(cfgmod._SECTIONS, "compress", raising=False)
-    monkeypatch.setattr(cfgmod, "SCHEMA_MODULES", ["btfrig.rig.schema", "btfrig.not_written_yet.schema"])
+    monkeypatch.setattr(cfgmod, "SCHEMA_MODULES", ["btfrig.rig.schema"])
     sim_data["compress"] = {"anything": [1, 2], "goes": {"x": None}}
     c = Config.from_dict(sim_data)
     assert c.section("compress") == {"anything": [1, 2], "goes": {"x": None}}
+
+
+def test_a_listed_schema_module_that_does_not_exist_is_an_error(monkeypatch):
+    monkeypatch.setattr(cfgmod, "SCHEMA_MODULES", ["btfrig.rig.schema", "btfrig.not_written_yet.schema"])
+    with pytest.raises(ModuleNotFoundError, match="btfrig.not_written_yet"):
+        Config.from_dict({})
 
 
 def test_schema_module_import_errors_are_not_hidden(monkeypatch, tmp_path):

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.fileio import atomic_write_bytes
 from btfrig.postprocess.result import ShotResult
 
@@ -84,24 +85,18 @@ PROCESSORS = {"standin": StandInRawProcessor}
 def get_processor(spec="auto", **options):
     """A shot processor by name (:data:`PROCESSORS`), ``"module:attr"`` or ``"auto"``.
 
-    ``"auto"`` is the real postprocessing (``btfrig.postprocess.pipeline.ShotProcessor``);
-    if that part is not installed the error says so and names ``standin``.
+    ``"auto"`` is the real postprocessing (``btfrig.postprocess.pipeline.ShotProcessor``).
     """
     if spec == "auto":
-        try:
-            mod = importlib.import_module("btfrig.postprocess.pipeline")
-        except ModuleNotFoundError:
-            mod = None
-        if mod is None or not hasattr(mod, "ShotProcessor"):
-            raise ValueError("processor 'auto': btfrig.postprocess.pipeline.ShotProcessor is not available; "
-                             "use --processor standin (no registration/calibration) or install the part")
-        return mod.ShotProcessor(**options)
+        from btfrig.postprocess.pipeline import ShotProcessor
+
+        return ShotProcessor(**options)
     if spec in PROCESSORS:
         return PROCESSORS[spec](**options)
     if ":" in spec:
         mod, _, attr = spec.partition(":")
         return getattr(importlib.import_module(mod), attr)(**options)
-    raise ValueError(f"unknown shot processor {spec!r} (one of auto, {', '.join(PROCESSORS)}, or module:attr)")
+    raise ConfigError(f"unknown shot processor {spec!r} (one of auto, {', '.join(PROCESSORS)}, or module:attr)")
 
 
 def array_sha(*arrays) -> str:

@@ -2,7 +2,7 @@
 
 ``SimRig(config, seed=..., time_scale=..., faults=...)`` starts the simulated servo bus, GRBL
 controller and lamp (each in its own thread behind a pseudo-terminal), and the camera
-(:class:`btfrig.sim.camera.SimCamera` when that module exists, else :class:`StandInCamera`).
+(:class:`btfrig.sim.camera.SimCamera`).
 Drivers reach them through ``.ports``; only the simulator knows the truth
 (``.true_positions()``, ``.geometry()``).
 
@@ -30,6 +30,7 @@ import zlib
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.rig.kinematics import RigModel
 from btfrig.sim.clock import SimClock
 from btfrig.sim.faults import FaultPlan
@@ -37,7 +38,6 @@ from btfrig.sim.lamp import SimLamp
 from btfrig.sim.pty import PtyEndpoint
 from btfrig.sim.servo import TICKS_PER_DEG, SimServo, SimServoBus
 from btfrig.sim.stage import SimGrbl
-from btfrig.sim.standin_camera import StandInCamera
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ def _check_fault_devices(plan: FaultPlan, rig: dict) -> None:
         if rule.device not in names:
             hint = difflib.get_close_matches(rule.device, sorted(names), n=1)
             more = f" (did you mean {hint[0]!r}?)" if hint else ""
-            raise ValueError(f"sim.faults[{i}].device: {rule.device!r} is not a device of rig.devices{more}")
+            raise ConfigError(f"sim.faults[{i}].device: {rule.device!r} is not a device of rig.devices{more}")
 
 
 class SimRig:
@@ -170,13 +170,8 @@ class SimRig:
         return ctl
 
     def _camera(self, name):
-        try:
-            from btfrig.sim.camera import SimCamera
-        except ModuleNotFoundError as exc:
-            if exc.name != "btfrig.sim.camera":
-                raise
-            log.info("btfrig.sim.camera not available: using the stand-in camera")
-            return StandInCamera(self.config, sim_rig=self, clock=self.clock, faults=self.faults, name=name)
+        from btfrig.sim.camera import SimCamera
+
         return SimCamera(self.config, sim_rig=self, clock=self.clock, faults=self.faults)
 
     def _start(self, name, handler) -> None:

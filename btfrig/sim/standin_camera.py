@@ -1,4 +1,4 @@
-"""A stand-in camera for the simulated rig, used until/unless ``btfrig.sim.camera.SimCamera`` exists.
+"""A stand-in camera for the simulated rig, for tests that need the capture path without Mitsuba.
 
 It renders nothing: it writes a small but valid Bayer DNG (RGGB, 12 bit, readable by rawpy)
 whose flat level follows exposure, gain, lamp state and target, so the capture path (timing on

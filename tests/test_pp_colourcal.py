@@ -6,7 +6,7 @@ from btfrig.holder import chart_patch_centres
 from btfrig.postprocess import spectra
 from btfrig.postprocess.colourcal import delta_e00, fit_colour_correction, patch_means
 
-#: NOTES.md, computed noise-free (D65, ColorChecker N Ohta, Nikon 5100, leave-one-out):
+#: Measured noise-free (D65, ColorChecker N Ohta, Nikon 5100, leave-one-out):
 #: root-polynomial degree 2 mean/max dE00 = 1.00/2.99, Cheung 3 terms 1.13/3.14.
 TOL = 0.02
 

@@ -46,7 +46,7 @@ def test_markers_detected_upright_with_their_ids(theta, need):
     for i, c in found.items():
         assert 0 <= i < 8
         # Upright and unmirrored: the id decodes and its corners lie on marker i's projection, in
-        # order (plain ArUco corners are up to ~2.5 px off at 60-75 deg over render seeds, NOTES.md;
+        # order (plain ArUco corners are up to ~2.5 px off at 60-75 deg over render seeds, measured;
         # precision is tested below).
         assert np.abs(c - truth[i]).max() < (1.0 if theta < 50 else 3.0), (i, c, truth[i])
 

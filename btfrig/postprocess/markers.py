@@ -1,6 +1,6 @@
 """Holder marker detection: ArUco DICT_4X4_50 with sub-pixel corners on linear intensity.
 
-NOTES.md: feeding linear (not gamma-encoded) intensity halves the corner error at
+Measured: feeding linear (not gamma-encoded) intensity halves the corner error at
 0-60 deg, and SUBPIX refinement is needed for sub-pixel accuracy. ArUco wants 8 bits,
 so the linear luminance is scaled (not gamma-encoded) to 0-255; the corners are then
 refined once more with ``cv2.cornerSubPix`` on the float32 linear image, which

@@ -242,7 +242,7 @@ def render_cfa(cam: SynthCamera, R, t, *, target: str, light_dir, exposure: floa
 
 
 def write_dng(path, cfa, *, black_level: int, white_level: int, exposure_s: float = 0.01) -> None:
-    """Write an RGGB Bayer DNG that LibRaw reads bit-exactly (tags per NOTES.md), atomically."""
+    """Write an RGGB Bayer DNG that LibRaw reads bit-exactly, atomically."""
     import io
 
     import tifffile

@@ -13,7 +13,7 @@ firmware 6, operating mode 11, torque enable 64, hardware error status 70, profi
 132 (4 B).
 
 The SDK refuses pyserial URLs and unlisted baud rates, busy-polls while waiting and gives up on
-a status packet after about 34 ms (NOTES.md).
+a status packet after about 34 ms (measured on a pseudo-terminal).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """A minimal Bayer DNG writer (tifffile) that rawpy / LibRaw read bit-exactly.
 
-Tags (NOTES.md): PhotometricInterpretation = CFA (32803), CFARepeatPatternDim, CFAPattern,
+Tags (what LibRaw needs to read it): PhotometricInterpretation = CFA (32803), CFARepeatPatternDim, CFAPattern,
 BlackLevel, WhiteLevel, DNGVersion, DNGBackwardVersion, UniqueCameraModel, ColorMatrix1,
 AsShotNeutral. Data: one uncompressed 16-bit strip image, RGGB. The colour matrix is
 informative only (btfrig does its own colour calibration from the chart).

@@ -3,7 +3,7 @@
 Everything is built in the *sample-local* frame; each shot transforms the camera and the
 lamp into that frame (``inv(sample_to_world) @ camera_to_world``), which is exact for a
 rigid motion and means a shot only updates two transforms with ``mi.traverse``
-(NOTES.md: bit-identical to reloading). One scene per target role is loaded lazily and
+(measured bit-identical to reloading). One scene per target role is loaded lazily and
 kept for the life of the object.
 
 Colour (``sim.render.spectral`` / ``rgb_mode``): spectral variants render camera raw RGB

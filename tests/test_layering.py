@@ -244,11 +244,7 @@ def test_the_composition_root_is_a_layer_below_pipeline(tmp_path):
 
 # -- import cycles ------------------------------------------------------------------------------------------------
 # Known cycles, as sorted tuples of module names, to be removed as they are broken. The set must match exactly.
-KNOWN_CYCLES: set[tuple[str, ...]] = {
-    # the codec registry and the codecs import each other (issue 14 goal 4: a codec base module ends it)
-    ("btfrig.compress.clusterpca", "btfrig.compress.codecs", "btfrig.compress.dfmf", "btfrig.compress.fullpca",
-     "btfrig.compress.pvcluster", "btfrig.compress.pvpca"),
-}
+KNOWN_CYCLES: set[tuple[str, ...]] = set()
 
 
 def import_graph(package_dir: Path = PACKAGE) -> dict[str, set[str]]:

@@ -24,6 +24,7 @@ from btfrig.progress import format_eta
 from btfrig.acquisition.engine import EXIT_CODES
 from btfrig.acquisition.plan import plan_steps, prepare_plan, settle_function
 from btfrig.acquisition.schedule import AxisModel
+from btfrig.errors import BtfrigError
 from btfrig.rig.device import DeviceError
 
 log = logging.getLogger(__name__)
@@ -31,7 +32,7 @@ log = logging.getLogger(__name__)
 __all__ = ["register", "measure", "resume", "run_status"]
 
 
-class AcqError(ValueError):
+class AcqError(BtfrigError, ValueError):
     """A refusal reported as one line (the CLI prints it without a traceback)."""
 
 

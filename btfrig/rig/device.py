@@ -33,6 +33,8 @@ from typing import Any, Callable, Iterable, Mapping, Protocol, Sequence, runtime
 
 from btfrig.errors import BtfrigError
 
+from btfrig.errors import BtfrigError
+
 log = logging.getLogger(__name__)
 
 #: Logger for raw device traffic (bytes on the wire), at DEBUG.

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Axis", "Unreachable", "cross3", "frame_from_pair", "look_at", "rot_x", "rot_y", "rot_z", "wrap_deg"]
+__all__ = ["Axis", "Unreachable", "cross3", "frame_from_pair", "look_at", "rot_y", "rot_z", "wrap_deg"]
 
 
 class Unreachable(Exception):
@@ -67,11 +67,6 @@ class Axis:
             side = "lower" if x < self.lower else "upper"
             return f"axis {self.name}: {x:.3f} {self.unit} beyond {side} limit [{self.lower:g}, {self.upper:g}]"
         return None
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
 def rot_y(a: float) -> np.ndarray:

@@ -40,12 +40,12 @@ import numpy as np
 
 from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
 from btfrig.holder import DEFAULT_HOLDER
-from btfrig.rig.geometry import Axis, Unreachable, cross3, look_at, rot_x, rot_y, rot_z
+from btfrig.rig.geometry import Axis, Unreachable, cross3, look_at, rot_y, rot_z
 from btfrig.rig.motion import axis_move_time
 from btfrig.rig.topologies import make_topology
 
-__all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_x", "rot_y",
-           "rot_z", "look_at", "cross3"]
+__all__ = ["Axis", "Pose", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_y", "rot_z",
+           "look_at", "cross3"]
 
 log = logging.getLogger(__name__)
 

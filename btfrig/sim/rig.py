@@ -30,6 +30,7 @@ import zlib
 
 import numpy as np
 
+from btfrig.errors import ConfigError
 from btfrig.rig.kinematics import RigModel
 from btfrig.sim.camera import SimCamera
 from btfrig.sim.clock import SimClock
@@ -61,7 +62,7 @@ def _check_fault_devices(plan: FaultPlan, rig: dict) -> None:
         if rule.device not in names:
             hint = difflib.get_close_matches(rule.device, sorted(names), n=1)
             more = f" (did you mean {hint[0]!r}?)" if hint else ""
-            raise ValueError(f"sim.faults[{i}].device: {rule.device!r} is not a device of rig.devices{more}")
+            raise ConfigError(f"sim.faults[{i}].device: {rule.device!r} is not a device of rig.devices{more}")
 
 
 class SimRig:

@@ -20,15 +20,13 @@ import hashlib
 
 import numpy as np
 
-__all__ = ["mosaic", "expose", "shot_seed", "sensor_levels", "sensor_settings", "CFA_PATTERN"]
+from btfrig.errors import ConfigError
+
+__all__ = ["mosaic", "expose", "shot_seed", "sensor_levels", "sensor_settings"]
 
 #: Below this many electrons a photosite's shot noise is drawn exactly (Poisson), above it
 #: as a normal of equal mean and variance.
 POISSON_EXACT_E = 100.0
-
-#: RGGB: (0,0) red, (0,1) green, (1,0) green, (1,1) blue; values are DNG CFA colour codes.
-CFA_PATTERN = (0, 1, 1, 2)
-
 
 def shot_seed(run_seed: int, name: str) -> int:
     """A 63-bit seed from the run seed and a shot's name (e.g. its file name)."""
@@ -44,7 +42,7 @@ def sensor_settings(config=None) -> dict:
     sens = {**sim_defaults()["sensor"], **((data.get("sim") or {}).get("sensor") or {})}
     cam = (data.get("camera") or {}).get("sensor") or {}
     if cam.get("bayer_pattern", "RGGB") != "RGGB":
-        raise ValueError(f"camera.sensor.bayer_pattern: the simulator renders RGGB, not {cam['bayer_pattern']!r}")
+        raise ConfigError(f"camera.sensor.bayer_pattern: the simulator renders RGGB, not {cam['bayer_pattern']!r}")
     if "bit_depth" in cam:
         sens["bits"] = int(cam["bit_depth"])
     for k in ("black_level", "white_level"):
@@ -72,7 +70,7 @@ def sensor_levels(sensor: dict) -> tuple[int, int, float]:
     white = int(sensor.get("white_level") or 2 ** int(sensor["bits"]) - 1)
     black = int(sensor["black_level"])
     if black >= white:
-        raise ValueError(f"sim.sensor.black_level: {black} must be below the white level {white}")
+        raise ConfigError(f"sim.sensor.black_level: {black} must be below the white level {white}")
     return black, white, (white - black) / float(sensor["full_well_e"])
 
 

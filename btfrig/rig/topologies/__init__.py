@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
+from btfrig.errors import ConfigError
 from btfrig.rig.geometry import Axis, frame_from_pair, wrap_deg
 from btfrig.rig.topologies.base import Topology
 from btfrig.rig.topologies.dome import Dome
@@ -32,5 +33,5 @@ TOPOLOGIES: dict[str, type[Topology]] = {"reference": Reference, "koudelka": Kou
 def make_topology(name: str, rig: dict, axes: Mapping[str, Axis]) -> Topology:
     """The topology ``name`` of the ``rig`` section, over its configured ``axes``."""
     if name not in TOPOLOGIES:
-        raise ValueError(f"rig.topology: unknown topology {name!r} (use one of {sorted(TOPOLOGIES)})")
+        raise ConfigError(f"rig.topology: unknown topology {name!r} (use one of {sorted(TOPOLOGIES)})")
     return TOPOLOGIES[name](rig, axes)

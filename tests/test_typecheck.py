@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-REQUIRED = {"btfrig/compress", "btfrig/runformat.py", "btfrig/stackformat.py"}
+REQUIRED = {"btfrig/acquisition", "btfrig/compress", "btfrig/rig", "btfrig/runformat.py", "btfrig/stackformat.py"}
 
 
 def _mypy(*extra: str) -> subprocess.CompletedProcess:

@@ -96,7 +96,10 @@ class NormtextureStack:
         """Array ``name`` of the group, opened once per handle (a group lookup costs milliseconds)."""
         cache = self.__dict__.setdefault("_arrays", {})
         if name not in cache:
-            cache[name] = self.group[name].with_config(_CONFIG)
+            arr = self.group[name]
+            if not isinstance(arr, zarr.Array):
+                raise FileFormatError(f"{self.path}: {name} is not an array")
+            cache[name] = arr.with_config(_CONFIG)
         return cache[name]
 
     def __getattr__(self, name):

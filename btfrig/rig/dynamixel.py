@@ -61,7 +61,7 @@ def ticks_to_deg(ticks: int, zero_tick: int = 2048) -> float:
     return (int(ticks) - zero_tick) / TICKS_PER_DEG
 
 
-def _sdk():
+def _sdk() -> Any:
     import dynamixel_sdk
 
     return dynamixel_sdk
@@ -70,7 +70,7 @@ def _sdk():
 def _logging_port_class():
     sdk = _sdk()
 
-    class LoggingPortHandler(sdk.PortHandler):
+    class LoggingPortHandler(sdk.PortHandler):  # type: ignore[name-defined]  # a base found at run time (no stubs)
         """PortHandler that logs the raw bytes to ``btfrig.rig.traffic`` at DEBUG."""
 
         def writePort(self, packet):

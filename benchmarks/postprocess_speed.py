@@ -1,7 +1,11 @@
 """Postprocessing speed: seconds per shot per stage on one core, and run throughput with Dask.
 
-Table 1: one shot at the seed's raw size (3032 x 2008, 45 deg view), each stage timed
-alone (median of ``--repeat``), single-threaded (OpenCV and BLAS limited to one thread).
+Table 1: one sample shot at the seed's raw size (3032 x 2008, 45 deg view, a 2-exposure
+bracket with its darks), each stage timed alone (median of ``--repeat``), single-threaded
+(OpenCV and BLAS limited to one thread), for the full-frame path ("before") and the region
+path ("after", the default), as seconds and as ratios to the bare decode of the same
+frames in the same run (rawpy read + OpenCV bilinear demosaic); then both paths end to
+end with their peak traced memory (tracemalloc: numpy and OpenCV arrays).
 Table 2: a small synthetic run postprocessed in-process and with a Dask LocalCluster of
 ``--workers`` processes; seconds per shot and the extrapolation to 81 x 81 = 6561 shots.
 
@@ -45,48 +49,126 @@ def _t(fn, repeat):
     return float(np.median(ts)), out
 
 
+def _bracket(cam, tmp, exposures=(1.0, 4.0)):
+    """A 45 deg sample shot as a 2-exposure bracket (the long one clips the bright plate), and its darks."""
+    R, t = look_at_pose(dir_from_angles(np.deg2rad(45), 0.4), cam.distance)
+    frames, darks = [], {}
+    for b, e in enumerate(exposures):
+        cfa = render_cfa(cam, R, t, target="sample", light_dir=[0, 0, 1], exposure=e, rng=np.random.default_rng(b))
+        write_dng(tmp / f"b{b}.dng", cfa, black_level=cam.black_level, white_level=cam.white_level)
+        dark = render_cfa(cam, R, t, target="sample", light_dir=[0, 0, 1], exposure=e, lamp_on=False,
+                          rng=np.random.default_rng(10 + b))
+        darks[0.01 * e] = (dark.astype(np.float32) - cam.black_level)
+        frames.append({"path": str(tmp / f"b{b}.dng"), "exposure_s": 0.01 * e, "gain": 1.0, "bracket_index": b,
+                       "view_dir": dir_from_angles(np.deg2rad(45), 0.4).tolist(), "light_dir": [0.0, 0.0, 1.0]})
+    return frames, darks
+
+
+def bare_decode(paths):
+    """The floor: rawpy read of every frame + OpenCV's bilinear demosaic (uint16), nothing else."""
+    import cv2
+    import rawpy
+
+    for p in paths:
+        with rawpy.imread(str(p)) as raw:
+            cv2.cvtColor(raw.raw_image_visible, cv2.COLOR_BayerBG2RGB)
+
+
+def _peak_mib(fn):
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+
+
 def stage_table(cam, res, repeat, tmp):
+    """Both shot paths stage by stage on one 2-exposure bracket, as ratios to the bare decode of its frames."""
     import cv2
 
-    cv2.setNumThreads(1)
-    R, t = look_at_pose(dir_from_angles(np.deg2rad(45), 0.4), cam.distance)
-    cfa = render_cfa(cam, R, t, target="sample", light_dir=[0, 0, 1], exposure=1.0, rng=np.random.default_rng(0))
-    write_dng(tmp / "s.dng", cfa, black_level=cam.black_level, white_level=cam.white_level)
-    camm = CameraModel(cam.K, np.zeros(5), (cam.width, cam.height))
-    rows = []
-    for m in ("bilinear", "linear", "ahd", "dcb"):
-        s, fr = _t(lambda m=m: decode_raw(tmp / "s.dng", demosaic=m), repeat)
-        rows.append((f"decode + demosaic ({m})", s))
-    fr = decode_raw(tmp / "s.dng")
-    s, (rad, valid) = _t(lambda: merge_exposures([fr.rgb], [0.01], saturated=[fr.saturated],
-                                                 full_scale=fr.full_scale), repeat)
-    rows.append(("HDR merge (1 exposure)", s))
-    s2, _ = _t(lambda: merge_exposures([fr.rgb, fr.rgb], [0.01, 0.08], saturated=[fr.saturated] * 2,
-                                       full_scale=fr.full_scale), repeat)
-    rows.append(("HDR merge (2-exposure bracket)", s2))
-    s, corners = _t(lambda: detect_markers(rad), repeat)
-    rows.append((f"marker detection + edge refinement ({len(corners)} markers)", s))
-    s, reg = _t(lambda: estimate_registration(corners, camera=camm), repeat)
-    rows.append(("pose (solvePnP IPPE + LM)", s))
-    for r in sorted({res, 256}):
-        s, (tex, _) = _t(lambda r=r: rectify(rad, reg, resolution=r, invalid=~valid), repeat)
-        rows.append((f"resample to {r}x{r} (anti-aliased)", s))
-    E = np.ones((res, res, 3), np.float32)
     from btfrig.postprocess import spectra
     from btfrig.postprocess.colourcal import fit_colour_correction
+    from btfrig.postprocess.markers import detect_markers_coarse
+    from btfrig.postprocess.raw import read_bayer
+    from btfrig.postprocess.region import Bracket, Exposure, opening_window
+    from btfrig.postprocess.shots import DEFAULT_SETTINGS, MARKER_DECIMATION, measure_shot
 
+    cv2.setNumThreads(1)
+    frames, darks = _bracket(cam, tmp)
+    paths = [f["path"] for f in frames]
+    camm = CameraModel(cam.K, np.zeros(5), (cam.width, cam.height))
+    exps = [f["exposure_s"] for f in frames]
+    floor, _ = _t(lambda: bare_decode(paths), repeat)
     refl = spectra.chart_reflectances()
     cc = fit_colour_correction(spectra.camera_rgb(refl), spectra.reference_srgb(refl))
-    tex, _ = rectify(rad, reg, resolution=res)
+    E = np.ones((res, res, 3), np.float32)
+    settings = {**DEFAULT_SETTINGS, "resolution": res}
+
+    before = []
+    s, frs = _t(lambda: [decode_raw(p, dark_cfa=darks[e]) for p, e in zip(paths, exps)], repeat)
+    before.append(("decode + dark + bilinear demosaic, 2 frames", s))
+    s, (rad, valid) = _t(lambda: merge_exposures([f.rgb for f in frs], exps, saturated=[f.saturated for f in frs],
+                                                 full_scale=frs[0].full_scale), repeat)
+    before.append(("HDR merge (2-exposure bracket, whole frame)", s))
+    s, corners = _t(lambda: detect_markers(rad), repeat)
+    before.append((f"markers on the whole frame + edge refinement ({len(corners)})", s))
+    s, reg = _t(lambda: estimate_registration(corners, camera=camm), repeat)
+    before.append(("pose (solvePnP IPPE + LM)", s))
+    s, (tex, _) = _t(lambda: rectify(rad, reg, resolution=res, invalid=~valid), repeat)
+    before.append((f"resample to {res}x{res} (whole frame)", s))
     s, _ = _t(lambda: cc.apply(tex / E), repeat)
-    rows.append((f"white division + colour correction ({cc.method}, {res}x{res})", s))
-    print(f"\n## Seconds per shot per stage, one core, raw {cam.width}x{cam.height}, output {res}x{res}")
-    print(f"{'stage':<62} {'s':>7}")
-    for name, s in rows:
-        print(f"{name:<62} {s:>7.3f}")
-    total = rows[0][1] + rows[4][1] + rows[6][1] + rows[7][1] + [r for r in rows if str(res) in r[0]][0][1] + rows[-1][1]
-    print(f"{'total, default path (bilinear, 1 exposure)':<62} {total:>7.3f}")
-    return total
+    before.append((f"white division + colour correction ({res}x{res})", s))
+    del frs, rad, valid
+
+    after = []
+    s, bay = _t(lambda: [read_bayer(p) for p in paths], repeat)
+    after.append(("read photosites (uint16), 2 frames", s))
+    br = Bracket([Exposure(b, e, darks[e]) for b, e in zip(bay, exps)], noise_floor=settings["noise_floor"])
+    f = MARKER_DECIMATION
+    s, small = _t(lambda: br.decimated_luminance(f), repeat)
+    after.append((f"{f}x-decimated HDR luminance", s))
+    s, corners2 = _t(lambda: detect_markers_coarse(small, factor=f, luminance_at=br.luminance), repeat)
+    after.append((f"markers decimated + full-res windows ({len(corners2)})", s))
+    s, reg2 = _t(lambda: estimate_registration(corners2, camera=camm), repeat)
+    after.append(("pose (solvePnP IPPE + LM)", s))
+    win = opening_window(reg2, frame_size=br.size)
+    s, (rad2, valid2, _, org) = _t(lambda: br.radiance(*win), repeat)
+    npx = (win[2] - win[0]) * (win[3] - win[1])
+    after.append((f"dark + demosaic + merge, opening window ({npx / (cam.width * cam.height):.0%} of frame)", s))
+    s, (tex2, _) = _t(lambda: rectify(rad2, reg2, resolution=res, invalid=~valid2, origin=org, frame_size=br.size),
+                      repeat)
+    after.append((f"resample to {res}x{res} (window)", s))
+    s, _ = _t(lambda: cc.apply(tex2 / E), repeat)
+    after.append((f"white division + colour correction ({res}x{res})", s))
+    del bay, br, small, rad2, valid2
+
+    shot = {}
+    for path in ("full-frame", "region"):
+        st = {**settings, "shot_path": path}
+        shot[path], _ = _t(lambda st=st: measure_shot(frames, resolution=res, settings=st, darks=darks, camera=camm),
+                           repeat)
+        shot[path] += after[-1][1]
+    peak = {p: _peak_mib(lambda p=p: measure_shot(frames, resolution=res, settings={**settings, "shot_path": p},
+                                                  darks=darks, camera=camm))
+            for p in ("full-frame", "region")}
+    print(f"\n## One sample shot, 2-exposure bracket, raw {cam.width}x{cam.height}, output {res}x{res}, one core")
+    print(f"bare decode (rawpy read + OpenCV bilinear demosaic) of the 2 frames: {floor:.3f} s = 1.00")
+    for title, rows in (("before: full-frame path", before), ("after: region path (default)", after)):
+        print(f"\n{title:<66} {'s':>7} {'x decode':>9}")
+        for name, v in rows:
+            print(f"{name:<66} {v:>7.3f} {v / floor:>9.2f}")
+        tot = sum(v for _, v in rows)
+        print(f"{'sum of stages':<66} {tot:>7.3f} {tot / floor:>9.2f}")
+    print(f"\n{'per shot, end to end (measure_shot + white + colour)':<66} {'s':>7} {'x decode':>9} {'peak MiB':>9}")
+    for p in ("full-frame", "region"):
+        print(f"{p:<66} {shot[p]:>7.3f} {shot[p] / floor:>9.2f} {peak[p]:>9.0f}")
+    d = np.abs(tex2 - tex)[np.isfinite(tex) & np.isfinite(tex2)]
+    print(f"region vs full-frame texture: max |diff| / max value {d.max() / max(float(np.max(tex)), 1e-12):.2e}; "
+          f"corner shift max {max(np.abs(corners2[k] - corners[k]).max() for k in corners if k in corners2):.3f} px")
+    return shot["region"]
 
 
 def throughput(cam, res, workers, tmp, n_views=3, n_lights=2):

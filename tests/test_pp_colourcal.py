@@ -59,3 +59,23 @@ def test_patch_means_reads_each_patch():
         tex[m] = p
     got = patch_means(tex, np.ones((res, res), bool), (-h, h, L.opening_size))
     np.testing.assert_allclose(got[:, 0], np.arange(24))
+
+
+@pytest.mark.parametrize("method", ["cheung2004-3", "finlayson2015-rp2"])
+def test_float32_apply_matches_colour_science(method):
+    import colour
+
+    from btfrig.postprocess.colourcal import METHODS
+
+    refl = spectra.chart_reflectances()
+    cc = fit_colour_correction(spectra.camera_rgb(refl), spectra.reference_srgb(refl), methods=[method])
+    assert cc.method == method
+    x = np.random.default_rng(1).uniform(-0.05, 2.0, (16, 9, 3)).astype(np.float32)
+    x[0, 0] = [-0.1, 0.2, 0.3]  # a negative product inside the root terms
+    got = cc.apply(x)
+    name, kw, _ = METHODS[method]
+    ref = colour.characterisation.apply_matrix_colour_correction(x.reshape(-1, 3).astype(np.float64), cc.matrix,
+                                                                 method=name, **kw).reshape(x.shape)
+    assert got.dtype == np.float32 and got.shape == x.shape
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(cc.apply(x.astype(np.float64)), ref, rtol=1e-12)  # float64: colour-science itself

@@ -59,10 +59,20 @@ class ColourCorrection:
     candidates: dict = field(default_factory=dict)
 
     def apply(self, rgb) -> np.ndarray:
+        """The correction applied to camera RGB (..., 3); float32 in, float32 out.
+
+        ``cheung2004-3`` and ``finlayson2015-rp2`` (the default) are evaluated here in
+        float32 as one matrix product over the expanded terms (a 1024 x 1024 texture in
+        about 20 ms instead of colour-science's float64 path's 0.15 s); they agree with
+        colour-science to float32 rounding (tests/test_pp_colourcal.py). Other methods go
+        through colour-science.
+        """
         import colour
 
         name, kw, _ = METHODS[self.method]
         rgb = np.asarray(rgb)
+        if self.method in _FAST and rgb.dtype == np.float32 and rgb.shape[-1:] == (3,):
+            return _apply_fast(self.method, np.asarray(self.matrix, np.float32), rgb)
         out = colour.characterisation.apply_matrix_colour_correction(
             rgb.reshape(-1, 3).astype(np.float64), self.matrix, method=name, **kw)
         return out.reshape(rgb.shape).astype(rgb.dtype if rgb.dtype.kind == "f" else np.float32)
@@ -75,6 +85,21 @@ class ColourCorrection:
                 "heldout_de00_per_patch": [round(float(x), 4) for x in d],
                 "candidates": {k: {"mean": float(v.mean()), "max": float(v.max())} for k, v in self.candidates.items()},
                 "matrix": np.asarray(self.matrix).tolist()}
+
+
+_FAST = ("cheung2004-3", "finlayson2015-rp2")
+
+
+def _apply_fast(method, ccm, rgb) -> np.ndarray:
+    x = rgb.reshape(-1, 3)
+    if method == "cheung2004-3":
+        return (x @ ccm.T).reshape(rgb.shape)
+    terms = np.empty((x.shape[0], 6), np.float32)
+    terms[:, :3] = x
+    for k, (a, b) in enumerate(((0, 1), (1, 2), (0, 2))):  # colour's spow(R G, 1/2), spow(G B, 1/2), spow(R B, 1/2)
+        p = x[:, a] * x[:, b]
+        terms[:, 3 + k] = np.sign(p) * np.sqrt(np.abs(p))
+    return (terms @ ccm.T).reshape(rgb.shape)
 
 
 def _fit(name, m_t, m_r):

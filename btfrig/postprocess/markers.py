@@ -17,7 +17,7 @@ from btfrig.holder import ARUCO_DICT, DEFAULT_HOLDER, HolderLayout
 
 log = logging.getLogger(__name__)
 
-__all__ = ["detect_markers", "to_detection_image"]
+__all__ = ["detect_markers", "detect_markers_coarse", "to_detection_image"]
 
 
 def to_detection_image(rgb) -> tuple[np.ndarray, np.ndarray]:
@@ -28,10 +28,99 @@ def to_detection_image(rgb) -> tuple[np.ndarray, np.ndarray]:
     rgb = np.asarray(rgb, np.float32)
     lum = rgb.mean(axis=-1) if rgb.ndim == 3 else rgb
     lum = np.where(np.isfinite(lum), lum, 0.0).astype(np.float32)
-    finite = lum[lum > 0]
-    top = float(np.percentile(finite, 99.5)) if finite.size else 1.0
-    f = np.clip(lum / max(top, 1e-12), 0.0, 1.0).astype(np.float32)
+    top = _white_point(lum)
+    f = np.clip(lum / top, 0.0, 1.0).astype(np.float32)
     return np.round(f * 255).astype(np.uint8), f
+
+
+def _white_point(lum) -> float:
+    finite = lum[lum > 0]
+    return max(float(np.percentile(finite, 99.5)) if finite.size else 1.0, 1e-12)
+
+
+def _aruco(img8, layout, min_side_px):
+    """ArUco corners (id -> (4, 2) float64) of ids ``< layout.n_markers`` seen once, sides >= min_side_px."""
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 4
+    params.cornerRefinementMaxIterations = 60
+    params.cornerRefinementMinAccuracy = 0.005
+    params.minMarkerPerimeterRate = 0.01
+    params.polygonalApproxAccuracyRate = 0.05
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICT)), params)
+    corners, ids, _ = det.detectMarkers(img8)
+    out: dict[int, np.ndarray] = {}
+    if ids is None:
+        return out
+    ids = ids.ravel()
+    for mid, c in zip(ids, corners):
+        mid = int(mid)
+        if mid >= layout.n_markers or np.count_nonzero(ids == mid) > 1:
+            if mid < layout.n_markers:
+                log.debug("marker %d seen more than once: dropped", mid)
+            continue
+        c = c.reshape(4, 2).astype(np.float64)
+        sides = np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)
+        if sides.min() >= min_side_px:
+            out[mid] = c
+    return out
+
+
+def detect_markers_coarse(small, *, factor: int, luminance_at, layout: HolderLayout = DEFAULT_HOLDER,
+                          min_side_px: float = 8.0, window_margin_px: int | None = None) -> dict[int, np.ndarray]:
+    """Markers found on a decimated image and refined at full resolution in small windows.
+
+    Parameters
+    ----------
+    small : ndarray (h, w) float32
+        Linear luminance decimated by block means of ``factor x factor`` pixels: block
+        (i, j) is centred on full-resolution pixel ``factor * (j, i) + (factor - 1) / 2``.
+    factor : int
+    luminance_at : callable ``(x0, y0, x1, y1) -> (lum (h, w) float32, (x0, y0))``
+        Full-resolution linear luminance of a frame window (end exclusive, clipped to the
+        frame), and the window's clipped origin.
+    min_side_px : float
+        In full-resolution pixels, as :func:`detect_markers`.
+    window_margin_px : int, optional
+        Pixels around a marker's coarse corners that its window includes (default
+        ``2 factor + 8``: the coarse corners' error plus the edge profiles' reach).
+
+    Returns
+    -------
+    dict id -> ndarray (4, 2) float64, full-resolution corners as :func:`detect_markers` returns.
+
+    Notes
+    -----
+    The full-resolution windows are scaled by the decimated image's white point, as
+    :func:`detect_markers` scales the whole frame; the edge refinement starts from the
+    scaled-up coarse corners (a first pass accepting a shift of up to ``2 factor + 2`` px)
+    and runs once more from its own result, as :func:`detect_markers` does from ArUco's
+    full-resolution corners.
+    """
+    img8, _ = to_detection_image(small)
+    top = _white_point(np.where(np.isfinite(small), small, 0.0))
+    coarse = _aruco(img8, layout, min_side_px / factor)
+    margin = 2 * factor + 8 if window_margin_px is None else int(window_margin_px)
+    out: dict[int, np.ndarray] = {}
+    unrefined: dict[int, np.ndarray] = {}
+    for mid, c in coarse.items():
+        c = c * factor + (factor - 1) / 2.0
+        lo, hi = np.floor(c.min(axis=0)) - margin, np.ceil(c.max(axis=0)) + margin + 1
+        lum, (x0, y0) = luminance_at(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
+        f = np.clip(np.where(np.isfinite(lum), lum, 0.0) / top, 0.0, 1.0).astype(np.float32)
+        o = np.array([x0, y0], np.float64)
+        cc = refine_corners_by_edges(f, c - o, max_shift_px=2.0 * factor + 2.0)
+        if cc is not None:  # as detect_markers: a second pass from better corners
+            cc = refine_corners_by_edges(f, cc)
+        if cc is None:
+            unrefined[mid] = c
+            continue
+        out[mid] = cc + o
+    if len(out) < 4:  # as detect_markers: unrefined corners only when too few markers could be refined
+        out.update(unrefined)
+    return out
 
 
 def detect_markers(rgb, *, layout: HolderLayout = DEFAULT_HOLDER, refine: bool = True,
@@ -54,35 +143,10 @@ def detect_markers(rgb, *, layout: HolderLayout = DEFAULT_HOLDER, refine: bool =
         Image corners (OpenCV pixel centres) in ArUco order: top-left, top-right,
         bottom-right, bottom-left of the marker as drawn (see ``HolderLayout.marker_corners``).
     """
-    import cv2
-
     img8, f = to_detection_image(rgb)
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.cornerRefinementWinSize = 4
-    params.cornerRefinementMaxIterations = 60
-    params.cornerRefinementMinAccuracy = 0.005
-    params.minMarkerPerimeterRate = 0.01
-    params.polygonalApproxAccuracyRate = 0.05
-    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, ARUCO_DICT)), params)
-    corners, ids, _ = det.detectMarkers(img8)
     out: dict[int, np.ndarray] = {}
     unrefined: dict[int, np.ndarray] = {}
-    if ids is None:
-        return out
-    ids = ids.ravel()
-    for mid, c in zip(ids, corners):
-        mid = int(mid)
-        if mid >= layout.n_markers:
-            continue
-        if mid in out or np.count_nonzero(ids == mid) > 1:
-            out.pop(mid, None)
-            log.debug("marker %d seen more than once: dropped", mid)
-            continue
-        c = c.reshape(4, 2).astype(np.float64)
-        sides = np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)
-        if sides.min() < min_side_px:
-            continue
+    for mid, c in _aruco(img8, layout, min_side_px).items():
         if refine:
             cc = refine_corners_by_edges(f, c)
             if cc is not None:  # a second pass starts from better corners, so its profiles are centred
@@ -99,7 +163,7 @@ def detect_markers(rgb, *, layout: HolderLayout = DEFAULT_HOLDER, refine: bool =
     return out
 
 
-def refine_corners_by_edges(f, c, *, step_px: float = 0.25):
+def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float = 3.0):
     """Corners (4, 2) re-estimated as intersections of the four sub-pixel marker edges.
 
     Along each side, intensity profiles across the edge (bilinear samples of the float
@@ -107,10 +171,8 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25):
     zone; for a step blurred by a symmetric PSF that is the edge itself, with no inward
     bias (unlike a corner detector at acute, foreshortened corners). A total-least-squares
     line through each side's edge points, then adjacent lines intersected. Returns None
-    when a side yields too few edge points.
+    when a side yields too few edge points or a corner moves more than ``max_shift_px``.
     """
-    from scipy.ndimage import map_coordinates
-
     centre = c.mean(axis=0)
     lines = []
     for k in range(4):
@@ -127,11 +189,10 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25):
         ts = np.linspace(0.2, 0.8, m) * length
         offs = np.arange(-r, r + 1e-9, step_px)
         pts = a[None, None] + ts[:, None, None] * d + offs[None, :, None] * n
-        prof = map_coordinates(f, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest")
-        prof = prof.reshape(m, len(offs))
+        prof = _bilinear(f, pts[..., 0], pts[..., 1])
         q = max(len(offs) // 4, 1)
-        lo = np.median(prof[:, :q], axis=1)
-        hi = np.median(prof[:, -q:], axis=1)
+        lo = _row_median(prof[:, :q])
+        hi = _row_median(prof[:, -q:])
         good = hi - lo > 0.05 * max(float(np.max(hi)), 1e-6)
         level = 0.5 * (lo + hi)
         above = prof >= level[:, None]
@@ -144,10 +205,11 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25):
         edge = a[None] + ts[rows, None] * d[None] + sub[:, None] * n[None]
         if len(edge) < 3:
             return None
-        e = edge
-        mu = e.mean(axis=0)
-        _, _, vt = np.linalg.svd(e - mu)
-        lines.append((mu, vt[0]))
+        mu = edge.mean(axis=0)
+        e = edge - mu
+        # total least squares: the principal axis of the 2x2 scatter (as the SVD's first right vector)
+        _, vecs = np.linalg.eigh(e.T @ e)
+        lines.append((mu, vecs[:, 1]))
     out = np.empty((4, 2))
     for k in range(4):
         (p, u), (q_, w) = lines[(k - 1) % 4], lines[k]
@@ -156,6 +218,31 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25):
             return None
         s = np.linalg.solve(A, q_ - p)
         out[k] = p + s[0] * u
-    if np.max(np.linalg.norm(out - c, axis=1)) > 3.0:
+    if np.max(np.linalg.norm(out - c, axis=1)) > max_shift_px:
         return None
     return out
+
+
+def _bilinear(f, x, y) -> np.ndarray:
+    """Bilinear samples of ``f`` (H, W) at pixel coordinates x (columns), y (rows), edges extended.
+
+    What ``scipy.ndimage.map_coordinates(f, [y, x], order=1, mode="nearest")`` computes, without
+    its per-call set-up (the refinement calls it for a few thousand points at a time).
+    """
+    h, w = f.shape
+    x = np.clip(x, 0.0, w - 1.0)
+    y = np.clip(y, 0.0, h - 1.0)
+    j = np.minimum(x.astype(np.intp), max(w - 2, 0))
+    i = np.minimum(y.astype(np.intp), max(h - 2, 0))
+    a, b = x - j, y - i
+    j1, i1 = np.minimum(j + 1, w - 1), np.minimum(i + 1, h - 1)
+    top = f[i, j] * (1 - a) + f[i, j1] * a
+    bot = f[i1, j] * (1 - a) + f[i1, j1] * a
+    return (top * (1 - b) + bot * b).astype(f.dtype)
+
+
+def _row_median(a) -> np.ndarray:
+    """Median of each row (numpy's, without its generic-axis overhead)."""
+    s = np.sort(a, axis=1)
+    n = s.shape[1]
+    return s[:, n // 2] if n % 2 else (s[:, n // 2 - 1] + s[:, n // 2]) / 2

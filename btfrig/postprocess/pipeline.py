@@ -28,6 +28,7 @@ from btfrig.frames import angles_from_dir
 from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.calibrate import group_shots, prepare_calibration
 from btfrig.postprocess.normtextures import edge_blend, write_preview
+from btfrig.postprocess.registration import nonfinite_pixels
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
 
 log = logging.getLogger(__name__)
@@ -65,7 +66,7 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=DEFAULT_HOLD
         if cal.colour is not None:
             tex = cal.colour.apply(tex)
         tex, valid = edge_blend(tex, m.valid, width=int(s["edge_blend_texels"]))
-        valid = valid & np.all(np.isfinite(tex), axis=-1)
+        valid = valid & ~nonfinite_pixels(tex)
         tex = np.where(valid[..., None], tex, 0.0).astype(np.float32)
         m.info["timing_s"]["calibrate"] = round(time.perf_counter() - t0, 4)
         m.info.update(white_rule=how, valid_fraction=round(float(valid.mean()), 6))

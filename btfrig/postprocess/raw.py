@@ -28,7 +28,8 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RawFrame", "RawDecodeError", "decode_raw", "demosaic_bilinear", "DEMOSAIC_METHODS"]
+__all__ = ["RawFrame", "RawDecodeError", "BayerRaw", "decode_raw", "demosaic_bilinear", "read_bayer", "read_cfa",
+           "DEMOSAIC_METHODS"]
 
 DEMOSAIC_METHODS = ("bilinear", "linear", "ahd", "dcb", "vng")
 #: A raw value at or above ``white_level - SATURATION_MARGIN * (white - black)`` counts as clipped.
@@ -183,6 +184,70 @@ def decode_raw(path, *, demosaic: str = "bilinear", dark_cfa=None) -> RawFrame:
     saturated = cv2.dilate(clip.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     return RawFrame(rgb=rgb, saturated=saturated, black_level=black, white_level=white,
                     pattern=_pattern_name(pattern, desc), meta={"path": str(path), "demosaic": demosaic})
+
+
+@dataclass
+class BayerRaw:
+    """One exposure's undemosaiced photosites, as stored (for the region path of :mod:`.region`).
+
+    Attributes
+    ----------
+    raw : ndarray (H, W) uint16
+        ``raw_image_visible``, raw DN including the black level.
+    tile : ndarray (2, 2) int8
+        Colour (0 R, 1 G, 2 B) of the photosites at (even/odd row, even/odd column).
+    black_level, white_level : float
+    path : str
+    """
+
+    raw: np.ndarray
+    tile: np.ndarray
+    black_level: float
+    white_level: float
+    path: str = ""
+
+    @property
+    def full_scale(self) -> float:
+        return self.white_level - self.black_level
+
+    @property
+    def clip_level(self) -> float:
+        """Raw DN at or above which a photosite counts as clipped (as in :func:`decode_raw`)."""
+        return self.white_level - SATURATION_MARGIN * (self.white_level - self.black_level)
+
+    def channels(self, y0: int, x0: int, h: int, w: int) -> np.ndarray:
+        """Colour index (H, W) int8 of the photosites of the window at row ``y0``, column ``x0``."""
+        t = np.roll(self.tile, (-(y0 % 2), -(x0 % 2)), axis=(0, 1))
+        return np.tile(t, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+
+
+def read_bayer(path) -> BayerRaw:
+    """The visible photosites of a Bayer raw, undecoded (about 0.03 s for 6 MP); errors name the file.
+
+    Raises
+    ------
+    RawDecodeError
+        The file is missing, truncated, corrupt or not a 2x2 Bayer raw.
+    """
+    import rawpy
+
+    path = Path(path)
+    try:
+        raw = rawpy.imread(str(path))
+    except (rawpy.LibRawError, OSError) as exc:
+        raise RawDecodeError(f"{path}: cannot decode raw file ({type(exc).__name__}: {exc})") from None
+    with raw:
+        try:
+            vis = np.array(raw.raw_image_visible, np.uint16, copy=True)
+            pattern = raw.raw_pattern
+            pattern = None if pattern is None else np.asarray(pattern)
+            black = float(np.mean(raw.black_level_per_channel))
+            white = float(raw.white_level)
+        except (rawpy.LibRawError, ValueError) as exc:
+            raise RawDecodeError(f"{path}: cannot read raw data ({exc})") from None
+    if pattern is None or pattern.shape != (2, 2):
+        raise RawDecodeError(f"{path}: not a 2x2 Bayer raw (pattern {pattern})")
+    return BayerRaw(vis, _cfa_masks(pattern, (2, 2)), black, white, str(path))
 
 
 def read_cfa(path) -> np.ndarray:

@@ -33,7 +33,7 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Registration", "RegistrationError", "estimate_registration", "plane_to_image", "rectify",
+__all__ = ["Registration", "RegistrationError", "estimate_registration", "plane_to_image", "rectify", "nonfinite_pixels",
            "corrected_directions", "image_to_plane", "texel_footprint_px"]
 
 
@@ -158,7 +158,8 @@ def texel_footprint_px(reg: Registration, *, resolution: int, layout: HolderLayo
 
 
 def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout = DEFAULT_HOLDER,
-            invalid=None, max_samples: int = 8, region=None, edge_margin_px: float = 2.0):
+            invalid=None, max_samples: int = 8, region=None, edge_margin_px: float = 2.0, origin=(0, 0),
+            frame_size=None):
     """Resample an image onto the frontal normtexture grid, anti-aliased.
 
     Parameters
@@ -177,6 +178,11 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     edge_margin_px : float
         Texels of the opening closer than this many image pixels to its edge are invalid:
         demosaicing and interpolation reach about 2 px, so they mix in the plate.
+    origin : (x0, y0) int
+        Frame pixel of ``image[0, 0]`` when ``image`` is a window of the frame (the region
+        path): the mapping stays in frame pixels, samples are read from the window.
+    frame_size : (width, height), optional
+        The whole frame's size (default: the image's); samples outside it are invalid.
 
     Returns
     -------
@@ -191,8 +197,9 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     image = np.asarray(image, np.float32)
     squeeze = image.ndim == 2
     img = image[..., None] if squeeze else image
-    h, w = img.shape[:2]
-    nonfinite = ~np.isfinite(img).all(axis=-1)
+    h, w = img.shape[:2] if frame_size is None else (int(frame_size[1]), int(frame_size[0]))
+    ox, oy = np.float32(origin[0]), np.float32(origin[1])
+    nonfinite = nonfinite_pixels(img)
     bad = nonfinite if invalid is None else nonfinite | np.asarray(invalid, bool)
     if nonfinite.any():  # NaN would spread through the interpolation; saturated values are finite
         img = np.where(nonfinite[..., None], 0.0, img).astype(np.float32)
@@ -215,6 +222,9 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
             xx = x0 + (t + (b + 0.5) / nj) * s
             mx, my = _grid_to_image(reg, xx, yy)
             out = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1) | ~np.isfinite(mx) | ~np.isfinite(my)
+            if ox or oy:
+                mx -= ox
+                my -= oy
             smp = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             acc += smp.reshape(acc.shape)
             if any_bad:
@@ -222,7 +232,7 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
                                     borderValue=1.0)
             badacc[out] += 1.0
     tex = acc / np.float32(ni * nj)
-    valid = (badacc <= 1e-6) & np.all(np.isfinite(tex), axis=-1)
+    valid = (badacc <= 1e-6) & ~nonfinite_pixels(tex)
     if region is None and edge_margin_px > 0:
         bi = min(int(np.ceil(edge_margin_px / max(mi, 1e-9) - 0.5)), (resolution - 1) // 2)
         bj = min(int(np.ceil(edge_margin_px / max(mj, 1e-9) - 0.5)), (resolution - 1) // 2)
@@ -247,24 +257,44 @@ def _grid_to_image(reg: Registration, xx, yy):
                 ((H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w).astype(np.float32))
     R, t = reg.R, reg.t
     K = np.asarray(reg.camera.K, float)
-    X = R[0, 0] * x + R[0, 1] * y + t[0]
-    Y = R[1, 0] * x + R[1, 1] * y + t[1]
-    Z = R[2, 0] * x + R[2, 1] * y + t[2]
-    a, b = X / Z, Y / Z
     d = np.zeros(5)
     dd = np.asarray(reg.camera.dist, float).ravel()
     d[:min(5, dd.size)] = dd[:5]
     if dd.size > 5 and np.any(dd[5:]):
         uv = plane_to_image(reg, np.stack(np.broadcast_arrays(x, y), -1))
         return uv[..., 0].astype(np.float32), uv[..., 1].astype(np.float32)
+    # float32 on the full grid (half the memory traffic of float64): the maps' rounding error
+    # (about 1e-4 px at 3000 px) is far below remap's 1/32 px interpolation table
+    f32 = np.float32
+    xr, yc = x.astype(f32), y.astype(f32)
+    iz = 1.0 / (f32(R[2, 0]) * xr + (f32(R[2, 1]) * yc + f32(t[2])))
+    a = f32(R[0, 0]) * xr + (f32(R[0, 1]) * yc + f32(t[0]))
+    a *= iz
+    b = f32(R[1, 0]) * xr + (f32(R[1, 1]) * yc + f32(t[1]))
+    b *= iz
     if np.any(d):
-        k1, k2, p1, p2, k3 = d
+        k1, k2, p1, p2, k3 = (f32(v) for v in d)
         r2 = a * a + b * b
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
         a, b = (a * radial + 2 * p1 * a * b + p2 * (r2 + 2 * a * a),
                 b * radial + p1 * (r2 + 2 * b * b) + 2 * p2 * a * b)
-    return ((K[0, 0] * a + K[0, 1] * b + K[0, 2]).astype(np.float32),
-            (K[1, 1] * b + K[1, 2]).astype(np.float32))
+    u = a * f32(K[0, 0])
+    if K[0, 1]:
+        u += b * f32(K[0, 1])
+    u += f32(K[0, 2])
+    v = b * f32(K[1, 1])
+    v += f32(K[1, 2])
+    return u, v
+
+
+def nonfinite_pixels(img) -> np.ndarray:
+    """Pixels (H, W) of an (H, W, C) array with a non-finite channel; one reduction when all are finite.
+
+    (``~np.isfinite(img).all(axis=-1)`` reduces over a short last axis, which numpy does slowly.)
+    """
+    if np.isfinite(np.sum(img, dtype=np.float64)):
+        return np.zeros(img.shape[:-1], bool)
+    return ~np.isfinite(img).all(axis=-1)
 
 
 class _Scaled:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from btfrig.config import Field, Section, register_section
 from btfrig.postprocess.raw import DEMOSAIC_METHODS
 from btfrig.postprocess.shots import DEFAULT_SETTINGS as D
+from btfrig.postprocess.shots import SHOT_PATHS
 
 __all__ = ["POSTPROCESS"]
 
@@ -40,6 +41,8 @@ POSTPROCESS = Section({
                            doc="chart reference illuminant (CIE name, '5500K', '3200K-blackbody'); null: sim.lamp or D65"),
     "chart_reflectances": Field(str, default=D["chart_reflectances"], doc="colour.SDS_COLOURCHECKERS key"),
     "workers": Field(int, default=D["workers"], range=(1, 256), doc="Dask worker processes (1: in-process)"),
+    "shot_path": Field(str, default=D["shot_path"], choices=SHOT_PATHS,
+                       doc="region (only the pixels the normtexture reads; bilinear only) or full-frame (reference)"),
 }, doc="Postprocessing: raw shots to registered, colour-calibrated normtextures.")
 
 register_section("postprocess", POSTPROCESS)

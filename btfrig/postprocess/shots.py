@@ -3,6 +3,18 @@
 :func:`measure_shot` is the common path of sample, white and chart shots; it raises
 :class:`ShotFlag` (with a one-line reason) for anything that makes the shot unusable, so
 the caller records ``shot_ok = False`` with that reason instead of using it silently.
+
+Two implementations, chosen by the ``shot_path`` setting:
+
+``"region"`` (default)
+    :mod:`btfrig.postprocess.region`: markers on a 4x-decimated HDR luminance refined at
+    full resolution, then dark, demosaic, merge and resampling only in the frame window
+    the normtexture reads. Needs ``demosaic: bilinear`` (the only local demosaic); any
+    other demosaic uses the full-frame path.
+``"full-frame"``
+    Every exposure decoded, dark-subtracted and demosaiced whole, merged whole, markers
+    detected on the whole merged image, then resampled. Kept as the reference the region
+    path is compared with (``benchmarks/postprocess_accuracy.py``, tests/test_pp_region.py).
 """
 
 from __future__ import annotations
@@ -16,14 +28,20 @@ import numpy as np
 from btfrig.frames import angle_between
 from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.hdr import merge_exposures
-from btfrig.postprocess.markers import detect_markers
-from btfrig.postprocess.raw import RawDecodeError, decode_raw
+from btfrig.postprocess.markers import detect_markers, detect_markers_coarse
+from btfrig.postprocess.raw import RawDecodeError, decode_raw, read_bayer
 from btfrig.postprocess.registration import (RegistrationError, corrected_directions, estimate_registration,
                                              rectify, texel_footprint_px)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ShotFlag", "Measured", "measure_shot", "DEFAULT_SETTINGS"]
+__all__ = ["ShotFlag", "Measured", "measure_shot", "DEFAULT_SETTINGS", "SHOT_PATHS", "MARKER_DECIMATION"]
+
+SHOT_PATHS = ("region", "full-frame")
+#: The region path detects markers on blocks of up to this many photosites per axis (6 MP -> 758 x 502) ...
+MARKER_DECIMATION = 4
+#: ... keeping at least this many blocks along the frame's shorter side (smaller frames: full resolution).
+MARKER_MIN_SIDE = 480
 
 #: Defaults of the ``postprocess`` config section (see :mod:`btfrig.postprocess.schema`).
 DEFAULT_SETTINGS = {
@@ -43,6 +61,7 @@ DEFAULT_SETTINGS = {
     "lamp_spectrum": None,
     "chart_reflectances": "ColorChecker N Ohta",
     "workers": 1,
+    "shot_path": "region",
 }
 
 
@@ -86,8 +105,10 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
     ------
     ShotFlag
     """
+    if settings.get("shot_path", "region") == "region" and settings["demosaic"] == "bilinear":
+        return _measure_region(frames, resolution=resolution, settings=settings, darks=darks, camera=camera,
+                               layout=layout, check_pose=check_pose, registration=registration)
     t0 = time.perf_counter()
-    info: dict = {"timing_s": {}}
     imgs, sats, exps, gains = [], [], [], []
     full = None
     for fr in sorted(frames, key=lambda r: r.get("bracket_index", 0)):
@@ -111,20 +132,87 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
         reg = registration
     else:
         corners = detect_markers(rad, layout=layout)
-        try:
-            reg = estimate_registration(corners, layout=layout, camera=camera, min_markers=settings["min_markers"])
-        except RegistrationError as exc:
-            raise ShotFlag(f"markers: {exc}") from None
+        reg = _register(corners, layout, camera, settings)
     t3 = time.perf_counter()
+    view_dir, light_dir, info = _check_registration(reg, frames, resolution, settings, layout, check_pose)
+    info["saturated_fraction"] = round(sat_frac, 6)
+    tex, valid = rectify(rad, reg, resolution=resolution, layout=layout, invalid=~pix_valid,
+                         max_samples=settings["max_samples"])
+    t4 = time.perf_counter()
+    info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t2 - t1, 4), "register": round(t3 - t2, 4),
+                        "resample": round(t4 - t3, 4)}
+    return Measured(tex, valid, view_dir, light_dir, info)
+
+
+def _measure_region(frames, *, resolution, settings, darks, camera, layout, check_pose, registration) -> Measured:
+    """The region path (module docstring); same results and flags as the full-frame path.
+
+    Timing keys as the full-frame path: ``decode`` reads the photosites, ``register`` is
+    the decimated detection, the full-resolution marker windows and the pose, ``hdr`` the
+    dark/demosaic/merge of the opening's window, ``resample`` the resampling.
+    """
+    from btfrig.postprocess.region import Bracket, Exposure, opening_window
+
+    t0 = time.perf_counter()
+    exposures = []
+    for fr in sorted(frames, key=lambda r: r.get("bracket_index", 0)):
+        exp = float(fr.get("exposure_s") or 0.0)
+        dark, factor = _dark_for(darks, exp, scaled=False)
+        try:
+            bayer = read_bayer(fr["path"])
+        except RawDecodeError as exc:
+            raise ShotFlag(f"decode: {exc}") from None
+        exposures.append(Exposure(bayer, (exp if exp > 0 else 1.0) * float(fr.get("gain") or 1.0), dark, factor))
+    try:
+        bracket = Bracket(exposures, noise_floor=settings["noise_floor"])
+    except ValueError as exc:
+        raise ShotFlag(f"decode: {exc}") from None
+    t1 = time.perf_counter()
+    if registration is not None:
+        reg = registration
+    else:
+        w, h = bracket.size
+        factor = min(MARKER_DECIMATION, min(w, h) // MARKER_MIN_SIDE)
+        if factor >= 2:
+            small = bracket.decimated_luminance(factor)
+        else:  # a small frame: detect on its full-resolution luminance, as the full-frame path does
+            factor, (small, _) = 1, bracket.luminance(0, 0, w, h)
+        corners = detect_markers_coarse(small, factor=factor, luminance_at=bracket.luminance, layout=layout)
+        reg = _register(corners, layout, camera, settings)
+    t2 = time.perf_counter()
+    view_dir, light_dir, info = _check_registration(reg, frames, resolution, settings, layout, check_pose)
+    try:
+        rad, pix_valid, sat_all, origin = bracket.radiance(*opening_window(reg, frame_size=bracket.size,
+                                                                           layout=layout))
+    except ValueError as exc:
+        raise ShotFlag(f"registration: the opening is outside the frame ({exc})") from None
+    info["saturated_fraction"] = round(float(np.mean(sat_all)), 6)
+    t3 = time.perf_counter()
+    tex, valid = rectify(rad, reg, resolution=resolution, layout=layout, invalid=~pix_valid,
+                         max_samples=settings["max_samples"], origin=origin, frame_size=bracket.size)
+    t4 = time.perf_counter()
+    info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t3 - t2, 4), "register": round(t2 - t1, 4),
+                        "resample": round(t4 - t3, 4)}
+    return Measured(tex, valid, view_dir, light_dir, info)
+
+
+def _register(corners, layout, camera, settings):
+    try:
+        return estimate_registration(corners, layout=layout, camera=camera, min_markers=settings["min_markers"])
+    except RegistrationError as exc:
+        raise ShotFlag(f"markers: {exc}") from None
+
+
+def _check_registration(reg, frames, resolution, settings, layout, check_pose):
+    """Measured directions and the registration diagnostics; ShotFlag where a limit is exceeded."""
     nominal_v = np.asarray(frames[0]["view_dir"], float)
     nominal_l = np.asarray(frames[0]["light_dir"], float)
     view_dir, light_dir = corrected_directions(reg, nominal_v, nominal_l)
     (fi, fj), (mi, mj) = texel_footprint_px(reg, resolution=resolution, layout=layout)
     est_err = reg.residual_px * np.sqrt(8.0 / max(reg.n_corners, 1)) / max(min(mi, mj), 1e-9)
-    info.update({"markers": len(reg.marker_ids), "marker_ids": reg.marker_ids, "n_corners": reg.n_corners,
-                 "residual_px": round(reg.residual_px, 4), "est_registration_error_texels": round(float(est_err), 4),
-                 "texel_footprint_px": [round(float(min(mi, mj)), 4), round(float(max(fi, fj)), 4)],
-                 "saturated_fraction": round(sat_frac, 6)})
+    info = {"markers": len(reg.marker_ids), "marker_ids": reg.marker_ids, "n_corners": reg.n_corners,
+            "residual_px": round(reg.residual_px, 4), "est_registration_error_texels": round(float(est_err), 4),
+            "texel_footprint_px": [round(float(min(mi, mj)), 4), round(float(max(fi, fj)), 4)]}
     if reg.view_dir is not None:
         info["pose_error_deg"] = round(float(np.rad2deg(angle_between(view_dir, nominal_v))), 4)
         info["light_correction_deg"] = round(float(np.rad2deg(angle_between(light_dir, nominal_l))), 4)
@@ -136,19 +224,22 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
     if est_err > settings["max_registration_error_texels"]:
         raise ShotFlag(f"registration: estimated error {est_err:.2f} texels > "
                        f"{settings['max_registration_error_texels']} (grazing view)")
-    tex, valid = rectify(rad, reg, resolution=resolution, layout=layout, invalid=~pix_valid,
-                         max_samples=settings["max_samples"])
-    t4 = time.perf_counter()
-    info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t2 - t1, 4), "register": round(t3 - t2, 4),
-                        "resample": round(t4 - t3, 4)}
-    return Measured(tex, valid, view_dir, light_dir, info)
+    return view_dir, light_dir, info
 
 
-def _dark_for(darks, exposure_s):
+def _dark_for(darks, exposure_s, *, scaled: bool = True):
+    """The dark frame for an exposure: the nearest one, scaled by the exposure ratio when not within 2 %.
+
+    ``scaled=False`` returns ``(dark, factor)`` instead, so a caller that needs only a window
+    scales only the window.
+    """
     if not darks:
-        return None
+        return None if scaled else (None, 1.0)
     best = min(darks, key=lambda e: abs(np.log(max(e, 1e-9) / max(exposure_s, 1e-9))))
+    factor = 1.0
     if abs(best - exposure_s) > 0.02 * max(exposure_s, 1e-9):
         log.debug("no dark frame at %.4g s; using %.4g s scaled", exposure_s, best)
-        return darks[best] * (exposure_s / best if best > 0 else 1.0)
-    return darks[best]
+        factor = exposure_s / best if best > 0 else 1.0
+    if not scaled:
+        return darks[best], factor
+    return darks[best] * factor if factor != 1.0 else darks[best]

@@ -43,8 +43,11 @@ from btfrig.postprocess.colourcal import fit_colour_correction
 from btfrig.postprocess.markers import detect_markers
 from btfrig.postprocess.pipeline import postprocess_run, process_sample_shot
 from btfrig.postprocess.raw import decode_raw
-from btfrig.postprocess.registration import Registration, RegistrationError, estimate_registration, image_to_plane
-from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
+from btfrig.postprocess.raw import read_bayer
+from btfrig.postprocess.region import Bracket, Exposure
+from btfrig.postprocess.registration import (Registration, RegistrationError, estimate_registration, image_to_plane,
+                                             texel_footprint_px)
+from btfrig.postprocess.shots import DEFAULT_SETTINGS, SHOT_PATHS, ShotFlag, bracket_markers, measure_shot
 from btfrig.postprocess.synthetic import (SAMPLE_PATCHES, SynthCamera, look_at_pose, perturb_pose, project_points,
                                           render_cfa, sample_truth, sample_weights, write_dng)
 
@@ -55,42 +58,49 @@ def registration_table(cam, res, thetas, n_phi, tmp):
     xy = L.texel_centres(res).reshape(-1, 2)[::97]
     print(f"\n## Registration: RMS error of the rectified geometry, normtexture px ({res}x{res}), "
           f"raw {cam.width}x{cam.height}")
-    print(f"{'theta_v':>7} {'shots':>5} {'markers':>7} {'pose rms':>9} {'H rms':>8} {'max':>7} "
+    print(f"{'shot path':<10} {'theta_v':>7} {'shots':>5} {'markers':>7} {'pose rms':>9} {'H rms':>8} {'max':>7} "
           f"{'view err deg':>12} {'flagged':>7}")
+    rows = {p: [] for p in SHOT_PATHS}
     for th in thetas:
-        errs, herrs, nm, verr, flagged = [], [], [], [], 0
+        acc = {p: ([], [], [], [], [0]) for p in SHOT_PATHS}
         for k in range(n_phi):
             rng = np.random.default_rng(1000 * th + k)
             R, t = look_at_pose(dir_from_angles(np.deg2rad(th), 0.4 + 2 * np.pi * k / n_phi), cam.distance)
             R, t = perturb_pose(R, t, rng, rot_deg=0.3, trans_m=0.0005)
             cfa = render_cfa(cam, R, t, target="sample", light_dir=[0, 0, 1], exposure=1.0, rng=rng, supersample=2)
             write_dng(tmp / "r.dng", cfa, black_level=cam.black_level, white_level=cam.white_level)
-            rgb = decode_raw(tmp / "r.dng").rgb
-            corners = detect_markers(rgb)
-            nm.append(len(corners))
-            try:
-                reg = estimate_registration(corners, camera=camm, min_markers=s["min_markers"])
-                hreg = estimate_registration(corners, min_markers=s["min_markers"])
-            except RegistrationError:
-                flagged += 1
-                continue
-            uv = project_points(np.c_[xy, np.zeros(len(xy))], R, t, cam)
-            for r, acc in ((reg, errs), (hreg, herrs)):
-                e = (image_to_plane(r, uv) - xy) / (L.opening_size / res)
-                acc.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))))
-            verr.append(float(np.rad2deg(angle_between(reg.view_dir, -R.T @ t))))
-            from btfrig.postprocess.registration import texel_footprint_px
-
-            _, (mi, mj) = texel_footprint_px(reg, resolution=res)
-            est = reg.residual_px * np.sqrt(8.0 / reg.n_corners) / min(mi, mj)
-            flagged += int(reg.residual_px > s["max_residual_px"] or est > s["max_registration_error_texels"])
+            found = {"full-frame": detect_markers(decode_raw(tmp / "r.dng").rgb),
+                     "region": bracket_markers(Bracket([Exposure(read_bayer(tmp / "r.dng"), 1.0)],
+                                                       noise_floor=s["noise_floor"]))}
+            for path, corners in found.items():
+                errs, herrs, nm, verr, flagged = acc[path]
+                nm.append(len(corners))
+                try:
+                    reg = estimate_registration(corners, camera=camm, min_markers=s["min_markers"])
+                    hreg = estimate_registration(corners, min_markers=s["min_markers"])
+                except RegistrationError:
+                    flagged[0] += 1
+                    continue
+                uv = project_points(np.c_[xy, np.zeros(len(xy))], R, t, cam)
+                for r, a in ((reg, errs), (hreg, herrs)):
+                    e = (image_to_plane(r, uv) - xy) / (L.opening_size / res)
+                    a.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))))
+                verr.append(float(np.rad2deg(angle_between(reg.view_dir, -R.T @ t))))
+                _, (mi, mj) = texel_footprint_px(reg, resolution=res)
+                est = reg.residual_px * np.sqrt(8.0 / reg.n_corners) / min(mi, mj)
+                flagged[0] += int(reg.residual_px > s["max_residual_px"] or est > s["max_registration_error_texels"])
 
         def f(v, agg):
             return f"{agg(v):.3f}" if v else "-"
 
-        print(f"{th:>7} {n_phi:>5} {np.mean(nm):>7.1f} {f(errs, lambda v: np.sqrt(np.mean(np.square(v)))):>9} "
-              f"{f(herrs, lambda v: np.sqrt(np.mean(np.square(v)))):>8} {f(errs, max):>7} "
-              f"{f(verr, np.mean):>12} {flagged:>7}")
+        for path in SHOT_PATHS:
+            errs, herrs, nm, verr, flagged = acc[path]
+            rows[path].append(f"{path:<10} {th:>7} {n_phi:>5} {np.mean(nm):>7.1f} "
+                              f"{f(errs, lambda v: np.sqrt(np.mean(np.square(v)))):>9} "
+                              f"{f(herrs, lambda v: np.sqrt(np.mean(np.square(v)))):>8} {f(errs, max):>7} "
+                              f"{f(verr, np.mean):>12} {flagged[0]:>7}")
+    for path in SHOT_PATHS:
+        print("\n".join(rows[path]))
 
 
 def colour_baseline():
@@ -104,13 +114,13 @@ def psnr(a, b, valid):
     return 10 * np.log10(1.0 / mse) if mse > 0 else float("inf")
 
 
-def radiometry(cam, res, tmp, thetas):
+def radiometry(cam, res, tmp, thetas, shot_paths=SHOT_PATHS):
     from btfrig.postprocess.calibrate import group_shots, prepare_calibration
     from btfrig.runformat import read_run
 
     vd = np.array([dir_from_angles(np.deg2rad(t), 0.4) for t in thetas])
     ld = np.array([dir_from_angles(0, 0), dir_from_angles(np.deg2rad(45), 3.0)])
-    runs = {}
+    rendered = {}
     for noise in (True, False):
         d = tmp / f"run_noise{int(noise)}"
         t0 = time.perf_counter()
@@ -118,10 +128,17 @@ def radiometry(cam, res, tmp, thetas):
 
         truth = make_synthetic_run(d, cam=cam, view_dirs=vd, light_dirs=ld, white="all", seed=5, noise=noise)
         print(f"(rendered {'noisy' if noise else 'noise-free'} run in {time.perf_counter() - t0:.0f} s)", flush=True)
-        run = read_run(d)
-        settings = {**DEFAULT_SETTINGS, "resolution": res}
-        cal = prepare_calibration(run, settings=settings)
-        runs[noise] = (run, cal, truth)
+        rendered[noise] = (read_run(d), truth)
+    out = {}
+    for path in shot_paths:
+        settings = {**DEFAULT_SETTINGS, "resolution": res, "shot_path": path}
+        runs = {noise: (run, prepare_calibration(run, settings=settings), truth)
+                for noise, (run, truth) in rendered.items()}
+        out[path] = _radiometry_table(runs, res, path)
+    return out
+
+
+def _radiometry_table(runs, res, path):
     cc_summary = runs[True][1].summary["colour_chart"]
     # colour part: the fitted correction applied to the exact white-referenced camera RGB of the sample
     cal_clean = runs[False][1]
@@ -132,7 +149,8 @@ def radiometry(cam, res, tmp, thetas):
     colour_only = cal_clean.colour.apply(cam_rgb.astype(np.float32))
     truth_n = sample_truth(res, [0, 0, 1])
     psnr_colour = psnr(colour_only, truth_n, np.ones((res, res), bool))
-    print(f"\n## Radiometry: PSNR (dB, linear, data range 1.0) of the {res}x{res} normtexture vs truth")
+    print(f"\n## Radiometry ({path} shot path): PSNR (dB, linear, data range 1.0) of the {res}x{res} normtexture "
+          f"vs truth")
     print(f"{'theta_v':>7} {'theta_l':>7} {'total':>7} {'noise':>7} {'registr.':>8} {'colour':>7} "
           f"{'true pose, no noise':>20}")
     for shot_n, shot_c in zip(group_shots(runs[True][0], "sample"), group_shots(runs[False][0], "sample")):
@@ -192,6 +210,8 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=1.0, help="raw size as a fraction of 3032 x 2008")
     ap.add_argument("--resolution", type=int, default=1024)
     ap.add_argument("--azimuths", type=int, default=2)
+    ap.add_argument("--thetas", type=float, nargs="+", default=[0, 15, 30, 45, 60, 70, 75, 80, 85],
+                    help="view elevations of the registration table, degrees")
     ap.add_argument("--skip-radiometry", action="store_true")
     args = ap.parse_args(argv)
     if args.compare:
@@ -200,18 +220,20 @@ def main(argv=None):
     cam = SynthCamera().scaled(args.scale)
     tmp = Path(tempfile.mkdtemp(prefix="pp_acc_"))
     try:
-        registration_table(cam, args.resolution, [0, 15, 30, 45, 60, 70, 75, 80, 85], args.azimuths, tmp)
+        registration_table(cam, args.resolution, [int(t) if float(t).is_integer() else t for t in args.thetas],
+                           args.azimuths, tmp)
         base = colour_baseline()
         print("\n## Colour: held-out (leave-one-out) CIEDE2000 on the 24 ColorChecker patches")
         print(f"{'source':<42} {'method':<18} {'mean':>6} {'max':>6}")
         for name, sc in base.candidates.items():
             print(f"{'noise-free spectra (Nikon 5100, D65)':<42} {name:<18} {sc.mean():>6.2f} {sc.max():>6.2f}")
         if not args.skip_radiometry:
-            cc = radiometry(cam, args.resolution, tmp, [0, 30, 60, 75])
-            if cc:
-                for name, sc in cc["candidates"].items():
-                    print(f"{'pipeline: rendered chart, noisy':<42} {name:<18} {sc['mean']:>6.2f} {sc['max']:>6.2f}")
-                print(f"chosen: {cc['method']} (white rule {cc['white_rule']})")
+            for path, cc in radiometry(cam, args.resolution, tmp, [0, 30, 60, 75]).items():
+                if cc:
+                    for name, sc in cc["candidates"].items():
+                        print(f"{'pipeline (' + path + '): rendered chart, noisy':<42} {name:<18} "
+                              f"{sc['mean']:>6.2f} {sc['max']:>6.2f}")
+                    print(f"chosen ({path}): {cc['method']} (white rule {cc['white_rule']})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

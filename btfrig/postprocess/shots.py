@@ -35,7 +35,8 @@ from btfrig.postprocess.registration import (RegistrationError, corrected_direct
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ShotFlag", "Measured", "measure_shot", "DEFAULT_SETTINGS", "SHOT_PATHS", "MARKER_DECIMATION"]
+__all__ = ["ShotFlag", "Measured", "measure_shot", "bracket_markers", "DEFAULT_SETTINGS", "SHOT_PATHS",
+           "MARKER_DECIMATION"]
 
 SHOT_PATHS = ("region", "full-frame")
 #: The region path detects markers on blocks of up to this many photosites per axis (6 MP -> 758 x 502) ...
@@ -171,14 +172,7 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
     if registration is not None:
         reg = registration
     else:
-        w, h = bracket.size
-        factor = min(MARKER_DECIMATION, min(w, h) // MARKER_MIN_SIDE)
-        if factor >= 2:
-            small = bracket.decimated_luminance(factor)
-        else:  # a small frame: detect on its full-resolution luminance, as the full-frame path does
-            factor, (small, _) = 1, bracket.luminance(0, 0, w, h)
-        corners = detect_markers_coarse(small, factor=factor, luminance_at=bracket.luminance, layout=layout)
-        reg = _register(corners, layout, camera, settings)
+        reg = _register(bracket_markers(bracket, layout=layout), layout, camera, settings)
     t2 = time.perf_counter()
     view_dir, light_dir, info = _check_registration(reg, frames, resolution, settings, layout, check_pose)
     try:
@@ -194,6 +188,21 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
     info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t3 - t2, 4), "register": round(t2 - t1, 4),
                         "resample": round(t4 - t3, 4)}
     return Measured(tex, valid, view_dir, light_dir, info)
+
+
+def bracket_markers(bracket, *, layout=DEFAULT_HOLDER) -> dict:
+    """The region path's marker corners of a :class:`~btfrig.postprocess.region.Bracket` (id -> (4, 2) px).
+
+    Decimated by up to :data:`MARKER_DECIMATION`, keeping :data:`MARKER_MIN_SIDE` blocks on
+    the shorter side; a frame too small for 2x detects on its full-resolution luminance.
+    """
+    w, h = bracket.size
+    factor = min(MARKER_DECIMATION, min(w, h) // MARKER_MIN_SIDE)
+    if factor >= 2:
+        small = bracket.decimated_luminance(factor)
+    else:
+        factor, (small, _) = 1, bracket.luminance(0, 0, w, h)
+    return detect_markers_coarse(small, factor=factor, luminance_at=bracket.luminance, layout=layout)
 
 
 def _register(corners, layout, camera, settings):

@@ -139,3 +139,20 @@ def test_region_path_flags_like_the_full_frame_path(tmp_path):
         render_dng(tmp_path / "a.dng", cam=c)
         measure_shot([{**fr, "path": str(tmp_path / "a.dng")}], resolution=8, settings=DEFAULT_SETTINGS,
                      darks={0.01: np.zeros((4, 4), np.float32)})
+
+
+def test_grazing_views_descend_to_finer_levels(tmp_path):
+    """At 78 deg the 2x level defers a marker that the full-resolution level then finds; the pyramid finds about
+    what the full frame finds (at this limit either may miss one the other refines), at the same corners."""
+    from btfrig.postprocess.markers import detect_markers
+    from btfrig.postprocess.shots import bracket_markers
+
+    R, t = render_dng(tmp_path / "g.dng", theta_deg=78, cam=HALF_CAM, seed=4, supersample=1)
+    br = Bracket([Exposure(read_bayer(tmp_path / "g.dng"), 1.0)], noise_floor=0.002)
+    got = bracket_markers(br)
+    full = detect_markers(decode_raw(tmp_path / "g.dng").rgb)
+    assert len(full) >= 3 and len(got) >= len(full) - 1 and len(set(got) & set(full)) >= 4
+    truth = DEFAULT_HOLDER.marker_corners()
+    for i in set(got) & set(full):
+        assert np.abs(got[i] - full[i]).max() < 0.3, i  # the refinement start matters at 78 deg
+        assert np.abs(project_points(truth[i], R, t, HALF_CAM) - got[i]).max() < 1.5

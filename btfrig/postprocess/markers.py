@@ -17,7 +17,8 @@ from btfrig.holder import ARUCO_DICT, DEFAULT_HOLDER, HolderLayout
 
 log = logging.getLogger(__name__)
 
-__all__ = ["detect_markers", "detect_markers_coarse", "to_detection_image"]
+__all__ = ["detect_markers", "detect_markers_coarse", "detect_markers_pyramid", "to_detection_image",
+           "MIN_MARKER_BLOCKS"]
 
 
 def to_detection_image(rgb) -> tuple[np.ndarray, np.ndarray]:
@@ -99,14 +100,39 @@ def detect_markers_coarse(small, *, factor: int, luminance_at, layout: HolderLay
     and runs once more from its own result, as :func:`detect_markers` does from ArUco's
     full-resolution corners.
     """
+    refined, unrefined, _, _ = _coarse_level(small, factor, (0, 0), luminance_at, layout, min_side_px, min_side_px,
+                                             window_margin_px)
+    if len(refined) < 4:  # as detect_markers: unrefined corners only when too few markers could be refined
+        refined.update(unrefined)
+    return refined
+
+
+def _coarse_level(small, factor, origin, luminance_at, layout, min_side_px, accept_side_px, window_margin_px=None,
+                  skip=frozenset()):
+    """One level: ``(refined, unrefined, deferred ids, smallest foreshortening cos(theta) of a marker)``.
+
+    Markers with a side under ``accept_side_px`` are deferred; ids in ``skip`` (found by a
+    coarser level) are not refined again.
+    """
     img8, _ = to_detection_image(small)
     top = _white_point(np.where(np.isfinite(small), small, 0.0))
     coarse = _aruco(img8, layout, min_side_px / factor)
     margin = 2 * factor + 8 if window_margin_px is None else int(window_margin_px)
     out: dict[int, np.ndarray] = {}
     unrefined: dict[int, np.ndarray] = {}
+    deferred: set = set()
+    aspect = 1.0
     for mid, c in coarse.items():
-        c = c * factor + (factor - 1) / 2.0
+        c = c * factor + (factor - 1) / 2.0 + np.asarray(origin, np.float64)
+        sides = np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)
+        # foreshortening: the singular values of the diagonals' matrix are in the ratio cos(theta)
+        sv = np.linalg.svd(np.stack([c[2] - c[0], c[3] - c[1]], axis=1), compute_uv=False)
+        aspect = min(aspect, float(sv[1] / max(sv[0], 1e-9)))
+        if mid in skip:
+            continue
+        if sides.min() < accept_side_px:
+            deferred.add(mid)
+            continue
         lo, hi = np.floor(c.min(axis=0)) - margin, np.ceil(c.max(axis=0)) + margin + 1
         lum, (x0, y0) = luminance_at(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
         f = np.clip(np.where(np.isfinite(lum), lum, 0.0) / top, 0.0, 1.0).astype(np.float32)
@@ -118,9 +144,75 @@ def detect_markers_coarse(small, *, factor: int, luminance_at, layout: HolderLay
             unrefined[mid] = c
             continue
         out[mid] = cc + o
-    if len(out) < 4:  # as detect_markers: unrefined corners only when too few markers could be refined
-        out.update(unrefined)
-    return out
+    return out, unrefined, deferred, aspect
+
+
+#: A marker is accepted from a decimated level only when its shortest side spans this many blocks
+#: (about 2.7 per module of the 6-module marker; measured at 6 MP: at 14 blocks (75 deg, 4x) one corner of 32
+#: starts the refinement too far off, at 18 (70 deg) all are good).
+MIN_MARKER_BLOCKS = 16
+#: Foreshortening of a marker (cos of its view angle) below which a view counts as grazing (66 deg).
+GRAZING_ASPECT = 0.4
+
+
+def detect_markers_pyramid(decimated_at, *, factor: int, luminance_at, layout: HolderLayout = DEFAULT_HOLDER,
+                           min_side_px: float = 8.0) -> dict[int, np.ndarray]:
+    """Markers from the coarsest decimation that shows them well, refined at full resolution.
+
+    Parameters
+    ----------
+    decimated_at : callable ``(factor, window) -> (small, (x0, y0))``
+        The linear luminance decimated by ``factor`` (>= 2: the whole frame, origin (0, 0);
+        1: the full-resolution luminance of ``window = (x0, y0, x1, y1)`` or the whole frame
+        when None, and its origin).
+    factor : int
+        The first (coarsest) decimation; each further level halves it, down to 1.
+    luminance_at : callable
+        As :func:`detect_markers_coarse`.
+
+    Returns
+    -------
+    dict id -> (4, 2) full-resolution corners, as :func:`detect_markers`.
+
+    Notes
+    -----
+    A level is followed by a finer one while a marker it saw is too small there
+    (:data:`MIN_MARKER_BLOCKS`) or could not be refined, or while markers are missing in a
+    grazing view (a marker seen foreshortened below :data:`GRAZING_ASPECT`: the missing ones
+    are likely too small to decode) and the level found some the previous one had not. A
+    marker hidden by the rim in a steeper view costs nothing. The full-resolution level reads only the box
+    around what the coarser levels saw. Frontal to about 60 deg, the first level (4x at
+    6 MP) sees all markers; grazing views cost one or two finer levels.
+    """
+    found: dict[int, np.ndarray] = {}
+    fallback: dict[int, np.ndarray] = {}
+    seen: list = []
+    previous = None
+    while True:
+        window = None
+        if factor == 1 and seen:
+            pts = np.concatenate(seen)
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            pad = 0.5 * (hi - lo) + 64
+            window = (int(lo[0] - pad[0]), int(lo[1] - pad[1]), int(hi[0] + pad[0]) + 1, int(hi[1] + pad[1]) + 1)
+        small, origin = decimated_at(factor, window)
+        accept = min_side_px if factor == 1 else MIN_MARKER_BLOCKS * factor
+        refined, unrefined, deferred, aspect = _coarse_level(small, factor, origin, luminance_at, layout, min_side_px,
+                                                             accept, skip=frozenset(found))
+        new = {k: v for k, v in refined.items() if k not in found}
+        found.update(new)
+        for k, v in unrefined.items():
+            fallback.setdefault(k, v)
+        seen += list(refined.values()) + list(unrefined.values())
+        pending = (deferred | set(unrefined)) - set(found)
+        # missing markers are worth a finer level only in a grazing view (foreshortened markers)
+        missing = layout.n_markers - len(found) and aspect < GRAZING_ASPECT
+        if factor == 1 or not (pending or (missing and (previous is None or new))):
+            break
+        previous, factor = factor, max(factor // 2, 1)
+    if len(found) < 4:
+        found.update({k: v for k, v in fallback.items() if k not in found})
+    return found
 
 
 def detect_markers(rgb, *, layout: HolderLayout = DEFAULT_HOLDER, refine: bool = True,

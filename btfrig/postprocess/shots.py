@@ -28,7 +28,7 @@ import numpy as np
 from btfrig.frames import angle_between
 from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.hdr import merge_exposures
-from btfrig.postprocess.markers import detect_markers, detect_markers_coarse
+from btfrig.postprocess.markers import detect_markers, detect_markers_pyramid
 from btfrig.postprocess.raw import RawDecodeError, decode_raw, read_bayer
 from btfrig.postprocess.registration import (RegistrationError, corrected_directions, estimate_registration,
                                              rectify, texel_footprint_px)
@@ -193,16 +193,19 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
 def bracket_markers(bracket, *, layout=DEFAULT_HOLDER) -> dict:
     """The region path's marker corners of a :class:`~btfrig.postprocess.region.Bracket` (id -> (4, 2) px).
 
-    Decimated by up to :data:`MARKER_DECIMATION`, keeping :data:`MARKER_MIN_SIDE` blocks on
-    the shorter side; a frame too small for 2x detects on its full-resolution luminance.
+    :func:`~btfrig.postprocess.markers.detect_markers_pyramid` from a decimation of up to
+    :data:`MARKER_DECIMATION`, keeping :data:`MARKER_MIN_SIDE` blocks on the shorter side
+    (a frame too small for 2x starts at full resolution).
     """
     w, h = bracket.size
-    factor = min(MARKER_DECIMATION, min(w, h) // MARKER_MIN_SIDE)
-    if factor >= 2:
-        small = bracket.decimated_luminance(factor)
-    else:
-        factor, (small, _) = 1, bracket.luminance(0, 0, w, h)
-    return detect_markers_coarse(small, factor=factor, luminance_at=bracket.luminance, layout=layout)
+    factor = max(min(MARKER_DECIMATION, min(w, h) // MARKER_MIN_SIDE), 1)
+
+    def decimated_at(f, window):
+        if f >= 2:
+            return bracket.decimated_luminance(f), (0, 0)
+        return bracket.luminance(*(window or (0, 0, w, h)))
+
+    return detect_markers_pyramid(decimated_at, factor=factor, luminance_at=bracket.luminance, layout=layout)
 
 
 def _register(corners, layout, camera, settings):

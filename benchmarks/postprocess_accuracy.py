@@ -139,6 +139,8 @@ def radiometry(cam, res, tmp, thetas, shot_paths=SHOT_PATHS):
 
 
 def _radiometry_table(runs, res, path):
+    from btfrig.postprocess.calibrate import group_shots
+
     cc_summary = runs[True][1].summary["colour_chart"]
     # colour part: the fitted correction applied to the exact white-referenced camera RGB of the sample
     cal_clean = runs[False][1]

@@ -64,6 +64,16 @@ def _bracket(cam, tmp, exposures=(1.0, 4.0)):
     return frames, darks
 
 
+def _cpu(fn, repeat):
+    """Median CPU seconds of this process (all threads) per call: what a loaded machine does not inflate."""
+    ts = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        ts.append(time.process_time() - t0)
+    return float(np.median(ts))
+
+
 def bare_decode(paths):
     """The floor: rawpy read of every frame + OpenCV's bilinear demosaic (uint16), nothing else."""
     import cv2
@@ -145,12 +155,15 @@ def stage_table(cam, res, repeat, tmp):
     after.append((f"white division + colour correction ({res}x{res})", s))
     del bay, br, small, rad2, valid2
 
-    shot = {}
+    shot, cpu = {}, {"bare decode": _cpu(lambda: bare_decode(paths), repeat)}
     for path in ("full-frame", "region"):
         st = {**settings, "shot_path": path}
-        shot[path], _ = _t(lambda st=st: measure_shot(frames, resolution=res, settings=st, darks=darks, camera=camm),
-                           repeat)
-        shot[path] += after[-1][1]
+
+        def one(st=st):
+            cc.apply(measure_shot(frames, resolution=res, settings=st, darks=darks, camera=camm).texture / E)
+
+        shot[path], _ = _t(one, repeat)
+        cpu[path] = _cpu(one, repeat)
     peak = {p: _peak_mib(lambda p=p: measure_shot(frames, resolution=res, settings={**settings, "shot_path": p},
                                                   darks=darks, camera=camm))
             for p in ("full-frame", "region")}
@@ -162,9 +175,12 @@ def stage_table(cam, res, repeat, tmp):
             print(f"{name:<66} {v:>7.3f} {v / floor:>9.2f}")
         tot = sum(v for _, v in rows)
         print(f"{'sum of stages':<66} {tot:>7.3f} {tot / floor:>9.2f}")
-    print(f"\n{'per shot, end to end (measure_shot + white + colour)':<66} {'s':>7} {'x decode':>9} {'peak MiB':>9}")
+    print(f"\n{'per shot, end to end (measure_shot + white + colour)':<52} {'s':>7} {'x decode':>9} {'cpu s':>7} "
+          f"{'x decode':>9} {'peak MiB':>9}")
+    print(f"{'bare decode':<52} {floor:>7.3f} {1.0:>9.2f} {cpu['bare decode']:>7.3f} {1.0:>9.2f} {'':>9}")
     for p in ("full-frame", "region"):
-        print(f"{p:<66} {shot[p]:>7.3f} {shot[p] / floor:>9.2f} {peak[p]:>9.0f}")
+        print(f"{p:<52} {shot[p]:>7.3f} {shot[p] / floor:>9.2f} {cpu[p]:>7.3f} {cpu[p] / cpu['bare decode']:>9.2f} "
+              f"{peak[p]:>9.0f}")
     d = np.abs(tex2 - tex)[np.isfinite(tex) & np.isfinite(tex2)]
     print(f"region vs full-frame texture: max |diff| / max value {d.max() / max(float(np.max(tex)), 1e-12):.2e}; "
           f"corner shift max {max(np.abs(corners2[k] - corners[k]).max() for k in corners if k in corners2):.3f} px")

@@ -192,8 +192,8 @@ class BayerRaw:
 
     Attributes
     ----------
-    raw : ndarray (H, W) uint16
-        ``raw_image_visible``, raw DN including the black level.
+    raw : ndarray (H, W) uint16, read-only by convention
+        ``raw_image_visible``, raw DN including the black level (a view into LibRaw's buffer).
     tile : ndarray (2, 2) int8
         Colour (0 R, 1 G, 2 B) of the photosites at (even/odd row, even/odd column).
     black_level, white_level : float
@@ -205,7 +205,7 @@ class BayerRaw:
     black_level: float
     white_level: float
     path: str = ""
-
+    _owner: object = field(default=None, repr=False, compare=False)  # the RawPy object owning ``raw``
     @property
     def full_scale(self) -> float:
         return self.white_level - self.black_level
@@ -236,18 +236,21 @@ def read_bayer(path) -> BayerRaw:
         raw = rawpy.imread(str(path))
     except (rawpy.LibRawError, OSError) as exc:
         raise RawDecodeError(f"{path}: cannot decode raw file ({type(exc).__name__}: {exc})") from None
-    with raw:
-        try:
-            vis = np.array(raw.raw_image_visible, np.uint16, copy=True)
-            pattern = raw.raw_pattern
-            pattern = None if pattern is None else np.asarray(pattern)
-            black = float(np.mean(raw.black_level_per_channel))
-            white = float(raw.white_level)
-        except (rawpy.LibRawError, ValueError) as exc:
-            raise RawDecodeError(f"{path}: cannot read raw data ({exc})") from None
-    if pattern is None or pattern.shape != (2, 2):
+    try:
+        # a view into LibRaw's buffer, not a copy (a strided 12 MB copy per 6 MP frame): the
+        # BayerRaw keeps the RawPy object, which owns the buffer, alive as long as it lives
+        vis = raw.raw_image_visible
+        pattern = raw.raw_pattern
+        pattern = None if pattern is None else np.asarray(pattern)
+        black = float(np.mean(raw.black_level_per_channel))
+        white = float(raw.white_level)
+    except (rawpy.LibRawError, ValueError) as exc:
+        raw.close()
+        raise RawDecodeError(f"{path}: cannot read raw data ({exc})") from None
+    if pattern is None or pattern.shape != (2, 2) or vis.dtype != np.uint16:
+        raw.close()
         raise RawDecodeError(f"{path}: not a 2x2 Bayer raw (pattern {pattern})")
-    return BayerRaw(vis, _cfa_masks(pattern, (2, 2)), black, white, str(path))
+    return BayerRaw(vis, _cfa_masks(pattern, (2, 2)), black, white, str(path), _owner=raw)
 
 
 def read_cfa(path) -> np.ndarray:

@@ -13,6 +13,7 @@ Stages, each a plain function over arrays:
 :mod:`.colourcal`      chart -> colour correction picked by leave-one-out CIEDE2000
 :mod:`.normtextures`   edge blending (tileability), previews
 :mod:`.shots`          one shot through decode, HDR, registration, resampling
+:mod:`.region`         the default shot path: only the frame window the texture reads
 :mod:`.calibrate`      the run's calibration (darks, camera, white, colour)
 :mod:`.pipeline`       the whole run: stack + JSON summary, progress/ETA, Dask option
 :mod:`.synthetic`,     a stand-in renderer and run writer with exact truth (tests,

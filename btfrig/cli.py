@@ -26,6 +26,7 @@ _COMMAND_MODULES = [
     "btfrig.postprocess.cli",  # postprocess
     "btfrig.compress.cli",  # compress, export, inspect
     "btfrig.pipeline.cli",  # demo, batch, report
+    "btfrig.mitsuba.cli",  # render (a material preview of a BTF file)
 ]
 
 #: Exit status after the reader of standard output closed it (128 + SIGPIPE, as a shell reports it).

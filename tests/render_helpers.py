@@ -1,0 +1,47 @@
+"""Small analytic BTF files for the rendering tests (written without the rig: exact, noise-free).
+
+Values are reflectance factors on the H2 sampling (81 x 81 directions): ``lambert_btf`` is
+``albedo * cos(theta_l)`` (a Lambertian of that albedo), ``aniso_btf`` multiplies it by
+``1 + a cos(2 phi_l)`` (brighter lit along +-x than along +-y: a material with a direction).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from btfrig.compress.btffile import write_btf
+from btfrig.compress.codecs import encode
+from btfrig.compress.synthetic import sampling_directions
+
+
+def _write(path, values_l, *, res: int, albedo):
+    """A BTF whose every texel is ``albedo * values_l[l]`` for light l, whatever the view."""
+    d = sampling_directions("h2")
+    V = L = len(d)
+    x = np.broadcast_to(np.asarray(values_l, np.float32)[None, :, None, None, None]
+                        * np.asarray(albedo, np.float32), (V, L, res, res, 3)).copy()
+    enc = encode(x, method="pvpca", view_dir=d, light_dir=d, components=2, dtype="float32")
+    write_btf(path, enc, meta={"material": "analytic (tests/render_helpers.py)"})
+    return path
+
+
+def lambert_btf(path, albedo=(0.6, 0.4, 0.2), *, res: int = 4):
+    d = sampling_directions("h2")
+    return _write(path, d[:, 2], res=res, albedo=albedo)
+
+
+def aniso_btf(path, albedo=(0.5, 0.5, 0.5), *, a: float = 0.8, res: int = 4):
+    d = sampling_directions("h2")
+    phi = np.arctan2(d[:, 1], d[:, 0])
+    return _write(path, d[:, 2] * (1 + a * np.cos(2 * phi)), res=res, albedo=albedo)
+
+
+def woven_btf(path, *, res: int = 32, components: int = 8):
+    """The synthetic woven material (:class:`~btfrig.compress.synthetic.WovenMaterial`) as a pvpca BTF."""
+    from btfrig.compress.synthetic import WovenMaterial  # noqa: PLC0415
+
+    d = sampling_directions("h2")
+    x = WovenMaterial(resolution=res, periods=2, steps=24).render(d, d)
+    enc = encode(x, method="pvpca", view_dir=d, light_dir=d, components=components, dtype="float16")
+    write_btf(path, enc, meta={"material": "woven (synthetic)"})
+    return path

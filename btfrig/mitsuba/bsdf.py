@@ -121,7 +121,7 @@ def bsdf_class(mi):
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            if not props.has_property("filename"):
+            if "filename" not in props:
                 raise ConfigError("btfrig BSDF: 'filename' (a .btfz or .btf file) is required")
             self.filename = str(props["filename"])
             uv_scale = props.get("uv_scale", 1.0)

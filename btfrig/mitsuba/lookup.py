@@ -27,9 +27,10 @@ evaluated through the codec's texel lookups instead (slower, no extra memory).
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
 from btfrig.compress.evaluate import INTERPOLATIONS, BTF, direction_weights
 from btfrig.errors import ConfigError
@@ -80,6 +81,7 @@ class BTFLookup:
         self.btf, self.interp, self.uv_scale, self.horizon_fade = btf, interp, uv_scale, bool(horizon_fade)
         V, L, H, W = btf.shape
         self._trees: dict = {}
+        self._lock = threading.Lock()
         self._cos_max = float(np.min(btf.light_dir[:, 2]))  # cosine of the largest measured light polar angle
         nbytes = V * L * H * W * 3 * 4
         self.cached = nbytes <= cache_bytes
@@ -91,15 +93,18 @@ class BTFLookup:
                  "cached" if self.cached else f"direct (full decode {nbytes / 2**20:.0f} MiB > budget)")
 
     def _weights(self, q: np.ndarray, which: str) -> tuple[np.ndarray, np.ndarray]:
-        """``direction_weights(q, measured, interp)``; nearest and nearest4 through a k-d tree.
+        """``direction_weights(q, measured, interp)``: nearest and nearest4 through a k-d tree, barycentric
+        through a triangulation kept between calls.
 
         The k nearest directions by angle are the k nearest unit vectors by chord length, and a
         tree query is about 10x faster than the partial sort over all measured directions that
         ``BTF.eval`` does per query (the weights formula is the same; a test holds the two equal).
         """
         measured = self.btf.view_dir if which == "view" else self.btf.light_dir
-        if self.interp == "barycentric" or len(measured) < 4:
+        if len(measured) < 4:
             return direction_weights(q, measured, interp=self.interp)
+        if self.interp == "barycentric":
+            return self._barycentric(q, measured, which)
         tree = self._trees.get(which)
         if tree is None:
             tree = self._trees[which] = cKDTree(measured)
@@ -114,6 +119,26 @@ class BTFLookup:
         w[exact] = 0
         w[exact, 0] = 1
         return idx, w / w.sum(axis=1, keepdims=True)
+
+    def _barycentric(self, q, measured, which):
+        """``BTF.eval``'s barycentric weights with the triangulation built once (not once per call)."""
+        key = "tri-" + which
+        if key not in self._trees:
+            xy = measured[:, :2]
+            eq = ConvexHull(xy).equations  # a x + b y + c <= 0 inside; distance of the edge = -c
+            self._trees[key] = (Delaunay(xy), float(np.min(-eq[:, 2])))
+        tri, r_in = self._trees[key]
+        xy = q[:, :2].copy()
+        r = np.linalg.norm(xy, axis=1)
+        s = tri.find_simplex(xy)
+        move = s < 0  # outside the last ring: radially onto the inscribed circle of the hull
+        xy[move] *= (r_in * 0.999 / np.maximum(r[move], 1e-12))[:, None]
+        s = tri.find_simplex(xy)
+        s = np.where(s < 0, 0, s)
+        T = tri.transform[s]
+        b = np.einsum("nij,nj->ni", T[:, :2], xy - T[:, 2])
+        w = np.clip(np.concatenate([b, 1 - b.sum(axis=1, keepdims=True)], axis=1), 0, None)
+        return tri.simplices[s], w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
 
     @property
     def decoded_slots(self) -> int:
@@ -175,9 +200,10 @@ class BTFLookup:
         ok = okv & okl & np.isfinite(uvs).all(axis=1)
         out = np.zeros((len(uv), 3), np.float32)
         idx = np.flatnonzero(ok)
-        for s in range(0, len(idx), _CHUNK):
-            i = idx[s:s + _CHUNK]
-            out[i] = self._values(uvs[i], vd[i], ld[i])
+        with self._lock:
+            for s in range(0, len(idx), _CHUNK):
+                i = idx[s:s + _CHUNK]
+                out[i] = self._values(uvs[i], vd[i], ld[i])
         np.maximum(out, 0, out=out)
         if self.horizon_fade:
             fade = np.clip(ld[:, 2] / self._cos_max, 0, 1).astype(np.float32)

@@ -1,0 +1,183 @@
+"""The ``btfrig`` Mitsuba BSDF in real renders: units, orientation, energy, and ``btfrig render``.
+
+Tolerances (stated once here, measured on llvm_ad_rgb):
+
+- a Lambertian BTF on a plane under a directional light at a measured direction, ``direct``
+  integrator: equal to Mitsuba's ``diffuse`` of that albedo to 1e-5 relative (deterministic:
+  nothing is interpolated, the light is a delta);
+- the same BTF on a sphere under a uniform sky (``path``, 32x32 pixels, 64 spp, independent
+  seeds): image means within 2 % per channel (measured: nearest4 0.1 %, barycentric 1.2 %, the
+  interpolation of the cosine between H2's directions), RMS pixel difference below 0.05
+  (measured 0.019, the noise of two 64 spp renders);
+- furnace (white Lambertian sphere in a sky of radiance 1, one bounce): the sphere's mean within
+  1 % of 1 (measured 0.999); without the horizon fade 4 % too bright (asserted > 2 %).
+
+The scalar variant runs the deterministic plane tests (a scalar Python BSDF is called once per
+ray: slow); the llvm variant runs everything, where libLLVM 19 is installed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from btfrig.cli import main
+from render_helpers import aniso_btf, lambert_btf, woven_btf
+
+pytestmark = pytest.mark.mitsuba
+
+ALBEDO = (0.6, 0.4, 0.2)
+
+
+def _llvm_ok():
+    from btfrig.mitsuba.variants import llvm_works
+
+    return llvm_works()
+
+
+@pytest.fixture(params=["scalar_rgb", "llvm_ad_rgb"])
+def mi(request):
+    """``mitsuba`` with the variant selected and the plugin registered (llvm skipped where it aborts)."""
+    if request.param.startswith("llvm") and not _llvm_ok():
+        pytest.skip("llvm_ad_rgb does not render here (libLLVM 19 missing)")
+    from btfrig.mitsuba.variants import set_variant
+
+    return set_variant("llvm" if request.param.startswith("llvm") else "scalar")
+
+
+@pytest.fixture
+def mi_llvm():
+    if not _llvm_ok():
+        pytest.skip("llvm_ad_rgb does not render here (libLLVM 19 missing)")
+    from btfrig.mitsuba.variants import set_variant
+
+    return set_variant("llvm")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("btf")
+    return {"lambert": lambert_btf(d / "lambert.btfz", ALBEDO), "white": lambert_btf(d / "white.btfz", (1, 1, 1)),
+            "aniso": aniso_btf(d / "aniso.btfz"), "woven": woven_btf(d / "woven.btfz", res=8, components=4)}
+
+
+def _render(mi, bsdf, *, shape="rectangle", res=16, spp=4, integrator="direct", emitter=None, to_world=None,
+            depth=6, seed=0):
+    T = mi.ScalarTransform4f
+    obj = {"type": shape, "bsdf": bsdf}
+    if to_world is not None:
+        obj["to_world"] = to_world
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": integrator, **({"max_depth": depth} if integrator == "path" else {})},
+        "sensor": {"type": "perspective", "fov": 30, "to_world": T().look_at([0, -4, 2.5], [0, 0, 0], [0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": spp}},
+        "light": emitter or {"type": "directional", "direction": (-_dir(30, 0)).tolist(), "irradiance": 1.0},
+        "object": obj})
+    return np.array(mi.render(scene, seed=seed), np.float64)
+
+
+def _dir(theta_deg, phi_deg):
+    t, p = math.radians(theta_deg), math.radians(phi_deg)
+    return np.array([math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t)])
+
+
+def _btf(path, **kw):
+    return {"type": "btfrig", "filename": str(path), **kw}
+
+
+def _diffuse(albedo):
+    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(albedo)}}
+
+
+def test_lambertian_btf_on_a_plane_equals_diffuse(mi, files):
+    res = 8 if mi.variant().startswith("scalar") else 32
+    for interp in ("nearest", "nearest4", "barycentric"):
+        got = _render(mi, _btf(files["lambert"], interp=interp), res=res)
+        want = _render(mi, _diffuse(ALBEDO), res=res)
+        assert want.mean() > 0.01  # the plane is lit and in view
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+
+
+def test_anisotropic_btf_turns_with_the_plane(mi, files):
+    """rho = 0.5 cos(theta_l) (1 + 0.8 cos 2 phi_l): the plane turned by 30 deg about its normal, lit from
+    azimuth 30 deg, looks like the unturned plane lit from azimuth 0; lit from 0 it is darker."""
+    res = 8 if mi.variant().startswith("scalar") else 24
+    T = mi.ScalarTransform4f
+    big = T().scale(30.0)  # the plane fills the picture, turned or not
+    turned = T().rotate([0, 0, 1], 30) @ big
+    light = {"type": "directional", "direction": (-_dir(30, 30)).tolist(), "irradiance": 1.0}
+    a = _render(mi, _btf(files["aniso"]), res=res, to_world=turned, emitter=light)
+    b = _render(mi, _btf(files["aniso"]), res=res, to_world=big)  # unturned, light from azimuth 0
+    c = _render(mi, _btf(files["aniso"]), res=res, to_world=turned)  # turned, light from azimuth 0
+    assert (b > 0).all()
+    np.testing.assert_allclose(a, b, rtol=1e-4)
+    # (1 + 0.8 cos 60 deg) / (1 + 0.8) of the light-from-0 brightness
+    np.testing.assert_allclose(c / b, 1.4 / 1.8, rtol=1e-3)
+
+
+def test_lambertian_btf_on_a_sphere_matches_diffuse_within_noise(mi_llvm, files):
+    sky = {"type": "constant"}
+    want = _render(mi_llvm, _diffuse(ALBEDO), shape="sphere", res=32, spp=64, integrator="path", emitter=sky,
+                   seed=2)
+    for interp in ("nearest4", "barycentric"):
+        got = _render(mi_llvm, _btf(files["lambert"], interp=interp), shape="sphere", res=32, spp=64,
+                      integrator="path", emitter=sky, seed=1)
+        np.testing.assert_allclose(got.mean(axis=(0, 1)), want.mean(axis=(0, 1)), rtol=0.02)
+        assert np.sqrt(np.mean((got - want) ** 2)) < 0.05
+
+
+def test_furnace_white_lambertian_btf_conserves_energy(mi_llvm, files):
+    sky = {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}}
+    kw = {"shape": "sphere", "res": 32, "spp": 64, "integrator": "path", "emitter": sky, "depth": 2}
+    mask = _render(mi_llvm, _diffuse((0, 0, 0)), **kw).mean(axis=2) < 0.5  # the sphere's pixels
+    assert mask.sum() > 200
+    faded = _render(mi_llvm, _btf(files["white"]), **kw).mean(axis=2)[mask]
+    flat = _render(mi_llvm, _btf(files["white"], horizon_fade=False), **kw).mean(axis=2)[mask]
+    assert np.all(np.isfinite(faded)) and faded.min() >= 0
+    assert abs(faded.mean() - 1) < 0.01, faded.mean()
+    assert flat.mean() > 1.02, flat.mean()  # the test can fail: constant past the last ring adds energy
+
+
+def test_woven_btf_renders_finite_on_every_scene(mi_llvm, files, tmp_path):
+    from btfrig.mitsuba.render import render_preview
+
+    for scene in ("plane", "sphere", "cloth"):
+        info = render_preview(files["woven"], tmp_path / f"{scene}.exr", scene=scene, spp=2, resolution=16,
+                              backend="llvm")
+        import OpenImageIO as oiio
+
+        img = oiio.ImageInput.open(str(tmp_path / f"{scene}.exr")).read_image("float")
+        assert img.shape == (16, 16, 3) and np.all(np.isfinite(img)) and img.min() >= 0 and img.mean() > 0.01
+        assert info["scene"] == scene and info["render_s"] > 0 and info["decoded_slots"] > 0
+
+
+def test_render_command_writes_a_png_and_reports_its_time(files, tmp_path, capsys):
+    out = tmp_path / "p.png"
+    rc = main(["render", str(files["woven"]), "--scene", "plane", "--spp", "1", "--resolution", "8",
+               "--backend", "scalar", "--json", "-o", str(out)])
+    assert rc == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["variant"] == "scalar_rgb" and info["render_s"] > 0 and info["s_per_megapixel_sample"] > 0
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img.shape == (8, 8, 3) and img.max() > 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["missing.btfz", "-o", "x.png"], "no such BTF file"),
+    (["{woven}", "-o", "x.jpg"], "must end in .exr or .png"),
+    (["{woven}", "--light", "env", "-o", "x.png"], "--light"),
+    (["{woven}", "--light", "env", "nope.exr", "-o", "x.png"], "environment map"),
+    (["{woven}", "--spp", "0", "-o", "x.png"], "--spp"),
+    (["{woven}", "-o", "no/such/dir/x.png"], "no such directory"),
+])
+def test_render_command_errors_are_one_line(files, tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    rc = main(["render", *[a.format(woven=files["woven"]) for a in args]])
+    err = capsys.readouterr().err
+    assert rc == 1 and message in err and len(err.strip().splitlines()) == 1, err

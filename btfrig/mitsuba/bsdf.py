@@ -134,6 +134,8 @@ def bsdf_class(mi):
 
         def _rho(self, si, wo):
             """Reflectance factor (N, 3) of lanes ``si`` towards ``wo`` (shading frame)."""
+            if not scalar:  # one kernel for every input, not one per numpy conversion
+                dr.eval(si.uv, si.sh_frame, si.dp_du, si.dp_dv, si.wi, wo)
             xs, xt, sign = local_frame(rows(si.sh_frame.n, 3), rows(si.sh_frame.s, 3), rows(si.sh_frame.t, 3),
                                        rows(si.dp_du, 3), rows(si.dp_dv, 3))
             view = _to_local(rows(si.wi, 3), xs, xt, sign)

@@ -56,8 +56,8 @@ def register(subparsers) -> None:
                    help="a small lamp with a dim sky (default), or an environment map")
     p.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
     p.add_argument("--resolution", type=int, default=512, help="image width and height in pixels (default 512)")
-    p.add_argument("--uv-scale", type=float, default=None,
-                   help="texture repeats per unit of uv (default 1 on the plane, 4 on the sphere and cloth)")
+    p.add_argument("--uv-scale", type=float, default=1.0,
+                   help="texture repeats per unit of the object's uv (default 1: once over it)")
     p.add_argument("--interp", default="nearest4", choices=("nearest", "nearest4", "barycentric"))
     p.add_argument("--backend", default=None, choices=("llvm", "scalar"),
                    help="Mitsuba backend (default: BTFRIG_MI_BACKEND, else llvm when it works here)")

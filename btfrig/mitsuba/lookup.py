@@ -176,11 +176,8 @@ class BTFLookup:
             need[slot.ravel()] = True  # a scatter, not np.unique: no sort of N * k indices
             self._decode(np.flatnonzero(need))
             self._all = bool(self._have.all())
-        flat = self._slots.reshape(-1, 3)
-        out = np.zeros((len(t), 3), np.float32)
-        for k in range(slot.shape[1]):
-            out += w[:, k, None] * flat[slot[:, k] * (H * W) + t]
-        return out
+        vals = self._slots.reshape(-1, 3)[slot * (H * W) + t[:, None]]  # (n, k, 3): one gather
+        return np.einsum("nk,nkc->nc", w, vals)
 
     def __call__(self, uv, view_dir, light_dir) -> np.ndarray:
         """Values at ``uv`` (N, 2) seen from ``view_dir`` and lit from ``light_dir`` (N, 3 each, sample-local).

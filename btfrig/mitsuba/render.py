@@ -91,7 +91,7 @@ def render_image(scene_description: dict, mi, *, seed: int = 0) -> tuple[np.ndar
 
 
 def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, resolution: int = 512,
-                   light: str = "lamp", envmap=None, uv_scale: float | None = None, interp: str = "nearest4",
+                   light: str = "lamp", envmap=None, uv_scale: float = 1.0, interp: str = "nearest4",
                    backend: str | None = None, seed: int = 0) -> dict:
     """Render the material of ``btf_path`` in preview ``scene`` and write ``out_path`` (``.exr`` or ``.png``).
 
@@ -108,9 +108,9 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
         Image width and height in pixels (>= 8).
     light : {"lamp", "env"}
         ``"env"`` needs ``envmap`` (an ``.exr`` lat-long map).
-    uv_scale : float, optional
-        Texture repeats per unit of the object's uv; default 1 on the plane, 4 on the sphere and
-        the cloth.
+    uv_scale : float
+        Texture repeats per unit of the object's uv (1: the texture once over the plane, around
+        the sphere, over the cloth). A measured texture whose edges do not tile shows seams above 1.
     interp : {"nearest", "nearest4", "barycentric"}
     backend : {"llvm", "scalar"}, optional
         Mitsuba backend (default: ``BTFRIG_MI_BACKEND`` or llvm when it works here).
@@ -119,7 +119,8 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
     -------
     dict
         ``out``, ``variant``, ``scene``, ``light``, ``spp``, ``resolution``, ``uv_scale``, ``interp``,
-        ``setup_s`` (opening the BTF, choosing the Mitsuba variant), ``load_s`` (scene), ``render_s`` (the render, seconds),
+        ``setup_s`` (opening the BTF, choosing the Mitsuba variant), ``load_s`` (scene), ``render_s``
+        (the render; all in seconds),
         ``s_per_megapixel_sample`` (``render_s`` per million pixel samples) and ``decoded_slots``.
 
     Raises
@@ -147,8 +148,6 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
     for name, value, low in (("--spp", spp, 1), ("--resolution", resolution, 8)):
         if int(value) != value or value < low:
             raise ConfigError(f"{name}: must be an integer >= {low} (got {value})")
-    if uv_scale is None:
-        uv_scale = 1.0 if scene == "plane" else 4.0
     t0 = time.perf_counter()
     open_btf(btf_path)  # a damaged file fails here, as one line, before Mitsuba is involved
     mi = set_variant(backend)

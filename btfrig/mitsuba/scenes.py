@@ -103,7 +103,7 @@ def material_dict(kind: str, *, filename=None, uv_scale: float = 1.0, interp: st
 
 
 def scene_dict(mi, bsdf: dict, *, scene: str = "sphere", light: str = "lamp", envmap=None,
-               resolution: int = 512, spp: int = 64, max_depth: int = 6) -> dict:
+               resolution: int = 512, spp: int = 64, max_depth: int = 4) -> dict:
     """The ``mi.load_dict`` description of preview ``scene`` with material ``bsdf``.
 
     Parameters
@@ -142,7 +142,8 @@ def scene_dict(mi, bsdf: dict, *, scene: str = "sphere", light: str = "lamp", en
     if scene == "plane":
         d["object"] = {"type": "rectangle", "bsdf": bsdf}
     elif scene == "sphere":
-        d["object"] = {"type": "sphere", "radius": 1.0, "bsdf": bsdf}
+        # turned so that the texture's seam (u = 0, Mitsuba's +x) faces away from the camera
+        d["object"] = {"type": "sphere", "to_world": T().rotate([0, 0, 1], 90), "bsdf": bsdf}
     else:
         d["object"] = {"type": "ply", "filename": _cloth_ply(mi), "face_normals": False,
                        "bsdf": {"type": "twosided", "material": bsdf}}

@@ -86,12 +86,15 @@ def main(argv=None) -> int:
             label = f"{kind} (wavefront)" if llvm else kind
             rows.append((label if kind != "btfrig" else f"btfrig: {btf.name}", _time(mi, desc(kind), a.repeat)))
 
-    base = dict(rows)["diffuse (wavefront)" if llvm else "diffuse"]
+    times = dict(rows)
+    bases = [("vs diffuse", times["diffuse (wavefront)" if llvm else "diffuse"])]
+    if llvm:
+        bases = [("vs diffuse (wavefront)", bases[0][1]), ("vs diffuse (symbolic)", times["diffuse (symbolic)"])]
     print(f"render cost, {mi.variant()}, scene {a.scene}, {a.resolution}x{a.resolution} at {a.spp} spp "
           f"({msamples:.3f} M samples), best of {a.repeat}")
-    print(f"{'material':<34} {'render s':>9} {'s / Msample':>12} {'vs diffuse':>11}")
+    print(f"{'material':<28} {'render s':>9} {'s / Msample':>12}" + "".join(f" {n:>23}" for n, _ in bases))
     for label, s in rows:
-        print(f"{label:<34} {s:>9.3f} {s / msamples:>12.2f} {s / base:>10.1f}x")
+        print(f"{label:<28} {s:>9.3f} {s / msamples:>12.2f}" + "".join(f" {s / b:>22.1f}x" for _, b in bases))
     return 0
 
 

@@ -1,16 +1,17 @@
 """The ``btfrig`` Mitsuba BSDF in real renders: units, orientation, energy, and ``btfrig render``.
 
-Tolerances (stated once here, measured on llvm_ad_rgb):
+Tolerances (stated once here; the measured values are what ``benchmarks/render_accuracy.py``
+printed on llvm_ad_rgb, quoted in docs/rendering.md):
 
 - a Lambertian BTF on a plane under a directional light at a measured direction, ``direct``
   integrator: equal to Mitsuba's ``diffuse`` of that albedo to 1e-5 relative (deterministic:
   nothing is interpolated, the light is a delta);
 - the same BTF on a sphere under a uniform sky (``path``, 32x32 pixels, 64 spp, independent
-  seeds): image means within 2 % per channel (measured: nearest4 0.1 %, barycentric 1.2 %, the
+  seeds): image means within 2 % per channel (measured: nearest4 0.16 %, barycentric 1.1 %, the
   interpolation of the cosine between H2's directions), RMS pixel difference below 0.05
-  (measured 0.019, the noise of two 64 spp renders);
-- furnace (white Lambertian sphere in a sky of radiance 1, one bounce): the sphere's mean within
-  1 % of 1 (measured 0.999); without the horizon fade 4 % too bright (asserted > 2 %).
+  (measured 0.018-0.020, the noise of two 64 spp renders);
+- furnace (white Lambertian sphere in a sky of radiance 1, one bounce, nearest4): the sphere's
+  mean within 1 % of 1 (measured 0.9976); without the horizon fade 6.8 % too bright (asserted > 2 %).
 
 The scalar variant runs the deterministic plane tests (a scalar Python BSDF is called once per
 ray: slow); the llvm variant runs everything, where libLLVM 19 is installed.

@@ -16,7 +16,8 @@ Two differences from ``BTF.eval``, both for rendering:
   beyond the largest measured one, where both interpolations fall back to the ring's values)
   is scaled by ``cos(theta_l) / cos(theta_max)``. A reflectance factor carries the light's
   cosine, so it must reach zero at the horizon; held constant past the last ring a white
-  Lambertian sample reflects about 7 % more than it receives (H2 sampling, last ring 75 deg).
+  Lambertian sample reflects more than it receives (H2 sampling, last ring 75 deg: 6.8 % in the
+  furnace of ``benchmarks/render_accuracy.py``).
   Inside the measured range the value is exactly ``BTF.eval``'s.
 
 Decoded view/light slots are cached in memory (``cache_bytes``): a slot is decoded the first

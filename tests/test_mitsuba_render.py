@@ -182,3 +182,26 @@ def test_render_command_errors_are_one_line(files, tmp_path, capsys, monkeypatch
     rc = main(["render", *[a.format(woven=files["woven"]) for a in args]])
     err = capsys.readouterr().err
     assert rc == 1 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+_IMPORT_REGISTERS = r"""
+import sys
+import mitsuba as mi
+mi.set_variant("scalar_rgb")
+import btfrig.mitsuba
+bsdf = mi.load_dict({"type": "btfrig", "filename": sys.argv[1]})
+assert "BTFBSDF" in str(bsdf), str(bsdf)
+mi.set_variant("scalar_spectral")   # the variant callback: RGB only, no error on a spectral switch
+mi.set_variant("scalar_rgb")
+mi.load_dict({"type": "btfrig", "filename": sys.argv[1], "uv_scale": 2.0})
+print("registered")
+"""
+
+
+def test_importing_the_package_after_mitsuba_registers_the_plugin(files):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _IMPORT_REGISTERS, str(files["lambert"])], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().endswith("registered"), r.stdout + r.stderr

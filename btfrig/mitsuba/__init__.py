@@ -1,7 +1,7 @@
 """Rendering measured BTFs with Mitsuba 3: the ``btfrig`` BSDF plugin, preview scenes, ``btfrig render``.
 
 ``import btfrig.mitsuba`` registers the plugin ``btfrig`` (:mod:`btfrig.mitsuba.bsdf`) in the
-active Mitsuba variant, and again in every variant selected afterwards, when ``mitsuba`` is
+active Mitsuba variant, and again in every RGB variant selected afterwards, when ``mitsuba`` is
 already imported; otherwise call :func:`register` once a variant is set (importing Mitsuba
 here would cost every ``btfrig`` command a third of a second)::
 
@@ -30,8 +30,8 @@ def _register_current(mi) -> None:
     from btfrig.mitsuba.bsdf import bsdf_class  # noqa: PLC0415
 
     variant = mi.variant()
-    if variant is None or variant in _REGISTERED:
-        return
+    if variant is None or variant in _REGISTERED or not variant.endswith("_rgb"):
+        return  # the plugin returns RGB: spectral and mono variants do not get it
     cls = bsdf_class(mi)
     mi.register_bsdf(PLUGIN, lambda props: cls(props))
     _REGISTERED.add(variant)

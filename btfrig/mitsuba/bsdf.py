@@ -36,13 +36,13 @@ import numpy as np
 
 from btfrig.compress.btffile import open_btf
 from btfrig.errors import ConfigError
+from btfrig.mitsuba import PLUGIN
 from btfrig.mitsuba.lookup import BTFLookup
 
 log = logging.getLogger(__name__)
 
 __all__ = ["PLUGIN", "bsdf_class", "get_lookup", "local_frame", "use_wavefront_mode"]
 
-PLUGIN = "btfrig"
 _LOOKUPS: dict = {}
 _CLASSES: dict = {}
 

@@ -4,7 +4,8 @@ Prints, for each interpolation scheme, the relative difference of the image mean
 BTF (albedo 0.6, 0.4, 0.2 on the 81 x 81 H2 directions, ``tests/render_helpers.py``) and ``diffuse`` of that
 albedo on a sphere under a uniform sky (path tracer, independent seeds), the RMS pixel difference, and the
 furnace: a white Lambertian BTF sphere in a sky of radiance 1, one bounce, mean / 1st / 99th percentile over the
-sphere's pixels, with and without the horizon fade. These are the numbers the tolerances of
+sphere's pixels, with and without the horizon fade; then the noise of cosine and ABRDF direction sampling on a
+glossy BTF (``glossy_btf``: a Phong lobe around the mirror direction). These are the numbers the tolerances of
 ``tests/test_mitsuba_render.py`` are set from.
 
 Usage: ``python benchmarks/render_accuracy.py [--resolution 32] [--spp 64]`` (llvm_ad_rgb when it works here).
@@ -52,6 +53,15 @@ def main(argv=None) -> int:
                          **kw).mean(axis=2)[mask] for fade in (True, False)]
             fs = ["{:.4f} / {:.3f} / {:.3f}".format(x.mean(), *np.percentile(x, [1, 99])) for x in f]
             print(f"{interp:<12} {'  '.join(f'{r:+.4f}' for r in rel):>36} {rms:>12.4f}   {fs[0]:>32} {fs[1]:>22}")
+        # direction sampling on a glossy BTF (Phong lobe, exponent 40): mean and noise (RMS difference of two seeds)
+        from render_helpers import glossy_btf
+
+        glossy = glossy_btf(Path(tmp) / "g.btfz")
+        print(f"\nglossy BTF, one bounce: {'sampling':<8} {'mean':>9} {'noise (RMS of 2 seeds)':>23}")
+        for sampling in ("cosine", "abrdf"):
+            im = [_render(mi, _btf(glossy, sampling=sampling), emitter=sky, depth=2, seed=sd, **kw) for sd in (1, 2)]
+            print(f"{'':<23} {sampling:<8} {(im[0] + im[1]).mean() / 2:>9.4f} "
+                  f"{np.sqrt(np.mean((im[0] - im[1]) ** 2)):>23.4f}")
     return 0
 
 

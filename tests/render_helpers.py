@@ -2,7 +2,8 @@
 
 Values are reflectance factors on the H2 sampling (81 x 81 directions): ``lambert_btf`` is
 ``albedo * cos(theta_l)`` (a Lambertian of that albedo), ``aniso_btf`` multiplies it by
-``1 + a cos(2 phi_l)`` (brighter lit along +-x than along +-y: a material with a direction).
+``1 + a cos(2 phi_l)`` (brighter lit along +-x than along +-y: a material with a direction),
+``glossy_btf`` adds a Phong lobe around the mirror direction of the view.
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ from btfrig.compress.codecs import encode
 from btfrig.compress.synthetic import sampling_directions
 
 
-def _write(path, values_l, *, res: int, albedo):
-    """A BTF whose every texel is ``albedo * values_l[l]`` for light l, whatever the view."""
+def _write(path, values, *, res: int, albedo):
+    """A BTF whose every texel is ``albedo * values[l]`` for light l whatever the view (values (L,)), or
+    ``albedo * values[v, l]`` (values (V, L))."""
     d = sampling_directions("h2")
     V = L = len(d)
-    x = np.broadcast_to(np.asarray(values_l, np.float32)[None, :, None, None, None]
-                        * np.asarray(albedo, np.float32), (V, L, res, res, 3)).copy()
+    vals = np.broadcast_to(np.asarray(values, np.float32), (V, L))
+    x = np.broadcast_to(vals[:, :, None, None, None] * np.asarray(albedo, np.float32), (V, L, res, res, 3)).copy()
     enc = encode(x, method="pvpca", view_dir=d, light_dir=d, components=2, dtype="float32")
     write_btf(path, enc, meta={"material": "analytic (tests/render_helpers.py)"})
     return path
@@ -34,6 +36,13 @@ def aniso_btf(path, albedo=(0.5, 0.5, 0.5), *, a: float = 0.8, res: int = 4):
     d = sampling_directions("h2")
     phi = np.arctan2(d[:, 1], d[:, 0])
     return _write(path, d[:, 2] * (1 + a * np.cos(2 * phi)), res=res, albedo=albedo)
+
+
+def glossy_btf(path, albedo=(0.5, 0.5, 0.5), *, exponent: float = 40.0, weight: float = 4.0, res: int = 4):
+    d = sampling_directions("h2")
+    mirror = d * np.array([-1.0, -1.0, 1.0])  # (V, 3): the mirror direction of each view
+    lobe = np.clip(mirror @ d.T, 0, None) ** exponent  # (V, L)
+    return _write(path, d[None, :, 2] * (0.1 + weight * lobe), res=res, albedo=albedo)
 
 
 def woven_btf(path, *, res: int = 32, components: int = 8):

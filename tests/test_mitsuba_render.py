@@ -7,11 +7,13 @@ printed on llvm_ad_rgb, quoted in docs/rendering.md):
   integrator: equal to Mitsuba's ``diffuse`` of that albedo to 1e-5 relative (deterministic:
   nothing is interpolated, the light is a delta);
 - the same BTF on a sphere under a uniform sky (``path``, 32x32 pixels, 64 spp, independent
-  seeds): image means within 2 % per channel (measured: nearest4 0.16 %, barycentric 1.1 %, the
+  seeds): image means within 2 % per channel (measured: nearest4 0.2 %, barycentric 1.1 %, the
   interpolation of the cosine between H2's directions), RMS pixel difference below 0.05
   (measured 0.018-0.020, the noise of two 64 spp renders);
 - furnace (white Lambertian sphere in a sky of radiance 1, one bounce, nearest4): the sphere's
-  mean within 1 % of 1 (measured 0.9976); without the horizon fade 6.8 % too bright (asserted > 2 %).
+  mean within 1 % of 1 (measured 0.9989); without the horizon fade 6.8 % too bright (asserted > 2 %);
+- ABRDF vs cosine sampling on a glossy BTF: means within 2 %, ABRDF noise below 0.8 of cosine's
+  (measured 0.0185 vs 0.0261).
 
 The scalar variant runs the deterministic plane tests (a scalar Python BSDF is called once per
 ray: slow); the llvm variant runs everything, where libLLVM 19 is installed.
@@ -205,3 +207,18 @@ def test_importing_the_package_after_mitsuba_registers_the_plugin(files):
     r = subprocess.run([sys.executable, "-c", _IMPORT_REGISTERS, str(files["lambert"])], capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0 and r.stdout.strip().endswith("registered"), r.stdout + r.stderr
+
+
+def test_abrdf_sampling_is_unbiased_and_less_noisy_on_a_glossy_btf(mi_llvm, tmp_path):
+    from render_helpers import glossy_btf
+
+    path = glossy_btf(tmp_path / "glossy.btfz")
+    sky = {"type": "constant"}
+    kw = {"shape": "sphere", "res": 32, "spp": 32, "integrator": "path", "emitter": sky, "depth": 2}
+    img = {(s, seed): _render(mi_llvm, _btf(path, sampling=s), seed=seed, **kw)
+           for s in ("cosine", "abrdf") for seed in (1, 2)}
+    ref = (img["cosine", 1] + img["cosine", 2]) / 2
+    for seed in (1, 2):
+        np.testing.assert_allclose(img["abrdf", seed].mean(axis=(0, 1)), ref.mean(axis=(0, 1)), rtol=0.02)
+    noise = {s: np.sqrt(np.mean((img[s, 1] - img[s, 2]) ** 2)) for s in ("cosine", "abrdf")}
+    assert noise["abrdf"] < 0.8 * noise["cosine"], noise

@@ -82,6 +82,7 @@ class BTFLookup:
         self.btf, self.interp, self.uv_scale, self.horizon_fade = btf, interp, uv_scale, bool(horizon_fade)
         V, L, H, W = btf.shape
         self._trees: dict = {}
+        self._means = None
         self._lock = threading.Lock()
         self._cos_max = float(np.min(btf.light_dir[:, 2]))  # cosine of the largest measured light polar angle
         nbytes = V * L * H * W * 3 * 4
@@ -93,7 +94,22 @@ class BTFLookup:
         log.info("BTF lookup %s: %s, %s slots", btf.path, interp,
                  "cached" if self.cached else f"direct (full decode {nbytes / 2**20:.0f} MiB > budget)")
 
-    def _weights(self, q: np.ndarray, which: str) -> tuple[np.ndarray, np.ndarray]:
+    def slot_means(self) -> np.ndarray:
+        """Texture-averaged value of every slot, (V, L, 3) float64, clamped at 0 (decodes every slot once)."""
+        V, L = self.btf.shape[:2]
+        if self._means is None:
+            if self.cached:
+                with self._lock:
+                    self._decode(np.arange(V * L))
+                    self._all = True
+                    self._means = self._slots.mean(axis=1, dtype=np.float64).reshape(V, L, 3)
+            else:
+                self._means = np.array([[np.nan_to_num(self.btf.slot_texture(v, l)).mean(axis=(0, 1))
+                                         for l in range(L)] for v in range(V)], np.float64)
+            np.maximum(self._means, 0, out=self._means)
+        return self._means
+
+    def _weights(self, q: np.ndarray, which: str, interp: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``direction_weights(q, measured, interp)``: nearest and nearest4 through a k-d tree, barycentric
         through a triangulation kept between calls.
 
@@ -101,15 +117,16 @@ class BTFLookup:
         tree query is about 10x faster than the partial sort over all measured directions that
         ``BTF.eval`` does per query (the weights formula is the same; a test holds the two equal).
         """
+        interp = interp or self.interp
         measured = self.btf.view_dir if which == "view" else self.btf.light_dir
         if len(measured) < 4:
-            return direction_weights(q, measured, interp=self.interp)
-        if self.interp == "barycentric":
+            return direction_weights(q, measured, interp=interp)
+        if interp == "barycentric":
             return self._barycentric(q, measured, which)
         tree = self._trees.get(which)
         if tree is None:
             tree = self._trees[which] = cKDTree(measured)
-        if self.interp == "nearest":
+        if interp == "nearest":
             _, idx = tree.query(q, k=1)
             return idx[:, None], np.ones((len(q), 1))
         _, idx = tree.query(q, k=4)

@@ -222,3 +222,33 @@ def test_abrdf_sampling_is_unbiased_and_less_noisy_on_a_glossy_btf(mi_llvm, tmp_
         np.testing.assert_allclose(img["abrdf", seed].mean(axis=(0, 1)), ref.mean(axis=(0, 1)), rtol=0.02)
     noise = {s: np.sqrt(np.mean((img[s, 1] - img[s, 2]) ** 2)) for s in ("cosine", "abrdf")}
     assert noise["abrdf"] < 0.8 * noise["cosine"], noise
+
+
+def test_a_bonn_btf_renders_like_the_btfz_it_was_exported_from(mi_llvm, files, tmp_path):
+    from btfrig.compress.btffile import open_btf
+    from btfrig.compress.export import export_ubo2014
+
+    bonn = tmp_path / "lambert.btf"
+    export_ubo2014(open_btf(files["lambert"]), bonn, colour_model=0, components=4)
+    got = _render(mi_llvm, _btf(bonn), res=16)
+    want = _render(mi_llvm, _btf(files["lambert"]), res=16)
+    assert want.mean() > 0.01
+    np.testing.assert_allclose(got, want, rtol=2e-3, atol=1e-4)  # the .btf stores half floats
+
+
+def test_render_preview_under_an_environment_map(mi_llvm, files, tmp_path):
+    """The map's upper half (lat-long rows, y up in the file) lights the scene from above (z up)."""
+    from btfrig.mitsuba.render import render_preview, write_image
+    import OpenImageIO as oiio
+
+    top = {}
+    for name, rows in (("up", slice(0, 8)), ("down", slice(8, 16))):
+        sky = np.zeros((16, 32, 3), np.float32)
+        sky[rows] = 1.0
+        write_image(tmp_path / f"{name}.exr", sky)
+        info = render_preview(files["lambert"], tmp_path / f"{name}-r.exr", scene="sphere", light="env",
+                              envmap=tmp_path / f"{name}.exr", spp=8, resolution=16, backend="llvm")
+        img = oiio.ImageInput.open(str(tmp_path / f"{name}-r.exr")).read_image("float")
+        assert info["light"] == "env" and np.isfinite(img).all() and img.min() >= 0
+        top[name] = img[4:7, 6:10].mean()  # the upper part of the sphere, facing the sky
+    assert top["up"] > 2 * top["down"], top

@@ -87,8 +87,7 @@ class SlotSampler:
         ratio = np.clip(rho, 0, None) / np.maximum(w[:, 2], 1e-6)
         cy, cx = (np.floor(u[:, 1] * G).astype(int), np.floor(u[:, 0] * G).astype(int))
         cell = cy * G + cx
-        per = np.zeros((len(A), G * G))
-        np.add.at(per, (slice(None), cell), ratio)
+        per = np.stack([np.bincount(cell, weights=r, minlength=G * G) for r in ratio])  # (V, G*G) sums
         tot = per.sum(axis=1, keepdims=True)
         P = np.where(tot > 0, per / np.where(tot > 0, tot, 1), 1.0 / (G * G))
         self.F = self.mix + (1 - self.mix) * G * G * P  # (V, G*G), mean 1 over the cells

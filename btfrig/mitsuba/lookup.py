@@ -82,7 +82,7 @@ class BTFLookup:
         self.btf, self.interp, self.uv_scale, self.horizon_fade = btf, interp, uv_scale, bool(horizon_fade)
         V, L, H, W = btf.shape
         self._trees: dict = {}
-        self._means = None
+        self._means: np.ndarray | None = None
         self._lock = threading.Lock()
         self._cos_max = float(np.min(btf.light_dir[:, 2]))  # cosine of the largest measured light polar angle
         nbytes = V * L * H * W * 3 * 4
@@ -106,7 +106,7 @@ class BTFLookup:
             else:
                 self._means = np.array([[np.nan_to_num(self.btf.slot_texture(v, l)).mean(axis=(0, 1))
                                          for l in range(L)] for v in range(V)], np.float64)
-            np.maximum(self._means, 0, out=self._means)
+            self._means = np.maximum(self._means, 0)
         return self._means
 
     def _weights(self, q: np.ndarray, which: str, interp: str | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -169,6 +169,11 @@ def test_render_command_writes_a_png_and_reports_its_time(files, tmp_path, capsy
 
     img = cv2.imread(str(out))
     assert img.shape == (8, 8, 3) and img.max() > 0
+    # a finished picture of the same kind is replaced
+    assert main(["render", str(files["woven"]), "--scene", "plane", "--spp", "1", "--resolution", "12",
+                 "--backend", "scalar", "-o", str(out)]) == 0
+    assert cv2.imread(str(out)).shape == (12, 12, 3)
+    assert "rendered in" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("args, message", [
@@ -178,12 +183,18 @@ def test_render_command_writes_a_png_and_reports_its_time(files, tmp_path, capsy
     (["{woven}", "--light", "env", "nope.exr", "-o", "x.png"], "environment map"),
     (["{woven}", "--spp", "0", "-o", "x.png"], "--spp"),
     (["{woven}", "-o", "no/such/dir/x.png"], "no such directory"),
+    (["{woven}", "-o", "notes.png"], "not a PNG image; not touched"),
+    (["{woven}", "-o", "."], "output must end in"),
+    (["{woven}", "-o", "adir.png"], "is a directory"),
 ])
 def test_render_command_errors_are_one_line(files, tmp_path, capsys, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.png").write_text("a user's notes, not an image")
+    (tmp_path / "adir.png").mkdir()
     rc = main(["render", *[a.format(woven=files["woven"]) for a in args]])
     err = capsys.readouterr().err
     assert rc == 1 and message in err and len(err.strip().splitlines()) == 1, err
+    assert (tmp_path / "notes.png").read_text() == "a user's notes, not an image"
 
 
 _IMPORT_REGISTERS = r"""

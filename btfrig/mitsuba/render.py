@@ -2,7 +2,8 @@
 
 :func:`render_preview` is what ``btfrig render`` and the demo call. The ``.exr`` holds linear
 radiance (float32 RGB); the ``.png`` is 8-bit sRGB, exposed so that the 99.5th percentile of the
-luminance maps to white (unless ``exposure`` is given). Both are written atomically.
+luminance maps to white (unless ``exposure`` is given). Both are written atomically; an existing output is
+replaced only if it is an image of the same kind.
 """
 
 from __future__ import annotations
@@ -16,15 +17,38 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.compress.btffile import open_btf
-from btfrig.errors import ConfigError
+from btfrig.errors import ConfigError, OutputExistsError
 from btfrig.fileio import atomic_write_bytes, fsync_dir, temp_path
 from btfrig.mitsuba.scenes import LIGHTS, SCENES, material_dict, scene_dict
 
 log = logging.getLogger(__name__)
 
-__all__ = ["render_preview", "render_image", "write_image", "to_srgb8", "IMAGE_SUFFIXES"]
+__all__ = ["render_preview", "render_image", "write_image", "check_output", "to_srgb8", "IMAGE_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".exr", ".png")
+_MAGIC = {".png": b"\x89PNG\r\n\x1a\n", ".exr": b"\x76\x2f\x31\x01"}
+
+
+def check_output(path) -> Path:
+    """Refuse an output that exists and is not an image of its suffix's kind (it would be replaced).
+
+    Raises
+    ------
+    OutputExistsError
+        A directory, something other than a regular file, or a file whose first bytes are not a
+        PNG / OpenEXR signature: not touched.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise OutputExistsError(f"{p}: is a directory; -o names the image file")
+    if p.exists() or p.is_symlink():
+        if not p.is_file():
+            raise OutputExistsError(f"{p}: exists and is not a regular file; not touched")
+        with open(p, "rb") as f:
+            head = f.read(8)
+        if not head.startswith(_MAGIC[p.suffix.lower()]):
+            raise OutputExistsError(f"{p}: exists and is not a {p.suffix.lower()[1:].upper()} image; not touched")
+    return p
 
 
 def to_srgb8(rgb: np.ndarray, *, exposure: float | None = None) -> np.ndarray:
@@ -135,8 +159,7 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
     out_path = Path(out_path)
     if out_path.suffix.lower() not in IMAGE_SUFFIXES:
         raise ConfigError(f"{out_path}: output must end in .exr or .png")
-    if out_path.is_dir():
-        raise ConfigError(f"{out_path}: is a directory; -o names the image file")
+    check_output(out_path)
     if not out_path.parent.is_dir():
         raise ConfigError(f"{out_path.parent}: no such directory for the output")
     if scene not in SCENES:

@@ -41,8 +41,20 @@ def _llvm_ok():
     return llvm_works()
 
 
+@pytest.fixture
+def jit_flags():
+    """Dr.Jit's symbolic-mode flags restored after the test (other test modules render in symbolic mode)."""
+    import drjit as dr
+
+    flags = (dr.JitFlag.SymbolicLoops, dr.JitFlag.SymbolicCalls)
+    old = [dr.flag(f) for f in flags]
+    yield
+    for f, v in zip(flags, old):
+        dr.set_flag(f, v)
+
+
 @pytest.fixture(params=["scalar_rgb", "llvm_ad_rgb"])
-def mi(request):
+def mi(request, jit_flags):
     """``mitsuba`` with the variant selected and the plugin registered (llvm skipped where it aborts)."""
     if request.param.startswith("llvm") and not _llvm_ok():
         pytest.skip("llvm_ad_rgb does not render here (libLLVM 19 missing)")
@@ -52,7 +64,7 @@ def mi(request):
 
 
 @pytest.fixture
-def mi_llvm():
+def mi_llvm(jit_flags):
     if not _llvm_ok():
         pytest.skip("llvm_ad_rgb does not render here (libLLVM 19 missing)")
     from btfrig.mitsuba.variants import set_variant
@@ -158,7 +170,18 @@ def test_woven_btf_renders_finite_on_every_scene(mi_llvm, files, tmp_path):
         assert info["scene"] == scene and info["render_s"] > 0 and info["decoded_slots"] > 0
 
 
-def test_render_command_writes_a_png_and_reports_its_time(files, tmp_path, capsys):
+def test_render_preview_leaves_the_jit_mode_as_it_found_it(files, tmp_path, jit_flags):
+    import drjit as dr
+
+    from btfrig.mitsuba.render import render_preview
+
+    dr.set_flag(dr.JitFlag.SymbolicLoops, True)
+    dr.set_flag(dr.JitFlag.SymbolicCalls, True)
+    info = render_preview(files["lambert"], tmp_path / "x.png", scene="plane", spp=1, resolution=8)
+    assert dr.flag(dr.JitFlag.SymbolicLoops) and dr.flag(dr.JitFlag.SymbolicCalls), info["variant"]
+
+
+def test_render_command_writes_a_png_and_reports_its_time(files, tmp_path, capsys, jit_flags):
     out = tmp_path / "p.png"
     rc = main(["render", str(files["woven"]), "--scene", "plane", "--spp", "1", "--resolution", "8",
                "--backend", "scalar", "--json", "-o", str(out)])
@@ -263,3 +286,17 @@ def test_render_preview_under_an_environment_map(mi_llvm, files, tmp_path):
         assert info["light"] == "env" and np.isfinite(img).all() and img.min() >= 0
         top[name] = img[4:7, 6:10].mean()  # the upper part of the sphere, facing the sky
     assert top["up"] > 2 * top["down"], top
+
+
+def test_symbolic_mode_is_refused_with_a_message_that_says_what_to_do(mi_llvm, files):
+    import drjit as dr
+
+    dr.set_flag(dr.JitFlag.SymbolicLoops, True)
+    dr.set_flag(dr.JitFlag.SymbolicCalls, True)
+    with pytest.raises(Exception) as info:
+        _render(mi_llvm, _btf(files["lambert"]), res=8)
+    chain, e = [], info.value
+    while e is not None:  # Mitsuba re-raises with "see above": the cause is ours
+        chain.append(str(e))
+        e = e.__cause__ or e.__context__
+    assert any("use_wavefront_mode" in m for m in chain), chain

@@ -30,6 +30,7 @@ the scalar variants each call is one ray.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 from pathlib import Path
@@ -44,7 +45,7 @@ from btfrig.mitsuba.lookup import BTFLookup
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PLUGIN", "bsdf_class", "get_lookup", "local_frame", "use_wavefront_mode"]
+__all__ = ["PLUGIN", "bsdf_class", "get_lookup", "local_frame", "use_wavefront_mode", "wavefront_mode"]
 
 _LOOKUPS: dict = {}
 _SAMPLERS: dict = {}
@@ -127,6 +128,21 @@ def use_wavefront_mode() -> None:
     dr.set_flag(dr.JitFlag.SymbolicCalls, False)
 
 
+@contextlib.contextmanager
+def wavefront_mode():
+    """:func:`use_wavefront_mode` for a block; the flags are restored after it (other Mitsuba users in
+    the process, such as the rig simulator, keep Dr.Jit's default symbolic mode)."""
+    import drjit as dr  # noqa: PLC0415
+
+    old = dr.flag(dr.JitFlag.SymbolicLoops), dr.flag(dr.JitFlag.SymbolicCalls)
+    use_wavefront_mode()
+    try:
+        yield
+    finally:
+        dr.set_flag(dr.JitFlag.SymbolicLoops, old[0])
+        dr.set_flag(dr.JitFlag.SymbolicCalls, old[1])
+
+
 def bsdf_class(mi):
     """The plugin class for the active variant of ``mi`` (one class per variant: ``mi.BSDF`` differs)."""
     variant = mi.variant()
@@ -170,8 +186,11 @@ def bsdf_class(mi):
 
         def _frame(self, si, *more):
             """``(frame, view)``: the per-lane BTF frame (xs, xt, sign) and ``si.wi`` in it (N, 3)."""
-            if not scalar:  # one kernel for every input, not one per numpy conversion
-                dr.eval(si.uv, si.sh_frame, si.dp_du, si.dp_dv, si.wi, *more)
+            if not scalar:
+                if dr.flag(dr.JitFlag.SymbolicCalls) or dr.flag(dr.JitFlag.SymbolicLoops):
+                    raise ConfigError("btfrig BSDF: llvm renders need Dr.Jit's wavefront mode; call "
+                                      "btfrig.mitsuba.use_wavefront_mode() before mi.render")
+                dr.eval(si.uv, si.sh_frame, si.dp_du, si.dp_dv, si.wi, *more)  # one kernel for all inputs
             fr = local_frame(rows(si.sh_frame.n, 3), rows(si.sh_frame.s, 3), rows(si.sh_frame.t, 3),
                              rows(si.dp_du, 3), rows(si.dp_dv, 3))
             return fr, _to_local(rows(si.wi, 3), *fr)

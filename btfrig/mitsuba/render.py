@@ -103,14 +103,19 @@ def write_image(path, rgb: np.ndarray, *, metadata: dict | None = None, exposure
 def render_image(scene_description: dict, mi, *, seed: int = 0) -> tuple[np.ndarray, dict]:
     """Load and render a scene: ``(linear RGB (H, W, 3) float32, {"load_s", "render_s"})``.
 
-    Render time is measured around ``mi.render`` with the result evaluated (llvm kernels are lazy).
+    Render time is measured around ``mi.render`` with the result evaluated (llvm kernels are lazy). In llvm the
+    render runs in Dr.Jit's wavefront mode, restored to what it was afterwards.
     """
-    t0 = time.perf_counter()
-    scene = mi.load_dict(scene_description)
-    t1 = time.perf_counter()
-    img = mi.render(scene, seed=seed)
-    rgb = np.array(img, np.float32)[..., :3]
-    t2 = time.perf_counter()
+    from btfrig.mitsuba.bsdf import wavefront_mode  # noqa: PLC0415
+
+    mode = wavefront_mode() if mi.variant().startswith("llvm") else contextlib.nullcontext()
+    with mode:
+        t0 = time.perf_counter()
+        scene = mi.load_dict(scene_description)
+        t1 = time.perf_counter()
+        img = mi.render(scene, seed=seed)
+        rgb = np.array(img, np.float32)[..., :3]
+        t2 = time.perf_counter()
     return rgb, {"load_s": t1 - t0, "render_s": t2 - t1}
 
 
@@ -173,7 +178,7 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
             raise ConfigError(f"{name}: must be an integer >= {low} (got {value})")
     t0 = time.perf_counter()
     open_btf(btf_path)  # a damaged file fails here, as one line, before Mitsuba is involved
-    mi = set_variant(backend)
+    mi = set_variant(backend, wavefront=False)
     lookup = get_lookup(btf_path, interp=interp, uv_scale=uv_scale)
     setup_s = time.perf_counter() - t0
     bsdf = material_dict("btfrig", filename=Path(btf_path).resolve(), uv_scale=uv_scale, interp=interp)

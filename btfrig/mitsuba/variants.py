@@ -82,8 +82,13 @@ def pick_variant(backend: str | None = None) -> str:
     return "llvm_ad_rgb" if use_llvm else "scalar_rgb"
 
 
-def set_variant(backend: str | None = None):
-    """Select the rendering variant (wavefront mode in llvm), register the plugin, return ``mitsuba``."""
+def set_variant(backend: str | None = None, *, wavefront: bool = True):
+    """Select the rendering variant, register the plugin, return ``mitsuba``.
+
+    In llvm, ``wavefront`` (default) also turns Dr.Jit's wavefront mode on for the rest of the process (what
+    a direct ``mi.render`` of a scene with the plugin needs); :func:`~btfrig.mitsuba.render.render_preview`
+    passes ``False`` and keeps the mode to its own render.
+    """
     import mitsuba as mi  # noqa: PLC0415
 
     from btfrig.mitsuba import register, use_wavefront_mode  # noqa: PLC0415
@@ -91,7 +96,7 @@ def set_variant(backend: str | None = None):
     variant = pick_variant(backend)
     if mi.variant() != variant:
         mi.set_variant(variant)
-    if variant.startswith("llvm"):
+    if variant.startswith("llvm") and wavefront:
         use_wavefront_mode()
     register()
     return mi

@@ -36,7 +36,7 @@ def cmd_render(args) -> int:
     light, envmap = _light(args.light)
     info = render_preview(args.file, args.output, scene=args.scene, spp=args.spp, resolution=args.resolution,
                           light=light, envmap=envmap, uv_scale=args.uv_scale, interp=args.interp,
-                          backend=args.backend, seed=args.seed)
+                          sampling=args.sampling, backend=args.backend, seed=args.seed)
     if args.json:
         print(json.dumps(info, indent=1))
     else:
@@ -52,13 +52,15 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a material preview of a BTF file with Mitsuba 3 (.exr/.png)")
     p.add_argument("file", metavar="FILE", help="BTF file (.btfz or Bonn .btf)")
     p.add_argument("--scene", default="sphere", choices=("plane", "sphere", "cloth"))
-    p.add_argument("--light", nargs="+", default=["lamp"], metavar="lamp|env FILE.exr",
-                   help="a small lamp with a dim sky (default), or an environment map")
+    p.add_argument("--light", nargs="+", default=["lamp"], metavar="LIGHT",
+                   help="'lamp' (default: a small lamp with a dim sky) or 'env FILE.exr' (a lat-long map)")
     p.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
     p.add_argument("--resolution", type=int, default=512, help="image width and height in pixels (default 512)")
     p.add_argument("--uv-scale", type=float, default=1.0,
                    help="texture repeats per unit of the object's uv (default 1: once over it)")
     p.add_argument("--interp", default="nearest4", choices=("nearest", "nearest4", "barycentric"))
+    p.add_argument("--sampling", default="abrdf", choices=("abrdf", "cosine"),
+                   help="direction sampling: the view slot's ABRDF (default) or cosine-weighted")
     p.add_argument("--backend", default=None, choices=("llvm", "scalar"),
                    help="Mitsuba backend (default: BTFRIG_MI_BACKEND, else llvm when it works here)")
     p.add_argument("--seed", type=int, default=0)

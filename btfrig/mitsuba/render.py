@@ -121,7 +121,7 @@ def render_image(scene_description: dict, mi, *, seed: int = 0) -> tuple[np.ndar
 
 def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, resolution: int = 512,
                    light: str = "lamp", envmap=None, uv_scale: float = 1.0, interp: str = "nearest4",
-                   backend: str | None = None, seed: int = 0) -> dict:
+                   sampling: str = "abrdf", backend: str | None = None, seed: int = 0) -> dict:
     """Render the material of ``btf_path`` in preview ``scene`` and write ``out_path`` (``.exr`` or ``.png``).
 
     Parameters
@@ -141,6 +141,8 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
         Texture repeats per unit of the object's uv (1: the texture once over the plane, around
         the sphere, over the cloth). A measured texture whose edges do not tile shows seams above 1.
     interp : {"nearest", "nearest4", "barycentric"}
+    sampling : {"abrdf", "cosine"}
+        Direction sampling of the plugin.
     backend : {"llvm", "scalar"}, optional
         Mitsuba backend (default: ``BTFRIG_MI_BACKEND`` or llvm when it works here).
 
@@ -173,6 +175,8 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
         raise ConfigError(f"--light: must be one of {LIGHTS}, not {light!r}")
     if light == "env" and (envmap is None or not Path(envmap).is_file()):
         raise ConfigError(f"--light env: environment map {envmap} not found")
+    if sampling not in ("abrdf", "cosine"):
+        raise ConfigError(f"--sampling: must be 'abrdf' or 'cosine', not {sampling!r}")
     for name, value, low in (("--spp", spp, 1), ("--resolution", resolution, 8)):
         if int(value) != value or value < low:
             raise ConfigError(f"{name}: must be an integer >= {low} (got {value})")
@@ -182,11 +186,12 @@ def render_preview(btf_path, out_path, *, scene: str = "sphere", spp: int = 64, 
     lookup = get_lookup(btf_path, interp=interp, uv_scale=uv_scale)
     setup_s = time.perf_counter() - t0
     bsdf = material_dict("btfrig", filename=Path(btf_path).resolve(), uv_scale=uv_scale, interp=interp)
+    bsdf["sampling"] = sampling
     desc = scene_dict(mi, bsdf, scene=scene, light=light, envmap=envmap, resolution=int(resolution), spp=int(spp))
     rgb, t = render_image(desc, mi, seed=seed)
     info = {"out": str(out_path), "btf": str(btf_path), "variant": mi.variant(), "scene": scene, "light": light,
             "envmap": None if envmap is None else str(envmap), "spp": int(spp), "resolution": int(resolution),
-            "uv_scale": float(uv_scale), "interp": interp, "setup_s": setup_s, **t,
+            "uv_scale": float(uv_scale), "interp": interp, "sampling": sampling, "setup_s": setup_s, **t,
             "s_per_megapixel_sample": t["render_s"] / (resolution * resolution * spp / 1e6),
             "decoded_slots": lookup.decoded_slots}
     write_image(out_path, rgb, metadata={k: v for k, v in info.items() if k != "out"})

@@ -22,7 +22,7 @@ from btfrig.errors import BtfrigError
 _COMMAND_MODULES = [
     "btfrig.rig.cli",  # check
     "btfrig.acquisition.cli",  # measure, resume, status
-    "btfrig.sim.cli",  # render / ground truth helpers
+    "btfrig.sim.cli",  # sim-render, groundtruth
     "btfrig.postprocess.cli",  # postprocess
     "btfrig.compress.cli",  # compress, export, inspect
     "btfrig.pipeline.cli",  # demo, batch, report

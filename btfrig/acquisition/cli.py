@@ -134,8 +134,12 @@ def _dry_run(cfg, plan, *, as_json=False) -> int:
 
 
 def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True,
-            as_json=False) -> int:
-    """``btfrig measure``; returns the process exit code (``as_json``: the dry run's summary as JSON)."""
+            as_json=False, postprocess=False, compress=None, components=None) -> int:
+    """``btfrig measure``; returns the process exit code (``as_json``: the dry run's summary as JSON).
+
+    ``postprocess``: plan the calibration shots first and stream the postprocessing into the run
+    (:mod:`btfrig.pipeline.stream`); ``compress``: then write ``RUN/sample.btfz`` with this codec.
+    """
     from btfrig.acquisition.preflight import check_runnable
     from btfrig.sim.preflight import check_sim_config
     from btfrig.errors import DiskFullError
@@ -145,11 +149,20 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
         raise AcqError("--json needs --dry-run (a running measurement reports through: btfrig status RUN --json)")
     if out is None and not dry_run:
         raise AcqError("--out RUN is required: the new run directory to write")
+    if (compress or components) and not postprocess:
+        raise AcqError("--compress and --components need --postprocess")
+    if compress:
+        from btfrig.compress.codecs import METHODS
+
+        if compress not in METHODS:
+            raise AcqError(f"--compress: unknown method {compress!r} (one of {', '.join(sorted(METHODS))})")
+    if components is not None and components < 1:
+        raise AcqError(f"--components: must be a positive integer (got {components})")
     cfg = _load(config_path, sampling=sampling, seed=seed)
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
     check_runnable(cfg, time_scale=time_scale, sim_check=check_sim_config)  # before the run directory exists
-    plan = prepare_plan(cfg)
+    plan = prepare_plan(cfg, calibration_first=postprocess)
     if dry_run:
         return _dry_run(cfg, plan, as_json=as_json)
     acq = cfg.section("acquisition")
@@ -159,14 +172,17 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
         writer.append("start", run_id=f"{Path(out).name}-{int(time.time())}", config_fingerprint=cfg.fingerprint(),
                       config=cfg.data, config_source=str(config_path), software=software_versions(),
                       seed=acq["seed"], sampling={"name": samp.name, "view_dirs": samp.dirs, "light_dirs": samp.dirs},
-                      plan_sha256=plan_digest(plan["shots"]), plan_shots=len(plan["shots"]))
+                      plan_sha256=plan_digest(plan["shots"]), plan_shots=len(plan["shots"]),
+                      **({"stream": {"compress": compress, "components": components}} if postprocess else {}))
         writer.append("plan", shots=plan["shots"], unreachable=[list(u) for u in plan["unreachable"]],
                       notes=plan["notes"], predicted=plan["predicted"], axes=list(plan["model"].names))
     except DiskFullError:
         _remove_unstarted(writer)
         raise DiskFullError(f"{out}: no space left on device writing the plan; nothing was measured and the "
                             f"run directory was removed: free space, then measure again") from None
-    return _execute(cfg, writer, plan["shots"], None, set(), time_scale=time_scale, faults=None, progress=progress)
+    stream = {"compress": compress, "components": components} if postprocess else None
+    return _execute(cfg, writer, plan["shots"], None, set(), time_scale=time_scale, faults=None, progress=progress,
+                    stream=stream)
 
 
 def _remove_unstarted(writer) -> None:
@@ -178,7 +194,8 @@ def _remove_unstarted(writer) -> None:
     writer.close()  # releases the lock last
 
 
-def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress, superseded=()) -> int:
+def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress, superseded=(),
+             stream=None) -> int:
     from btfrig.acquisition.plan import Step
     from btfrig.rig.kinematics import RigModel
 
@@ -186,7 +203,8 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
     rig_model = RigModel.from_config(cfg)
     settle = settle_function(AxisModel.from_rig(rig_model))
     debug = _debug_log(writer.run_dir)
-    rig = None
+    rig = follower = None
+    rc = 1
     try:
         try:
             rig = _connect(cfg, acq, time_scale=time_scale, faults=faults)
@@ -210,13 +228,21 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
                                              "camera": cfg.section("camera")})
             yield from plan_steps(shots, len(engine.exposures), settle_s=settle, done=done)
 
+        if stream is not None:  # postprocessing beside the rig, in its own processes
+            from btfrig.pipeline.stream import start_follower
+
+            follower = start_follower(writer.run_dir, progress=progress, **stream)
         engine.run(steps())
-        return _report(engine, writer)
+        rc = _report(engine, writer)
     finally:
         if rig is not None:
             rig.close()
         writer.close()
         _close_debug_log(debug)
+        if follower is not None:
+            frc = follower.wait()  # it finishes the stack (and the BTF file) after the last frame
+            rc = rc or frc
+    return rc
 
 
 def _pose_check(cfg, acq):
@@ -295,12 +321,17 @@ def _close_debug_log(h):
         pass  # a full disk: already reported once by _DebugLogHandler
 
 
-def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True) -> int:
-    """``btfrig resume``: continue from the first frame without a verified ``shot`` record."""
+def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, progress=True,
+           postprocess=False) -> int:
+    """``btfrig resume``: continue from the first frame without a verified ``shot`` record.
+
+    A run measured with ``--postprocess`` (its start record has ``stream``), or ``postprocess``,
+    resumes its postprocessing stream too, also when only the stream was left unfinished.
+    """
     from btfrig.acquisition.preflight import check_runnable
     from btfrig.sim.preflight import check_sim_config
     from btfrig.config import Config, load_config
-    from btfrig.runformat import CONFIG, RunFormatError, RunWriter, read_run
+    from btfrig.runformat import CONFIG, RunFormatError, RunWriter, lock_run, read_run
 
     run_dir = Path(run_dir)
     writer = RunWriter.reopen(run_dir)  # takes the run's lock; cuts off a truncated last line before reading
@@ -331,8 +362,17 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
             writer.close()
             raise AcqError(f"{other.path}: config differs from the run's start: {', '.join(fields)}; refused")
     st = run.status()
+    stream = run.start.get("stream") if isinstance(run.start.get("stream"), dict) else None
+    if stream is None and postprocess:
+        stream = {"compress": None, "components": None}
     if st.done == st.total and st.total > 0 and run.exposure is not None:
         writer.close()
+        from btfrig.pipeline.stream import follow, stream_pending
+
+        if stream is not None and stream_pending(run_dir, compress=stream.get("compress")):
+            with lock_run(run_dir):
+                return follow(run_dir, compress=stream.get("compress"), components=stream.get("components"),
+                              progress=progress)
         print(f"btfrig: {run_dir}: complete ({st.done}/{st.total} frames); nothing to resume", file=sys.stderr)
         return 0
     done = {k for k in run.frame_keys() if run.is_verified(*k)}
@@ -346,7 +386,7 @@ def resume(run_dir, *, config_path=None, time_scale=None, keep_faults=False, pro
     superseded = {(k[0], k[1]) for r in run.records if r["type"] == "fault"
                   for k in (r.get("superseded") or []) if isinstance(k, list) and len(k) == 2}
     return _execute(snap, writer, run.plan, run.exposure, done, time_scale=time_scale, faults=faults,
-                    progress=progress, superseded=superseded - done)
+                    progress=progress, superseded=superseded - done, stream=stream)
 
 
 def run_status(run_dir) -> dict:
@@ -379,15 +419,23 @@ def register(subparsers) -> None:
     p.add_argument("--time-scale", type=float, help="simulated rig: simulated seconds per wall-clock second")
     p.add_argument("--dry-run", action="store_true", help="validate, solve, schedule and summarize; move nothing")
     p.add_argument("--json", action="store_true", help="with --dry-run: the summary as JSON")
+    p.add_argument("--postprocess", action="store_true",
+                   help="calibration shots first, then postprocess each shot while the rig measures "
+                        "(RUN/normtextures.zarr when the run ends)")
+    p.add_argument("--compress", metavar="METHOD", help="with --postprocess: then RUN/sample.btfz with this codec")
+    p.add_argument("--components", type=int, help="with --compress: components (default 16, below the lights)")
     p.set_defaults(func=lambda a: measure(a.config, a.out, sampling=a.sampling, seed=a.seed, time_scale=a.time_scale,
-                                          dry_run=a.dry_run, progress=not a.quiet, as_json=a.json))
+                                          dry_run=a.dry_run, progress=not a.quiet, as_json=a.json,
+                                          postprocess=a.postprocess, compress=a.compress, components=a.components))
     r = subparsers.add_parser("resume", help="continue an interrupted or paused run")
     r.add_argument("run", help="run directory")
     r.add_argument("--config", help="refuse unless this config equals the run's")
     r.add_argument("--time-scale", type=float, help="simulated rig: time scale")
     r.add_argument("--keep-faults", action="store_true", help="simulated rig: keep the sim.faults plan")
+    r.add_argument("--postprocess", action="store_true",
+                   help="stream the postprocessing too (implied for a run measured with --postprocess)")
     r.set_defaults(func=lambda a: resume(a.run, config_path=a.config, time_scale=a.time_scale,
-                                         keep_faults=a.keep_faults, progress=not a.quiet))
+                                         keep_faults=a.keep_faults, progress=not a.quiet, postprocess=a.postprocess))
     s = subparsers.add_parser("status", help="progress and faults of a run")
     s.add_argument("run", help="run directory")
     s.add_argument("--json", action="store_true", help="machine-readable output")

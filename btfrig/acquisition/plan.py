@@ -37,7 +37,7 @@ from btfrig.frames import angles_from_dir, dir_from_angles
 log = logging.getLogger(__name__)
 
 __all__ = ["Step", "ShotGroup", "PlanShots", "build_shots", "plan_steps", "frame_count", "prepare_plan",
-           "settle_function", "ROLE_TARGET"]
+           "settle_function", "ROLE_TARGET", "CALIBRATION_FIRST"]
 
 #: The target in the holder for each role (dark frames leave whatever is there).
 ROLE_TARGET = {"sample": "sample", "white": "white", "chart": "chart", "geocal": "geocal", "dark": None}
@@ -245,8 +245,17 @@ def describe_dirs(view_dir, light_dir) -> str:
             f"light ({np.degrees(tl):.0f}, {np.degrees(pl):.0f}) deg")
 
 
-def prepare_plan(cfg, *, sampling=None) -> dict:
+#: The group order of ``prepare_plan(..., calibration_first=True)``: every calibration shot before the
+#: first sample shot, so that a postprocessing stream can calibrate while the sample is measured.
+CALIBRATION_FIRST = ("geocal", "chart", "white", "dark", "sample")
+
+
+def prepare_plan(cfg, *, sampling=None, calibration_first: bool = False) -> dict:
     """Solve and schedule every shot of ``cfg``; nothing moves.
+
+    ``calibration_first`` takes the calibration groups first (:data:`CALIBRATION_FIRST`; the dark
+    frames then at the white's last pose), as ``btfrig measure --postprocess`` needs; by default the
+    sample shots come first and the darks last.
 
     Returns
     -------
@@ -273,6 +282,8 @@ def prepare_plan(cfg, *, sampling=None) -> dict:
             return None
 
     ps = build_shots(samp.dirs, solve, calibration=acq["calibration"])
+    if calibration_first:
+        ps.groups.sort(key=lambda g: CALIBRATION_FIRST.index(g.name))
     cam = cfg.section("camera")
     transfer = float(cam.get("transfer_time_s", 0.0))
     # the rig holds still for the trigger latency + the exposure (what the engine waits)

@@ -32,7 +32,7 @@ from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ShotProcessor", "postprocess_run", "process_sample_shot", "resolve_settings", "summary_path",
+__all__ = ["ShotProcessor", "postprocess_run", "finish_stack", "install_stack", "process_sample_shot", "resolve_settings", "summary_path",
            "Progress", "unusable_reason", "unusable_summary_path"]
 
 
@@ -242,8 +242,7 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
         No shot usable, a whole view slot flagged, or most shots missing. The stack is not
         installed; the summary is written (beside a previous stack's own, if there is one).
     """
-    from btfrig.fileio import atomic_write_bytes, clean_stale_temporaries, fsync_dir, remove_own, swap_in, \
-        temp_path
+    from btfrig.fileio import clean_stale_temporaries, remove_own, temp_path
     from btfrig.runformat import read_run
     from btfrig.stackformat import check_stack_output, create_stack, finalize_stack
 
@@ -262,21 +261,48 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
     out.parent.mkdir(parents=True, exist_ok=True)
     for name in (out.name, summ_path.name):
         clean_stale_temporaries(out.parent, name)
-    partial, summ_tmp = temp_path(out, "partial"), temp_path(summ_path, "tmp")
+    partial = temp_path(out, "partial")
     try:
         summary, stack_ok = _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_stream,
                                          t_start, create_stack, finalize_stack)
-        problem = unusable_reason(stack_ok, summary["counts"]["missing"])
-        if problem is not None:
-            remove_own(partial)
-            where = unusable_summary_path(out) if replacing else summ_path
-            summary.update(installed=False, unusable=problem)
-            atomic_write_bytes(where, json.dumps(summary, indent=1, default=_jsonable).encode())
-            raise UnusableOutputError(
-                f"{run.path}: postprocess output is unusable: {problem}; the stack was not installed"
-                f"{' (the previous one is kept)' if replacing else ''}; see the flags in {where}, fix their "
-                f"cause (a stalled or faulty rig: btfrig status RUN, remeasure; or loosen the postprocess "
-                f"settings) and rerun")
+        install_stack(run, out, partial, summary, stack_ok, replacing=replacing)
+    except BaseException as exc:
+        remove_own(partial)
+        if _disk_full(exc):
+            raise DiskFullError(f"{out}: the disk filled while postprocessing ({exc.strerror or exc}); nothing "
+                                f"was replaced and no partial stack is left: free space and rerun") from None
+        raise
+    return summary
+
+
+def install_stack(run, out, partial, summary: dict, shot_ok, *, replacing: bool) -> None:
+    """Swap the finished stack at ``partial`` in as ``out`` with its summary, or refuse an unusable one.
+
+    Shared by :func:`postprocess_run` and the stream of ``btfrig measure --postprocess``
+    (:mod:`btfrig.pipeline.stream`), so both install a stack the same way.
+
+    Raises
+    ------
+    UnusableOutputError
+        :func:`unusable_reason`: ``partial`` is removed, the summary written beside the output.
+    """
+    from btfrig.fileio import atomic_write_bytes, fsync_dir, remove_own, swap_in, temp_path
+
+    out = Path(out)
+    summ_path = summary_path(out)
+    problem = unusable_reason(shot_ok, summary["counts"]["missing"])
+    if problem is not None:
+        remove_own(partial)
+        where = unusable_summary_path(out) if replacing else summ_path
+        summary.update(installed=False, unusable=problem)
+        atomic_write_bytes(where, json.dumps(summary, indent=1, default=_jsonable).encode())
+        raise UnusableOutputError(
+            f"{run.path}: postprocess output is unusable: {problem}; the stack was not installed"
+            f"{' (the previous one is kept)' if replacing else ''}; see the flags in {where}, fix their "
+            f"cause (a stalled or faulty rig: btfrig status RUN, remeasure; or loosen the postprocess "
+            f"settings) and rerun")
+    summ_tmp = temp_path(summ_path, "tmp")
+    try:
         with open(summ_tmp, "wb") as f:
             f.write(json.dumps(summary, indent=1, default=_jsonable).encode())
             f.flush()
@@ -284,14 +310,8 @@ def postprocess_run(run_dir, *, out=None, resolution=None, dtype=None, workers=N
         swap_in(partial, out)
         os.replace(summ_tmp, summ_path)
         fsync_dir(summ_path.parent)
-    except BaseException as exc:
-        remove_own(partial)
+    finally:
         remove_own(summ_tmp)
-        if _disk_full(exc):
-            raise DiskFullError(f"{out}: the disk filled while postprocessing ({exc.strerror or exc}); nothing "
-                                f"was replaced and no partial stack is left: free space and rerun") from None
-        raise
-    return summary
 
 
 def _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_stream, t_start, create_stack,
@@ -331,26 +351,42 @@ def _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_st
         for s in shots:
             results.append(_task(s, cal, res, str(partial)))
             prog.advance()
+    summary, shot_ok = finish_stack(run, stack, results, cal, flags, settings, out, t_cal=t_cal, t_start=t_start,
+                                    previews_dir=Path(str(out) + "_previews"))
+    summary["timing_s"]["cluster_start"] = round(t_cluster, 3)
+    return summary, shot_ok
+
+
+def finish_stack(run, stack, results, cal, flags: list, settings: dict, out, *, t_cal: float, t_start: float,
+                 previews_dir=None):
+    """Write the per-shot tables of ``stack`` from ``results``, mark it complete; returns (summary, shot_ok).
+
+    ``results`` holds one ``(v, l, view_dir, light_dir, ok, info, preview_texture | None)`` per
+    processed sample shot (the chunks are already written); ``flags`` the calibration's and the
+    run's own flags. Shared by :func:`postprocess_run` and :mod:`btfrig.pipeline.stream`.
+    """
+    from btfrig.stackformat import finalize_stack
+
+    vd, ld = np.asarray(stack.nominal_view_dir[...]), np.asarray(stack.nominal_light_dir[...])
+    flags = list(flags)
     shot_ok = np.zeros((len(vd), len(ld)), bool)
     vdir = np.broadcast_to(vd[:, None, :], (len(vd), len(ld), 3)).copy()
     ldir = np.broadcast_to(ld[None, :, :], (len(vd), len(ld), 3)).copy()
     per_shot = []
-    prev_dir = Path(str(out) + "_previews")
     for v, l, a, b, ok, info, tex in results:
         shot_ok[v, l], vdir[v, l], ldir[v, l] = ok, a, b
         th = float(np.rad2deg(angles_from_dir(vd[v])[0]))
         per_shot.append({"view_index": v, "light_index": l, "view_theta_deg": round(th, 3), "ok": ok, **info})
         if not ok:
             flags.append({"view_index": v, "light_index": l, "role": "sample", "reason": info["reason"]})
-        if tex is not None:
-            prev_dir.mkdir(exist_ok=True)
+        if tex is not None and previews_dir is not None:
+            previews_dir.mkdir(exist_ok=True)
             for ext in ("png", "exr"):
-                write_preview(prev_dir / f"v{v:03d}_l{l:03d}.{ext}", tex)
+                write_preview(previews_dir / f"v{v:03d}_l{l:03d}.{ext}", tex)
     stack.shot_ok[...] = shot_ok
     stack.view_dir[...] = vdir
     stack.light_dir[...] = ldir
     summary = _summary(run, settings, cal, per_shot, flags, shot_ok, t_cal, time.perf_counter() - t_start, out)
-    summary["timing_s"]["cluster_start"] = round(t_cluster, 3)
     finalize_stack(stack, postprocess={k: summary[k] for k in ("settings", "counts", "colour_chart")})
     return summary, shot_ok
 

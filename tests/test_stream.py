@@ -1,0 +1,141 @@
+"""``btfrig measure --postprocess``: the stream on the simulated rig, killed with SIGKILL and resumed.
+
+The stack the stream installs must equal one postprocessed after the run (every array, bit for
+bit), a SIGKILL of the measuring process must take the follower and its workers with it, and
+``btfrig resume`` must finish both the measurement and the stream.
+"""
+
+import io
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from acq_testing import ROOT, btfrig_cmd, run_btfrig
+from btfrig.runformat import read_run
+
+ARRAYS = ("normtex", "valid", "shot_ok", "view_dir", "light_dir")
+
+
+def _config(tmp_path) -> Path:
+    """sim-rig.yaml on the planar stand-in, 3 directions (9 sample shots), fixed exposure, 32^2 texels."""
+    cfg = yaml.safe_load((ROOT / "configs" / "sim-rig.yaml").read_text())
+    (tmp_path / "s.csv").write_text("theta_deg,phi_deg\n0,0\n45,120\n30,240\n")
+    cfg["sim"] = {"renderer": "planar", "time_scale": 10000.0}
+    cfg["acquisition"] = {"sampling": str(tmp_path / "s.csv"), "calibration": {"geocal_poses": 0},
+                          "exposure": {"policy": "fixed", "exposure_s": 0.01}, "pose_check": {"enabled": False}}
+    cfg["postprocess"] = {"resolution": 32}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (read from /proc)."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out.update(kids)
+        todo += kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _assert_equal_stacks(a_path, b_path):
+    from btfrig.stackformat import open_stack
+
+    a, b = open_stack(a_path), open_stack(b_path)
+    for name in ARRAYS:
+        x, y = np.asarray(a._arr(name)[...]), np.asarray(b._arr(name)[...])
+        assert x.dtype == y.dtype and np.array_equal(x, y), name
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_stream_killed_and_resumed_equals_postprocess_after_the_run(tmp_path):
+    from btfrig.postprocess.pipeline import postprocess_run
+
+    cfg, run = _config(tmp_path), tmp_path / "run"
+    err = open(tmp_path / "stderr.txt", "w")
+    proc = subprocess.Popen(btfrig_cmd("measure", cfg, "--out", run, "--postprocess", "--compress", "pvpca",
+                                       "--quiet"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+    done = run / ".stream" / "done.jsonl"
+    deadline = time.monotonic() + 150
+    # kill once the stream has postprocessed a shot and before it has all: mid-stream
+    while proc.poll() is None and not (done.exists() and done.read_bytes().count(b"\n") >= 1):
+        assert time.monotonic() < deadline, "the stream never postprocessed a shot"
+        time.sleep(0.02)
+    assert proc.poll() is None, (tmp_path / "stderr.txt").read_text()[-2000:]
+    below = _descendants(proc.pid)
+    assert below, "no follower process"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    err.close()
+    t_kill = time.monotonic()
+    while any(_alive(p) for p in below):  # the follower and its workers die with the run
+        assert time.monotonic() - t_kill < 10, f"still alive after the run's SIGKILL: {below}"
+        time.sleep(0.1)
+    assert not (run / "normtextures.zarr").exists()
+    n_done = done.read_bytes().count(b"\n")
+    assert 1 <= n_done < 9
+
+    r = run_btfrig("resume", run, "--quiet", timeout=180)
+    assert r.returncode == 0, r.stderr[-2000:]
+    st = read_run(run)
+    assert st.status().exit_status == "success" and st.status().done == st.status().total
+    assert not (run / ".stream").exists() and (run / "sample.btfz").is_file()
+    summary = json.loads((run / "postprocess.json").read_text())
+    assert summary["stream"] is True and summary["counts"]["ok"] == 9, summary["flags"]
+    # the calibration shots were planned (and taken) before the first sample shot
+    roles = [s["role"] for s in st.plan]
+    assert roles.index("sample") > max(i for i, r_ in enumerate(roles) if r_ != "sample")
+
+    s = postprocess_run(run, out=tmp_path / "after.zarr", progress_stream=io.StringIO())
+    assert s["counts"] == summary["counts"]
+    _assert_equal_stacks(run / "normtextures.zarr", tmp_path / "after.zarr")
+
+    r = run_btfrig("resume", run, "--quiet")  # nothing left: neither frames nor stream
+    assert r.returncode == 0 and "nothing to resume" in r.stderr
+
+
+def test_compress_needs_postprocess_and_a_known_method(tmp_path):
+    cfg = _config(tmp_path)
+    r = run_btfrig("measure", cfg, "--out", tmp_path / "r", "--compress", "pvpca")
+    assert r.returncode == 1 and "need --postprocess" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_btfrig("measure", cfg, "--out", tmp_path / "r", "--postprocess", "--compress", "nope")
+    assert r.returncode == 1 and "unknown method 'nope'" in r.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_calibration_first_plan_orders_groups(tmp_path):
+    from btfrig.acquisition.plan import prepare_plan
+    from btfrig.config import load_config
+
+    cfg = load_config(_config(tmp_path))
+    default = [s["role"] for s in prepare_plan(cfg)["shots"]]
+    first = [s["role"] for s in prepare_plan(cfg, calibration_first=True)["shots"]]
+    assert sorted(default) == sorted(first)
+    assert default[0] == "sample" and default[-1] == "dark"  # unchanged without the flag
+    n_cal = sum(r != "sample" for r in first)
+    assert set(first[:n_cal]) == {"white", "chart", "dark"} and set(first[n_cal:]) == {"sample"}

@@ -17,6 +17,7 @@ import contextlib
 import logging
 import math
 import os
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -236,6 +237,7 @@ def choose_components(eigvals, *, n_values: int, components=None, error_target=N
 
 
 _CONTROLLER = []
+_LIMITED: dict = {}  # thread id -> the limit its enclosing blas_threads() set
 
 
 @contextlib.contextmanager
@@ -254,8 +256,19 @@ def blas_threads(n=None):
     if not _CONTROLLER:
         _CONTROLLER.append(ThreadpoolController())
     n = int(n or os.environ.get("BTFRIG_BLAS_THREADS", 1))
+    if _LIMITED.get(threading.get_ident()) == n:  # nested (a loop over 6561 slot decodes): already limited;
+        yield                                     # each limit() costs ~0.3 ms, 8 s of an 81 x 81 export
+        return
     with _CONTROLLER[0].limit(limits=n, user_api="blas"):
-        yield
+        prev = _LIMITED.get(threading.get_ident())
+        _LIMITED[threading.get_ident()] = n
+        try:
+            yield
+        finally:
+            if prev is None:
+                _LIMITED.pop(threading.get_ident(), None)
+            else:
+                _LIMITED[threading.get_ident()] = prev
 
 
 def encode(source, *, method: str = "pvpca", view_dir=None, light_dir=None, **options) -> Encoded:

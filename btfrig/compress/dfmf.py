@@ -26,7 +26,7 @@ from btfrig.compress.fullpca import IN_MEMORY_LIMIT, truncated_svd
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DFMF", "rgb_to_model11", "model11_to_rgb", "YUV_TO_RGB", "RGB_TO_YUV", "EPS", "COLOUR_MODELS"]
+__all__ = ["DFMF", "FloatOverflow", "rgb_to_model11", "model11_to_rgb", "YUV_TO_RGB", "RGB_TO_YUV", "EPS", "COLOUR_MODELS"]
 
 EPS = 1e-5
 #: colour models of the DFMF channels: 0 = linear RGB, 11 = log Y, U/Y, V/Y (btf.hh)
@@ -36,9 +36,21 @@ YUV_TO_RGB = np.array([[1.0, 0.0, 1.13983], [1.0, -0.39465, -0.5806], [1.0, 2.03
 RGB_TO_YUV = np.linalg.inv(YUV_TO_RGB)
 
 
+class FloatOverflow(ValueError):
+    """The factors do not fit the requested float16 (a ``ValueError``, as before)."""
+
+
 def rgb_to_model11(rgb):
-    """(..., 3) linear RGB (already divided by ``rgb_scale``) -> (..., 3) colour model 11."""
-    rgb = np.asarray(rgb, np.float64)
+    """(..., 3) linear RGB (already divided by ``rgb_scale``) -> (..., 3) colour model 11.
+
+    Negative channels are set to 0 first: model 11 cannot hold them (``btf.hh`` clamps its decode to
+    [0, 1]), and with them the chroma ratios are unbounded: a dark texel whose luminance is below 0
+    (a coloured dark-frame bias at grazing angles) has ``U / eps`` of order 1e3-1e4, and an 81 x 81
+    BTF of such texels overflows float16 factors. Without negatives ``-0.5 Y <= U <= 3.9 Y`` and
+    ``|V| <= 2.1 Y`` (the ratios at the primaries), so every channel is bounded (by ``|log(eps)| = 11.5``) and
+    ``|SxV| <= 11.5 sqrt(V L)`` (932 for 81 x 81) fits float16.
+    """
+    rgb = np.clip(np.asarray(rgb, np.float64), 0.0, None)
     yuv = rgb @ RGB_TO_YUV.T
     y = np.clip(yuv[..., 0], 0.0, None)
     den = np.maximum(y, EPS)  # black texels: chroma ratio of a grey (0) instead of a division by 0
@@ -106,7 +118,7 @@ class DFMF:
             U = US / np.where(S > 0, S, 1)
             SxV = Vt.T * S
             if dtype == "float16" and (np.abs(SxV).max(initial=0) > 6e4 or np.abs(U).max(initial=0) > 6e4):
-                raise ValueError("dfmf: factors overflow float16; use dtype='float32'")
+                raise FloatOverflow("dfmf: factors overflow float16; use dtype='float32'")
             sd = np.float16 if dtype == "float16" else np.float32
             arrays[f"u{ch}"] = U.astype(sd)
             arrays[f"s{ch}"] = S.astype(np.float32)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.compress.codecs import DecodedSource, Encoded, decoder, encode
+from btfrig.compress.codecs import DecodedSource, Encoded, blas_threads, decoder, encode
+from btfrig.compress.dfmf import FloatOverflow
 from btfrig.compress.ubo2014 import write_ubo2014
 from btfrig.errors import UnusableOutputError
 
@@ -46,13 +47,14 @@ def reader_psnr(btf, enc: Encoded) -> float:
     dec = decoder(enc)
     V, L = btf.shape[:2]
     sse, n, peak = 0.0, 0, 0.0
-    for v in range(V):
-        for l in range(L):
-            ref = btf.slot_texture(v, l).astype(np.float64)
-            got = dec.reader_texture(v, l).astype(np.float64)
-            sse += float(np.sum((ref - got) ** 2))
-            n += ref.size
-            peak = max(peak, float(ref.max()))
+    with blas_threads():  # once for the V x L decodes, not once per decode
+        for v in range(V):
+            for l in range(L):
+                ref = btf.slot_texture(v, l).astype(np.float64)
+                got = dec.reader_texture(v, l).astype(np.float64)
+                sse += float(np.sum((ref - got) ** 2))
+                n += ref.size
+                peak = max(peak, float(ref.max()))
     if peak <= 0:
         raise UnusableOutputError(f"{btf.path}: decodes to zero everywhere (no light reached the camera in "
                                   "any shot?); nothing to export - check the run's postprocess summary")
@@ -69,7 +71,14 @@ def _transcode(btf, model: int, components: int) -> Encoded:
     log.info("transcoding %s -> dfmf model %d (%d components per channel)", enc.method, model, components)
     src = DecodedSource(btf.slot_texture, shape=btf.shape, view_dir=btf.view_dir, light_dir=btf.light_dir,
                         name=str(btf.path))
-    return encode(src, method="dfmf", components=components, dtype="float16", colour_model=model, rgb_scale=1.0)
+    try:
+        return encode(src, method="dfmf", components=components, dtype="float16", colour_model=model, rgb_scale=1.0)
+    except FloatOverflow:
+        # model 0 keeps HDR as it is: factors of a BTF with highlights of several hundred in most shots exceed
+        # half precision; UBO2014 files may hold float32 factors (element size 4), which every reader reads
+        log.warning("dfmf model %d: factors overflow float16; writing float32 factors", model)
+        return encode(src, method="dfmf", components=components, dtype="float32", colour_model=model,
+                      rgb_scale=1.0)
 
 
 def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: int = 16) -> ExportResult:
@@ -93,8 +102,9 @@ def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: i
     models = [0, 11] if model == "auto" else [int(model)]
     tried = {}
     for m in models:
-        enc = _transcode(btf, m, components)
-        tried[m] = (reader_psnr(btf, enc), enc)
+        with blas_threads():  # the transcode decodes every shot: limit the threads once, not per shot
+            enc = _transcode(btf, m, components)
+            tried[m] = (reader_psnr(btf, enc), enc)
         log.info("colour model %d: PSNR %.2f dB against %s", m, tried[m][0], btf.path)
     best = max(tried, key=lambda m: tried[m][0])
     enc = tried[best][1]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 
@@ -41,7 +42,8 @@ def _demo(args) -> int:
 
     result = run_demo(out=args.out, sampling=args.sampling, resolution=args.resolution, material=args.material,
                       full=args.full, config=args.config, seed=args.seed, spp=args.spp,
-                      time_scale=args.time_scale, brackets=args.brackets, components=args.components)
+                      time_scale=args.time_scale, brackets=args.brackets, components=args.components,
+                      streamed=args.stream)
     print(json.dumps({k: str(v) for k, v in result.items()}, indent=1))
     return 0
 
@@ -88,5 +90,7 @@ def register(subparsers) -> None:
     p.add_argument("--components", type=int, default=None,
                    help="per-view PCA components of the compressed file (default 8; --full: 16)")
     p.add_argument("--full", action="store_true", help="the full 81x81 H2 measurement at 256x256")
+    p.add_argument("--stream", action=argparse.BooleanOptionalAction, default=None,
+                   help="postprocess and compress inside the measurement (measure --postprocess; default with --full)")
     p.set_defaults(func=_demo)
 

@@ -14,6 +14,11 @@ memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
    :mod:`btfrig.pipeline.fidelity`), printed and written to ``RUN/fidelity.json``, and the
    codec trade table; then ``btfrig report``'s HTML report.
 
+With ``--full`` (or ``--stream``) stages 2 and 3 run inside stage 1: ``measure --postprocess
+--compress pvpca`` postprocesses each shot while the rig measures (:mod:`btfrig.pipeline.stream`).
+A stage that fails ends the demo with one line: the stage, its exit status or exception, the
+stage's last line of output and its log.
+
 ``RUN/artefacts.json`` lists every product by a path relative to the run directory, so the
 report finds them from any working directory.
 
@@ -160,17 +165,45 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
                 eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
             prog.update(0, eta_s=eta)
     if proc.returncode != 0:
-        tail = log_path.read_text().splitlines()[-15:]
-        raise StageFailed(f"stage {stage} failed (exit {proc.returncode}); log {log_path}:\n  " + "\n  ".join(tail))
+        raise StageFailed(f"stage {stage} failed (exit {proc.returncode}): {_last_line(log_path)}; log: {log_path}")
     return prog.finish()
 
 
-def _measure_progress(run_dir):
+def _last_line(log_path: Path) -> str:
+    """The stage's own last word: its last line that is not a progress line, cut to 300 characters."""
+    lines = [ln.strip() for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        if not ln.startswith("$ ") and " ETA " not in ln:
+            return ln[:300]
+    return "no output"
+
+
+def _in_process(stage: str, fn, *args, **kwargs):
+    """Run an in-process stage; any failure ends the demo with one line naming the stage."""
+    try:
+        return fn(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - the demo's contract: a failed stage is one line, not a traceback
+        log.debug("stage %s failed", stage, exc_info=True)
+        raise StageFailed(f"stage {stage} failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+                          ) from None
+
+
+def _measure_progress(run_dir, *, streamed: bool = False):
+    """Frames taken (and, ``streamed``, shots the stream has postprocessed) out of the total."""
     def poll():
         from btfrig.runformat import read_run
 
-        st = read_run(run_dir, verify=False).status()
-        return st.done, st.total
+        run = read_run(run_dir, verify=False)
+        st = run.status()
+        if not streamed:
+            return st.done, st.total
+        n = sum(1 for s in run.plan if s.get("role") == "sample")
+        done_file = Path(run_dir) / ".stream" / "done.jsonl"
+        if done_file.exists():
+            pp = done_file.read_bytes().count(b"\n")
+        else:
+            pp = n if (Path(run_dir) / "normtextures.zarr").exists() else 0
+        return st.done + min(pp, n), st.total + n
     return poll
 
 
@@ -189,7 +222,7 @@ def _stack_progress(stack_path, n_shots):
 
 def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, full=False,
              config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, brackets=None,
-             components=None, stall_s: float = STALL_S, stream=None) -> dict:
+             components=None, stall_s: float = STALL_S, stream=None, streamed: bool | None = None) -> dict:
     """Run the whole simulated measurement; returns the paths of what it produced.
 
     Parameters
@@ -211,6 +244,9 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     stall_s : float
         Stop the measure or postprocess stage when its progress on disk has not moved for
         this many seconds.
+    streamed : bool, optional
+        Postprocess and compress inside the measurement (``measure --postprocess --compress
+        pvpca``: :mod:`btfrig.pipeline.stream`) instead of as stages after it; default with ``full``.
     """
     stream = stream if stream is not None else sys.stderr
     base = dict(FULL if full else DEFAULTS)
@@ -230,34 +266,44 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
                          spp=base["spp"], brackets=base["brackets"])
     run = d / "run"
     timings = {}
+    streamed = full if streamed is None else bool(streamed)
     t0 = time.monotonic()
+    extra = ("--postprocess", "--compress", "pvpca", "--components", base["components"]) if streamed else ()
     timings["measure"] = _run_stage(
         "measure", _btfrig_argv("measure", cfg, "--out", run, "--sampling", samp, "--seed", seed,
-                                "--time-scale", base["time_scale"]),
-        logs=logs, stream=stream, poll=_measure_progress(run), unit="frames", stall_s=stall_s)
+                                "--time-scale", base["time_scale"], *extra),
+        logs=logs, stream=stream, poll=_measure_progress(run, streamed=streamed),
+        unit="frames + shots" if streamed else "frames", stall_s=stall_s)
     from btfrig.runformat import read_run
 
-    n_sample = len({(r["view_index"], r["light_index"]) for r in read_run(run, verify=False).shots("sample")})
     stack = run / "normtextures.zarr"
-    timings["postprocess"] = _run_stage("postprocess", _btfrig_argv("postprocess", run), logs=logs, stream=stream,
-                                        poll=_stack_progress(stack, n_sample), unit="shots", stall_s=stall_s)
     compressed = d / "sample.btfz"
     from btfrig.stackformat import open_stack
 
+    if streamed:  # the measurement wrote the stack and RUN/sample.btfz itself
+        os.replace(run / "sample.btfz", compressed)
+        timings["postprocess"] = timings["compress"] = 0.0
+        stream.write("btfrig demo: postprocess and compress ran inside the measurement (streamed)\n")
+    else:
+        n_sample = len({(r["view_index"], r["light_index"]) for r in read_run(run, verify=False).shots("sample")})
+        timings["postprocess"] = _run_stage("postprocess", _btfrig_argv("postprocess", run), logs=logs,
+                                            stream=stream, poll=_stack_progress(stack, n_sample), unit="shots",
+                                            stall_s=stall_s)
     warning = components_warning(base["components"], open_stack(stack).shape[1])
     if warning:
         stream.write(f"btfrig demo: warning: {warning}\n")
-    timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
-                                                              "--components", base["components"], "-o", compressed),
-                                     logs=logs, stream=stream)
+    if not streamed:
+        timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
+                                                                  "--components", base["components"], "-o",
+                                                                  compressed), logs=logs, stream=stream)
     exported = d / "sample.btf"
     timings["export"] = _run_stage("export", _btfrig_argv("export", compressed, "--format", "ubo2014",
                                                           "-o", exported), logs=logs, stream=stream)
     from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
 
     prog = Progress("fidelity", 1, stream=stream, unit="files")
-    fid = compression_fidelity(stack, compressed, exported)
-    write_fidelity(run / "fidelity.json", fid)
+    fid = _in_process("fidelity", compression_fidelity, stack, compressed, exported)
+    _in_process("fidelity", write_fidelity, run / "fidelity.json", fid)
     timings["fidelity"] = prog.finish()
     for line in fidelity_lines(fid):
         stream.write(f"btfrig demo: {line}\n")
@@ -265,7 +311,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     from btfrig.pipeline.trade import codec_trade
 
     trade = run / "codec_trade.json"
-    codec_trade(stack, out=trade)
+    _in_process("trade", codec_trade, stack, out=trade)
     timings["trade"] = prog.finish()
     summary = next((p for p in (run / "postprocess.json", stack / "summary.json", run / "summary.json")
                     if p.exists()), None)

@@ -56,7 +56,7 @@ def compression_fidelity(stack_path, compressed, exported=None) -> dict:
         ``psnr_db_vs_stack``, ``colour_model``}.
     """
     import btfrig
-    from btfrig.compress.codecs import raw_nbytes
+    from btfrig.compress.codecs import blas_threads, raw_nbytes
     from btfrig.stackformat import open_stack
 
     st = open_stack(stack_path)
@@ -68,18 +68,19 @@ def compression_fidelity(stack_path, compressed, exported=None) -> dict:
         ev, el = match_slots(src.view_dir, exp.view_dir), match_slots(src.light_dir, exp.light_dir)
     se = {"src": 0.0, "exp_src": 0.0, "exp_stack": 0.0}
     n = 0
-    for v in range(V):
-        slot = st.view_slot(v).astype(np.float64)
-        for li in range(L):
-            if not ok[v, li]:
-                continue
-            a = src.slot_texture(v, li).astype(np.float64)
-            se["src"] += float(np.sum((a - slot[li]) ** 2))
-            if exp is not None:
-                b = exp.slot_texture(int(ev[v]), int(el[li])).astype(np.float64)
-                se["exp_src"] += float(np.sum((b - a) ** 2))
-                se["exp_stack"] += float(np.sum((b - slot[li]) ** 2))
-            n += a.size
+    with blas_threads():  # one BLAS limit for the 2 V L decodes (each one costs ~0.3 ms otherwise)
+        for v in range(V):
+            slot = st.view_slot(v).astype(np.float64)
+            for li in range(L):
+                if not ok[v, li]:
+                    continue
+                a = src.slot_texture(v, li).astype(np.float64)
+                se["src"] += float(np.sum((a - slot[li]) ** 2))
+                if exp is not None:
+                    b = exp.slot_texture(int(ev[v]), int(el[li])).astype(np.float64)
+                    se["exp_src"] += float(np.sum((b - a) ** 2))
+                    se["exp_stack"] += float(np.sum((b - slot[li]) ** 2))
+                n += a.size
     raw = raw_nbytes(src.shape, 2)
     size = Path(compressed).stat().st_size
     params = src.encoded.params

@@ -124,7 +124,7 @@ class JournalTail:
         if self.n_brackets is None:
             return None
         fr = [self.verified.get((shot, b)) for b in range(self.n_brackets)]
-        return None if any(f is None for f in fr) else fr
+        return None if any(f is None for f in fr) else [f for f in fr if f is not None]
 
     def close(self) -> None:
         self._fh.close()
@@ -238,6 +238,19 @@ class _State:
         os.fsync(self._fh.fileno())
         self.done[shot] = json.loads(json.dumps(d, default=_jsonable))
 
+    def use_calibration(self, signature: dict) -> None:
+        """Shots done with other calibration frames (one retaken since) are processed again."""
+        path = self.dir / "calibration.json"
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = None
+        if old is not None and old != signature:
+            log.warning("stream: the calibration frames changed since the last start; every shot is processed again")
+            self.reset()
+        if old != signature:
+            atomic_write_bytes(path, json.dumps(signature).encode())
+
     def reset(self) -> None:
         """Forget every done shot (the calibration changed: every shot is processed again)."""
         self._fh.close()
@@ -319,6 +332,7 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
                     all(tail.frames(s) is not None for s in calib_shots) or ended()):
                 run = read_run(run_dir)
                 cal, cal_sig = _calibrate(run, settings), _calibration_signature(run)
+                state.use_calibration(cal_sig)
                 ctx = multiprocessing.get_context("spawn")  # never fork the measuring, threaded process
                 pool = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
                                               initargs=(cal, str(state.stack_path), os.getpid(), 5))
@@ -390,6 +404,7 @@ def _finish(run_dir, tail, state, settings, cal, cal_sig, sample, pool, n_worker
         log.warning("stream: calibration frames changed; processing every shot again")
         cal = _calibrate(run, settings)
         state.reset()
+        state.use_calibration(_calibration_signature(run))
         if pool is not None:
             pool.shutdown(wait=True)
         pool = None
@@ -462,9 +477,10 @@ def _follower_main(run_dir, opts, parent_pid, done_event, rc_value):
     except BtfrigError as exc:
         print(f"btfrig: stream: {exc}", file=sys.stderr, flush=True)
         rc_value.value = 1
-    except Exception as exc:  # noqa: BLE001 - one line for the operator, the traceback in the debug log
+    except Exception as exc:  # noqa: BLE001 - one line for the operator
         log.debug("stream failed", exc_info=True)
-        print(f"btfrig: stream: failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        print(f"btfrig: stream: failed: {type(exc).__name__}: {exc}; the measurement is kept: "
+              f"btfrig resume {run_dir} runs the stream again", file=sys.stderr, flush=True)
         rc_value.value = 1
 
 
@@ -473,6 +489,7 @@ class Follower:
 
     def __init__(self, run_dir, **opts):
         ctx = multiprocessing.get_context("spawn")
+        self.run_dir = run_dir
         self.done = ctx.Event()
         self.rc = ctx.Value("i", 1)
         self.proc = ctx.Process(target=_follower_main, args=(str(run_dir), opts, os.getpid(), self.done, self.rc),
@@ -483,7 +500,11 @@ class Follower:
         """Tell the follower the engine has returned, wait for it; its exit code (0, 1, 3)."""
         self.done.set()
         self.proc.join()
-        return int(self.rc.value) if self.proc.exitcode == 0 else 1
+        if self.proc.exitcode != 0:
+            print(f"btfrig: stream: the follower process died (exit {self.proc.exitcode}); "
+                  f"btfrig resume {self.run_dir} runs the stream again", file=sys.stderr, flush=True)
+            return 1
+        return int(self.rc.value)
 
 
 def start_follower(run_dir, *, compress=None, components=None, progress=True) -> Follower:

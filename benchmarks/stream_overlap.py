@@ -14,7 +14,7 @@ in wall time: the real rig is transfer-bound, which is what leaves cores to the 
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/stream_overlap.py [--dirs 5] [--time-scale 50] [--repeats 1]
+    PYTHONPATH=. python benchmarks/stream_overlap.py [--dirs 5] [--time-scale 5] [--repeats 1]
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def run(cfg: Path, out: Path, *, seed: int, time_scale: float, stream: bool) -> 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dirs", type=int, default=5, help="directions of the reduced sampling (1-13; shots = dirs^2)")
-    ap.add_argument("--time-scale", type=float, default=50.0, help="simulated seconds per wall-clock second")
+    ap.add_argument("--time-scale", type=float, default=5.0, help="simulated seconds per wall-clock second")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=1)
     a = ap.parse_args(argv)

@@ -150,21 +150,36 @@ def _watch_parent(ppid: int) -> None:
         time.sleep(0.5)
 
 
-def _init_worker(cal, partial: str, ppid: int, nice: int) -> None:
+def _init_worker(partial: str, ppid: int, nice: int) -> None:
+    """Start a worker before the calibration exists: its imports (seconds) overlap the calibration shots."""
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
     if nice:
         try:
             os.nice(nice)
         except OSError:
             pass
-    _W.update(cal=cal, partial=partial)
+    import btfrig.postprocess.pipeline  # noqa: F401 - warm the imports
+    import btfrig.stackformat  # noqa: F401
+
+    _W.update(partial=partial)
 
 
-def _work(shot: dict):
+def _load_calibration(path: str, token: str):
+    """The calibration pickled by this run's follower (``RUN/.stream/calibration-N.pkl``), loaded once."""
+    import pickle
+
+    if _W.get("token") != token:
+        with open(path, "rb") as f:
+            _W["cal"] = pickle.load(f)  # noqa: S301 - written by our own follower into the run directory
+        _W["token"] = token
+    return _W["cal"]
+
+
+def _work(shot: dict, cal_path: str, token: str):
     from btfrig.postprocess.pipeline import process_sample_shot
     from btfrig.stackformat import open_stack
 
-    cal = _W["cal"]
+    cal = _load_calibration(cal_path, token)
     tex, valid, vd, ld, ok, info = process_sample_shot(shot, cal, resolution=int(cal.settings["resolution"]))
     st = open_stack(_W["partial"], mode="r+")
     v, l = int(shot["view_index"]), int(shot["light_index"])
@@ -237,6 +252,15 @@ class _State:
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self.done[shot] = json.loads(json.dumps(d, default=_jsonable))
+
+    def save_calibration(self, cal) -> tuple[str, str]:
+        """Pickle ``cal`` for the workers; returns (path, token)."""
+        import pickle
+
+        self._n_cal = getattr(self, "_n_cal", 0) + 1
+        path = self.dir / f"calibration-{self._n_cal}.pkl"
+        atomic_write_bytes(path, pickle.dumps(cal, protocol=pickle.HIGHEST_PROTOCOL))
+        return str(path), f"{os.getpid()}-{self._n_cal}"
 
     def use_calibration(self, signature: dict) -> None:
         """Shots done with other calibration frames (one retaken since) are processed again."""
@@ -317,7 +341,12 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
     n_workers = max(1, n_workers)
     calib_shots = {int(s["shot"]) for s in tail.plan if s.get("role") in CALIBRATION_ROLES}
     sample = {int(s["shot"]): s for s in tail.plan if s.get("role") == "sample" and s.get("view_index") is not None}
-    cal = cal_sig = pool = None
+    cal = cal_sig = cal_ref = None
+    ctx = multiprocessing.get_context("spawn")  # never fork the measuring, threaded process
+    pool = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
+                                  initargs=(str(state.stack_path), os.getpid(), 5))
+    for _ in range(n_workers):  # start them now, while the calibration shots are taken
+        pool.submit(int, 0)
     pending: dict = {}  # future -> (shot, frames)
     candidates: set = set()  # sample shots whose frames changed since they were last looked at
     t_last = time.monotonic()
@@ -333,13 +362,11 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
                 run = read_run(run_dir)
                 cal, cal_sig = _calibrate(run, settings), _calibration_signature(run)
                 state.use_calibration(cal_sig)
-                ctx = multiprocessing.get_context("spawn")  # never fork the measuring, threaded process
-                pool = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
-                                              initargs=(cal, str(state.stack_path), os.getpid(), 5))
+                cal_ref = state.save_calibration(cal)
                 log.info("stream: calibrated; %d worker(s)", n_workers)
             candidates |= tail.changed & sample.keys()
             tail.changed.clear()
-            if pool is not None:
+            if cal_ref is not None:
                 busy = {s for s, _ in pending.values()}
                 for s in sorted(candidates - busy):
                     if len(pending) >= 2 * n_workers:
@@ -351,7 +378,7 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
                     d = state.done.get(s)
                     if d is not None and d["frames"] == _signature(fr):
                         continue
-                    pending[pool.submit(_work, _shot_dict(sample[s], fr))] = (s, fr)
+                    pending[pool.submit(_work, _shot_dict(sample[s], fr), *cal_ref)] = (s, fr)
             if pending:
                 finished, _ = cf.wait(list(pending), timeout=poll_s, return_when=cf.FIRST_COMPLETED)
                 for f in finished:
@@ -370,13 +397,12 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
                     print(f"btfrig: stream: the run ended unfinished; {len(state.done)}/{len(sample)} shots "
                           f"postprocessed; btfrig resume {run_dir} continues both", file=stream)
                     return 3
-                if candidates and pool is not None:
+                if candidates and cal_ref is not None:
                     continue  # the last shots are still to be submitted
-                return _finish(run_dir, tail, state, settings, cal, cal_sig, sample, pool, n_workers,
+                return _finish(run_dir, tail, state, settings, cal, cal_sig, cal_ref, pool,
                                compress=compress, components=components, stream=stream)
     finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        pool.shutdown(wait=True, cancel_futures=True)
         state.close()
         tail.close()
 
@@ -389,38 +415,29 @@ def _shot_dict(plan_entry: dict, frames: list[dict]) -> dict:
             "light_index": f0.get("light_index", plan_entry.get("light_index")), "frames": frames}
 
 
-def _finish(run_dir, tail, state, settings, cal, cal_sig, sample, pool, n_workers, *, compress, components,
-            stream) -> int:
+def _finish(run_dir, tail, state, settings, cal, cal_sig, cal_ref, pool, *, compress, components, stream) -> int:
     """The run is complete: check against the final run, finish and install the stack, compress."""
     from btfrig.postprocess.calibrate import group_shots
     from btfrig.postprocess.pipeline import finish_stack, install_stack, summary_path
-    from btfrig.stackformat import check_stack_output, open_stack
-
     from btfrig.runformat import read_run
+    from btfrig.stackformat import check_stack_output, open_stack
 
     t0 = time.perf_counter()
     run = read_run(run_dir)
     if cal is None or _calibration_signature(run) != cal_sig:  # a calibration frame was retaken after we calibrated
-        log.warning("stream: calibration frames changed; processing every shot again")
+        if cal is not None:
+            log.warning("stream: calibration frames changed; processing every shot again")
         cal = _calibrate(run, settings)
         state.reset()
         state.use_calibration(_calibration_signature(run))
-        if pool is not None:
-            pool.shutdown(wait=True)
-        pool = None
+        cal_ref = state.save_calibration(cal)
     shots = [s for s in group_shots(run, "sample") if s.get("view_index") is not None]
     todo = [s for s in shots if s["shot"] not in state.done
             or state.done[s["shot"]]["frames"] != _signature(s["frames"])]
-    if todo:  # frames the follower has not seen verified (e.g. partial brackets): as postprocess would
-        if pool is None:
-            ctx = multiprocessing.get_context("spawn")
-            pool = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
-                                          initargs=(cal, str(state.stack_path), os.getpid(), 0))
-        try:
-            for s, res in zip(todo, pool.map(_work, todo)):
-                state.record(s["shot"], s["frames"], res)
-        finally:
-            pool.shutdown(wait=True)
+    # frames the follower has not seen verified (partial brackets, a changed calibration): as postprocess would
+    futs = [pool.submit(_work, s, *cal_ref) for s in todo]
+    for s, f in zip(todo, futs):
+        state.record(s["shot"], s["frames"], f.result())
     out = run.path / "normtextures.zarr"
     replacing = check_stack_output(out)
     stack = open_stack(state.stack_path, mode="r+")

@@ -90,7 +90,17 @@ class Source:
         if min(self.shape5) < 1:
             raise ValueError(f"{self.name}: empty stack {self.shape5}")
 
+    def enable_cache(self, max_bytes: int = 2**30) -> bool:
+        """Keep the view slots (float32) in memory after their first read, if all of them fit in
+        ``max_bytes``: a source read many times (the codec trade table: 2 passes per codec setting)
+        then reads its zarr chunks once. Returns whether the cache is on."""
+        self._cache = {} if self.V * self.L * self.H * self.W * 3 * 4 <= max_bytes else None
+        return self._cache is not None
+
     def view_slot(self, v: int) -> np.ndarray:
+        cache = getattr(self, "_cache", None)
+        if cache is not None and v in cache:
+            return cache[v].copy()
         x = (self.stack.view_slot(v) if self.stack is not None
              else np.asarray(self.data[v], dtype=np.float32))
         if self.stack is not None:
@@ -98,6 +108,8 @@ class Source:
         if not np.all(np.isfinite(x)):
             bad = np.flatnonzero(~np.isfinite(x).reshape(self.L, -1).all(axis=1))[0]
             raise ValueError(f"{self.name}: shot (view {v}, light {bad}) has NaN/Inf texels")
+        if cache is not None:
+            cache[v] = x.copy()
         return x
 
     def _fill_missing(self, v, x):

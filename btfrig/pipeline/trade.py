@@ -56,6 +56,7 @@ def codec_trade(stack_path, *, out=None, settings=DEFAULT_SETTINGS) -> list[dict
     from btfrig.stackformat import open_stack
 
     src = codecs.as_source(open_stack(stack_path))
+    src.enable_cache()  # every setting reads the stack twice: from memory when it fits in 1 GiB
     raw = codecs.raw_nbytes((src.V, src.L, src.H, src.W), 2)
     rows = []
     for method, opts in settings:

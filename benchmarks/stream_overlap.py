@@ -1,8 +1,9 @@
 """How much ``measure --postprocess`` costs over ``measure`` alone: the stream's overlap with the rig.
 
-Runs, in one process and on one machine, ``btfrig measure`` and ``btfrig measure --postprocess
---compress pvpca`` on the same config and seed (each as its own child process, alternating), and
-prints the wall time of each, their ratio (goal: at most 1.3), and for the streamed run the time
+Runs, in one process and on one machine, ``btfrig measure``, ``btfrig measure --calibration-first``
+(the plan order the stream uses, without the stream) and ``btfrig measure --postprocess --compress
+pvpca`` on the same config and seed (each as its own child process, order reversed on every other
+repeat), and prints the wall time of each, the ratios (goal: at most 1.3), and for the streamed run the time
 from its last frame (the last ``shot`` record) to the installed stack (``RUN/postprocess.json``)
 and to the BTF file (``RUN/sample.btfz``).
 
@@ -51,11 +52,13 @@ def make_config(tmp: Path, n_dirs: int) -> Path:
     return path
 
 
-def run(cfg: Path, out: Path, *, seed: int, time_scale: float, stream: bool) -> dict:
+def run(cfg: Path, out: Path, *, seed: int, time_scale: float, stream: bool, calibration_first: bool) -> dict:
     argv = [sys.executable, "-m", "btfrig.cli", "measure", str(cfg), "--out", str(out), "--seed", str(seed),
             "--time-scale", str(time_scale), "--quiet"]
     if stream:
         argv += ["--postprocess", "--compress", "pvpca"]
+    elif calibration_first:
+        argv += ["--calibration-first"]
     t0 = time.time()
     p = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
     wall = time.time() - t0
@@ -81,22 +84,26 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="stream-bench-") as tmp:
         tmp = Path(tmp)
         cfg = make_config(tmp, a.dirs)
+        kinds = (("plain", False, False), ("plain-cf", False, True), ("stream", True, True))
         for r in range(a.repeats):
-            for stream in ((False, True) if r % 2 == 0 else (True, False)):
-                name = f"{'stream' if stream else 'plain'}-{r}"
-                res = run(cfg, tmp / name, seed=a.seed, time_scale=a.time_scale, stream=stream)
-                rows.append({"run": name, "stream": stream, **res})
+            for kind, stream, cf in (kinds if r % 2 == 0 else kinds[::-1]):
+                name = f"{kind}-{r}"
+                res = run(cfg, tmp / name, seed=a.seed, time_scale=a.time_scale, stream=stream, calibration_first=cf)
+                rows.append({"run": name, "kind": kind, "stream": stream, **res})
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
-    plain = [r["wall_s"] for r in rows if not r["stream"]]
-    streamed = [r["wall_s"] for r in rows if r["stream"]]
+    def mean(kind):
+        w = [r["wall_s"] for r in rows if r["kind"] == kind]
+        return sum(w) / len(w)
+
     print(f"sampling: {a.dirs} directions ({a.dirs ** 2} sample shots), time scale {a.time_scale:g}, seed {a.seed}")
-    print(f"{'run':<10} {'rc':>3} {'frames':>6} {'wall s':>8} {'last frame -> stack s':>22} {'-> btfz s':>10}")
+    print(f"{'run':<11} {'rc':>3} {'frames':>6} {'wall s':>8} {'last frame -> stack s':>22} {'-> btfz s':>10}")
     for r in rows:
         ts, tb = r.get("to_stack_s"), r.get("to_btf_s")
-        print(f"{r['run']:<10} {r['rc']:>3} {r['frames']:>6} {r['wall_s']:>8.1f} "
+        print(f"{r['run']:<11} {r['rc']:>3} {r['frames']:>6} {r['wall_s']:>8.1f} "
               f"{'' if ts is None else f'{ts:.1f}':>22} {'' if tb is None else f'{tb:.1f}':>10}")
-    ratio = (sum(streamed) / len(streamed)) / (sum(plain) / len(plain))
-    print(f"measure --postprocess / measure: {ratio:.2f}x (goal <= 1.3x)")
+    print(f"measure --postprocess / measure --calibration-first (the same plan): "
+          f"{mean('stream') / mean('plain-cf'):.2f}x (goal <= 1.3x)")
+    print(f"measure --postprocess / measure (default plan, sample first): {mean('stream') / mean('plain'):.2f}x")
     return 0 if all(r["rc"] == 0 for r in rows) else 1
 
 

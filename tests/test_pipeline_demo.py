@@ -141,3 +141,38 @@ def test_postprocess_progress_counts_the_stack_being_written(tmp_path):
     for i in range(3):
         (part / str(i)).write_bytes(b"x")
     assert poll() == (3, 9)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_streamed_demo_on_the_planar_rig(tmp_path):
+    """``--stream`` (the default of ``--full``): postprocess and compress run inside ``measure``; the later
+    stages find the stack and the compressed file where the unstreamed demo puts them."""
+    import io
+
+    import yaml
+
+    cfg = yaml.safe_load(CONFIG.read_text())
+    cfg["sim"] = {"renderer": "planar", "time_scale": 10000.0}
+    cfg["acquisition"] = {"calibration": {"geocal_poses": 0}, "exposure": {"policy": "fixed", "exposure_s": 0.01}}
+    (tmp_path / "planar.yaml").write_text(yaml.safe_dump(cfg))
+    (tmp_path / "s.csv").write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n")
+    out = io.StringIO()
+    res = demo.run_demo(out=tmp_path / "d", sampling=str(tmp_path / "s.csv"), resolution=16, brackets=1,
+                        components=2, config=str(tmp_path / "planar.yaml"), streamed=True, stream=out)
+    log = out.getvalue()
+    assert "ran inside the measurement (streamed)" in log and "[postprocess]" not in log, log
+    assert res["compressed"].is_file() and res["exported"].is_file() and res["report"].is_file()
+    info = json.loads((res["dir"] / "demo.json").read_text())
+    assert info["timings_s"]["postprocess"] == 0.0 and info["timings_s"]["measure"] > 0
+    summary = json.loads((res["run"] / "postprocess.json").read_text())
+    assert summary["stream"] is True and summary["counts"]["ok"] == 9, summary["flags"]
+
+
+def test_an_in_process_stage_that_raises_is_one_line():
+    def boom():
+        raise RuntimeError("factors overflow\nsecond line")
+
+    with pytest.raises(demo.StageFailed) as exc:
+        demo._in_process("fidelity", boom)
+    assert str(exc.value) == "stage fidelity failed: RuntimeError: factors overflow"

@@ -134,11 +134,12 @@ def _dry_run(cfg, plan, *, as_json=False) -> int:
 
 
 def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_run=False, progress=True,
-            as_json=False, postprocess=False, compress=None, components=None) -> int:
+            as_json=False, postprocess=False, compress=None, components=None, calibration_first=False) -> int:
     """``btfrig measure``; returns the process exit code (``as_json``: the dry run's summary as JSON).
 
     ``postprocess``: plan the calibration shots first and stream the postprocessing into the run
-    (:mod:`btfrig.pipeline.stream`); ``compress``: then write ``RUN/sample.btfz`` with this codec.
+    (:mod:`btfrig.pipeline.stream`); ``compress``: then write ``RUN/sample.btfz`` with this codec;
+    ``calibration_first``: only the plan order of ``postprocess`` (benchmarks compare like with like).
     """
     from btfrig.acquisition.preflight import check_runnable
     from btfrig.sim.preflight import check_sim_config
@@ -162,7 +163,7 @@ def measure(config_path, out, *, sampling=None, seed=None, time_scale=None, dry_
     if not dry_run and Path(out).exists():
         raise AcqError(f"{out}: exists already; a run directory is never overwritten (choose a new --out)")
     check_runnable(cfg, time_scale=time_scale, sim_check=check_sim_config)  # before the run directory exists
-    plan = prepare_plan(cfg, calibration_first=postprocess)
+    plan = prepare_plan(cfg, calibration_first=postprocess or calibration_first)
     if dry_run:
         return _dry_run(cfg, plan, as_json=as_json)
     acq = cfg.section("acquisition")
@@ -422,11 +423,14 @@ def register(subparsers) -> None:
     p.add_argument("--postprocess", action="store_true",
                    help="calibration shots first, then postprocess each shot while the rig measures "
                         "(RUN/normtextures.zarr when the run ends)")
+    p.add_argument("--calibration-first", action="store_true",
+                   help="plan the calibration shots before the sample (implied by --postprocess)")
     p.add_argument("--compress", metavar="METHOD", help="with --postprocess: then RUN/sample.btfz with this codec")
     p.add_argument("--components", type=int, help="with --compress: components (default 16, below the lights)")
     p.set_defaults(func=lambda a: measure(a.config, a.out, sampling=a.sampling, seed=a.seed, time_scale=a.time_scale,
                                           dry_run=a.dry_run, progress=not a.quiet, as_json=a.json,
-                                          postprocess=a.postprocess, compress=a.compress, components=a.components))
+                                          postprocess=a.postprocess, compress=a.compress, components=a.components,
+                                          calibration_first=a.calibration_first))
     r = subparsers.add_parser("resume", help="continue an interrupted or paused run")
     r.add_argument("run", help="run directory")
     r.add_argument("--config", help="refuse unless this config equals the run's")

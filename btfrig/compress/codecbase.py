@@ -22,6 +22,7 @@ import contextlib
 import logging
 import math
 import os
+import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, Protocol
 
@@ -146,6 +147,7 @@ def choose_components(eigvals, *, n_values: int, components=None, error_target=N
 
 
 _CONTROLLER: list[Any] = []
+_LIMITED: dict[int, int] = {}  # thread id -> the limit its enclosing blas_threads() set
 
 
 @contextlib.contextmanager
@@ -164,8 +166,20 @@ def blas_threads(n=None) -> Iterator[None]:
     if not _CONTROLLER:
         _CONTROLLER.append(ThreadpoolController())
     n = int(n or os.environ.get("BTFRIG_BLAS_THREADS", 1))
+    me = threading.get_ident()
+    if _LIMITED.get(me) == n:  # nested (a loop over 6561 slot decodes): already limited;
+        yield                  # each limit() costs ~0.3 ms, 8 s of an 81 x 81 export
+        return
     with _CONTROLLER[0].limit(limits=n, user_api="blas"):
-        yield
+        prev = _LIMITED.get(me)
+        _LIMITED[me] = n
+        try:
+            yield
+        finally:
+            if prev is None:
+                _LIMITED.pop(me, None)
+            else:
+                _LIMITED[me] = prev
 
 
 def texel_index(texels, H: int, W: int) -> np.ndarray:

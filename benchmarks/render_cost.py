@@ -31,7 +31,8 @@ sys.path.insert(0, str(ROOT))
 def _woven(path: Path) -> Path:
     from btfrig.compress.btffile import write_btf
     from btfrig.compress.codecs import encode
-    from btfrig.compress.synthetic import WovenMaterial, sampling_directions
+    from btfrig.testing.woven import sampling_directions
+    from btfrig.testing.woven import WovenMaterial
 
     d = sampling_directions("h2")
     x = WovenMaterial(resolution=32, periods=2, steps=24).render(d, d)

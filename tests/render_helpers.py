@@ -12,7 +12,7 @@ import numpy as np
 
 from btfrig.compress.btffile import write_btf
 from btfrig.compress.codecs import encode
-from btfrig.compress.synthetic import sampling_directions
+from btfrig.testing.woven import sampling_directions
 
 
 def _write(path, values, *, res: int, albedo):
@@ -46,8 +46,8 @@ def glossy_btf(path, albedo=(0.5, 0.5, 0.5), *, exponent: float = 40.0, weight: 
 
 
 def woven_btf(path, *, res: int = 32, components: int = 8):
-    """The synthetic woven material (:class:`~btfrig.compress.synthetic.WovenMaterial`) as a pvpca BTF."""
-    from btfrig.compress.synthetic import WovenMaterial  # noqa: PLC0415
+    """The synthetic woven material (:class:`~btfrig.testing.woven.WovenMaterial`) as a pvpca BTF."""
+    from btfrig.testing.woven import WovenMaterial  # noqa: PLC0415
 
     d = sampling_directions("h2")
     x = WovenMaterial(resolution=res, periods=2, steps=24).render(d, d)

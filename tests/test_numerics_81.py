@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from btfrig.compress import codecs
-from btfrig.sampling import sampling_directions
+from btfrig.testing.woven import sampling_directions
 
 RES = 8
 

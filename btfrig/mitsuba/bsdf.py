@@ -39,13 +39,12 @@ import numpy as np
 
 from btfrig.compress.btffile import open_btf
 from btfrig.errors import ConfigError
-from btfrig.mitsuba import PLUGIN
 from btfrig.mitsuba.importance import SlotSampler, square_to_hemisphere
 from btfrig.mitsuba.lookup import BTFLookup
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PLUGIN", "bsdf_class", "get_lookup", "local_frame", "use_wavefront_mode", "wavefront_mode"]
+__all__ = ["bsdf_class", "get_lookup", "local_frame", "use_wavefront_mode", "wavefront_mode"]
 
 _LOOKUPS: dict = {}
 _SAMPLERS: dict = {}

@@ -91,7 +91,7 @@ def set_variant(backend: str | None = None, *, wavefront: bool = True):
     """
     import mitsuba as mi  # noqa: PLC0415
 
-    from btfrig.mitsuba import register, use_wavefront_mode  # noqa: PLC0415
+    from btfrig.mitsuba.plugin import register, use_wavefront_mode  # noqa: PLC0415
 
     variant = pick_variant(backend)
     if mi.variant() != variant:

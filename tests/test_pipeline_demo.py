@@ -66,14 +66,18 @@ def test_tiny_demo_end_to_end_from_another_directory(tmp_path):
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     progress = proc.stderr
-    for stage in ("measure", "postprocess", "compress", "export", "fidelity", "trade", "view", "report"):
+    for stage in ("measure", "postprocess", "compress", "export", "fidelity", "trade", "render", "view", "report"):
         assert f"[{stage}] done" in progress, progress
     assert re.search(r"sample\.btfz: pvpca, 2 components, \d+ bytes, ratio \d+\.\d\d:1 .*PSNR \d+\.\d dB", progress)
     assert re.search(r"sample\.btf: .*Bonn reader: PSNR \d+\.\d dB vs sample\.btfz", progress)
     res = {k: tmp_path / v for k, v in json.loads(proc.stdout).items() if k != "seconds"}
     assert not Path(json.loads(proc.stdout)["dir"]).is_absolute()
-    for k in ("stack", "compressed", "exported", "report", "viewer"):
+    for k in ("stack", "compressed", "exported", "report", "viewer", "render"):
         assert res[k].exists(), k
+    import cv2
+
+    preview = cv2.imread(str(res["render"]))  # the material on a sphere: lit, not black
+    assert preview is not None and preview.shape[:2] == (320, 320) and preview.mean() > 5
     manifest = json.loads((res["run"] / "artefacts.json").read_text())
     for k, v in manifest.items():  # relative to the run, whatever the working directory was
         assert v is not None and not Path(v).is_absolute() and (res["run"] / v).exists(), (k, v)
@@ -88,6 +92,7 @@ def test_tiny_demo_end_to_end_from_another_directory(tmp_path):
     assert "<td>none</td>" not in html
     assert '<a id="viewer-link" href="viewer.html">' in html and res["viewer"].parent == res["report"].parent
     assert "per-shot status from run" in res["viewer"].read_text()
+    assert '<figure id="render-preview"><img' in html
     sections = re.split(r"<h2>", html)[1:]
     assert len(sections) == 9
     for sec in sections:

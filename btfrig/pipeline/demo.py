@@ -12,8 +12,9 @@ memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
 5. in process: the files' fidelity (ratio and PSNR of the ``.btfz`` against the stack, PSNR
    of the ``.btf`` read back by btfrig's Bonn reader against the ``.btfz``:
    :mod:`btfrig.pipeline.fidelity`), printed and written to ``RUN/fidelity.json``, and the
-   codec trade table; then ``btfrig view``'s interactive ``viewer.html`` and ``btfrig report``'s
-   HTML report (which links to the viewer).
+   codec trade table; then ``btfrig render``'s material preview ``render.png`` (the ``.btfz`` on a
+   sphere, Mitsuba 3), ``btfrig view``'s interactive ``viewer.html`` and ``btfrig report``'s HTML
+   report (which embeds the preview and links to the viewer).
 
 With ``--full`` (or ``--stream``) stages 2 and 3 run inside stage 1: ``measure --postprocess
 --compress pvpca`` postprocesses each shot while the rig measures (:mod:`btfrig.pipeline.stream`).
@@ -320,6 +321,10 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         ("stack", stack), ("compressed", compressed), ("exported", exported), ("trade", trade),
         ("summary", summary), ("fidelity", run / "fidelity.json"))}
     atomic_write_bytes(run / "artefacts.json", json.dumps(manifest, indent=1).encode())
+    render = d / "render.png"  # before the report, which embeds it
+    timings["render"] = _run_stage("render", _btfrig_argv("render", compressed, "--scene", "sphere", "--spp", 32,
+                                                          "--resolution", 320, "-o", render), logs=logs,
+                                   stream=stream)
     viewer = d / "viewer.html"  # before the report, which links to it
     timings["view"] = _run_stage("view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run), logs=logs,
                                  stream=stream)
@@ -327,7 +332,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     timings["report"] = _run_stage("report", _btfrig_argv("report", run, "-o", report), logs=logs, stream=stream)
     total = time.monotonic() - t0
     result = {"dir": d, "run": run, "stack": stack, "compressed": compressed, "exported": exported,
-              "report": report, "viewer": viewer, "seconds": round(total, 1)}
+              "report": report, "viewer": viewer, "render": render, "seconds": round(total, 1)}
     atomic_write_bytes(d / "demo.json", json.dumps(
         {"settings": {**base, "sampling": samp}, "timings_s": timings, "total_s": total,
          "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())

@@ -87,9 +87,11 @@ def _pct(x):
 
 
 def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=None, trade=None,
-                fidelity=None, n_directions: int = 3, viewer_href: str | None = None) -> str:
+                fidelity=None, n_directions: int = 3, viewer_href: str | None = None,
+                render_png: bytes | None = None, render_caption: str = "") -> str:
     """The report for ``run_dir`` as an HTML string (see :func:`build_report`); ``viewer_href``: a link
-    to the interactive viewer page, relative to the report."""
+    to the interactive viewer page, relative to the report; ``render_png``: a rendered preview of the
+    material (``btfrig render``), embedded with ``render_caption``."""
     art = find_artefacts(run_dir, stack=stack, summary=summary, compressed=compressed, exported=exported,
                          trade=trade, fidelity=fidelity)
     records = read_journal(art.run)
@@ -112,8 +114,10 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
         link = (f'<p>Interactive viewer (texture at any view/light, ABRDF of a texel, tone mapping, tiling): '
                 f'<a id="viewer-link" href="{html.escape(viewer_href)}">{html.escape(viewer_href)}</a></p>'
                 if viewer_href else "")
+        preview = (f'<figure id="render-preview">{_img(render_png, "the material rendered with Mitsuba 3")}'
+                   f'<figcaption>{html.escape(render_caption)}</figcaption></figure>' if render_png else "")
         return notes + link + '<table class="kv">' + "".join(
-            f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in rows) + "</table>"
+            f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>" for k, v in rows) + "</table>" + preview
 
     def sampling():
         ok = np.asarray(st.shot_ok[...]) if st is not None else None
@@ -277,7 +281,7 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
 
 
 def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None, exported=None, trade=None,
-                 fidelity=None, viewer=None) -> Path:
+                 fidelity=None, viewer=None, render=None) -> Path:
     """Write the HTML report for ``run_dir`` atomically and return its path.
 
     Parameters
@@ -293,12 +297,18 @@ def build_report(run_dir, *, out=None, stack=None, summary=None, compressed=None
         demo's ``fidelity.json``.
     viewer : path, optional
         The ``btfrig view`` page to link to (default ``viewer.html`` beside the report, if there).
+    render : path, optional
+        A PNG material preview to embed (default ``render.png`` beside the report, if there).
     """
     out = Path(out) if out is not None else Path(run_dir) / "report.html"
     viewer = Path(viewer) if viewer is not None else out.parent / "viewer.html"
     href = Path(os.path.relpath(viewer.resolve(), out.resolve().parent)).as_posix() if viewer.exists() else None
+    render = Path(render) if render is not None else out.parent / "render.png"
+    png = render.read_bytes() if render.is_file() and render.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" else None
     text = render_html(run_dir, stack=stack, summary=summary, compressed=compressed, exported=exported,
-                       trade=trade, fidelity=fidelity, viewer_href=href)
+                       trade=trade, fidelity=fidelity, viewer_href=href, render_png=png,
+                       render_caption=f"{render.name}: the compressed BTF on a sphere, rendered with Mitsuba 3 "
+                                      "(btfrig render)")
     with atomic_write(out, "w") as f:
         f.write(text)
     log.info("report written to %s", out)

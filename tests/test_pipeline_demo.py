@@ -101,7 +101,7 @@ def test_tiny_demo_end_to_end_from_another_directory(tmp_path):
     assert "simulated clock" in html and "against the measured rig time" in html
     assert "read back with btfrig&#x27;s Bonn reader" in html
     imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', html)
-    assert len(imgs) == 6 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in imgs)
+    assert len(imgs) == 7 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in imgs)  # 6 plots + render.png
     info = json.loads((res["dir"] / "demo.json").read_text())
     assert set(info["timings_s"]) >= {"measure", "postprocess", "compress", "export", "fidelity", "report"}
     trade = json.loads((res["run"] / "codec_trade.json").read_text())

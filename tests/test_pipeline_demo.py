@@ -146,7 +146,7 @@ def test_postprocess_progress_counts_the_stack_being_written(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_streamed_demo_on_the_planar_rig(tmp_path):
-    """``--stream`` (the default of ``--full``): postprocess and compress run inside ``measure``; the later
+    """``--stream``: postprocess and compress run inside ``measure``; the later
     stages find the stack and the compressed file where the unstreamed demo puts them."""
     import io
 
@@ -159,7 +159,8 @@ def test_streamed_demo_on_the_planar_rig(tmp_path):
     (tmp_path / "s.csv").write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n")
     out = io.StringIO()
     res = demo.run_demo(out=tmp_path / "d", sampling=str(tmp_path / "s.csv"), resolution=16, brackets=1,
-                        components=2, config=str(tmp_path / "planar.yaml"), streamed=True, stream=out)
+                        components=2, config=str(tmp_path / "planar.yaml"), streamed=True, stream=out,
+                        time_scale=10000.0)
     log = out.getvalue()
     assert "ran inside the measurement (streamed)" in log and "[postprocess]" not in log, log
     assert res["compressed"].is_file() and res["exported"].is_file() and res["report"].is_file()

@@ -266,8 +266,8 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
                          spp=base["spp"], brackets=base["brackets"])
     run = d / "run"
     timings = {}
-    # not yet the default of --full: at the demo's time scale (1000) the simulated lamp, switched off for the
-    # darks and on again for the sample (the stream's calibration-first plan), stayed in WARMUP in one try
+    # not yet the default of --full: at the demo's time scale (1000, also 10000) the simulated lamp, switched off
+    # for the darks and on again for the sample (the stream's calibration-first plan), stayed in WARMUP (twice)
     streamed = bool(streamed)
     t0 = time.monotonic()
     extra = ("--postprocess", "--compress", "pvpca", "--components", base["components"]) if streamed else ()

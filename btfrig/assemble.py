@@ -22,7 +22,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from btfrig.acquisition.engine import Engine, ProgressLine, RigHandles
+from btfrig.acquisition.engine import Engine, ProgressPrinter, RigHandles
 from btfrig.clock import Clock, WallClock
 from btfrig.errors import ConfigError
 from btfrig.rig.device import DeviceError
@@ -169,5 +169,5 @@ def make_engine(cfg, writer, shots: list, rig: RigHandles, *, settle_for, exposu
                     shot_check=_pose_check(cfg, acq), superseded=set(superseded))
     engine.subscribe(writer.record)  # the journal first: a record is on disk before anyone hears of it
     if progress:
-        engine.subscribe(ProgressLine(every_s=acq.get("progress_every_s", 2.0)))
+        engine.subscribe(ProgressPrinter(every_s=acq.get("progress_every_s", 2.0)))
     return engine

@@ -116,12 +116,12 @@ def test_success_cleans_up_and_overlaps_download_with_next_move(tmp_path):
 
 
 def test_subscribers_get_every_document_and_the_progress_line_prints_once_at_the_end(tmp_path, capsys):
-    from btfrig.acquisition.engine import ProgressLine
+    from btfrig.acquisition.engine import ProgressPrinter
 
     log, docs = [], []
     eng, shots, w = _engine(tmp_path, log)
     eng.subscribe(lambda name, doc: docs.append((name, dict(doc))))
-    eng.subscribe(ProgressLine(every_s=3600.0))
+    eng.subscribe(ProgressPrinter(every_s=3600.0))
     assert eng.run(plan_steps(shots, 1, settle_s=0.0)) == "success"
     journaled = [(r["type"], r.get("shot")) for r in read_journal(tmp_path / "run")[3:]]
     assert [(n, d.get("shot")) for n, d in docs if n != "progress"] == journaled  # the same records, in order

@@ -32,7 +32,7 @@ nothing can be re-homed or the check fails again the run pauses, and ``resume`` 
 Documents (after bluesky's RunEngine): the engine writes nothing and prints nothing itself. Every
 journal record (``shot``, ``fault``, ``pause``, ``exposure``, ``stop``) and a ``progress`` document
 after each step go to its subscribers (:meth:`Engine.subscribe`): the journal
-(:meth:`btfrig.runformat.RunWriter.record`) and the progress line (:class:`ProgressLine`), wired by
+(:meth:`btfrig.runformat.RunWriter.record`) and the progress line (:class:`ProgressPrinter`), wired by
 :func:`btfrig.assemble.make_engine`. The engine waits on the rig's :class:`btfrig.clock.Clock` and
 never learns whether the rig is simulated.
 """
@@ -55,7 +55,7 @@ from btfrig.rig.device import DeviceError, DeviceTimeout
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Engine", "RigHandles", "PauseRun", "ShotCheck", "EXIT_CODES", "ProgressLine", "Subscriber",
+__all__ = ["Engine", "RigHandles", "PauseRun", "ShotCheck", "EXIT_CODES", "ProgressPrinter", "Subscriber",
            "format_progress"]
 
 #: An engine subscriber: ``fn(name, doc)`` (see :meth:`Engine.subscribe`).
@@ -712,9 +712,10 @@ def format_progress(doc: Mapping[str, Any]) -> str:
             f"{rate:.1f} frames/s, ETA {format_eta(eta)}")
 
 
-class ProgressLine:
-    """An engine subscriber: prints the progress line to stderr at most every ``every_s`` wall seconds
-    (and at the end), overwriting itself on a terminal."""
+class ProgressPrinter:
+    """An engine subscriber: prints the progress line (:func:`format_progress`, its ETA by
+    :func:`btfrig.progress.format_eta`) to stderr at most every ``every_s`` wall seconds (and at the
+    end), overwriting itself on a terminal."""
 
     def __init__(self, every_s: float = 2.0):
         self.every_s = float(every_s)

@@ -198,17 +198,21 @@ def test_signal_to_a_simulated_measurement(tmp_path, sig, code):
     assert read_run(out).status().exit_status == "success"
 
 
-def test_fault_kind_is_the_class_kind_with_the_name_mapping_as_fallback():
+def test_fault_kind_is_the_class_kind_not_the_class_name():
     from btfrig.acquisition.engine import _fault_kind
+    from btfrig.rig.camera import CaptureFailed, DiskFull
     from btfrig.rig.device import DeviceError, DeviceTimeout
 
     class Jammed(DeviceError):
         kind = "limit"
 
-    class DiskFull(DeviceError):  # inherits only the family's generic kind: the name still decides
-        kind = "device_error"
+    class DeviceTimeoutLookalike(DeviceError):  # a class name alone decides nothing
+        pass
 
     assert _fault_kind(Jammed("rail", "end stop")) == "limit"
     assert _fault_kind(DiskFull("camera", "no space")) == "disk_full"
+    assert _fault_kind(CaptureFailed("camera", "no frame")) == "capture_failed"
     assert _fault_kind(DeviceTimeout("tilt", "late")) == "timeout"
+    assert _fault_kind(DeviceTimeoutLookalike("tilt", "odd")) == "device_error"
     assert _fault_kind(DeviceError("tilt", "odd")) == "device_error"
+    assert _fault_kind(OSError("not a device error")) == "device_error"

@@ -126,6 +126,28 @@ def test_a_failing_stage_names_its_log(tmp_path):
     assert "boom" in str(exc.value) and "export.log" in str(exc.value)
 
 
+def test_a_stage_killed_by_a_signal_runs_once_more_and_an_error_does_not(tmp_path):
+    marker = tmp_path / "tried"
+    crash_once = (f"import os, pathlib, signal; m = pathlib.Path({str(marker)!r})\n"
+                  "if not m.exists():\n    m.write_text('1'); os.kill(os.getpid(), signal.SIGSEGV)\nprint('drawn')")
+    with open(tmp_path / "p.txt", "w") as stream:
+        demo._run_stage("render", [sys.executable, "-c", crash_once], logs=tmp_path / "logs", stream=stream,
+                        signal_retries=1)
+    said = (tmp_path / "p.txt").read_text()
+    assert "stage render died of signal 11; running it once more" in said, said
+    assert "drawn" in (tmp_path / "logs" / "render.log").read_text()
+    assert (tmp_path / "logs" / "render.1.log").exists()  # the failed attempt's log is kept
+    marker.unlink()
+    always = [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGSEGV)"]
+    with open(tmp_path / "q.txt", "w") as stream, pytest.raises(demo.StageFailed, match=r"exit -11"):
+        demo._run_stage("render", always, logs=tmp_path / "logs2", stream=stream, signal_retries=1)
+    assert (tmp_path / "q.txt").read_text().count("running it once more") == 1
+    argv = [sys.executable, "-c", "import sys; sys.exit(3)"]  # an error exit is not retried
+    with open(tmp_path / "r.txt", "w") as stream, pytest.raises(demo.StageFailed, match=r"exit 3"):
+        demo._run_stage("render", argv, logs=tmp_path / "logs3", stream=stream, signal_retries=1)
+    assert "once more" not in (tmp_path / "r.txt").read_text()
+
+
 def test_default_components_compress_the_demo_and_too_many_are_warned_about():
     assert demo.components_warning(demo.DEFAULTS["components"], 13) is None  # the demo's 13 lights
     assert demo.components_warning(demo.FULL["components"], 81) is None  # --full: H2's 81 lights

@@ -130,15 +130,22 @@ STALL_S = 600.0
 
 
 def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="steps", eta_hint=None,
-               stall_s: float = STALL_S):
+               stall_s: float = STALL_S, signal_retries: int = 0):
     """Run one child command with a progress line; ``poll()`` -> (done, total) from disk.
 
     With ``poll``, a stage that makes no progress for ``stall_s`` seconds is killed and
     reported as stalled (a hung device or renderer must not hang the demo forever).
+    ``signal_retries``: run a stage that died of a signal (not one that exited with an error)
+    again, at most this often, saying so; its earlier logs are kept as ``STAGE.N.log``.
     """
     logs.mkdir(exist_ok=True)
     log_path = logs / f"{stage}.log"
     prog = ProgressLine(stage, total, stream=stream, unit=unit, every_s=10.0)
+    if log_path.exists():  # a retry: keep the earlier attempt's log
+        n = 1
+        while (logs / f"{stage}.{n}.log").exists():
+            n += 1
+        os.replace(log_path, logs / f"{stage}.{n}.log")
     with open(log_path, "w") as lf:
         lf.write("$ " + " ".join(argv) + "\n")
         lf.flush()
@@ -166,6 +173,11 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
             if eta_hint is not None:
                 eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
             prog.update(0, eta_s=eta)
+    if proc.returncode < 0 and signal_retries > 0:
+        stream.write(f"btfrig demo: stage {stage} died of signal {-proc.returncode}; running it once more "
+                     f"(log of the failed attempt kept beside {log_path})\n")
+        return _run_stage(stage, argv, logs=logs, stream=stream, poll=poll, total=total, unit=unit,
+                          eta_hint=eta_hint, stall_s=stall_s, signal_retries=signal_retries - 1)
     if proc.returncode != 0:
         raise StageFailed(f"stage {stage} failed (exit {proc.returncode}): {_last_line(log_path)}; log: {log_path}")
     return prog.finish()
@@ -326,7 +338,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     render = d / "render.png"  # before the report, which embeds it
     timings["render"] = _run_stage("render", _btfrig_argv("render", compressed, "--scene", "sphere", "--spp", 32,
                                                           "--resolution", 320, "-o", render), logs=logs,
-                                   stream=stream)
+                                   stream=stream, signal_retries=1)  # Dr.Jit's LLVM backend once segfaulted here
     viewer = d / "viewer.html"  # before the report, which links to it
     timings["view"] = _run_stage("view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run), logs=logs,
                                  stream=stream)

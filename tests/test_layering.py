@@ -31,7 +31,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "btfrig"
 
 BOTTOM = {"frames", "config", "runformat", "stackformat", "holder", "fileio", "errors", "sampling", "resources",
-          "progress", "clock", "_version", "_configs", "data"}
+          "progress", "clock", "_version", "childprobe", "_configs", "data"}
 ALLOWED = {
     "bottom": {"bottom"},
     "rig": {"bottom", "rig"},

@@ -11,14 +11,10 @@ Python-plugin path the renderer depends on).
 from __future__ import annotations
 
 import functools
-import logging
 import os
-import subprocess
-import sys
 
+from btfrig.childprobe import script_runs
 from btfrig.errors import ConfigError
-
-log = logging.getLogger(__name__)
 
 __all__ = ["llvm_works", "pick_variant", "set_variant"]
 
@@ -61,16 +57,7 @@ print("ok")
 @functools.lru_cache(maxsize=1)
 def llvm_works(*, timeout_s: float = 120.0) -> bool:
     """True when a tiny ``llvm_ad_rgb`` render through a Python BSDF succeeds in a child process."""
-    try:
-        r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=timeout_s)
-    except (subprocess.TimeoutExpired, OSError) as exc:
-        log.warning("llvm probe failed (%s); rendering with scalar_rgb", exc)
-        return False
-    ok = r.returncode == 0 and r.stdout.strip().endswith("ok")
-    if not ok:
-        log.warning("llvm probe failed (rc %s): %s; rendering with scalar_rgb", r.returncode,
-                    r.stderr.strip().splitlines()[-1:] or "")
-    return ok
+    return script_runs(_PROBE, what="llvm probe", fallback="rendering with scalar_rgb", timeout_s=timeout_s)
 
 
 def pick_variant(backend: str | None = None) -> str:

@@ -6,6 +6,6 @@ setup:
 demo: setup
 	.venv/bin/btfrig demo --out demo-out
 test: setup
-	.venv/bin/python -m pytest -q
+	.venv/bin/python -m pytest -q --durations=25
 bench: setup
 	for b in benchmarks/*.py; do .venv/bin/python $$b || exit 1; done

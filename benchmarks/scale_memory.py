@@ -12,18 +12,24 @@ A. ``btfrig postprocess RUN --resolution 1024 --dtype float16`` of synthetic run
    is the calibration plus one shot, whatever the number of shots.
 B. ``btfrig compress STACK --method pvpca --components C`` of stacks of ``--pca-views`` view
    slots x 81 lights at 1024^2 float16 (smooth synthetic textures of rank > C, written through
-   ``write_shot_chunks``): the peak against the number of view slots, fitted by a line and
-   extrapolated to 81 slots.
+   ``write_shot_chunks``): the peak against the number of view slots (the per-view PCA streams
+   each slot into the file, :mod:`btfrig.compress.btfstream`, so it should not grow), fitted by a
+   line and extrapolated to 81 slots.
+C. The read side, on the largest file of B: ``btfrig.open`` (lazy: the large arrays memory-mapped,
+   as for any file over ``LAZY_FILE_BYTES``) plus one ``texture`` and one ``eval`` of 16 texels, and
+   the same with every array read (``lazy=False``), each its own child process.
 
 The extrapolation to the full job (81 x 81) is printed as such: postprocess seconds per shot
 x 6561, PCA seconds per view slot x 81, peak memory from the fit. Rendering 6 MP frames with the
 stand-in renderer costs about a minute each on the loaded 2-core machine, so part A uses few
-shots; ``--keep DIR --reuse`` keeps and reuses the runs and stacks.
+shots; ``--keep DIR --reuse`` keeps and reuses the runs and stacks; ``--stack-from DIR`` copies
+slot 0 of a 1-slot stack another run kept there (``pca-1v-RES.zarr``; only read).
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/scale_memory.py [--views 0] [--lights 2] [--pca-views 1,2]
-        [--resolution 1024] [--components 16] [--keep DIR [--reuse]] [--skip-postprocess]
+    PYTHONPATH=. python benchmarks/scale_memory.py [--views 0] [--lights 2] [--pca-views 1,2,4]
+        [--resolution 1024] [--components 16] [--keep DIR [--reuse]] [--stack-from DIR]
+        [--skip-postprocess]
 
 Writes ``benchmarks/out/scale_memory.json``.
 """
@@ -129,11 +135,50 @@ def make_stack(path: Path, *, n_views: int, res: int, template: Path | None = No
     finalize_stack(st)
 
 
+_READ_CHILD = """
+import sys, time
+import numpy as np
+from btfrig.compress.btffile import open_btf, read_btf
+from btfrig.compress.evaluate import BTF
+path, lazy = sys.argv[1], sys.argv[2] == "lazy"
+t0 = time.perf_counter()
+if lazy:
+    btf = open_btf(path)
+else:
+    enc, header = read_btf(path, lazy=False)
+    btf = BTF(enc, meta=header, path=path)
+t1 = time.perf_counter()
+img = btf.texture([0, 0, 1], [0.3, 0.2, 0.93])
+t2 = time.perf_counter()
+rgb = btf.eval(np.random.default_rng(0).random((16, 2)), [0, 0, 1], [0.3, 0.2, 0.93])
+t3 = time.perf_counter()
+dec = getattr(btf._dec, "dec", btf._dec)  # under a FilledDecoder when slots are missing
+print(f"{'memory-mapped' if getattr(dec, 'lazy', False) else 'in memory'}: "
+      f"open {t1 - t0:.2f} s, texture {t2 - t1:.2f} s {img.shape}, eval 16 texels {t3 - t2:.3f} s")
+"""
+
+
+def read_part(work: Path, path: Path, n_views: int) -> list[dict]:
+    rows = []
+    for mode in ("lazy", "eager"):
+        r = run_child([sys.executable, "-c", _READ_CHILD, str(path), mode], work / f"read-{mode}.log")
+        r.update(mode=mode, view_slots=n_views, file_bytes=path.stat().st_size,
+                 output=(work / f"read-{mode}.log").read_text().strip().splitlines()[-1])
+        rows.append(r)
+        print(f"read {mode} ({'memory-mapped' if mode == 'lazy' else 'every array read'}) of the {n_views}-slot "
+              f"file ({r['file_bytes'] / 1e6:.0f} MB): open + 1 texture + eval of 16 texels: peak RSS "
+              f"{r['peak_rss_bytes'] / GIB:.2f} GiB, {r['wall_s']:.1f} s wall; {r['output']}", flush=True)
+    return rows
+
+
 def pca_part(work: Path, args) -> list[dict]:
     from btfrig.stackformat import is_finished_stack
 
     rows = []
     template = None
+    kept = Path(args.stack_from) / f"pca-1v-{args.resolution}.zarr" if args.stack_from else None
+    if kept is not None and is_finished_stack(kept):
+        template = kept  # only its slot-0 chunk files are read (copied)
     for nv in args.pca_views:
         stack = work / f"pca-{nv}v-{args.resolution}.zarr"
         if not (args.reuse and is_finished_stack(stack)):
@@ -147,6 +192,8 @@ def pca_part(work: Path, args) -> list[dict]:
         r = run_child(_btfrig("compress", stack, "--method", "pvpca", "--components", args.components, "-o", out),
                       work / f"pca-{nv}v.log")
         r.update(view_slots=nv, file_bytes=out.stat().st_size)
+        if nv == max(args.pca_views) and not args.skip_read:
+            args.read_rows = read_part(work, out, nv)
         out.unlink()
         rows.append(r)
         print(f"pvpca {nv} view slot(s): peak RSS {r['peak_rss_bytes'] / GIB:.2f} GiB, {r['wall_s']:.1f} s wall, "
@@ -158,7 +205,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--views", default="0", help="H1 view slots of the postprocess run (indices, comma-separated)")
     ap.add_argument("--lights", type=int, default=2, help="the first N lights of H1 in the postprocess run")
-    ap.add_argument("--pca-views", default="1,2", help="view-slot counts of the PCA stacks")
+    ap.add_argument("--pca-views", default="1,2,4", help="view-slot counts of the PCA stacks")
+    ap.add_argument("--stack-from", default=None,
+                    help="copy slot 0 from DIR/pca-1v-RES.zarr (a kept stack; only read) instead of writing it")
+    ap.add_argument("--skip-read", action="store_true", help="skip part C (open + one texture)")
     ap.add_argument("--resolution", type=int, default=1024)
     ap.add_argument("--components", type=int, default=16)
     ap.add_argument("--keep", default=None, help="keep the runs and stacks here")
@@ -180,8 +230,10 @@ def main(argv=None) -> int:
                   f"{pp['lights']} light(s)) to {args.resolution}^2 float16: peak RSS "
                   f"{pp['peak_rss_bytes'] / GIB:.2f} GiB, {pp['wall_s']:.1f} s wall ({per_shot:.1f} s per shot, "
                   f"calibration included), {pp['cpu_s']:.1f} CPU-s; counts {pp['counts']}", flush=True)
+        args.read_rows = []
         rows = pca_part(work, args)
         res["pca"] = rows
+        res["read"] = args.read_rows
         nv = np.array([r["view_slots"] for r in rows], float)
         peak = np.array([r["peak_rss_bytes"] for r in rows], float)
         wall = np.array([r["wall_s"] for r in rows], float)
@@ -197,10 +249,14 @@ def main(argv=None) -> int:
         c_slope = (np.polyfit(nv, [r["cpu_s"] for r in rows], 1)[0] if len(rows) >= 2
                    else rows[0]["cpu_s"] / nv[0])
         res["extrapolation"]["pca_cpu_s_per_view_slot"] = c_slope
+        print("pvpca peak RSS by view slots: " + ", ".join(f"{int(n)}: {b / GIB:.2f} GiB" for n, b in zip(nv, peak))
+              + f" (spread {(peak.max() - peak.min()) / 2**20:.0f} MiB; fitted slope {slope / 2**20:.0f} MiB "
+              "per view slot)", flush=True)
         print(f"extrapolated, not measured: pvpca of 81 view slots at {args.resolution}^2: peak RSS "
-              f"{full_peak / GIB:.2f} GiB ({slope / 2**20:.0f} MiB per view slot over {icpt / GIB:.2f} GiB), "
-              f"{s_slope * FULL_VIEWS / 60:.0f} min wall at {s_slope:.1f} s per view slot "
-              f"({c_slope:.1f} CPU-s per view slot)", flush=True)
+              f"{full_peak / GIB:.2f} GiB (line through the measured peaks: {slope / 2**20:.0f} MiB per view slot "
+              f"over {icpt / GIB:.2f} GiB), {s_slope * FULL_VIEWS / 60:.0f} min wall at {s_slope:.1f} s per view "
+              f"slot ({c_slope:.1f} CPU-s per view slot: {c_slope * FULL_VIEWS / 60:.0f} CPU-min), file "
+              f"{rows[-1]['file_bytes'] / rows[-1]['view_slots'] * FULL_VIEWS / 1e9:.1f} GB", flush=True)
         if "postprocess" in res:
             pp = res["postprocess"]
             n_full = FULL_VIEWS * FULL_LIGHTS

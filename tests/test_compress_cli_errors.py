@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from btfrig.cli import main
-from btfrig.compress import btffile, ubo2014
+from btfrig.compress import btffile, btfstream, ubo2014
 from btfrig.compress.btffile import read_btf
 from btfrig.errors import DiskFullError
 from btfrig.stackformat import create_stack, finalize_stack
@@ -140,7 +140,8 @@ def test_full_disk_is_one_line_and_leaves_the_old_output(run_dir, tmp_path, caps
     assert main(argv(2, out)) == 0  # a good output first
     good = out.read_bytes()
     capsys.readouterr()
-    _full_disk(monkeypatch, btffile if command == "compress" else ubo2014)
+    for module in ((btffile, btfstream) if command == "compress" else (ubo2014,)):  # pvpca streams (btfstream)
+        _full_disk(monkeypatch, module)
     assert main(argv(3, out)) == 1
     _one_line_error(capsys, "disk full", out.name)
     assert out.read_bytes() == good

@@ -9,6 +9,11 @@ every array's offset and size are checked against the file before anything is
 allocated, arrays may not overlap, and every checksum is verified. A damaged file
 raises :class:`BTFFileError` (a ``ValueError``) with one line naming the file.
 
+Large files (docs/btf-format.md, "Large files"): :func:`read_btf` memory-maps the large arrays of
+a file over :data:`LAZY_FILE_BYTES` instead of reading them (their place in the file is checked,
+their checksums are :func:`verify_btf`'s); :mod:`~btfrig.compress.btfstream` writes the same
+layout one view slot at a time.
+
 Missing slots (:mod:`~btfrig.compress.missing`) are the optional header field ``missing_slots``
 (its own ``version``; the file's ``version`` is unchanged): a file without it, written before btfrig
 recorded them, reads as having none.
@@ -40,8 +45,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAGIC", "BTFFileError", "MissingFileError", "write_btf", "save_btf", "read_btf", "open_btf", "FORMAT", "VERSION",
-           "SAMPLING_ARRAYS"]
+__all__ = ["MAGIC", "BTFFileError", "MissingFileError", "write_btf", "save_btf", "read_btf", "verify_btf", "open_btf",
+           "FORMAT", "VERSION", "SAMPLING_ARRAYS"]
 
 MAGIC = b"BTFRIG\x00\x01"
 FORMAT = "btfrig-btf"
@@ -49,6 +54,11 @@ VERSION = 1
 _PREFIX = struct.Struct("<8sQ32s")  # magic, header length, sha256(header)
 _ALIGN = 64
 MAX_HEADER = 64 * 2**20
+WRITE_BLOCK = 64 * 2**20  # bytes per write() and per hash update of a large array
+#: :func:`read_btf` with ``lazy=None`` maps the arrays of files larger than this instead of reading them
+LAZY_FILE_BYTES = 2**30
+#: in a lazily read file, arrays of at least this many bytes are memory-mapped (not read, not hashed at open)
+LAZY_ARRAY_BYTES = 16 * 2**20
 _DTYPES = {"float16", "float32", "float64", "int8", "uint8", "uint16", "int32", "int64"}
 
 
@@ -86,10 +96,8 @@ def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
     meta.setdefault("colour_space", "linear sRGB (D65)")
     table, blobs = [], []
     for name, arr in {**encoded.arrays, **extra}.items():
-        a = np.ascontiguousarray(arr)
-        if a.dtype.name not in _DTYPES:
-            raise ValueError(f"{path}: array {name!r} has unsupported dtype {a.dtype}")
-        b = a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+        a = _le(arr, f"{path}: array {name!r}")
+        b = _bytes_view(a)  # the array's own memory: no serialised copy (an 8 GB file is not held twice)
         table.append({"name": name, "dtype": a.dtype.name, "shape": list(a.shape), "nbytes": len(b),
                       "sha256": hashlib.sha256(b).hexdigest()})
         blobs.append(b)
@@ -117,9 +125,23 @@ def write_btf(path, encoded: Encoded, *, meta: dict | None = None) -> Path:
         f.write(hbytes)
         for entry, b in zip(table, blobs):
             f.write(b"\0" * (entry["offset"] - f.tell()))
-            f.write(b)
+            for i in range(0, len(b), WRITE_BLOCK):
+                f.write(b[i:i + WRITE_BLOCK])
     log.info("wrote %s (%s, %d bytes)", path, encoded.method, header["file_size"])
     return path
+
+
+def _le(arr, what: str) -> np.ndarray:
+    """``arr`` as a C-contiguous little-endian array of a storable dtype (no copy when it already is)."""
+    a = np.ascontiguousarray(arr)
+    if a.dtype.name not in _DTYPES:
+        raise ValueError(f"{what} has unsupported dtype {a.dtype}")
+    return a.astype(a.dtype.newbyteorder("<"), copy=False)
+
+
+def _bytes_view(a: np.ndarray) -> memoryview:
+    """The bytes of a C-contiguous array, as a flat memoryview of its own buffer."""
+    return memoryview(a.reshape(-1).view(np.uint8)) if a.size else memoryview(b"")
 
 
 #: Arrays of the file's own (not the codec's): the measured directions and the pair list.
@@ -198,13 +220,26 @@ def _align(n: int) -> int:
     return (n + _ALIGN - 1) // _ALIGN * _ALIGN
 
 
-def read_btf(path) -> tuple[Encoded, dict]:
-    """Read and verify a native BTF file; returns ``(encoded, header)``."""
+def read_btf(path, *, lazy: bool | None = None) -> tuple[Encoded, dict]:
+    """Read and verify a native BTF file; returns ``(encoded, header)``.
+
+    Parameters
+    ----------
+    lazy : bool or None
+        ``False``: read every array and verify its checksum and values. ``True``: memory-map each
+        array of at least :data:`LAZY_ARRAY_BYTES` (read-only ``numpy.memmap``; a decoder then reads
+        only the view slots and texels it is asked for) and check only its place in the file (offset,
+        size, overlaps, padding); the smaller arrays are read and verified as with ``False``.
+        :func:`verify_btf` checks the mapped arrays' checksums in blocks. ``None`` (default): lazy
+        for files larger than :data:`LAZY_FILE_BYTES`.
+    """
     path = Path(path)
     try:
         size = os.path.getsize(path)
+        if lazy is None:
+            lazy = size > LAZY_FILE_BYTES
         with open(path, "rb") as f:
-            return _read(f, size, str(path))
+            return _read(f, size, str(path), mapped=path if lazy else None)
     except BTFFileError:
         raise
     except OSError as exc:
@@ -215,7 +250,36 @@ def _fail(name, msg):
     raise BTFFileError(f"{name}: {msg}")
 
 
-def _read(f: io.BufferedReader, size: int, name: str):
+def verify_btf(path) -> dict:
+    """Read a native BTF file through, block by block, and verify every array's checksum and values.
+
+    What :func:`read_btf` with ``lazy=True`` leaves unchecked, in constant memory (one block of
+    :data:`WRITE_BLOCK` bytes at a time). Returns the header; raises :class:`BTFFileError`.
+    """
+    path = Path(path)
+    _, header = read_btf(path, lazy=True)  # the header, the layout and the small arrays
+    try:
+        with open(path, "rb") as f:
+            for e in header["arrays"]:
+                h, dt = hashlib.sha256(), np.dtype(e["dtype"]).newbyteorder("<")
+                f.seek(e["offset"])
+                left = e["nbytes"]
+                while left:
+                    b = f.read(min(left, WRITE_BLOCK // dt.itemsize * dt.itemsize))
+                    if not b:
+                        _fail(path, f"array {e['name']!r} is truncated")
+                    h.update(b)
+                    left -= len(b)
+                    if dt.kind == "f" and not np.all(np.isfinite(np.frombuffer(b, dt))):
+                        _fail(path, f"array {e['name']!r} holds non-finite values (damaged data)")
+                if h.hexdigest() != e["sha256"]:
+                    _fail(path, f"array {e['name']!r} checksum mismatch (damaged data)")
+    except OSError as exc:
+        raise BTFFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    return header
+
+
+def _read(f: io.BufferedReader, size: int, name: str, *, mapped: Path | None = None):
     if size < _PREFIX.size:
         _fail(name, f"truncated: {size} bytes, shorter than the {_PREFIX.size}-byte prefix")
     magic, hlen, hsha = _PREFIX.unpack(f.read(_PREFIX.size))
@@ -266,6 +330,11 @@ def _read(f: io.BufferedReader, size: int, name: str):
             _fail(name, f"the padding before array {bn!r} is not zeros (damaged file)")
     arrays = {}
     for e in table:
+        if mapped is not None and e["nbytes"] >= LAZY_ARRAY_BYTES:
+            # bounds were checked above; the checksum and values are verify_btf's (lazy: not read here)
+            arrays[e["name"]] = np.memmap(mapped, dtype=np.dtype(e["dtype"]).newbyteorder("<"), mode="r",
+                                          offset=e["offset"], shape=tuple(e["shape"]))
+            continue
         f.seek(e["offset"])
         b = f.read(e["nbytes"])
         if len(b) != e["nbytes"]:

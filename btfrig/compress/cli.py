@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from btfrig.errors import (ConfigError, DiskFullError, FileFormatError, MissingInputError, OutputExistsError,
-                           UnusableOutputError)
+from btfrig.errors import (BtfrigError, ConfigError, DiskFullError, FileFormatError, MissingInputError,
+                           OutputExistsError, UnusableOutputError)
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,7 @@ def writing(path):
     try:
         yield
     except OSError as exc:
-        if isinstance(exc, (DiskFullError, OutputExistsError)):
+        if isinstance(exc, BtfrigError):  # already one line (a missing stack chunk read while streaming, ...)
             raise
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
             raise DiskFullError(f"{path}: disk full while writing; nothing was written under that name "
@@ -117,8 +117,8 @@ def _codec_flags(method: str, opts: dict) -> None:
 
 
 def cmd_compress(args) -> int:
-    from btfrig.compress.btffile import save_btf  # noqa: PLC0415
-    from btfrig.compress.codecs import encode, raw_nbytes  # noqa: PLC0415
+    from btfrig.compress.btfstream import compress_to_btf  # noqa: PLC0415
+    from btfrig.compress.codecs import raw_nbytes  # noqa: PLC0415
     from btfrig.fileio import clean_stale_temporaries  # noqa: PLC0415
     from btfrig.stackformat import open_stack  # noqa: PLC0415
 
@@ -141,11 +141,10 @@ def cmd_compress(args) -> int:
     clean_stale_temporaries(out.parent, out.name)
     check_usable(stack, path)
     t0 = time.perf_counter()
-    enc = encode(stack, method=args.method, **opts)
-    with writing(out):
-        save_btf(enc, out, attrs=stack.attrs)
+    with writing(out):  # pvpca streams each view slot into the file as it is done (btfrig.compress.btfstream)
+        compress_to_btf(stack, out, method=args.method, attrs=stack.attrs, **opts)
     size = out.stat().st_size
-    print(f"{out}: {args.method}, {size} bytes, ratio {raw_nbytes(enc.shape) / size:.2f}:1 "
+    print(f"{out}: {args.method}, {size} bytes, ratio {raw_nbytes(stack.shape[:4]) / size:.2f}:1 "
           f"(vs float16 stack), {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -456,16 +456,14 @@ def _finish(run_dir, tail, state, settings, cal, cal_sig, cal_ref, pool, *, comp
 
 
 def _compress(stack_path, out, *, method: str, components: int | None, stream) -> None:
-    from btfrig.compress.btffile import save_btf
-    from btfrig.compress.codecs import encode
+    from btfrig.compress.btfstream import compress_to_btf
     from btfrig.stackformat import open_stack
 
     stack = open_stack(stack_path)
     n_lights = stack.shape[1]
     k = int(components) if components else max(1, min(16, n_lights - 1))
     t0 = time.perf_counter()
-    enc = encode(stack, method=method, components=k)
-    save_btf(enc, out, attrs=stack.attrs)
+    compress_to_btf(stack, out, method=method, attrs=stack.attrs, components=k)  # pvpca: one view slot at a time
     print(f"btfrig: stream: {out}: {method}, {k} components, {out.stat().st_size} bytes, "
           f"{time.perf_counter() - t0:.1f} s", file=stream, flush=True)
 

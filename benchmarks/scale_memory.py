@@ -215,6 +215,9 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", action="store_true", help="with --keep: reuse what is there")
     ap.add_argument("--skip-postprocess", action="store_true")
     ap.add_argument("--json", default=str(JSON_OUT))
+    ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                    help="print the summary and extrapolation of the PCA rows of these JSON outputs (runs of "
+                         "single --pca-views counts made in parallel) instead of measuring")
     args = ap.parse_args(argv)
     args.views = [int(v) for v in args.views.split(",")]
     args.pca_views = [int(v) for v in args.pca_views.split(",")]
@@ -222,7 +225,7 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     res: dict = {"resolution": args.resolution, "components": args.components, "load_before": os.getloadavg()}
     try:
-        if not args.skip_postprocess:
+        if not args.skip_postprocess and not args.merge:
             pp = postprocess_part(work, args)
             res["postprocess"] = pp
             per_shot = pp["wall_s"] / pp["shots"]
@@ -231,12 +234,25 @@ def main(argv=None) -> int:
                   f"{pp['peak_rss_bytes'] / GIB:.2f} GiB, {pp['wall_s']:.1f} s wall ({per_shot:.1f} s per shot, "
                   f"calibration included), {pp['cpu_s']:.1f} CPU-s; counts {pp['counts']}", flush=True)
         args.read_rows = []
-        rows = pca_part(work, args)
+        if args.merge:
+            parts = [json.loads(Path(j).read_text()) for j in args.merge]
+            rows = sorted((r for pt in parts for r in pt["pca"]), key=lambda r: r["view_slots"])
+            for r in rows:
+                print(f"pvpca {r['view_slots']} view slot(s): peak RSS {r['peak_rss_bytes'] / GIB:.2f} GiB, "
+                      f"{r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} CPU-s, file {r['file_bytes'] / 1e6:.0f} MB "
+                      "(from " + ", ".join(args.merge) + ")", flush=True)
+            args.read_rows = [r for pt in parts for r in pt.get("read", [])]
+            res["load_before"] = parts[0]["load_before"]
+        else:
+            rows = pca_part(work, args)
         res["pca"] = rows
         res["read"] = args.read_rows
         nv = np.array([r["view_slots"] for r in rows], float)
         peak = np.array([r["peak_rss_bytes"] for r in rows], float)
         wall = np.array([r["wall_s"] for r in rows], float)
+        cpu = np.array([r["cpu_s"] for r in rows], float)
+        print("pvpca CPU seconds per view slot: " + ", ".join(f"{int(n)}: {c / n:.1f}" for n, c in zip(nv, cpu)),
+              flush=True)
         if len(rows) >= 2:
             slope, icpt = np.polyfit(nv, peak, 1)
             s_slope, _ = np.polyfit(nv, wall, 1)

@@ -177,8 +177,8 @@ def test_lazy_open_reads_only_the_slots_it_needs(lazy_file):
     lazy = read_btf(p, lazy=True)[0]  # opens: slot 11 is not read
     btf = BTF(lazy, path=p)
     np.testing.assert_array_equal(btf.slot_texture(0, 2), good)
-    with pytest.raises(FileFormatError, match="non-finite"):
-        btf.slot_texture(11, 0)
+    with pytest.raises(FileFormatError, match="non-finite"), np.errstate(invalid="ignore", over="ignore"):
+        btf.slot_texture(11, 0)  # the damage is found where it is read
     for check in (lambda: read_btf(p, lazy=False), lambda: verify_btf(p)):
         with pytest.raises(BTFFileError, match="'comps'"):
             check()

@@ -31,3 +31,16 @@ def test_hdr_slot_gram_in_float64():
     m, C, W, _ = slot_pca(X, components=3)
     rel = np.abs(m + W @ C - X).max() / np.abs(X).max()
     assert rel < 1e-5
+
+
+def test_overwrite_centres_in_place_with_the_same_result():
+    X = np.random.default_rng(3).random((12, 300)).astype(np.float32)
+    ref = slot_pca(X.copy(), components=4)
+    Y = X.copy()
+    got = slot_pca(Y, components=4, overwrite=True)
+    for a, b in zip(ref, got):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(Y, X - X.mean(axis=0, dtype=np.float64).astype(np.float32))  # centred in place
+    Z = X.copy()
+    slot_pca(Z, components=4)
+    np.testing.assert_array_equal(Z, X)  # the default leaves the caller's array alone

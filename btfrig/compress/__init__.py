@@ -8,7 +8,9 @@
   :mod:`~btfrig.compress.codecbase` (``Encoded``, the codec protocol, storage helpers) and
   :mod:`~btfrig.compress.source` (the input adapter); the registry imports them.
 - :mod:`~btfrig.compress.btffile`: native ``.btfz`` files (``write_btf``, ``save_btf``,
-  ``read_btf``, ``open_btf``); :mod:`~btfrig.compress.ubo2014`: Bonn ``.btf`` export/import.
+  ``read_btf`` (large files memory-mapped), ``verify_btf``, ``open_btf``);
+  :mod:`~btfrig.compress.btfstream`: ``compress_to_btf`` (per-view PCA streamed into the file one view
+  slot at a time); :mod:`~btfrig.compress.ubo2014`: Bonn ``.btf`` export/import.
 - :mod:`~btfrig.compress.evaluate`: the :class:`BTF` object (``texture``, ``eval`` with
   ``interp="nearest" | "nearest4" | "barycentric"``); ``btfrig.open(path)`` returns one.
 - :mod:`~btfrig.compress.metrics`: RMSE, PSNR (explicit data range), SSIM on tone-mapped images.

@@ -193,3 +193,128 @@ def test_resume_retake_flagged_measures_exactly_the_flagged_frames(faulty_run, t
     assert r.flagged() == [] and r.status().done == r.status().total
     assert main(["--quiet", "resume", str(run), "--retake-flagged"]) == 0  # nothing flagged: nothing to do
     assert len(read_journal(run)) == len(after)
+
+
+# -- exposure brackets: every exposure judged ---------------------------------------------------------
+def test_structure_frame_is_the_longest_unclipped_exposure():
+    from btfrig.acquisition.shotcheck import structure_frame
+
+    br = [(0.005, 1.0), (0.02, 1.0), (0.08, 1.0)]
+    # a plate at 0.2 of the range in the 5 ms frame is 0.8 at 20 ms and clips at 80 ms: the 20 ms frame
+    assert [structure_frame(0.2 * h / 0.005, b, br) for b, (h, _) in enumerate(br) if b < 2] == [False, True]
+    assert structure_frame(0.1, 0, br) is False and structure_frame(0.4, 1, br) is False  # 80 ms fits: 0.8 x 2
+    assert structure_frame(0.8, 2, br) is True
+    assert structure_frame(0.99, 0, br) is True and structure_frame(0.99, 1, br) is False  # all clip: shortest
+    assert structure_frame(float("nan"), 0, br) is True and structure_frame(float("nan"), 1, br) is False
+    assert structure_frame(0.99, 0, None) is True and structure_frame(0.99, 0, [(0.01, 1.0)]) is True
+
+
+def test_clipped_plate_gives_no_lamp_verdict_and_other_exposures_skip_sharpness():
+    c = ShotChecker(min_reference=1)
+    c.accept(_m(15.0), 0)
+    c.accept(_m(15.0), 0)
+    v = c.judge({**_m(15.0 * FLICKER_FACTOR, sharp=0.01), "structure": False}, 0)
+    assert v.reasons == ["lamp"]  # the lamp at every exposure, the blur not at this one
+    assert c.judge({**_m(15.0, sharp=0.01), "structure": False}, 0).status == "ok"
+
+
+def _bracket(monkeypatch, exposures_s):
+    """Runs take the bracket ``exposures_s`` (the auto-exposure's decision replaced, no test shots)."""
+    import btfrig.acquisition.exposure as exposure
+
+    def decide(bright, dark, *, policy, exposure_range, calibration):
+        return {"exposures": [{"exposure_s": float(t), "gain": 1.0} for t in exposures_s], "t_short": 0.0,
+                "t_long": 0.0, "tests": [], "warnings": [], "policy": "test bracket"}
+        yield  # noqa: unreachable - a generator, as exposure._decide
+
+    monkeypatch.setattr(exposure, "_decide", decide)
+
+
+def test_every_exposure_of_a_bracket_is_judged(tmp_path, monkeypatch):
+    """A flicker and a failed focus in the longer exposure of a 5 ms / 20 ms bracket (the 20 ms frame is
+    the structure frame here: the plate stays below saturation) are retaken; with the shortest exposure
+    alone judged they went unnoticed."""
+    _bracket(monkeypatch, [0.005, 0.02])
+    flick, blur = 9, 11  # third or later frames of their views (tests/test_shotcheck.py _targets)
+    assert {flick, blur} <= set(_targets(_config(tmp_path, [])))
+    # capture command n: shot s bracket b is 2 s + b + 1, plus one for each retake before it
+    faults = [{"device": "camera", "kind": "flicker", "at": 2 * flick + 2},
+              {"device": "camera", "kind": "defocus", "at": 2 * blur + 2 + 1}]
+    cfg = _config(tmp_path, faults)
+    run = tmp_path / "run"
+    assert main(["--quiet", "measure", str(cfg), "--out", str(run)]) == 0
+    recs = [r for r in read_journal(run) if r["type"] == "shot"]
+    bad = {(r["shot"], r["bracket_index"]): r["check"]["reasons"] for r in recs if r["check"]["status"] == "bad"}
+    assert bad == {(flick, 1): ["lamp"], (blur, 1): ["sharp"]}
+    for s in (flick, blur):
+        got = [r["check"]["outcome"] for r in recs if (r["shot"], r["bracket_index"]) == (s, 1)]
+        assert got == ["retaken", "accepted"]
+    checked = [r for r in recs if "check" in r]
+    assert {r["bracket_index"] for r in checked} == {0, 1} and len(checked) == len(recs)
+    structure = {(r["shot"], r["bracket_index"]) for r in checked if r["check"]["metrics"]["structure"]}
+    assert structure == {(r["shot"], 1) for r in recs}  # one structure frame per shot: here the longer one
+    assert all(r["check"]["metrics"].get("markers") is not None for r in checked if r["bracket_index"] == 1)
+
+
+# -- the dome's capture groups ---------------------------------------------------------------------
+def _dome(tmp_path, faults) -> Path:
+    """A reduced dome (4 flashes x 4 cameras, btfrig.testing.dome) at 256 x 192 with the pose check on every
+    frame, sample shots only."""
+    from btfrig.testing.dome import reduced_dome
+
+    path = reduced_dome(tmp_path, n_dirs=4, width=256)
+    d = yaml.safe_load(path.read_text())
+    d["sim"] = {"renderer": "planar", "time_scale": 1e7, "seed": 0, "faults": list(faults)}
+    d["acquisition"]["calibration"].update(white="none", dark=False)
+    d["acquisition"]["pose_check"] = {"enabled": True, "every_n": 1}
+    path.write_text(yaml.safe_dump(d, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="module")
+def dome_run(tmp_path_factory):
+    """A dome run: a flicker on one camera of flash 1; a bump and a failed focus on two cameras of flash 2,
+    the bumped camera's retakes out of focus twice (flagged). The sim counts capture commands per frame:
+    flash g's cameras are captures 4 g + 1 .. 4 g + 4, then that group's retakes."""
+    tmp = tmp_path_factory.mktemp("dome_check")
+    faults = [{"device": "camera", "kind": "flicker", "at": 6},  # shot 5 (flash 1); its retake is capture 9
+              {"device": "camera", "kind": "bump", "at": 10},  # shot 8 (flash 2: captures 10-13)
+              {"device": "camera", "kind": "defocus", "at": 11},  # shot 9
+              {"device": "camera", "kind": "defocus", "at": 14},  # shot 8's first retake (shots 8, 9: 14, 15)
+              {"device": "camera", "kind": "defocus", "at": 16}]  # shot 8's second retake
+    cfg = _dome(tmp, faults)
+    run = tmp / "run"
+    assert main(["--quiet", "measure", str(cfg), "--out", str(run)]) == 0
+    return run
+
+
+def test_dome_group_frames_are_judged_and_retaken_together(dome_run):
+    recs = [r for r in read_journal(dome_run) if r["type"] == "shot"]
+    by = {}
+    for r in recs:
+        by.setdefault(r["shot"], []).append(r)
+    bad = {s for s, rs in by.items() if any(r["check"]["status"] == "bad" for r in rs)}
+    assert bad == {5, 8, 9}  # the injected ones only
+    assert [r["check"]["outcome"] for r in by[5]] == ["retaken", "accepted"] and by[5][0]["check"]["reasons"] == ["lamp"]
+    assert by[8][0]["check"]["reasons"] == ["pose"] and "sharp" in by[9][0]["check"]["reasons"]
+    assert [r["check"]["outcome"] for r in by[9]] == ["retaken", "accepted"]
+    assert [r["check"]["outcome"] for r in by[8]] == ["retaken", "retaken", "flagged"]
+    # one trigger for the group's bad cameras, after the group's own, under the same flash
+    assert by[8][0]["sim_time_s"] == by[9][0]["sim_time_s"] < by[8][1]["sim_time_s"] == by[9][1]["sim_time_s"]
+    assert by[8][1]["sim_time_s"] < by[8][2]["sim_time_s"]
+    assert {r["light_index"] for r in by[8] + by[9]} == {by[8][0]["light_index"]}
+    assert read_run(dome_run).flagged() == [(8, 0)]
+    stop = [r for r in read_journal(dome_run) if r["type"] == "stop"][-1]
+    assert stop["shot_checks"]["retaken"] == 4 and stop["shot_checks"]["flagged"] == 1
+
+
+def test_dome_resume_retake_flagged(dome_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(dome_run, run)
+    before = read_journal(run)
+    assert main(["--quiet", "resume", str(run), "--retake-flagged"]) == 0
+    new = [r for r in read_journal(run)[len(before):] if r["type"] == "shot"]
+    assert [(r["shot"], r["bracket_index"], r["check"]["status"]) for r in new] == [(8, 0, "ok")]
+    assert read_run(run).flagged() == []

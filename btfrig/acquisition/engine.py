@@ -149,6 +149,7 @@ class _Pending:
     sim_time_s: float | None = None  # trigger time on a virtual clock (the simulated rig only)
     retake: int = 0  # > 0: a retake of a superseded frame (after a failed pose check)
     check_retake: int = 0  # > 0: the k-th retake of a frame the shot check found bad
+    group_axis: str | None = None  # a frame of a capture group: the camera-selector axis (its retakes go together)
 
 
 @dataclass
@@ -216,6 +217,7 @@ class Engine:
     _group: list = field(default_factory=list)  # frames of a parallel capture still downloading (_Pending)
     shot_checks: dict = field(default_factory=lambda: {"ok": 0, "unknown": 0, "bad": 0, "retaken": 0, "flagged": 0})
     _pose_cache: dict = field(default_factory=dict)  # frame file -> the quality check's pose result
+    _group_bad: list | None = None  # while a capture group is journaled: its bad frames, retaken together
 
     # -- documents ---------------------------------------------------------------------------
     def subscribe(self, fn: Subscriber) -> Subscriber:
@@ -481,8 +483,14 @@ class Engine:
                 self._do_capture({"shot": s["shot"], "bracket_index": b})
             return
         self._finish_pending()  # the previous frames' downloads (a camera is single-buffered)
+        retakes = [1 if (s["shot"], b) in self.superseded else 0 for s in shots]
+        self._trigger_group(shots, b, axis, a.get("positions"), retakes=retakes)
+
+    def _trigger_group(self, shots, b: int, axis: str, pos: dict | None, *, retakes, check_retakes=None):
+        """Move to the group's pose ``pos`` (without the camera selector), trigger the cameras of ``shots``
+        together at bracket ``b`` and hold still for the exposure; the downloads go on (``self._group``)."""
+        group = self.rig.camera.capture_group
         self._check_abort()
-        pos = a.get("positions")
         if pos is not None and pos != self._pos:
             self._move(pos, shots[0]["shot"])
             self.rig.clock.sleep(self._settle_for(pos))
@@ -494,31 +502,54 @@ class Engine:
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc),
                                shot=shots[0]["shot"]) from exc
         exp = self.exposures[b]
-        retakes = [1 if (s["shot"], b) in self.superseded else 0 for s in shots]
         names = [self._frame_file(s["shot"], b, r) for s, r in zip(shots, retakes)]
         cams = [int(s["positions"][axis]) for s in shots]
         clock = self.rig.clock
         statuses = clock.start_worker(lambda: group(cams, exp["exposure_s"], exp["gain"],
                                                     [self.writer.run_dir / n for n in names]))
         t = round(clock.now(), 6) if clock.virtual else None
-        self._group = [_Pending(s, b, exp, st, n, dict(s["positions"]), self._readback, 0, t, r)
-                       for s, st, n, r in zip(shots, statuses, names, retakes)]
+        ks = check_retakes or [0] * len(shots)
+        self._group = [_Pending(s, b, exp, st, n, dict(s["positions"]), self._readback, 0, t, r, k, axis)
+                       for s, st, n, r, k in zip(shots, statuses, names, retakes, ks)]
         clock.sleep(self.rig.trigger_latency_s + exp["exposure_s"])  # the rig holds still for the exposure
 
     def _finish_group(self, *, quietly: bool = False):
-        """Journal a capture group's frames in order, each as :meth:`_finish_pending` does (retries included)."""
+        """Journal a capture group's frames in order, each as :meth:`_finish_pending` does (retries included);
+        then trigger the cameras of the frames the shot check found bad again, together (:meth:`_retake_group`)."""
         group, self._group = self._group, []
-        for i, p in enumerate(group):
-            self._pending = p
-            try:
-                if quietly:
-                    self._finish_pending_quietly()
-                else:
-                    self._finish_pending()
-            except BaseException:
-                if not quietly:  # the rest are still downloading: keep them for the cleanup
-                    self._group = group[i + 1:] + self._group
-                raise
+        if not group:
+            return
+        outer, self._group_bad = self._group_bad, (None if quietly else [])
+        try:
+            for i, p in enumerate(group):
+                self._pending = p
+                try:
+                    if quietly:
+                        self._finish_pending_quietly()
+                    else:
+                        self._finish_pending()
+                except BaseException:
+                    if not quietly:  # the rest are still downloading: keep them for the cleanup
+                        self._group = group[i + 1:] + self._group
+                    raise
+        finally:
+            bad, self._group_bad = self._group_bad, outer
+        if bad:
+            self._retake_group(bad)
+
+    def _retake_group(self, bad: list):
+        """Retake a capture group's bad frames (journaled ``retaken``) in one trigger of their cameras under the
+        same lamp, which is still selected: a flash's flicker or a knock during the common exposure spoils
+        several cameras at once, and one trigger costs one exposure and ``ceil(k / links)`` downloads where
+        ``k`` retakes one camera after another would cost ``k`` of each. The retakes are judged again and, while
+        still bad, retaken together again, up to ``max_retakes`` times per frame (:meth:`_retake_bad`)."""
+        axis = bad[0].group_axis
+        for b in sorted({p.bracket_index for p in bad}):  # one bracket per group: a single trigger
+            ps = [p for p in bad if p.bracket_index == b]
+            pos = {k: v for k, v in ps[0].shot["positions"].items() if k != axis}
+            self._trigger_group([p.shot for p in ps], b, axis, pos, retakes=[max(p.retake, 1) for p in ps],
+                                check_retakes=[p.check_retake + 1 for p in ps])
+            self._finish_group()
 
     # -- motion ------------------------------------------------------------------------------
     def _settle_for(self, positions):
@@ -780,11 +811,14 @@ class Engine:
         from btfrig.acquisition.shotcheck import checkable
 
         qc = self.quality_check
-        # with a bracket only the shortest exposure (index 0) is judged: a longer one may clip the plate
-        if qc is None or not checkable(p.shot) or p.bracket_index != 0:
+        if qc is None or not checkable(p.shot):
             return None
+        # every exposure of a bracket: the checker judges each for what it shows (the lamp level where the
+        # plate is not clipped; sharpness, markers and pose on the one with the most unclipped signal)
+        bracket = [(float(e["exposure_s"]), float(e["gain"])) for e in self.exposures]
         try:
-            v = qc(self.writer.run_dir / p.file, p.shot, exposure_s=p.exposure["exposure_s"], gain=p.exposure["gain"])
+            v = qc(self.writer.run_dir / p.file, p.shot, exposure_s=p.exposure["exposure_s"], gain=p.exposure["gain"],
+                   bracket_index=p.bracket_index, exposures=bracket if len(bracket) > 1 else None)
         except Exception as exc:  # noqa: BLE001 - a check that cannot judge never stops the run
             log.warning("shot check of %s failed to run: %s", p.file, exc)
             return None
@@ -797,7 +831,8 @@ class Engine:
 
     def _retake_bad(self, p: _Pending, v) -> bool:
         """A bad frame: journal it and retake it (True), or leave it to the caller to journal as flagged
-        (False) once ``max_retakes`` are spent (or one retake, when only the pose failed)."""
+        (False) once ``max_retakes`` are spent (or one retake, when only the pose failed). A frame of a capture
+        group is journaled and left to :meth:`_finish_group`, which retakes the group's bad frames together."""
         sid, b = p.shot["shot"], p.bracket_index
         limit = int((self.acq.get("shot_check") or {}).get("max_retakes", 2))
         if v.pose_only:
@@ -811,6 +846,9 @@ class Engine:
             log.warning("%s", msg)
             self._record("fault", device="shot_check", kind="shot_check", message=msg, shot=sid, bracket_index=b,
                          reasons=list(v.reasons), retry=p.check_retake + 1)
+            if self._group_bad is not None and p.group_axis is not None:
+                self._group_bad.append(p)  # retaken with the group's other bad frames (_finish_group)
+                return True
             if p.shot["positions"] is not None and p.shot["positions"] != self._pos:
                 self._move(p.shot["positions"], sid)
                 self.rig.clock.sleep(self._settle_for(p.shot["positions"]))

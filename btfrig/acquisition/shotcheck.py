@@ -27,6 +27,14 @@ The engine (:mod:`btfrig.acquisition.engine`) hands each downloaded sample frame
 ``saturated_frac``
     Of the sample region's CFA values, reported only (the exposure plan decides exposures).
 
+With an exposure bracket every exposure is judged, each for what it can show (:func:`structure_frame`):
+the ``lamp`` criterion at every exposure whose plate is not clipped (``plate_clip`` of the plate's values
+at most ``max_plate_clip``; the level is per unit exposure, so one reference serves all exposures), and
+``sharp``, ``markers`` and ``pose`` only on the shot's *structure frame*, the longest exposure whose plate
+(its 99th percentile, the markers' white quiet zones) stays below saturation: the most signal with
+unclipped edges. A frame decides that from its own preview and the bracket's exposures, so the verdict
+needs no other frame of the shot (the engine judges each frame as its download ends).
+
 A frame that fails any criterion is ``bad`` (the engine retakes it, then flags it); one that fails
 none but lacks a reference is ``unknown`` (never an alarm); else ``ok``. Only ``ok`` and ``unknown``
 frames enter the references, so one bad frame never moves them. The acquisition layer imports no
@@ -46,7 +54,8 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ShotVerdict", "ShotChecker", "preview", "region_masks", "shot_metrics", "checkable"]
+__all__ = ["ShotVerdict", "ShotChecker", "preview", "region_masks", "shot_metrics", "checkable",
+           "structure_frame"]
 
 
 def preview(path) -> np.ndarray:
@@ -121,7 +130,8 @@ def shot_metrics(img: np.ndarray, *, exposure_s: float, gain: float, light_dir, 
     dict
         ``lamp`` (the plate's median per unit exposure, gain and ``cos theta_light``), ``sharp``
         (relative gradient energy of the plate, 1 / px^2), ``saturated_frac`` (of the sample),
-        ``plate_px`` (pixels of the plate region). NaN where a region is empty.
+        ``plate_px`` (pixels of the plate region), ``plate_clip`` (the plate's saturated fraction),
+        ``plate_p99`` (the plate's 99th percentile, fraction of the raw range). NaN where a region is empty.
     """
     nan = float("nan")
     cos_l = max(float(np.asarray(light_dir, float)[2]), 0.02)
@@ -131,7 +141,43 @@ def shot_metrics(img: np.ndarray, *, exposure_s: float, gain: float, light_dir, 
     denom = float(np.sum(np.square(img[plate], dtype=np.float64))) if n else 0.0
     sharp = float(np.sum((gx * gx + gy * gy)[plate], dtype=np.float64) / denom) if denom > 0 else nan
     sat = float(np.mean(img[sample] >= saturation_level)) if sample.any() else nan
-    return {"lamp": level / (exposure_s * gain * cos_l), "sharp": sharp, "saturated_frac": sat, "plate_px": n}
+    clip = float(np.mean(img[plate] >= saturation_level)) if n else nan
+    p99 = float(np.percentile(img[plate], 99)) if n else nan
+    return {"lamp": level / (exposure_s * gain * cos_l), "sharp": sharp, "saturated_frac": sat, "plate_px": n,
+            "plate_clip": clip, "plate_p99": p99}
+
+
+def structure_frame(plate_p99: float, bracket_index: int, exposures, *, saturation_level: float = 0.98) -> bool:
+    """Whether a frame is its shot's structure frame (``sharp``, ``markers``, ``pose`` are judged there).
+
+    Parameters
+    ----------
+    plate_p99 : float
+        This frame's plate 99th percentile, fraction of the raw range (:func:`shot_metrics`).
+    bracket_index : int
+        This frame's index in ``exposures``.
+    exposures : sequence of (exposure_s, gain)
+        The shot's bracket; None or one entry: every frame is a structure frame.
+    saturation_level : float
+        As :func:`shot_metrics`.
+
+    Returns
+    -------
+    bool
+        True where this frame is the bracket's longest exposure (exposure x gain) whose plate, predicted
+        from this frame's own level (the sensor is linear), stays below ``saturation_level``; where every
+        exposure clips, the shortest; a frame that cannot tell (no plate) only when it is the shortest.
+    """
+    if exposures is None or len(exposures) <= 1:
+        return True
+    h = [float(e) * float(g) for e, g in exposures]
+    mine = h[bracket_index]
+    shortest = int(np.argmin(h))
+    if not math.isfinite(plate_p99) or plate_p99 >= saturation_level:
+        return bracket_index == shortest  # clipped here: the prediction from this frame is a lower bound only
+    fits = [k for k, hk in enumerate(h) if plate_p99 * hk / mine < saturation_level]
+    best = max(fits, key=lambda k: h[k]) if fits else shortest
+    return best == bracket_index
 
 
 def checkable(shot) -> bool:
@@ -199,6 +245,8 @@ class ShotChecker:
         changes with the image rotation that each light direction needs).
     min_reference : int
         Accepted frames the run-wide lamp reference needs before it judges.
+    max_plate_clip : float
+        A plate with a larger saturated fraction gives no ``lamp`` verdict (its median may be clipped).
     pose_check : callable, optional
         ``pose_check(path, view_dir) -> result`` with ``status`` and ``markers`` (the injected
         holder-marker pose check); None: no ``pose`` and ``markers`` criteria.
@@ -213,6 +261,7 @@ class ShotChecker:
     min_sharpness_ratio: float = 0.6
     marker_drop: int = 2
     min_reference: int = 3
+    max_plate_clip: float = 0.25
     pose_check: Callable | None = None
     _lamp: dict = field(default_factory=dict)  # view_index -> accepted lamp levels
     _sharp: dict = field(default_factory=dict)
@@ -223,9 +272,14 @@ class ShotChecker:
     pose_cpu: list = field(default_factory=list)
     _mask_cache: dict = field(default_factory=dict)
 
-    def __call__(self, path, shot, *, exposure_s: float, gain: float) -> ShotVerdict:
+    def __call__(self, path, shot, *, exposure_s: float, gain: float, bracket_index: int = 0,
+                 exposures=None) -> ShotVerdict:
         """Measure and judge the frame at ``path`` of plan shot ``shot``; accept it into the references
-        unless it is bad."""
+        unless it is bad.
+
+        ``bracket_index`` and ``exposures`` (the bracket, ``(exposure_s, gain)`` per index; None: a single
+        exposure) say which criteria this exposure is judged for (module docstring, :func:`structure_frame`).
+        """
         t0, c0 = time.perf_counter(), time.thread_time()
         img = preview(path)
         plate, sample = self._masks(shot, img.shape)
@@ -233,8 +287,15 @@ class ShotChecker:
                          sample=sample, saturation_level=self.saturation_level)
         if m["plate_px"] < self.min_plate_px:
             m["lamp"] = m["sharp"] = float("nan")
+        elif not m.get("plate_clip", 0.0) <= self.max_plate_clip:
+            m["lamp"] = float("nan")  # a clipped plate's median is no lamp level
+        m["bracket_index"] = int(bracket_index)
+        m["structure"] = structure_frame(m.get("plate_p99", float("nan")), int(bracket_index), exposures,
+                                         saturation_level=self.saturation_level)
+        if not m["structure"]:
+            m["sharp"] = float("nan")  # judged on the bracket's structure frame only
         pose = None
-        if self.pose_check is not None and shot.get("view_dir") is not None:
+        if self.pose_check is not None and shot.get("view_dir") is not None and m["structure"]:
             t1, c1 = time.perf_counter(), time.thread_time()
             pose = self.pose_check(path, shot["view_dir"])
             m["pose_cost_s"] = time.perf_counter() - t1
@@ -283,7 +344,9 @@ class ShotChecker:
         else:
             known = False
         sharp = self._sharp.get(view, [])
-        if sharp and math.isfinite(m["sharp"]):
+        if not m.get("structure", True):
+            pass  # another exposure of the bracket is judged for sharpness, markers and pose
+        elif sharp and math.isfinite(m["sharp"]):
             ref = float(np.median(sharp))
             m["sharp_ref"] = ref
             if m["sharp"] < self.min_sharpness_ratio * ref:
@@ -316,7 +379,8 @@ class ShotChecker:
         for r in records:
             c = r.get("check") if r.get("type", "shot") == "shot" else None
             if isinstance(c, dict) and c.get("status") in ("ok", "unknown") and isinstance(c.get("metrics"), dict):
-                self.accept({k: v for k, v in c["metrics"].items() if k in ("lamp", "sharp", "markers")
+                keys = ("lamp", "sharp", "markers") if c["metrics"].get("structure", True) else ("lamp",)
+                self.accept({k: v for k, v in c["metrics"].items() if k in keys
                              and isinstance(v, (int, float))}, r.get("view_index"))
                 n += 1
         return n

@@ -18,7 +18,7 @@ __all__ = ["reduced_dome"]
 
 
 def reduced_dome(out_dir, *, n_dirs: int = 5, links: int = 0, transfer_s: float = 1.5,
-                 exposure_s: float = 0.01) -> Path:
+                 exposure_s: float = 0.01, width: int = 64) -> Path:
     """Write a reduced dome config (and its directions CSV) into ``out_dir``; return the config's path.
 
     Parameters
@@ -31,6 +31,9 @@ def reduced_dome(out_dir, *, n_dirs: int = 5, links: int = 0, transfer_s: float 
         ``camera.parallel_transfers`` (0: a download link per camera).
     transfer_s, exposure_s : float
         ``camera.transfer_time_s`` and the fixed ``acquisition.exposure.exposure_s``, seconds.
+    width : int
+        Camera width, px (height 3/4 of it; the intrinsics scale with it). The capture-time shot check needs
+        256 or more to see the holder plate (at 64 it gives no verdict).
     """
     out_dir = Path(out_dir)
     th = np.linspace(0.0, 60.0, n_dirs)
@@ -43,7 +46,9 @@ def reduced_dome(out_dir, *, n_dirs: int = 5, links: int = 0, transfer_s: float 
     data["rig"]["dome"]["sampling"] = str(csv)
     for ax in ("camera", "lamp"):
         data["rig"]["axes"][ax]["count"] = n_dirs
-    data["camera"].update(width=64, height=48, intrinsics={"fx": 135.4, "fy": 135.4, "cx": 31.5, "cy": 23.5},
+    k, w, h = width / 64, int(width), int(width) * 3 // 4
+    data["camera"].update(width=w, height=h, intrinsics={"fx": 135.4 * k, "fy": 135.4 * k, "cx": (w - 1) / 2,
+                                                         "cy": (h - 1) / 2},
                           transfer_time_s=float(transfer_s), parallel_transfers=int(links))
     data["sim"] = {"renderer": "planar"}
     data["acquisition"] = {"sampling": str(csv), "exposure": {"policy": "fixed", "exposure_s": float(exposure_s)},

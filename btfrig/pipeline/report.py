@@ -142,7 +142,9 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
             frames_pred = pred["total_s"] - pred["trigger_s"][0]
             txt += (f" Predicted for the frames (the plan's poses and the run's {pred['n_brackets']} exposures per "
                     f"shot, every frame counted: {pred['n_frames'] // pred['n_brackets']} shots x "
-                    f"{pred['n_brackets']} = {pred['n_frames']} frames): {_fmt_s(frames_pred)}")
+                    f"{pred['n_brackets']} = {pred['n_frames']} frames"
+                    + ("; the cameras of a capture group triggered together, the dry run's parallel model"
+                       if pred.get("model") == "parallel" else "") + f"): {_fmt_s(frames_pred)}")
             if rt["relative_error"] is not None:
                 txt += f", {_pct(rt['relative_error'])} against the measured rig time"
             txt += "."

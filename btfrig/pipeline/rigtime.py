@@ -7,6 +7,12 @@ every bracket), with the time model of :mod:`btfrig.acquisition.schedule`::
 
     step(prev -> shot) = max(move + settle, transfer) + sum(exposures) + (n_brackets - 1) * transfer
 
+A camera array (the dome: ``RigModel.parallel_cameras`` > 1 and a plan whose shots carry
+``capture_group``) is predicted with the dry run's own parallel model,
+:func:`btfrig.acquisition.parallel.grouped_timeline` (every camera of a group triggered at once,
+``camera.parallel_transfers`` downloads at a time), the function ``btfrig measure --dry-run`` and
+the plan record's ``predicted.run_s`` use: one model, not a copy.
+
 The measured side is rig time, not wall time: the simulated rig stamps each frame with
 its simulated clock (``sim_time_s`` on the ``shot`` record, the trigger time), so a run
 sped up by ``time_scale`` is compared on the rig's clock. A real rig has no
@@ -68,10 +74,14 @@ def frame_trigger_times(model, shots: list[dict], *, exposures_s, transfer_s: fl
 def predicted_frames(run_dir, records) -> dict | None:
     """The plan's frames re-predicted with the measured exposures, or None where it cannot be.
 
-    Returns a dict with ``trigger_s`` (per frame, see :func:`frame_trigger_times`),
-    ``total_s`` (first move to last download), ``n_frames``, ``n_brackets``; None for a run
-    without poses in its plan (a synthetic run) or without an ``exposure`` record.
+    Returns a dict with ``trigger_s`` (per frame in the engine's capture order, see
+    :func:`frame_trigger_times`; a capture group's frames bracket by bracket, each bracket's frames
+    sharing one trigger time), ``total_s`` (first move to last download), ``n_frames``,
+    ``n_brackets``, ``last_frame_s`` (the last trigger to the last download), ``model``
+    (``"serial"`` or ``"parallel"``: :func:`btfrig.acquisition.parallel.grouped_timeline`); None for
+    a run without poses in its plan (a synthetic run) or without an ``exposure`` record.
     """
+    from btfrig.acquisition.parallel import ParallelCapture, grouped_timeline
     from btfrig.acquisition.schedule import AxisModel
     from btfrig.config import load_config
     from btfrig.rig.kinematics import RigModel
@@ -96,10 +106,16 @@ def predicted_frames(run_dir, records) -> dict | None:
     latency = float(cam.get("trigger_latency_s", 0.0))
     ex = [float(e["exposure_s"]) + latency for e in exposure["exposures"]]
     home = np.array([rig.home()[n] for n in model.names], np.float64)
+    pc = ParallelCapture.from_rig(rig, cam)
+    if pc is not None and any(isinstance(s, dict) and s.get("capture_group") is not None for s in shots):
+        triggers, total = grouped_timeline(model, shots, exposures_s=ex, transfer_s=transfer, pc=pc, start=home)
+        trig = np.asarray([t for ids, _, t in triggers for _ in ids], np.float64)
+        return {"trigger_s": trig, "total_s": float(total), "n_frames": len(trig), "n_brackets": len(ex),
+                "last_frame_s": float(total - triggers[-1][2]) if triggers else 0.0, "model": "parallel"}
     trig = frame_trigger_times(model, shots, exposures_s=ex, transfer_s=transfer, start=home)
     total = float(trig[-1] + ex[-1] + transfer) if len(trig) else 0.0
     return {"trigger_s": trig, "total_s": total, "n_frames": len(trig), "n_brackets": len(ex),
-            "last_frame_s": ex[-1] + transfer}
+            "last_frame_s": ex[-1] + transfer, "model": "serial"}
 
 
 def measured_rig_times(records) -> tuple[np.ndarray, str]:

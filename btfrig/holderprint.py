@@ -7,6 +7,14 @@ dictionary (:func:`btfrig.holder.marker_bits`), a 50 mm scale bar and a text lab
 name, dictionary, sizes, "print at 100 %"). The frontal view's +y is up on the page, so
 marker 0 is top-left as in :mod:`btfrig.holder`'s drawing.
 
+Below that, the three calibration inserts that take the sample's place in the opening, each
+an outline of the opening's size at scale with a label: the white reference (plain), the
+colour chart (its 24 patch outlines at :func:`btfrig.holder.chart_patch_centres`, numbered
+1-24 in ColorChecker order) and the chessboard (its squares filled, top-left black, at the
+positions :func:`btfrig.holder.chessboard_corners` assumes: print it and glue it on its insert).
+Every insert's outline, patch and board rectangle carries an ``id`` (``insert-white``,
+``insert-chart``, ``insert-chessboard``, ``chart-patch-K``, ``chessboard``) in the SVG.
+
 SVG: ``width``/``height`` in mm and a ``viewBox`` in mm, so 1 user unit = 1 mm. PDF:
 matplotlib's PDF backend on a figure of the page's size in inches (vector output; PDF
 points are 1/72 inch). Either file is written atomically (:func:`btfrig.fileio.atomic_write`).
@@ -28,7 +36,8 @@ from btfrig.fileio import atomic_write
 from btfrig.holder import HolderLayout, marker_bits
 
 __all__ = ["Rect", "Text", "holder_drawing", "holder_figure", "page_size_mm", "plate_origin_mm", "svg_text",
-           "pdf_bytes", "print_holder", "MARGIN_MM", "FOOTER_MM", "SCALE_BAR_MM"]
+           "pdf_bytes", "print_holder", "insert_origin_mm", "MARGIN_MM", "FOOTER_MM", "SCALE_BAR_MM",
+           "INSERT_LABEL_MM", "INSERT_GAP_MM", "INSERTS"]
 
 #: White border around the plate on the page, mm.
 MARGIN_MM = 10.0
@@ -36,6 +45,11 @@ MARGIN_MM = 10.0
 FOOTER_MM = 24.0
 #: Length of the scale bar, mm.
 SCALE_BAR_MM = 50.0
+#: Room above each insert for its label, and between inserts, mm.
+INSERT_LABEL_MM = 8.0
+INSERT_GAP_MM = 10.0
+#: The inserts in page order (left to right): the ``id`` suffix and the target's name.
+INSERTS = ("white", "chart", "chessboard")
 
 
 @dataclass(frozen=True)
@@ -50,6 +64,7 @@ class Rect:
     stroke: str | None = None
     stroke_mm: float = 0.0
     dash_mm: float = 0.0
+    id: str | None = None  # the SVG element's id (the inserts and their parts)
 
 
 @dataclass(frozen=True)
@@ -63,9 +78,18 @@ class Text:
 
 
 def page_size_mm(layout: HolderLayout) -> tuple[float, float]:
-    """Page (width, height), mm: the plate, a margin around it and the footer."""
-    p = layout.plate_size * 1e3
-    return p + 2 * MARGIN_MM, p + 2 * MARGIN_MM + FOOTER_MM
+    """Page (width, height), mm: the plate, a margin around it, the footer and the row of inserts."""
+    p, o = layout.plate_size * 1e3, layout.opening_size * 1e3
+    row = len(INSERTS) * o + (len(INSERTS) - 1) * INSERT_GAP_MM
+    return max(p, row) + 2 * MARGIN_MM, p + 2 * MARGIN_MM + FOOTER_MM + INSERT_LABEL_MM + o
+
+
+def insert_origin_mm(layout: HolderLayout, name: str) -> tuple[float, float]:
+    """Page position (mm) of insert ``name``'s (one of :data:`INSERTS`) top-left corner; the insert is the
+    opening's square, its centre the sample-local origin of a target in the opening."""
+    p, o = layout.plate_size * 1e3, layout.opening_size * 1e3
+    k = INSERTS.index(name)
+    return MARGIN_MM + k * (o + INSERT_GAP_MM), MARGIN_MM + p + FOOTER_MM + INSERT_LABEL_MM
 
 
 def plate_origin_mm(layout: HolderLayout) -> tuple[float, float]:
@@ -126,6 +150,47 @@ def holder_drawing(layout: HolderLayout) -> list:
                                   f"({n} x {module:g} mm modules), quiet zone {q:g} mm", 3.0))
     out.append(Text(x0, by + 12.5, "print at 100 % (no fit-to-page); check the scale bar; +y (top) is up; "
                                    "marker i has id i", 3.0))
+    out += _inserts(layout)
+    return out
+
+
+def _inserts(layout: HolderLayout) -> list:
+    """The calibration inserts' primitives (module docstring), each in the opening's square."""
+    from btfrig.holder import WHITE_REFLECTANCE, chart_patch_centres
+
+    mm = 1e3
+    o = layout.opening_size * mm
+    out: list = []
+    labels = {
+        "white": f"white reference insert: {o:g} x {o:g} mm, diffuse, reflectance {WHITE_REFLECTANCE:g}",
+        "chart": (f"colour chart insert: 6 x 4 ColorChecker patches of {layout.chart_patch * mm:g} mm, "
+                  f"pitch {layout.chart_pitch * mm:g} mm"),
+        "chessboard": (f"chessboard insert: {layout.board_squares} x {layout.board_squares} squares of "
+                       f"{layout.board_square * mm:g} mm, top-left black"),
+    }
+    for name in INSERTS:
+        ix, iy = insert_origin_mm(layout, name)
+        cx, cy = ix + o / 2, iy + o / 2  # the insert's centre: the sample-local origin
+
+        def page(x, y):
+            return cx + x, cy - y
+
+        out.append(Rect(ix, iy, o, o, fill="#ffffff", stroke="#000000", stroke_mm=0.3, id=f"insert-{name}"))
+        out.append(Text(ix, iy - 2.0, labels[name], 2.2))
+        if name == "chart":
+            a = layout.chart_patch * mm
+            for k, (px, py) in enumerate(chart_patch_centres(layout) * mm):
+                x, y = page(px - a / 2, py + a / 2)
+                out.append(Rect(x, y, a, a, fill=None, stroke="#000000", stroke_mm=0.2, id=f"chart-patch-{k}"))
+                out.append(Text(x + 1.0, y + 3.5, str(k + 1), 2.5))
+        elif name == "chessboard":
+            n, q = layout.board_squares, layout.board_square * mm
+            bx, by = page(-n * q / 2, n * q / 2)
+            out.append(Rect(bx, by, n * q, n * q, fill=None, stroke="#000000", stroke_mm=0.1, id="chessboard"))
+            for r in range(n):
+                for c in range(n):
+                    if (r + c) % 2 == 0:  # top-left black (btfrig.holder.chessboard_corners)
+                        out.append(Rect(bx + c * q, by + r * q, q, q))
     return out
 
 
@@ -143,8 +208,8 @@ def svg_text(layout: HolderLayout) -> str:
              f'<rect x="0" y="0" width="{_f(w)}" height="{_f(h)}" fill="#ffffff"/>']
     for p in holder_drawing(layout):
         if isinstance(p, Rect):
-            attrs = [f'x="{_f(p.x)}" y="{_f(p.y)}" width="{_f(p.w)}" height="{_f(p.h)}"',
-                     f'fill="{p.fill or "none"}"']
+            attrs = ([f'id="{p.id}"'] if p.id else []) + [
+                f'x="{_f(p.x)}" y="{_f(p.y)}" width="{_f(p.w)}" height="{_f(p.h)}"', f'fill="{p.fill or "none"}"']
             if p.stroke:
                 attrs.append(f'stroke="{p.stroke}" stroke-width="{_f(p.stroke_mm)}"')
                 if p.dash_mm:

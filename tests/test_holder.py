@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from btfrig.config import Config, ConfigError, load_config
-from btfrig.holder import ARUCO_DICTIONARIES, DEFAULT_HOLDER, HolderLayout, marker_bits
+from btfrig.holder import (ARUCO_DICTIONARIES, DEFAULT_HOLDER, HolderLayout, chart_patch_centres,
+                           chessboard_corners, marker_bits)
 from btfrig.holderconfig import holder_from_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -217,6 +218,101 @@ def test_pdf_page_at_scale(tmp_path):
     assert sorted(found) == list(range(8))
     for i, xy in found.items():
         np.testing.assert_allclose(xy, L.marker_centres[i] * 1e3, atol=0.2)
+
+
+def _svg_rects(path) -> dict:
+    """The SVG's rectangles that carry an id: id -> (x, y, width, height), page mm."""
+    ns = "{http://www.w3.org/2000/svg}"
+    return {r.get("id"): tuple(float(r.get(k)) for k in ("x", "y", "width", "height"))
+            for r in ET.parse(path).getroot().iter(ns + "rect") if r.get("id")}
+
+
+def _board_corners(img, layout, px_per_mm, origin_mm):
+    """The chessboard's inner corners found by OpenCV in a page image, insert-local mm (+y up), sorted."""
+    import cv2
+
+    n = layout.board_squares
+    o = layout.opening_size * 1e3
+    m = 5.0  # a white page border around the insert: the board may fill it
+    x0, y0 = (int(round((v - m) * px_per_mm)) for v in origin_mm)
+    k = int(round((o + 2 * m) * px_per_mm))
+    crop = np.ascontiguousarray(img[y0:y0 + k, x0:x0 + k])
+    ok, corners = cv2.findChessboardCorners(crop, (n - 1, n - 1))
+    assert ok
+    corners = cv2.cornerSubPix(crop, corners, (5, 5), (-1, -1),
+                               (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
+    c = (corners.reshape(-1, 2) + 0.5) / px_per_mm - o / 2 - m  # pixel centres: +0.5
+    xy = np.stack([c[:, 0], -c[:, 1]], 1)
+    return xy[np.lexsort((xy[:, 0].round(1), -xy[:, 1].round(1)))]
+
+
+def _board_truth(layout):
+    t = chessboard_corners(layout)[:, :2] * 1e3
+    return t[np.lexsort((t[:, 0].round(1), -t[:, 1].round(1)))]
+
+
+@pytest.mark.parametrize("holder", [None, LAB])
+def test_svg_inserts_at_the_configured_positions(tmp_path, holder):
+    """The white, chart and chessboard inserts: the opening's square each, the chart's patches where
+    btfrig.holder.chart_patch_centres puts them, the chessboard's corners (found by OpenCV in the raster)
+    where btfrig.holder.chessboard_corners does, clear of the plate and of each other, labelled."""
+    from btfrig.holderprint import INSERTS, insert_origin_mm, page_size_mm, plate_origin_mm, print_holder
+
+    L = DEFAULT_HOLDER if holder is None else holder_from_config(Config.from_dict({"holder": holder}))
+    out = print_holder(L, tmp_path / "h.svg")
+    rects = _svg_rects(out)
+    o, P = L.opening_size * 1e3, L.plate_size * 1e3
+    w, h = page_size_mm(L)
+    boxes = []
+    for name in INSERTS:
+        x, y, bw, bh = rects[f"insert-{name}"]
+        assert (bw, bh) == pytest.approx((o, o)) and (x, y) == pytest.approx(insert_origin_mm(L, name))
+        assert 0 < x and x + bw < w and 0 < y and y + bh < h
+        boxes.append((x, y, x + bw, y + bh))
+    plate = (*plate_origin_mm(L), plate_origin_mm(L)[0] + P, plate_origin_mm(L)[1] + P)
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:] + [plate]:
+            assert a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1]  # no overlap
+    ix, iy = insert_origin_mm(L, "chart")
+    a = L.chart_patch * 1e3
+    got = np.array([[rects[f"chart-patch-{k}"][0] + a / 2 - ix - o / 2, iy + o / 2 - rects[f"chart-patch-{k}"][1] - a / 2]
+                    for k in range(24)])
+    np.testing.assert_allclose(got, chart_patch_centres(L) * 1e3, atol=1e-3)
+    assert all(rects[f"chart-patch-{k}"][2:] == pytest.approx((a, a)) for k in range(24))
+    n, q = L.board_squares, L.board_square * 1e3
+    assert rects["chessboard"][2:] == pytest.approx((n * q, n * q))
+    px = 10.0
+    img = _raster_svg(out, px)
+    np.testing.assert_allclose(_board_corners(img, L, px, insert_origin_mm(L, "chessboard")), _board_truth(L),
+                               atol=0.1)
+    text = out.read_text()
+    for label in ("white reference insert", "colour chart insert", "chessboard insert"):
+        assert label in text
+    assert f"{n} x {n} squares of {q:g} mm" in text and ">24<" in text
+
+
+def test_pdf_rasterised_shows_markers_and_inserts(tmp_path):
+    """The PDF itself rasterised by PDFium (pypdfium2, where installed): the markers at their centres, the
+    chessboard's corners at their positions."""
+    pdfium = pytest.importorskip("pypdfium2")
+    from btfrig.holderprint import insert_origin_mm, plate_origin_mm, print_holder
+
+    L = holder_from_config(Config.from_dict({"holder": LAB}))
+    out = print_holder(L, tmp_path / "h.pdf")
+    px = 8.0
+    pdf = pdfium.PdfDocument(out.read_bytes())
+    try:
+        assert len(pdf) == 1
+        img = pdf[0].render(scale=px * 25.4 / 72, grayscale=True).to_numpy()
+    finally:
+        pdf.close()
+    img = np.ascontiguousarray(img.reshape(img.shape[0], img.shape[1], -1)[..., 0])
+    found = _detect(img, L, px, plate_origin_mm(L))
+    assert sorted(found) == list(range(8))
+    for i, xy in found.items():
+        np.testing.assert_allclose(xy, L.marker_centres[i] * 1e3, atol=0.2)
+    np.testing.assert_allclose(_board_corners(img, L, px, insert_origin_mm(L, "chessboard")), _board_truth(L),
+                               atol=0.2)
 
 
 def test_cli_holder_print(tmp_path, capsys):

@@ -202,7 +202,8 @@ def test_structure_frame_is_the_longest_unclipped_exposure():
     br = [(0.005, 1.0), (0.02, 1.0), (0.08, 1.0)]
     # a plate at 0.2 of the range in the 5 ms frame is 0.8 at 20 ms and clips at 80 ms: the 20 ms frame
     assert [structure_frame(0.2 * h / 0.005, b, br) for b, (h, _) in enumerate(br) if b < 2] == [False, True]
-    assert structure_frame(0.1, 0, br) is False and structure_frame(0.4, 1, br) is False  # 80 ms fits: 0.8 x 2
+    assert structure_frame(0.1, 0, br) is False  # 0.4 at 20 ms, 1.6 at 80 ms: the 20 ms frame
+    assert structure_frame(0.2, 1, br) is False  # 0.8 at 80 ms still fits: the 80 ms frame
     assert structure_frame(0.8, 2, br) is True
     assert structure_frame(0.99, 0, br) is True and structure_frame(0.99, 1, br) is False  # all clip: shortest
     assert structure_frame(float("nan"), 0, br) is True and structure_frame(float("nan"), 1, br) is False

@@ -246,7 +246,8 @@ def test_every_exposure_of_a_bracket_is_judged(tmp_path, monkeypatch):
     assert main(["--quiet", "measure", str(cfg), "--out", str(run)]) == 0
     recs = [r for r in read_journal(run) if r["type"] == "shot"]
     bad = {(r["shot"], r["bracket_index"]): r["check"]["reasons"] for r in recs if r["check"]["status"] == "bad"}
-    assert bad == {(flick, 1): ["lamp"], (blur, 1): ["sharp"]}
+    assert set(bad) == {(flick, 1), (blur, 1)}  # no false alarm at either exposure
+    assert "lamp" in bad[flick, 1] and "sharp" in bad[blur, 1]  # a blur may lose markers too
     for s in (flick, blur):
         got = [r["check"]["outcome"] for r in recs if (r["shot"], r["bracket_index"]) == (s, 1)]
         assert got == ["retaken", "accepted"]

@@ -140,3 +140,16 @@ def test_warm_up_ends_when_on_at_a_time_where_the_sum_rounds_down(make_lamp):
     st = lamp.set(True)
     assert st.wait(3.0) is True
     assert lamp.state() == "READY" and clock.now() == t_on + warmup_s
+
+
+def test_a_late_reply_is_not_read_as_the_next_querys_answer():
+    # pyserial's loop:// port echoes what is written: a line already waiting stands for the late
+    # reply of a query that timed out, the echo of the new query for the lamp's real answer.
+    lamp = Lamp("lamp", "loop://", timeout=0.5)
+    assert lamp._open()
+    try:
+        lamp._ser.write(b'0,"No error"\n')
+        time.sleep(0.05)
+        assert lamp.query("STAT:LAMP?") == "STAT:LAMP?"
+    finally:
+        lamp.close()

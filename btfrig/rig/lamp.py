@@ -67,6 +67,10 @@ class Lamp(SerialLine):
     def query(self, line: str) -> str:
         """Send a query, return its one-line reply (:class:`DeviceTimeout` if none)."""
         with self._lock:
+            # The lamp speaks only when asked, so anything already waiting is the late reply to
+            # an earlier query that timed out: read as this query's reply it would be taken for
+            # the wrong answer (a SYST:ERR? string parsed as a state or a number).
+            self._ser.reset_input_buffer()
             self._send(line)
             reply = self._readline(time.monotonic() + self.timeout)
             if reply is not None:

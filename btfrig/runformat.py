@@ -729,10 +729,17 @@ class Run:
             return 1
         return len(self.exposure.get("exposures", [None]))
 
+    def brackets_of(self, shot: int) -> int:
+        """Exposures of shot number ``shot``: its own (the ``exposure`` record's ``per_shot``, written by the
+        per-configuration exposure strategy) where it has them, else :meth:`n_brackets`."""
+        per = (self.exposure or {}).get("per_shot")
+        if isinstance(per, list) and 0 <= shot < len(per) and per[shot]:
+            return len(per[shot])
+        return self.n_brackets()
+
     def frame_keys(self) -> list[tuple[int, int]]:
         """Every planned ``(shot, bracket_index)`` in capture order."""
-        nb = self.n_brackets()
-        return [(s["shot"], b) for s in self.plan for b in range(nb)]
+        return [(s["shot"], b) for s in self.plan for b in range(self.brackets_of(s["shot"]))]
 
     def is_verified(self, shot: int, bracket_index: int = 0) -> bool:
         return (shot, bracket_index) in self._verified

@@ -61,6 +61,29 @@ def _load(config_path, *, sampling=None, seed=None, view_sampling=None, light_sa
     return Config.from_dict(data, str(cfg.path))
 
 
+def sensor_noise(cfg) -> tuple[float, float]:
+    """``(full_well_e, read_noise_e)`` of the camera for the exposure strategy: ``acquisition.exposure``'s,
+    else the simulated sensor's (``sim.sensor``), else 20000 e and 3 e."""
+    ex = cfg.section("acquisition")["exposure"]
+    sim = ((cfg.data.get("sim") or {}).get("sensor") or {})
+    fw = ex.get("full_well_e") or sim.get("full_well_e") or 20000.0
+    rn = ex.get("read_noise_e")
+    rn = rn if rn is not None else sim.get("read_noise_e", 3.0)
+    return float(fw), float(rn)
+
+
+def _strategy_times(cfg, plan) -> dict[str, float]:
+    """Predicted whole-plan seconds per exposure strategy (the dry run's lines)."""
+    from btfrig.acquisition.exposure_strategy import predicted_rig_times
+
+    cam = cfg.section("camera")
+    fw, rn = sensor_noise(cfg)
+    return predicted_rig_times(plan["shots"], cfg.section("acquisition")["exposure"], run_s=plan["predicted"]["run_s"],
+                               transfer_s=plan["transfer_s"], latency_s=float(cam.get("trigger_latency_s", 0.0)),
+                               exposure_range=tuple(cam.get("exposure_range_s", (1e-5, 60.0))), full_well_e=fw,
+                               read_noise_e=rn)
+
+
 def _dry_run(cfg, plan, *, as_json=False) -> int:
     from btfrig.acquisition.preflight import predict_registration
 
@@ -77,6 +100,9 @@ def _dry_run(cfg, plan, *, as_json=False) -> int:
                           "unreachable": [{"view": v, "light": li, "reason": why} for v, li, why in plan["unreachable"]],
                           "notes": list(plan["notes"]), "exposure_s": plan["exposures_guess"][0],
                           "transfer_s": plan["transfer_s"], "predicted_s": pred, "registration": reg,
+                          "exposure_strategy": cfg.section("acquisition")["exposure"]["strategy"],
+                          **({} if plan.get("parallel") else
+                             {"predicted_s_by_exposure_strategy": _strategy_times(cfg, plan)}),
                           **({"parallel": plan["parallel"]} if plan.get("parallel") else {})}, indent=1, default=str))
         return 0
     m = plan["measurement"]
@@ -103,6 +129,10 @@ def _dry_run(cfg, plan, *, as_json=False) -> int:
     print(f"  scheduled order      {pred['scheduled_s']:10.0f} s  {format_eta(pred['scheduled_s'])}")
     print(f"  lower bound          {pred['lower_bound_s']:10.0f} s  {format_eta(pred['lower_bound_s'])}")
     print(f"whole plan (scheduled, calibration included): {pred['run_s']:.0f} s  {format_eta(pred['run_s'])}")
+    chosen = cfg.section("acquisition")["exposure"]["strategy"]
+    print("whole plan by exposure strategy (per-configuration predicted from the geometry, before any test shot):")
+    for name, t in _strategy_times(cfg, plan).items():
+        print(f"  {name:20s} {t:10.0f} s  {format_eta(t)}{'  (this config)' if name == chosen else ''}")
     return 0
 
 
@@ -207,6 +237,7 @@ def _remove_unstarted(writer) -> None:
 def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, progress, superseded=(),
              stream=None, seed_records=()) -> int:
     from btfrig.acquisition.exposure import auto_exposure_plan
+    from btfrig.acquisition.exposure_strategy import finish_decision
     from btfrig.rig.kinematics import RigModel
 
     acq = cfg.section("acquisition")
@@ -228,14 +259,21 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
         engine = assemble.make_engine(cfg, writer, shots, rig, settle_for=settle, superseded=superseded,
                                       exposures=[] if exposure_rec is None else exposure_rec["exposures"],
                                       progress=progress, seed_records=seed_records)
-        engine.total_frames = len(shots) * max(len(engine.exposures), 1)
+        if exposure_rec is not None:  # resume: the journaled decision, per-shot exposures included
+            engine.shot_exposures = exposure_rec.get("per_shot")
+        engine.total_frames = sum(max(engine.brackets_of(s["shot"]), 1) for s in shots)
         engine.done_frames = len(done)
+        full_well_e, read_noise_e = sensor_noise(cfg)
+
+        def finish(decision, exposure_range):
+            return finish_decision(decision, shots, acq["exposure"], exposure_range=exposure_range,
+                                   full_well_e=full_well_e, read_noise_e=read_noise_e)
 
         def steps():
             if exposure_rec is None:  # one engine path: the auto-exposure is a plan like the shots'
                 yield from auto_exposure_plan(shots, acq["exposure"], run_dir=writer.run_dir, rig_model=rig_model,
-                                              camera=cfg.section("camera"))
-            yield from plan_steps(shots, len(engine.exposures), settle_s=settle, done=done,
+                                              camera=cfg.section("camera"), finish=finish)
+            yield from plan_steps(shots, engine.brackets_of, settle_s=settle, done=done,
                                   parallel_axis=rig_model.parallel_axis)
 
         if stream is not None:  # postprocessing beside the rig, in its own processes

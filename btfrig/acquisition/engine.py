@@ -177,6 +177,9 @@ class Engine:
     quality_check : callable, optional
         :class:`btfrig.acquisition.shotcheck.ShotChecker`: judges lit sample frames before they are
         journaled (module docstring); ``acq["shot_check"]["max_retakes"]`` bounds the retakes.
+    shot_exposures : list, optional
+        Per shot number, that shot's ``{"exposure_s", "gain"}`` list (None: ``exposures``), from the
+        ``exposure`` decision's ``per_shot`` (``acquisition.exposure.strategy: per-configuration``).
     subscribers : list of callable
         ``fn(name, doc)`` for every document (:meth:`subscribe`); without the journal's subscriber
         nothing is journaled.
@@ -193,6 +196,7 @@ class Engine:
     shot_check: Callable | None = None
     superseded: set = field(default_factory=set)
     quality_check: Callable | None = None
+    shot_exposures: list | None = None
     state: str = "idle"
     _prev_pos: dict | None = None
     _pending: _Pending | None = None
@@ -424,10 +428,23 @@ class Engine:
         self.test_capture(self.shots[a["shot"]], a["exposure_s"], a["gain"], a["path"])
 
     def _do_exposure(self, a):
-        """The auto-exposure's decision: journal it and take every later frame at its exposures."""
+        """The auto-exposure's decision: journal it and take every later frame at its exposures (a shot's own
+        where the decision has ``per_shot``)."""
         self._record("exposure", **a)
         self.exposures = list(a["exposures"])
-        self.total_frames = len(self.shots) * len(self.exposures)
+        self.shot_exposures = a.get("per_shot")
+        self.total_frames = sum(self.brackets_of(s["shot"]) for s in self.shots)
+
+    def exposures_of(self, shot: int) -> list:
+        """The exposures (``{"exposure_s", "gain"}``, shortest first) shot number ``shot`` is taken at."""
+        per = self.shot_exposures
+        if per is not None and 0 <= shot < len(per) and per[shot]:
+            return list(per[shot])
+        return self.exposures
+
+    def brackets_of(self, shot: int) -> int:
+        """How many exposures shot number ``shot`` takes (the plan's ``n_brackets``)."""
+        return len(self.exposures_of(shot))
 
     def test_capture(self, shot: PlanShot, exposure_s: float, gain: float, path):
         """One synchronous test frame at ``shot``'s pose (auto-exposure), with capture retries."""
@@ -493,7 +510,7 @@ class Engine:
                 self._fault(exc, shots[0]["shot"])
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc),
                                shot=shots[0]["shot"]) from exc
-        exp = self.exposures[b]
+        exp = self.exposures_of(shots[0]["shot"])[b]  # one trigger: the group's first shot's exposure
         retakes = [1 if (s["shot"], b) in self.superseded else 0 for s in shots]
         names = [self._frame_file(s["shot"], b, r) for s, r in zip(shots, retakes)]
         cams = [int(s["positions"][axis]) for s in shots]
@@ -583,7 +600,7 @@ class Engine:
             except DeviceError as exc:
                 self._fault(exc, shot["shot"])
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc), shot=shot["shot"]) from exc
-        exp = self.exposures[b]
+        exp = self.exposures_of(shot["shot"])[b]
         if not retake and (shot["shot"], b) in self.superseded:
             retake = 1  # superseded before a pause: resume retakes it
         name = self._frame_file(shot["shot"], b, retake)

@@ -323,7 +323,8 @@ def _decide(bright: list[int], dark: list[int], *, policy: dict, exposure_range,
 
 
 def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=None,
-                       camera: dict | None = None) -> Generator[Step, Any, dict]:
+                       camera: dict | None = None, finish: Callable[[dict, tuple], dict] | None = None
+                       ) -> Generator[Step, Any, dict]:
     """The auto-exposure phase of a run as a plan, executed by the engine like the shots' plan.
 
     Switches the lamp on and shoots test frames into ``RUN/exposure/``: the brightest white and chart
@@ -332,6 +333,8 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
     phase reproduces them). Its last step, ``exposure``, hands the decision to the engine (which journals
     the ``exposure`` record and takes every later frame at its exposures); the plan returns it too. With
     ``rig_model`` (RigModel) and ``camera`` (the config section) the statistics cover the sample opening only.
+    ``finish(decision, exposure_range)`` extends the decision before it is journaled (the exposure strategy,
+    :func:`btfrig.acquisition.exposure_strategy.finish_decision`: per-shot exposures).
 
     Steps (:class:`btfrig.acquisition.plan.Step`): ``set_target``, ``lamp``, ``exposure_limits`` (its result:
     the camera's ``(low_s, high_s)``), ``test_capture`` (shot: the index into ``shots``, exposure_s, gain,
@@ -371,5 +374,7 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
         decision = stop.value
     for t, f in zip(decision["tests"], files):
         t.update(f)
+    if finish is not None:
+        decision = finish(decision, tuple(rng))
     yield Step("exposure", decision)
     return decision

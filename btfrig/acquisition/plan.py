@@ -250,7 +250,7 @@ def build_shots(dirs: np.ndarray, solve: Callable, *, calibration: dict, light_d
     return PlanShots([g for g in groups if g.shots], unreachable, notes)
 
 
-def plan_steps(shots: list[PlanShot], n_brackets: int, *, settle_s: float, done=frozenset(),
+def plan_steps(shots: list[PlanShot], n_brackets: int | Callable[[int], int], *, settle_s: float, done=frozenset(),
                parallel_axis: str | None = None) -> Iterator[Step]:
     """The messages that take ``shots`` (ordered, each with its ``shot`` number).
 
@@ -258,8 +258,9 @@ def plan_steps(shots: list[PlanShot], n_brackets: int, *, settle_s: float, done=
     ----------
     shots : list of dict
         The plan record's shots, in capture order.
-    n_brackets : int
-        Exposures per shot (from the ``exposure`` decision).
+    n_brackets : int or callable
+        Exposures per shot (from the ``exposure`` decision), or ``n_brackets(shot_number) -> int`` where
+        shots differ (``acquisition.exposure.strategy: per-configuration``).
     settle_s : float or callable
         Wait after a move, seconds, or ``settle_s(prev_positions, positions) -> seconds``
         (``prev_positions`` None for the first move); no wait when a shot needs no move.
@@ -271,12 +272,13 @@ def plan_steps(shots: list[PlanShot], n_brackets: int, *, settle_s: float, done=
         ``capture_group`` then move once (every axis but this one) and take each bracket in one
         ``capture_group`` step (shots, bracket_index, axis, positions); without it they are taken one by one.
     """
+    nb = n_brackets if callable(n_brackets) else (lambda shot, n=int(n_brackets): n)
     if parallel_axis is not None and any(s.get("capture_group") is not None for s in shots):
-        yield from _group_steps(shots, n_brackets, settle_s=settle_s, done=done, axis=parallel_axis)
+        yield from _group_steps(shots, nb, settle_s=settle_s, done=done, axis=parallel_axis)
         return
     target, lamp, last_pos = object(), None, None
     for s in shots:
-        todo = [b for b in range(n_brackets) if (s["shot"], b) not in done]
+        todo = [b for b in range(nb(s["shot"])) if (s["shot"], b) not in done]
         if not todo:
             continue
         if s["target"] is not None and s["target"] != target:
@@ -296,12 +298,13 @@ def plan_steps(shots: list[PlanShot], n_brackets: int, *, settle_s: float, done=
         yield Step("checkpoint", {"shot": s["shot"]})
 
 
-def _group_steps(shots, n_brackets, *, settle_s, done, axis) -> Iterator[Step]:
+def _group_steps(shots, nb, *, settle_s, done, axis) -> Iterator[Step]:
     """:func:`plan_steps` for shots in capture groups: one move and one trigger per bracket per group."""
     pc = ParallelCapture(axis, 0, 1, 0.0)  # only its axis matters here (how groups are cut and moved)
     target, lamp, last_pos = object(), None, None
     for unit in capture_units(list(shots), pc):
-        todo = {b: [s["shot"] for s in unit if (s["shot"], b) not in done] for b in range(n_brackets)}
+        n_unit = nb(unit[0]["shot"])  # one trigger per bracket: the group's first shot's count
+        todo = {b: [s["shot"] for s in unit if (s["shot"], b) not in done] for b in range(n_unit)}
         if not any(todo.values()):
             continue
         s0 = unit[0]
@@ -319,7 +322,7 @@ def _group_steps(shots, n_brackets, *, settle_s, done, axis) -> Iterator[Step]:
             if wait > 0:
                 yield Step("settle", {"seconds": float(wait)})
             last_pos = pos
-        for b in range(n_brackets):
+        for b in range(n_unit):
             if not todo[b]:
                 continue
             if grouped:

@@ -46,6 +46,17 @@ EXPOSURE = Section({
     "test_configs": Field(int, default=2, range=(1, 8),
                           doc="test shots at this many brightest and this many darkest configurations"),
     "max_iterations": Field(int, default=6, range=(1, 20), doc="test-shot rounds per configuration"),
+    "strategy": Field(str, default="global", choices=("global", "bracket", "per-configuration"),
+                      doc="global: one set of exposures for the run (the auto-exposure's); bracket: the global "
+                          "bracket of max_brackets exposures at every shot; per-configuration: each sample shot "
+                          "exposed for its own predicted signal, bracketed where its dark end misses target_snr "
+                          "(btfrig.acquisition.exposure_strategy, docs/exposure.md)"),
+    "target_snr": Field(float, default=20.0, range=(1.0, 10000.0),
+                        doc="per-configuration: signal-to-noise ratio the dark end of each frame should reach"),
+    "full_well_e": Field(float, default=None, nullable=True, range=(100.0, 1e7),
+                         doc="electrons at the white level, base gain (null: sim.sensor's, else 20000)"),
+    "read_noise_e": Field(float, default=None, nullable=True, range=(0.0, 1000.0),
+                          doc="read noise, electrons rms (null: sim.sensor's, else 3)"),
 }, doc="Exposure policy.", check=_check_exposure)
 
 CALIBRATION = Section({

@@ -37,16 +37,20 @@ __all__ = ["FORMAT", "create_stack", "open_stack", "NormtextureStack", "finalize
            "check_stack_output", "stack_nbytes"]
 
 FORMAT = "btfrig-normtextures"
-VERSION = 3  # 2: CRC-32C on every chunk, dimension_names, empty chunks are stored; 3: the ``missing`` table
+VERSION = 4  # 2: CRC-32C on every chunk, dimension_names, empty chunks are stored; 3: the ``missing`` table;
+#             4: the per-texel ``noise`` array (a stack created without one stays version 3)
+#: the version of a stack without the ``noise`` array (and of an older stack given its ``missing`` table)
+VERSION_WITHOUT_NOISE = 3
 COLOUR_SPACES = ("linear sRGB (D65)", "CIE XYZ")
 ARRAYS = ("normtex", "valid", "shot_ok", "view_dir", "light_dir", "nominal_view_dir", "nominal_light_dir")
 #: arrays added by a format version (older stacks lack them; readers compute what they hold)
-ARRAYS_SINCE = {"missing": 3}
+ARRAYS_SINCE = {"missing": 3, "noise": 4}
 #: xarray's names for each array's axes
-DIMS = {"normtex": ("view", "light", "y", "x", "channel"), "valid": ("view", "light", "y", "x"),
+DIMS = {"normtex": ("view", "light", "y", "x", "channel"), "noise": ("view", "light", "y", "x", "channel"),
+        "valid": ("view", "light", "y", "x"),
         "shot_ok": ("view", "light"), "missing": ("view", "light"), "view_dir": ("view", "light", "xyz"), "light_dir": ("view", "light", "xyz"),
         "nominal_view_dir": ("view", "xyz"), "nominal_light_dir": ("light", "xyz")}
-DTYPES = {"normtex": ("float16", "float32"), "valid": ("bool",), "shot_ok": ("bool",), "missing": ("bool",),
+DTYPES = {"normtex": ("float16", "float32"), "noise": ("float16",), "valid": ("bool",), "shot_ok": ("bool",), "missing": ("bool",),
           "view_dir": ("float64",), "light_dir": ("float64",), "nominal_view_dir": ("float64",),
           "nominal_light_dir": ("float64",)}
 # an all-zero shot is stored, so a missing chunk means damage
@@ -108,7 +112,7 @@ class NormtextureStack:
     def __getattr__(self, name):
         if name.startswith("_"):
             raise AttributeError(name)
-        if name in ("normtex", "valid", "shot_ok", "view_dir", "light_dir", "missing"):
+        if name in ("normtex", "valid", "shot_ok", "view_dir", "light_dir", "missing", "noise"):
             return self._arr(name)
         if name in ("nominal_view_dir", "nominal_light_dir"):
             return self._read(name, Ellipsis, "its nominal directions")
@@ -152,6 +156,20 @@ class NormtextureStack:
         except Exception as exc:  # noqa: BLE001 - damaged metadata
             raise FileFormatError(f"{self.path}: array {name!r} has a damaged chunk key encoding ({exc})") from None
         return self.path / name / key
+
+    @property
+    def has_noise(self) -> bool:
+        """Whether the stack carries the per-texel ``noise`` array (format 4): sigma of every texel of
+        ``normtex`` in its units (reflectance factor), float16 (V, L, H, W, 3); NaN where no estimate was
+        written, 0 where the texel is invalid."""
+        arrays = self.__dict__.get("_arrays", {})
+        if "noise" in arrays:
+            return True
+        try:
+            self._arr("noise")
+            return True
+        except KeyError:
+            return False
 
     def shot_ok_mask(self) -> np.ndarray:
         """``shot_ok`` (V, L) as a verified read (read once by a read-only handle)."""
@@ -253,7 +271,7 @@ class NormtextureStack:
             if x.dtype.kind == "f" and not np.all(np.isfinite(x)):
                 raise FileFormatError(f"{self.path}: array {name!r} has NaN/Inf directions")
 
-    def write_shot_chunks(self, v: int, l: int | slice, texture, valid=None) -> None:
+    def write_shot_chunks(self, v: int, l: int | slice, texture, valid=None, noise=None) -> None:
         """Write the chunks that belong to shot (v, l) alone: its normtexture and its validity mask.
 
         The one chunk writer of the stack: postprocessing's workers, the batch's shot tasks,
@@ -273,26 +291,34 @@ class NormtextureStack:
             Reflectance factors, any float dtype; stored in the stack's dtype.
         valid : array (H, W) bool (or (n, H, W)), optional
             Default: every texel valid.
+        noise : array like ``texture``, optional
+            The per-texel sigma (a stack created with ``noise=True``); stored as float16 (clipped to its range).
 
         Raises
         ------
         ValueError
-            ``texture`` has a NaN or infinite texel (nothing is written).
+            ``texture`` has a NaN or infinite texel (nothing is written), or ``noise`` is given to a
+            stack without the array.
         """
         texture = np.asarray(texture)
         if not np.all(np.isfinite(texture)):
             raise ValueError(f"{self.path}: shot (view {v}, light {l}) has NaN/Inf texels")
         self.normtex[v, l] = texture.astype(self.normtex.dtype)
         self.valid[v, l] = np.ones(texture.shape[:-1], bool) if valid is None else np.asarray(valid, bool)
+        if noise is not None:
+            if not self.has_noise:
+                raise ValueError(f"{self.path}: the stack has no noise array (create it with noise=True)")
+            n = np.clip(np.nan_to_num(np.asarray(noise, np.float32), nan=np.inf), 0, 65504.0)
+            self.noise[v, l] = n.astype(np.float16)
 
     def write_shot(self, v: int, l: int, texture, valid=None, *, view_dir=None, light_dir=None,
-                   ok: bool = True) -> None:
-        """Write one shot's normtexture (H, W, 3), its validity mask and its actual directions.
+                   ok: bool = True, noise=None) -> None:
+        """Write one shot's normtexture (H, W, 3), its validity mask, its noise (optional) and its actual directions.
 
         For a single writer (the simulator's ground truth, tests): the shot's chunks go through
         :meth:`write_shot_chunks`, then its entries of the shared tables are set.
         """
-        self.write_shot_chunks(v, l, texture, valid)
+        self.write_shot_chunks(v, l, texture, valid, noise)
         if view_dir is not None:
             self.view_dir[v, l] = view_dir
         if light_dir is not None:
@@ -352,8 +378,10 @@ def check_stack_output(path) -> bool:
 
 def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int | tuple,
                  dtype="float32", colour_space: str = "linear sRGB (D65)", pixels_per_mm: float,
-                 provenance: dict | None = None, overwrite: bool = False) -> NormtextureStack:
+                 provenance: dict | None = None, overwrite: bool = False, noise: bool = False) -> NormtextureStack:
     """Create an empty stack. Directions are sample-local unit vectors (V, 3) and (L, 3).
+
+    ``noise``: also the per-texel ``noise`` array (sigma, float16, chunked like ``normtex``; format 4).
 
     ``resolution`` is the texture side in texels (or ``(H, W)``). Shots start as not
     ok and directions start as the nominal ones, so an unwritten shot is never mistaken
@@ -380,6 +408,9 @@ def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int |
                    dimension_names=DIMS["normtex"], **c)
     g.create_array("valid", shape=(V, L, h, w), chunks=(1, 1, h, w), dtype=bool, fill_value=False,
                    dimension_names=DIMS["valid"], **c)
+    if noise:
+        g.create_array("noise", shape=(V, L, h, w, 3), chunks=(1, 1, h, w, 3), dtype=np.float16,
+                       fill_value=float("nan"), dimension_names=DIMS["noise"], **c)
     shot_ok = g.create_array("shot_ok", shape=(V, L), chunks=(V, L), dtype=bool, fill_value=False,
                              dimension_names=DIMS["shot_ok"], **c)
     dirs = {name: g.create_array(name, shape=(V, L, 3), chunks=(1, L, 3), dtype=np.float64,
@@ -391,7 +422,7 @@ def create_stack(path, *, nominal_view_dir, nominal_light_dir, resolution: int |
     g.create_array("nominal_view_dir", data=vd, dimension_names=DIMS["nominal_view_dir"], **c)
     g.create_array("nominal_light_dir", data=ld, dimension_names=DIMS["nominal_light_dir"], **c)
     g.attrs.update({
-        "format": FORMAT, "version": VERSION, "colour_space": colour_space,
+        "format": FORMAT, "version": VERSION if noise else VERSION_WITHOUT_NOISE, "colour_space": colour_space,
         "units": "reflectance factor", "pixels_per_mm": float(pixels_per_mm),
         "size_mm": [w / pixels_per_mm, h / pixels_per_mm],
         "provenance": json.loads(json.dumps(provenance or {})),
@@ -425,7 +456,7 @@ def finalize_stack(stack: NormtextureStack, *, missing=None, **extra_attrs) -> N
     if not stack.has_missing_table():
         _create_missing(stack.group)
         stack.__dict__.get("_arrays", {}).pop("missing", None)
-        stack.group.attrs["version"] = VERSION
+        stack.group.attrs["version"] = VERSION_WITHOUT_NOISE
     stack.missing[...] = missing
     stack.group.attrs.update({**json.loads(json.dumps(extra_attrs)), "n_missing_slots": int(missing.sum()),
                               "complete": True})
@@ -510,7 +541,9 @@ def _open_stack(path: Path, mode: Literal["r", "r+"], require_complete: bool) ->
             raise FileFormatError(f"{path}: {name} has shape {tuple(arrays[name].shape)}, expected {shp}")
     if c != 3:
         raise FileFormatError(f"{path}: normtex has {c} channels, expected 3")
-    for name in ("normtex", "valid"):
+    if "noise" in arrays and tuple(arrays["noise"].shape) != shape:
+        raise FileFormatError(f"{path}: noise has shape {tuple(arrays['noise'].shape)}, expected {shape}")
+    for name in ("normtex", "valid") + (("noise",) if "noise" in arrays else ()):
         if tuple(arrays[name].chunks[2:]) != shape[2:len(arrays[name].shape)] or arrays[name].chunks[:2] != (1, 1):
             raise FileFormatError(f"{path}: {name} is not chunked one shot per chunk ({arrays[name].chunks})")
     if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= VERSION:

@@ -164,6 +164,7 @@ def _postprocess_runs(client, states, processor, progress_stream):
             else:
                 create_stack(partial, nominal_view_dir=vd, nominal_light_dir=ld, resolution=grid["resolution"],
                              pixels_per_mm=grid["pixels_per_mm"], colour_space=grid["colour_space"],
+                             noise=bool(grid.get("noise", False)),
                              provenance={"run": str(run.path), "run_id": run.start.get("run_id"),
                                          "processor": getattr(processor, "name", type(processor).__name__)})
             calib_f = client.scatter(calib, broadcast=False)

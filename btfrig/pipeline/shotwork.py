@@ -135,7 +135,8 @@ def run_shot(processor, run_dir, shot, calib, stack_path, work_dir) -> dict:
     tex = np.asarray(res.texture, np.float32)
     if not np.all(np.isfinite(tex)):  # name the run's shot, not only the stack's slots
         raise ValueError(f"{run_dir}: shot {shot['shot']} (view {v}, light {l}) has NaN/Inf texels")
-    st.write_shot_chunks(v, l, tex, res.valid)
+    noise = getattr(res, "noise", None)
+    st.write_shot_chunks(v, l, tex, res.valid, noise if st.has_noise else None)
     back_t, back_m = np.asarray(st.normtex[v, l]), np.asarray(st.valid[v, l])  # hash what is on disk
     marker = {"shot": int(shot["shot"]), "view_index": v, "light_index": l, "ok": bool(res.ok),
               "view_dir": np.asarray(res.view_dir, float).tolist(),

@@ -180,9 +180,13 @@ def _work(shot: dict, cal_path: str, token: str):
     from btfrig.stackformat import open_stack
 
     cal = _load_calibration(cal_path, token)
-    tex, valid, vd, ld, ok, info = process_sample_shot(shot, cal, resolution=int(cal.settings["resolution"]))
+    want = {} if cal.settings.get("noise", True) else None
+    tex, valid, vd, ld, ok, info = process_sample_shot(shot, cal, resolution=int(cal.settings["resolution"]),
+                                                       noise_out=want)
     v, l = int(shot["view_index"]), int(shot["light_index"])
-    open_stack(_W["partial"], mode="r+").write_shot_chunks(v, l, tex, valid)  # refuses NaN/Inf texels
+    st = open_stack(_W["partial"], mode="r+")
+    noise = None if want is None or not st.has_noise else want.get("noise", np.zeros_like(tex))
+    st.write_shot_chunks(v, l, tex, valid, noise)  # refuses NaN/Inf texels
     return v, l, np.asarray(vd, float).tolist(), np.asarray(ld, float).tolist(), bool(ok), info
 
 
@@ -211,7 +215,7 @@ class _State:
             self.dir.mkdir()
             create_stack(self.stack_path, nominal_view_dir=vd, nominal_light_dir=ld, resolution=res,
                          dtype=settings["dtype"], pixels_per_mm=res / (run.holder.opening_size * 1000),
-                         colour_space="linear sRGB (D65)",
+                         colour_space="linear sRGB (D65)", noise=bool(settings.get("noise", True)),
                          provenance={"run": str(run.path), "run_id": run.start.get("run_id"),
                                      "software": "btfrig.postprocess"})
             atomic_write_bytes(self.dir / "state.json", json.dumps(want).encode())

@@ -43,6 +43,9 @@ class Calibration:
     #: ``frame_record -> (R, t) | None``: the expected sample-to-camera pose from the commanded one
     #: (see :func:`btfrig.postprocess.shots.measure_shot`); None: markers only.
     pose_prior: object = None
+    #: The sensor's noise model (:func:`btfrig.postprocess.noise.sensor_noise` of the run's config): the
+    #: per-texel noise estimate of the stack's ``noise`` array.
+    noise: object = None
 
 
 def group_shots(run, role=None) -> list[dict]:
@@ -158,6 +161,9 @@ def prepare_calibration(run, *, settings: dict, out_dir=None, layout: HolderLayo
     summary: dict = {"flags": flags}
     cal = Calibration(settings=settings, summary=summary, layout=layout, pose_prior=pose_prior)
     cal.darks = _darks(run, flags)
+    from btfrig.postprocess.noise import sensor_noise
+
+    cal.noise = sensor_noise(cfg)
     cal.camera = _camera(run, cfg, out_dir, flags, summary, layout)
     # whites: registered at a low resolution; the pose check is skipped (calibration targets
     # are taken at poses the sampling does not contain) but residual limits still apply

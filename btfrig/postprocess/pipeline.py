@@ -49,10 +49,13 @@ def resolve_settings(config_data: dict | None = None, **overrides) -> dict:
     return s
 
 
-def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None):
+def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_out: dict | None = None):
     """One sample shot to a finished normtexture: ``(texture, valid, view_dir, light_dir, ok, info)``.
 
-    ``layout`` defaults to the calibration's holder (``cal.layout``: the run's own).
+    ``layout`` defaults to the calibration's holder (``cal.layout``: the run's own). ``noise_out``: a dict
+    that receives ``"noise"``, the texture's per-texel sigma (R, R, 3) float32 in its reflectance units
+    (:mod:`btfrig.postprocess.noise`, from the calibration's sensor model ``cal.noise``; 0 where the texel
+    is invalid); nothing for a flagged shot or a calibration without a sensor model.
 
     A flagged shot comes back with ``ok`` False, zeros, no valid texel, the nominal
     directions and ``info["reason"]``.
@@ -63,16 +66,25 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None):
     if layout is None:
         layout = getattr(cal, "layout", DEFAULT_HOLDER)
     try:
+        sensor = getattr(cal, "noise", None) if noise_out is not None else None
         m = measure_shot(frames, resolution=resolution, settings=s, darks=cal.darks, camera=cal.camera,
-                         layout=layout, pose_prior=getattr(cal, "pose_prior", None))
+                         layout=layout, pose_prior=getattr(cal, "pose_prior", None), noise=sensor)
         t0 = time.perf_counter()
         E, how = cal.white.lookup(nv, nl, resolution=resolution)
         tex = m.texture / E
         if cal.colour is not None:
             tex = cal.colour.apply(tex)
-        tex, valid = edge_blend(tex, m.valid, width=int(s["edge_blend_texels"]))
+        width = int(s["edge_blend_texels"])
+        tex, valid = edge_blend(tex, m.valid, width=width)
         valid = valid & ~nonfinite_pixels(tex)
         tex = np.where(valid[..., None], tex, 0.0).astype(np.float32)
+        if m.variance is not None and noise_out is not None:
+            from btfrig.postprocess.noise import reflectance_sigma
+
+            sig = reflectance_sigma(m.texture, m.variance, E, cal.colour)
+            if width > 0:  # the blend mixes two texels: their variances add (squared weights overestimated)
+                sig = np.sqrt(np.clip(edge_blend(sig * sig, None, width=width)[0], 0, None))
+            noise_out["noise"] = np.where(valid[..., None], np.nan_to_num(sig), 0.0).astype(np.float32)
         m.info["timing_s"]["calibrate"] = round(time.perf_counter() - t0, 4)
         m.info.update(white_rule=how, valid_fraction=round(float(valid.mean()), 6))
         return tex, valid, m.view_dir, m.light_dir, True, m.info
@@ -104,13 +116,16 @@ class ShotProcessor:
     def grid(self, run_dir, calib) -> dict:
         r = int(calib.settings["resolution"])
         return {"resolution": (r, r), "pixels_per_mm": r / (calib.layout.opening_size * 1000),
-                "colour_space": "linear sRGB (D65)"}
+                "colour_space": "linear sRGB (D65)", "noise": bool(calib.settings.get("noise", True))}
 
     def process_shot(self, run_dir, shot, calib):
         from btfrig.postprocess.result import ShotResult
 
-        tex, valid, vd, ld, ok, info = process_sample_shot(shot, calib, resolution=int(calib.settings["resolution"]))
-        return ShotResult(tex, valid, vd, ld, ok=ok, info=info)
+        want = {} if calib.settings.get("noise", True) else None
+        tex, valid, vd, ld, ok, info = process_sample_shot(shot, calib, resolution=int(calib.settings["resolution"]),
+                                                           noise_out=want)
+        noise = None if want is None else want.get("noise", np.zeros_like(tex))
+        return ShotResult(tex, valid, vd, ld, ok=ok, info=info, noise=noise)
 
 
 def summary_path(stack_path) -> Path:
@@ -186,15 +201,17 @@ def _disk_full(exc: BaseException) -> bool:
     return False
 
 
-def _write_chunk(stack_path, v, l, tex, valid):
+def _write_chunk(stack_path, v, l, tex, valid, noise=None):
     from btfrig.stackformat import open_stack
 
-    open_stack(stack_path, mode="r+").write_shot_chunks(v, l, tex, valid)
+    open_stack(stack_path, mode="r+").write_shot_chunks(v, l, tex, valid, noise)
 
 
 def _task(shot, cal, resolution, stack_path):
-    tex, valid, vd, ld, ok, info = process_sample_shot(shot, cal, resolution=resolution)
-    _write_chunk(stack_path, int(shot["view_index"]), int(shot["light_index"]), tex, valid)
+    want = {} if cal.settings.get("noise", True) else None
+    tex, valid, vd, ld, ok, info = process_sample_shot(shot, cal, resolution=resolution, noise_out=want)
+    noise = None if want is None else want.get("noise", np.zeros_like(tex))
+    _write_chunk(stack_path, int(shot["view_index"]), int(shot["light_index"]), tex, valid, noise)
     return int(shot["view_index"]), int(shot["light_index"]), vd, ld, ok, info, (tex if shot.get("_preview") else None)
 
 
@@ -311,9 +328,10 @@ def _write_stack(run, out, partial, settings, res, vd, ld, previews, progress_st
     t_cal = time.perf_counter() - t_start
     stack = create_stack(partial, nominal_view_dir=vd, nominal_light_dir=ld, resolution=res,
                          dtype=settings["dtype"], pixels_per_mm=res / (cal.layout.opening_size * 1000),
-                         colour_space="linear sRGB (D65)",
+                         colour_space="linear sRGB (D65)", noise=bool(settings.get("noise", True)),
                          provenance={"run": str(run.path), "run_id": run.start.get("run_id"),
-                                     "software": "btfrig.postprocess", "colour_calibrated": cal.colour is not None})
+                                     "software": "btfrig.postprocess", "colour_calibrated": cal.colour is not None,
+                                     **({"sensor_noise": cal.noise.to_record()} if cal.noise is not None else {})})
     shots = [s for s in group_shots(run, "sample") if s.get("view_index") is not None]
     flags = list(cal.summary["flags"])
     flags += [{"file": f, "role": "?", "reason": "file missing or failed its sha256 check"}

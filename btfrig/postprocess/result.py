@@ -25,7 +25,8 @@ __all__ = ["ShotResult", "ShotProcessorProtocol"]
 class ShotResult:
     """One processed shot. ``texture`` (H, W, 3) float32 reflectance factor, ``valid`` (H, W) bool,
     actual sample-local ``view_dir``/``light_dir`` (3,), ``ok`` False for a flagged shot,
-    ``info`` JSON-able per-shot diagnostics (e.g. registration residual)."""
+    ``info`` JSON-able per-shot diagnostics (e.g. registration residual), ``noise`` (H, W, 3) float32 the
+    per-texel sigma in the texture's units (:mod:`btfrig.postprocess.noise`) or None."""
 
     texture: np.ndarray
     valid: np.ndarray
@@ -33,6 +34,7 @@ class ShotResult:
     light_dir: np.ndarray
     ok: bool = True
     info: dict | None = None
+    noise: np.ndarray | None = None
 
 
 class ShotProcessorProtocol(Protocol):

@@ -51,6 +51,8 @@ POSTPROCESS = Section({
     "pose_prior_sigma_deg": Field(float, default=D["pose_prior_sigma_deg"], range=(0.0, 45.0), above=0.0,
                                   doc="how far the commanded pose may be off (deg, the rig's positioning error): "
                                       "the fit's search range and the prior's stated uncertainty"),
+    "noise": Field(bool, default=D["noise"],
+                   doc="write the per-texel noise estimate (the stack's noise array, btfrig.postprocess.noise)"),
 }, doc="Postprocessing: raw shots to registered, colour-calibrated normtextures.")
 
 register_section("postprocess", POSTPROCESS)

@@ -69,6 +69,7 @@ DEFAULT_SETTINGS = {
     "shot_path": "region",
     "pose_fit_above_deg": 65.0,
     "pose_prior_sigma_deg": 0.3,
+    "noise": True,
 }
 
 
@@ -87,10 +88,13 @@ class Measured:
     light_dir: np.ndarray
     info: dict = field(default_factory=dict)
     registration: object = None
+    #: (R, R, 3) float32 variance of ``texture``, (DN/s)^2 (:mod:`btfrig.postprocess.noise`); None unless asked
+    variance: np.ndarray | None = None
 
 
 def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None = None, camera=None,
-                 layout=DEFAULT_HOLDER, check_pose: bool = True, registration=None, pose_prior=None) -> Measured:
+                 layout=DEFAULT_HOLDER, check_pose: bool = True, registration=None, pose_prior=None,
+                 noise=None) -> Measured:
     """Decode, merge, register and resample one shot.
 
     Parameters
@@ -115,6 +119,9 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
         cannot be decoded, or a view steeper than ``pose_fit_above_deg``, is registered by the
         prior refined by a model fit of the marker images (:mod:`btfrig.postprocess.posefit`);
         ``info["registration_method"]`` says which.
+    noise : btfrig.postprocess.noise.SensorNoise, optional
+        Also estimate the texture's variance (``Measured.variance``, :mod:`btfrig.postprocess.noise`;
+        timing key ``noise``).
 
     Raises
     ------
@@ -123,7 +130,7 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
     if settings.get("shot_path", "region") == "region" and settings["demosaic"] == "bilinear":
         return _measure_region(frames, resolution=resolution, settings=settings, darks=darks, camera=camera,
                                layout=layout, check_pose=check_pose, registration=registration,
-                               pose_prior=pose_prior)
+                               pose_prior=pose_prior, noise=noise)
     t0 = time.perf_counter()
     imgs, sats, exps, gains = [], [], [], []
     full = None
@@ -165,11 +172,32 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
     t4 = time.perf_counter()
     info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t2 - t1, 4), "register": round(t3 - t2, 4),
                         "resample": round(t4 - t3, 4)}
-    return Measured(tex, valid, view_dir, light_dir, info, reg)
+    var = None
+    if noise is not None:
+        from btfrig.postprocess.raw import demosaic_bilinear, read_bayer as _rb
+
+        channels = _rb(sorted(frames, key=lambda r: r.get("bracket_index", 0))[0]["path"]).channels(
+            0, 0, rad.shape[0], rad.shape[1])
+        var = _texture_variance(tex, frames, noise=noise, full_scale=full, settings=settings, dark=bool(darks),
+                                demosaic=lambda z: demosaic_bilinear(z, channels), shape=rad.shape[:2],
+                                resample=lambda rgb: rectify(rgb, reg, resolution=resolution, layout=layout,
+                                                             max_samples=settings["max_samples"])[0])
+        info["timing_s"]["noise"] = round(time.perf_counter() - t4, 4)
+    return Measured(tex, valid, view_dir, light_dir, info, reg, var)
+
+
+def _texture_variance(tex, frames, *, noise, full_scale, settings, dark, demosaic, resample, shape):
+    """Variance of a radiance texture, (DN/s)^2 (:mod:`btfrig.postprocess.noise`)."""
+    from btfrig.postprocess.noise import merged_variance, spatial_gain
+
+    exposures = [(float(fr.get("exposure_s") or 1.0), float(fr.get("gain") or 1.0)) for fr in frames]
+    v = merged_variance(tex, exposures, noise=noise, full_scale=full_scale, noise_floor=settings["noise_floor"],
+                        dark_subtracted=dark)
+    return v * spatial_gain(demosaic, resample, shape)
 
 
 def _measure_region(frames, *, resolution, settings, darks, camera, layout, check_pose, registration,
-                    pose_prior=None) -> Measured:
+                    pose_prior=None, noise=None) -> Measured:
     """The region path (module docstring); same results and flags as the full-frame path.
 
     Timing keys as the full-frame path: ``decode`` reads the photosites, ``register`` is
@@ -202,9 +230,9 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
             resolution=resolution, settings=settings, layout=layout, camera=camera, check_pose=check_pose,
             pose_prior=pose_prior)
     t2 = time.perf_counter()
+    window = opening_window(reg, frame_size=bracket.size, layout=layout)
     try:
-        rad, pix_valid, sat_all, origin = bracket.radiance(*opening_window(reg, frame_size=bracket.size,
-                                                                           layout=layout))
+        rad, pix_valid, sat_all, origin = bracket.radiance(*window)
     except ValueError as exc:
         raise ShotFlag(f"registration: the opening is outside the frame ({exc})") from None
     info["saturated_fraction"] = round(float(np.mean(sat_all)), 6)
@@ -214,7 +242,37 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
     t4 = time.perf_counter()
     info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t3 - t2, 4), "register": round(t2 - t1, 4),
                         "resample": round(t4 - t3, 4)}
-    return Measured(tex, valid, view_dir, light_dir, info, reg)
+    var = None
+    if noise is not None:
+        var = _texture_variance(tex, frames, noise=noise, full_scale=bracket.full_scale, settings=settings,
+                                dark=bool(darks), **_region_steps(bracket, window, reg, resolution=resolution,
+                                                                  layout=layout, settings=settings, origin=origin))
+        info["timing_s"]["noise"] = round(time.perf_counter() - t4, 4)
+    return Measured(tex, valid, view_dir, light_dir, info, reg, var)
+
+
+def _region_steps(bracket, window, reg, *, resolution, layout, settings, origin) -> dict:
+    """The region path's demosaic of the opening's window and its resampling, as linear maps of a photosite box."""
+    from btfrig.postprocess.raw import demosaic_bilinear
+    from btfrig.postprocess.region import _demosaic_interior
+
+    (hx0, hy0, hx1, hy1), inner, _ = bracket._window(*window)
+    W, H = bracket.size
+    bayer = bracket.exposures[0].bayer
+    if hx0 == 0 or hy0 == 0 or hx1 == W or hy1 == H:  # as Bracket.radiance: the edge's reflection
+        ch = bayer.channels(hy0, hx0, hy1 - hy0, hx1 - hx0)
+
+        def demosaic(z):
+            return demosaic_bilinear(z, ch)[inner]
+    else:
+        def demosaic(z):
+            return _demosaic_interior(z, bayer.tile, hy0, hx0, inner)
+
+    def resample(rgb):
+        return rectify(rgb, reg, resolution=resolution, layout=layout, max_samples=settings["max_samples"],
+                       origin=origin, frame_size=bracket.size)[0]
+
+    return {"demosaic": demosaic, "resample": resample, "shape": (hy1 - hy0, hx1 - hx0)}
 
 
 def bracket_markers(bracket, *, layout=DEFAULT_HOLDER) -> dict:

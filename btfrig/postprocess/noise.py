@@ -1,0 +1,152 @@
+"""Per-texel noise estimate: the sensor model propagated through HDR merge, demosaic, resampling and calibration.
+
+A normtexture texel is a linear function of the photosites of each exposure of its shot (dark
+subtraction, bilinear demosaic, the HDR merge's selection of exposures, the resampling's
+weights), followed by the white division and the colour correction. Its variance is therefore
+
+    var(texel_c) = G_c * v_c
+
+with ``v_c`` the variance of one merged photosite of channel ``c`` at the texel's signal and ``G_c``
+the sum of the squared weights of the photosites in the texel (the *spatial gain*):
+
+* ``v_c`` (:func:`merged_variance`), in (DN / s)^2 at unit gain, from the sensor model of the run's
+  config (:func:`sensor_noise`; the simulator's :mod:`btfrig.sim.sensor` law): each exposure ``i``
+  (``s_i = t_i g_i``) the merge uses at that signal contributes shot noise ``g_i c x_i``, read noise
+  ``(g_i c sigma_r)^2``, dark-current shot noise, the subtracted dark frame's read noise (where the
+  run has darks) and 1/12 DN^2 of quantization, with ``x_i = R s_i`` the texel's signal in DN and
+  ``c`` DN per electron; the merge ``R = sum x_i / sum s_i`` (:func:`btfrig.postprocess.hdr.merge_exposures`)
+  divides the sum of those by ``(sum s_i)^2``. The exposures used are those whose signal is above
+  the merge's noise floor and below 98 % of the range (the merge's per-photosite test, judged on the
+  texel's mean; where none is, the longest exposure, as the merge does).
+* ``G_c`` (:func:`spatial_gain`): a unit-variance white-noise image of photosites pushed through the
+  same demosaic and the same resampling as the shot, squared, and smoothed over ``smooth_texels``
+  (its expectation is exactly ``G_c``; the smoothing averages its chi-square scatter).
+* the white division scales by ``1 / E_c``; the colour correction (a matrix over expanded terms) is
+  linearized at the texel (:func:`reflectance_sigma`: one finite difference per channel, of one sigma).
+
+Left out: the white reference's own noise (it is measured at ``white_resolution``, many pixels per
+texel, and its error is common to every shot of a view: a bias, not noise), registration error,
+and the correlation of neighbouring texels (the estimate is per texel).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["SensorNoise", "sensor_noise", "merged_variance", "spatial_gain", "reflectance_sigma"]
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """The sensor's noise model: DN per electron at gain 1, read noise and dark current (electrons)."""
+
+    dn_per_e: float
+    read_noise_e: float
+    dark_current_e_per_s: float = 0.0
+
+    def to_record(self) -> dict:
+        return {"dn_per_e": self.dn_per_e, "read_noise_e": self.read_noise_e,
+                "dark_current_e_per_s": self.dark_current_e_per_s}
+
+
+def sensor_noise(config_data: dict | None) -> SensorNoise:
+    """The run's sensor noise model from its config (plain data).
+
+    Levels from ``camera.sensor`` (``black_level``, ``white_level``, ``bit_depth``), else ``sim.sensor``;
+    full well and read noise from ``acquisition.exposure`` (``full_well_e``, ``read_noise_e``) where set,
+    else ``sim.sensor``, else 20000 e and 3 e (the simulator's defaults); dark current from
+    ``sim.sensor.dark_current_e_per_s`` (0: the simulator has none).
+    """
+    data = config_data or {}
+    sim = (data.get("sim") or {}).get("sensor") or {}
+    cam = (data.get("camera") or {}).get("sensor") or {}
+    ex = ((data.get("acquisition") or {}).get("exposure") or {})
+    bits = int(cam.get("bit_depth", sim.get("bits", 12)))
+    black = float(cam.get("black_level", sim.get("black_level", 256)))
+    white = float(cam.get("white_level") or sim.get("white_level") or 2 ** bits - 1)
+    full_well = float(ex.get("full_well_e") or sim.get("full_well_e") or 20000.0)
+    read = ex.get("read_noise_e")
+    read = float(read if read is not None else sim.get("read_noise_e", 3.0))
+    return SensorNoise((white - black) / full_well, read, float(sim.get("dark_current_e_per_s", 0.0)))
+
+
+def merged_variance(rad, exposures, *, noise: SensorNoise, full_scale: float, noise_floor: float,
+                    dark_subtracted: bool = False) -> np.ndarray:
+    """Variance ((DN/s)^2 at unit gain, float32, shape of ``rad``) of one merged photosite at radiance ``rad``.
+
+    Parameters
+    ----------
+    rad : ndarray (..., 3) float
+        Merged radiance, DN/s at unit gain (the texture before the white division).
+    exposures : sequence of (exposure_s, gain)
+        The shot's bracket.
+    noise : SensorNoise
+    full_scale : float
+        ``white - black``, DN.
+    noise_floor : float
+        The merge's floor, a fraction of ``full_scale`` (``postprocess.noise_floor``).
+    dark_subtracted : bool
+        A dark frame (one frame's read noise) was subtracted from every exposure.
+    """
+    r = np.clip(np.asarray(rad, np.float32), 0.0, None)
+    peak = r.max(axis=-1)
+    num = np.zeros(r.shape, np.float32)
+    den = np.zeros(peak.shape, np.float32)
+    last = None
+    for t, g in sorted(exposures, key=lambda e: float(e[0]) * float(e[1])):
+        s = float(t) * float(g)
+        k = float(g) * noise.dn_per_e  # DN per electron at this gain
+        const = k * k * (noise.read_noise_e ** 2 * (2.0 if dark_subtracted else 1.0)
+                         + noise.dark_current_e_per_s * float(t)) + 1.0 / 12.0
+        var_x = np.float32(k * s) * r + np.float32(const)  # DN^2 of x = R s
+        used = (peak * np.float32(s) >= noise_floor * full_scale) & (peak * np.float32(s) < 0.98 * full_scale)
+        num += used[..., None] * var_x
+        den += used * np.float32(s)
+        last = (var_x, s)
+    assert last is not None, "merged_variance: no exposure"
+    out = np.empty(r.shape, np.float32)
+    pos = den > 0
+    np.divide(num, (den * den)[..., None], out=out, where=pos[..., None])
+    if not pos.all():  # the merge takes the longest exposure where none is above the floor
+        out[~pos] = last[0][~pos] / np.float32(last[1] ** 2)
+    return out
+
+
+def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: float = 3.0) -> np.ndarray:
+    """``G_c`` (R, R, 3) float32: the sum of the squared photosite weights of each texel.
+
+    ``demosaic(cfa (H, W) float32) -> (h, w, 3)`` and ``resample(rgb) -> (R, R, 3)`` are the shot's own
+    (linear) steps; ``shape`` is the photosite box the demosaic reads. The expectation of the squared
+    response to unit white noise is ``G_c``; a Gaussian of ``smooth_texels`` averages its scatter.
+    """
+    import cv2
+
+    z = np.random.default_rng(seed).standard_normal(shape, dtype=np.float32)
+    tex = np.asarray(resample(demosaic(z)), np.float32)
+    g = tex * tex
+    if smooth_texels > 0:
+        g = cv2.GaussianBlur(g, (0, 0), float(smooth_texels), borderType=cv2.BORDER_REFLECT)
+    return g
+
+
+def reflectance_sigma(texture_rad, variance, E, colour=None) -> np.ndarray:
+    """Sigma (R, R, 3) float32 of the reflectance ``colour(texture_rad / E)`` given ``variance`` of ``texture_rad``.
+
+    The colour correction (``colour.apply``) is linearized at each texel by one finite difference of one
+    sigma per camera channel (channels are independent: each comes from its own photosites).
+    """
+    E = np.asarray(E, np.float32)
+    sig = np.sqrt(np.clip(np.asarray(variance, np.float32), 0.0, None)) / E
+    if colour is None:
+        return sig.astype(np.float32)
+    t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32)
+    base = colour.apply(t0)
+    var = np.zeros(base.shape, np.float32)
+    for c in range(3):
+        step = np.zeros_like(t0)
+        step[..., c] = sig[..., c]
+        d = colour.apply((t0 + step).astype(np.float32)) - base
+        var += d * d
+    return np.sqrt(var).astype(np.float32)

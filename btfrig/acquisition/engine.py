@@ -178,6 +178,9 @@ class Engine:
     quality_check : callable, optional
         :class:`btfrig.acquisition.shotcheck.ShotChecker`: judges lit sample frames before they are
         journaled (module docstring); ``acq["shot_check"]["max_retakes"]`` bounds the retakes.
+    shot_exposures : list, optional
+        Per shot number, that shot's ``{"exposure_s", "gain"}`` list (None: ``exposures``), from the
+        ``exposure`` decision's ``per_shot`` (``acquisition.exposure.strategy: per-configuration``).
     subscribers : list of callable
         ``fn(name, doc)`` for every document (:meth:`subscribe`); without the journal's subscriber
         nothing is journaled.
@@ -194,6 +197,7 @@ class Engine:
     shot_check: Callable | None = None
     superseded: set = field(default_factory=set)
     quality_check: Callable | None = None
+    shot_exposures: list | None = None
     state: str = "idle"
     _prev_pos: dict | None = None
     _pending: _Pending | None = None
@@ -426,10 +430,23 @@ class Engine:
         self.test_capture(self.shots[a["shot"]], a["exposure_s"], a["gain"], a["path"])
 
     def _do_exposure(self, a):
-        """The auto-exposure's decision: journal it and take every later frame at its exposures."""
+        """The auto-exposure's decision: journal it and take every later frame at its exposures (a shot's own
+        where the decision has ``per_shot``)."""
         self._record("exposure", **a)
         self.exposures = list(a["exposures"])
-        self.total_frames = len(self.shots) * len(self.exposures)
+        self.shot_exposures = a.get("per_shot")
+        self.total_frames = sum(self.brackets_of(s["shot"]) for s in self.shots)
+
+    def exposures_of(self, shot: int) -> list:
+        """The exposures (``{"exposure_s", "gain"}``, shortest first) shot number ``shot`` is taken at."""
+        per = self.shot_exposures
+        if per is not None and 0 <= shot < len(per) and per[shot]:
+            return list(per[shot])
+        return self.exposures
+
+    def brackets_of(self, shot: int) -> int:
+        """How many exposures shot number ``shot`` takes (the plan's ``n_brackets``)."""
+        return len(self.exposures_of(shot))
 
     def test_capture(self, shot: PlanShot, exposure_s: float, gain: float, path):
         """One synchronous test frame at ``shot``'s pose (auto-exposure), with capture retries."""
@@ -501,7 +518,7 @@ class Engine:
                 self._fault(exc, shots[0]["shot"])
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc),
                                shot=shots[0]["shot"]) from exc
-        exp = self.exposures[b]
+        exp = self.exposures_of(shots[0]["shot"])[b]  # one trigger: the group's first shot's exposure
         names = [self._frame_file(s["shot"], b, r) for s, r in zip(shots, retakes)]
         cams = [int(s["positions"][axis]) for s in shots]
         clock = self.rig.clock
@@ -614,7 +631,7 @@ class Engine:
             except DeviceError as exc:
                 self._fault(exc, shot["shot"])
                 raise PauseRun(f"lamp: {exc}", device=exc.device, kind=_fault_kind(exc), shot=shot["shot"]) from exc
-        exp = self.exposures[b]
+        exp = self.exposures_of(shot["shot"])[b]
         if not retake and (shot["shot"], b) in self.superseded:
             retake = 1  # superseded before a pause: resume retakes it
         name = self._frame_file(shot["shot"], b, retake)
@@ -815,7 +832,7 @@ class Engine:
             return None
         # every exposure of a bracket: the checker judges each for what it shows (the lamp level where the
         # plate is not clipped; sharpness, markers and pose on the one with the most unclipped signal)
-        bracket = [(float(e["exposure_s"]), float(e["gain"])) for e in self.exposures]
+        bracket = [(float(e["exposure_s"]), float(e["gain"])) for e in self.exposures_of(p.shot["shot"])]
         try:
             v = qc(self.writer.run_dir / p.file, p.shot, exposure_s=p.exposure["exposure_s"], gain=p.exposure["gain"],
                    bracket_index=p.bracket_index, exposures=bracket if len(bracket) > 1 else None)

@@ -25,6 +25,13 @@ Each registration row: the marker count, how the shots were registered (``marker
 prior refined by the marker images ``prior+markers``, or the ``prior`` alone), the error of the
 pose used and of the commanded pose (``prior rms``), and the seconds per shot of the registration.
 
+``--mitsuba`` prints only the registration of shots rendered by the rig simulator's Mitsuba camera
+(H1 and H2 rings and 70/80 deg, ``benchmarks/grazing_mitsuba.py``) for the ``--cameras`` configs
+(default sim-rig.yaml), with the previous and the fast pose fit side by side::
+
+    python benchmarks/postprocess_accuracy.py --mitsuba --resolution 256 --spp 4 --azimuths 2 \
+        --cameras sim-rig.yaml
+
 ``--white`` prints only the white-strategy trade table (nearest / separable / every configuration:
 radiometric error against truth and white-shot count) of ``benchmarks/white_strategies.py``.
 
@@ -285,7 +292,27 @@ def main(argv=None):
     ap.add_argument("--cameras", nargs="+", default=None, metavar="CONFIG",
                     help="registration table for the cameras of these configs (e.g. sim-rig.yaml sim-rig-6mp.yaml: "
                          "the small camera and the seed's raw size) instead of --scale")
+    ap.add_argument("--mitsuba", action="store_true",
+                    help="only the registration table of Mitsuba-rendered shots (benchmarks/grazing_mitsuba.py)")
+    ap.add_argument("--rings", nargs="+", choices=("h1", "h2", "-"), default=["h1", "h2", "-"],
+                    help="with --mitsuba: the samplings' rings ('-': 70 and 80 deg)")
+    ap.add_argument("--spp", type=int, default=4, help="with --mitsuba: samples per pixel of the renders")
     args = ap.parse_args(argv)
+    if args.mitsuba:
+        import sys
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from grazing_mitsuba import mitsuba_table
+
+        tmp = Path(tempfile.mkdtemp(prefix="pp_acc_mi_"))
+        try:
+            thetas = None if "--thetas" not in (argv if argv is not None else sys.argv) else args.thetas
+            for name in args.cameras or ["sim-rig.yaml"]:
+                mitsuba_table(name, res=args.resolution, rings=args.rings, thetas=thetas, n_shots=args.azimuths,
+                              spp=args.spp, tmp=tmp)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return
     if args.compare:
         compare_stacks(*args.compare)
         return

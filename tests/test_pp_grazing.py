@@ -35,10 +35,12 @@ RES = 256
 ERROR = {"rail": 0.1, "yaw": -0.12, "tilt": 0.08, "roll": 0.1}
 
 
-def _config(name="sim-rig.yaml"):
+def _config(name="sim-rig.yaml", *, renderer="planar", spp=None):
     data = yaml.safe_load((ROOT / "configs" / name).read_text())
-    data["sim"]["renderer"] = "planar"
+    data["sim"]["renderer"] = renderer
     data["sim"]["time_scale"] = 1.0e4
+    if spp is not None:
+        data["sim"]["render"]["spp"] = spp
     return Config.from_dict(data, name)
 
 
@@ -140,3 +142,51 @@ def test_dry_run_has_no_warning_where_the_fit_registers(tmp_path):
     assert not [ln for ln in text.splitlines() if ln.startswith("warning: view theta")], text
     line = next(ln for ln in text.splitlines() if ln.startswith("  theta  85 deg"))
     assert "prior+markers" in line
+
+
+@pytest.fixture(scope="module")
+def mitsuba_85(tmp_path_factory):
+    """An 85 deg shot rendered by the simulator's Mitsuba camera (small camera, 2 spp: the marker edges need
+    no converged shading): (config, frames, true (R, t))."""
+    pytest.importorskip("mitsuba")
+    cfg = _config(renderer="mitsuba", spp=2)
+    frames, true = _shot(tmp_path_factory.mktemp("mi85"), cfg, 85)
+    return cfg, frames, true
+
+
+@pytest.mark.mitsuba
+def test_mitsuba_grazing_shot_registers_within_half_a_texel(mitsuba_85):
+    cfg, frames, (R, t) = mitsuba_85
+    camera = camera_from_config(cfg.data)
+    m = measure_shot(frames, resolution=RES, settings=DEFAULT_SETTINGS, camera=camera,
+                     pose_prior=PosePrior.from_config(cfg.data))
+    assert m.info["registration_method"] == "prior+markers"
+    assert _error_texels(m.registration, R, t, camera) <= 0.5
+
+
+@pytest.mark.mitsuba
+def test_fast_pose_fit_is_faster_than_the_previous_fit_and_as_accurate(mitsuba_85):
+    """The fast fit (default) against the previous one (``fast=False``) on the same shot, in the same process:
+    CPU time as a ratio, and the two poses' errors."""
+    import time
+
+    from btfrig.postprocess.posefit import refine_pose
+    from btfrig.postprocess.raw import read_bayer
+    from btfrig.postprocess.region import Bracket, Exposure
+    from btfrig.postprocess.registration import pose_registration
+    from btfrig.postprocess.shots import _prior_sigma_px
+
+    cfg, frames, (R, t) = mitsuba_85
+    camera = camera_from_config(cfg.data)
+    br = Bracket([Exposure(read_bayer(frames[0]["path"]), 1.0)], noise_floor=DEFAULT_SETTINGS["noise_floor"])
+    R0, t0 = PosePrior.from_config(cfg.data)(frames[0])
+    s0 = max(_prior_sigma_px(R0, t0, camera, DEFAULT_SETTINGS, L), 1.0)
+    cpu, err = {}, {}
+    for fast in (True, False, True):  # the first call pays the imports and the class raster
+        c0 = time.process_time()
+        fit = refine_pose(br.luminance, R0, t0, camera, frame_size=br.size, prior_sigma_px=s0, fast=fast)
+        cpu[fast] = time.process_time() - c0
+        err[fast] = _error_texels(pose_registration(fit.R, fit.t, camera, method="prior+markers",
+                                                    sigma_px=fit.sigma_px), R, t, camera)
+    assert cpu[True] <= 0.6 * cpu[False], cpu
+    assert err[True] <= max(1.25 * err[False], err[False] + 0.05), err

@@ -44,6 +44,11 @@ WINDOW_PLATE_M = 0.003
 CONVERGED_PX = 0.003
 #: Plane-footprint sample spacing (m) per pixel axis: a fifth of the 4 mm module.
 SAMPLE_SPACING_M = 0.0008
+#: ``fast`` fit: it stops when a step moves the opening's corners less than this fraction of the fit's own
+#: 1-sigma (px): later steps change the pose by less than its noise.
+STOP_SIGMA_FRACTION = 0.25
+#: ``fast`` fit: at most this many Gauss-Newton steps at the final (unblurred) stage.
+FAST_MAX_ITER = 6
 
 
 @dataclass
@@ -233,7 +238,8 @@ _BINOMIAL = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 16
 
 
 def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayout = DEFAULT_HOLDER,
-                prior_sigma_px: float = 3.0, ids=None, max_iter: int = 12, binomial_observed: bool = True) -> PoseFit:
+                prior_sigma_px: float = 3.0, ids=None, max_iter: int | None = None, binomial_observed: bool = True,
+                fast: bool = True) -> PoseFit:
     """Refine a sample-to-camera pose so that the marker windows' model matches the image.
 
     Parameters
@@ -253,6 +259,16 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
     binomial_observed : bool
         The observed luminance already carries the 3 x 3 binomial (the region path's
         :meth:`~btfrig.postprocess.region.Bracket.luminance`); the model applies it too.
+    max_iter : int, optional
+        Gauss-Newton steps at the final stage (default :data:`FAST_MAX_ITER` when ``fast``, else 12).
+    fast : bool
+        The fast fit (default): each window's image-motion Jacobian is computed once per blur stage
+        (the pose moves by a fraction of a pixel, the Jacobian by far less than its noise); the Jacobian
+        is projected off the per-window class intensities (variable projection, Kaufman's
+        approximation), which converges in fewer steps; and the fit stops when a step moves the
+        opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma. ``False``: the
+        previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps), kept for
+        comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
 
     Returns
     -------
@@ -308,9 +324,12 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         sigmas.append(s)
         s /= 2
     sigmas.append(0.0)
+    if max_iter is None:
+        max_iter = FAST_MAX_ITER if fast else 12
     it_total, converged, rms, JTJ, n_used = 0, False, float("nan"), None, 0
     for stage, sigma in enumerate(sigmas):
         last = stage == len(sigmas) - 1
+        flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
         for _ in range(max_iter if last else 4):
             it_total += 1
             R = cv2.Rodrigues(rvec)[0]
@@ -333,10 +352,18 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                 c = np.linalg.lstsq(A64.T @ A64, A64.T @ b.astype(np.float64), rcond=None)[0]
                 model = (A_all.reshape(-1, A_all.shape[-1]) @ c).reshape(w.shape).astype(np.float32)
                 gy, gx = np.gradient(model)
-                pts = np.c_[cxy[use.ravel()], np.zeros(int(use.sum()))]
-                _, jac = cv2.projectPoints(pts, rvec, tvec, K, dist)
-                jac = jac[:, :6].reshape(-1, 2, 6)
+                if fast:
+                    if w.mid not in flow:
+                        pts = np.c_[np.nan_to_num(cxy), np.zeros(len(cxy))]
+                        flow[w.mid] = cv2.projectPoints(pts, rvec, tvec, K, dist)[1][:, :6].reshape(-1, 2, 6)
+                    jac = flow[w.mid][use.ravel()]
+                else:
+                    pts = np.c_[cxy[use.ravel()], np.zeros(int(use.sum()))]
+                    _, jac = cv2.projectPoints(pts, rvec, tvec, K, dist)
+                    jac = jac[:, :6].reshape(-1, 2, 6)
                 J = -(gx[use][:, None] * jac[:, 0] + gy[use][:, None] * jac[:, 1])
+                if fast:  # the class intensities are refitted at every step: move only what they cannot absorb
+                    J = J - A64 @ np.linalg.lstsq(A64.T @ A64, A64.T @ J, rcond=None)[0]  # 8 x 8: no threads
                 Js.append(J)
                 rs.append((b - model[use]).astype(np.float64))
             if not Js:
@@ -358,7 +385,11 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
             tvec = tvec + step[3:]
             # converged when the opening corners move less than CONVERGED_PX
             move = _corner_motion_px(rvec, tvec, step, K, dist, layout)
-            if move < CONVERGED_PX:
+            stop = CONVERGED_PX
+            if fast:
+                stop = max(stop, STOP_SIGMA_FRACTION * _corner_sigma_px(rvec, tvec, JTJ, rms, K, dist, layout))
+            log.debug("step %d (blur %.2f px): corners moved %.4f px, rms %.5f", it_total, sigma, move, rms)
+            if move < stop:
                 if last:
                     converged = True
                 break

@@ -18,7 +18,7 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout
 log = logging.getLogger(__name__)
 
 __all__ = ["detect_markers", "detect_markers_coarse", "detect_markers_pyramid", "to_detection_image",
-           "MIN_MARKER_BLOCKS"]
+           "refine_marker", "refine_corners_by_edges", "FIRST_PASS_ROWS", "MIN_MARKER_BLOCKS"]
 
 
 def to_detection_image(rgb) -> tuple[np.ndarray, np.ndarray]:
@@ -26,12 +26,18 @@ def to_detection_image(rgb) -> tuple[np.ndarray, np.ndarray]:
 
     Scaled so the 99.5th percentile of finite values maps to 1 (255); NaN/Inf become 0.
     """
+    img8, f, _ = _detection_image(rgb)
+    return img8, f
+
+
+def _detection_image(rgb):
+    """:func:`to_detection_image` and the white point it divided by."""
     rgb = np.asarray(rgb, np.float32)
     lum = rgb.mean(axis=-1) if rgb.ndim == 3 else rgb
     lum = np.where(np.isfinite(lum), lum, 0.0).astype(np.float32)
     top = _white_point(lum)
     f = np.clip(lum / top, 0.0, 1.0).astype(np.float32)
-    return np.round(f * 255).astype(np.uint8), f
+    return np.round(f * 255).astype(np.uint8), f, top
 
 
 def _white_point(lum) -> float:
@@ -114,8 +120,7 @@ def _coarse_level(small, factor, origin, luminance_at, layout, min_side_px, acce
     Markers with a side under ``accept_side_px`` are deferred; ids in ``skip`` (found by a
     coarser level) are not refined again.
     """
-    img8, _ = to_detection_image(small)
-    top = _white_point(np.where(np.isfinite(small), small, 0.0))
+    img8, _, top = _detection_image(small)
     coarse = _aruco(img8, layout, min_side_px / factor)
     margin = 2 * factor + 8 if window_margin_px is None else int(window_margin_px)
     out: dict[int, np.ndarray] = {}
@@ -137,9 +142,7 @@ def _coarse_level(small, factor, origin, luminance_at, layout, min_side_px, acce
         lum, (x0, y0) = luminance_at(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
         f = np.clip(np.where(np.isfinite(lum), lum, 0.0) / top, 0.0, 1.0).astype(np.float32)
         o = np.array([x0, y0], np.float64)
-        cc = refine_corners_by_edges(f, c - o, max_shift_px=2.0 * factor + 2.0)
-        if cc is not None:  # as detect_markers: a second pass from better corners
-            cc = refine_corners_by_edges(f, cc)
+        cc = refine_marker(f, c - o, max_shift_px=2.0 * factor + 2.0)
         if cc is None:
             unrefined[mid] = c
             continue
@@ -240,9 +243,7 @@ def detect_markers(rgb, *, layout: HolderLayout = DEFAULT_HOLDER, refine: bool =
     unrefined: dict[int, np.ndarray] = {}
     for mid, c in _aruco(img8, layout, min_side_px).items():
         if refine:
-            cc = refine_corners_by_edges(f, c)
-            if cc is not None:  # a second pass starts from better corners, so its profiles are centred
-                cc = refine_corners_by_edges(f, cc)
+            cc = refine_marker(f, c)
             if cc is None:
                 unrefined[mid] = c
                 continue
@@ -255,7 +256,30 @@ def detect_markers(rgb, *, layout: HolderLayout = DEFAULT_HOLDER, refine: bool =
     return out
 
 
-def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float = 3.0):
+#: Profiles per side of the first edge-refinement pass (None: all, as the second pass). The first pass
+#: only places the second pass's profiles: measured at 6 MP (8 markers, 45 deg), the second pass moves
+#: corners by at most 0.05 px from a full first pass and 0.0003 px more in a third, and with 16 first-pass
+#: rows the final corners are within 0.0005 px of two full passes (tests/test_pp_markers.py).
+FIRST_PASS_ROWS: int | None = 16
+
+
+def refine_marker(f, c, *, max_shift_px: float = 3.0, first_pass_rows: int | None = None):
+    """A marker's sub-pixel corners: two passes of :func:`refine_corners_by_edges`, or None.
+
+    The first pass, from rough corners (ArUco's, or a decimated level's scaled up), accepts a
+    shift of up to ``max_shift_px`` and uses at most ``first_pass_rows`` profiles per side
+    (default :data:`FIRST_PASS_ROWS`); the second starts from its result, so its profiles are
+    centred on the edges, and uses them all. ``first_pass_rows=0`` means all in both passes
+    (the reference the fast first pass is tested against).
+    """
+    rows = FIRST_PASS_ROWS if first_pass_rows is None else (int(first_pass_rows) or None)
+    cc = refine_corners_by_edges(f, c, max_shift_px=max_shift_px, max_rows=rows)
+    if cc is not None:
+        cc = refine_corners_by_edges(f, cc)
+    return cc
+
+
+def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float = 3.0, max_rows: int | None = None):
     """Corners (4, 2) re-estimated as intersections of the four sub-pixel marker edges.
 
     Along each side, intensity profiles across the edge (bilinear samples of the float
@@ -264,9 +288,15 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float 
     bias (unlike a corner detector at acute, foreshortened corners). A total-least-squares
     line through each side's edge points, then adjacent lines intersected. Returns None
     when a side yields too few edge points or a corner moves more than ``max_shift_px``.
+
+    ``max_rows`` keeps at most that many of a side's profiles (one per 1/0.6 px of its
+    middle 60 %), evenly spread: what a first pass from rough corners needs, whose result
+    only places the second pass's profiles (see :func:`refine_marker`). The samples of all
+    four sides are taken in one bilinear gather.
     """
+    c = np.asarray(c, np.float64)
     centre = c.mean(axis=0)
-    lines = []
+    sides, xs, ys = [], [], []
     for k in range(4):
         a, b = c[k], c[(k + 1) % 4]
         d = b - a
@@ -279,9 +309,19 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float 
         r = float(np.clip(0.8 * half_width / 3, 1.0, 4.0))
         m = max(int(length * 0.6), 5)
         ts = np.linspace(0.2, 0.8, m) * length
+        if max_rows is not None and m > max_rows:
+            ts = ts[np.round(np.linspace(0, m - 1, max(int(max_rows), 3))).astype(np.intp)]
         offs = np.arange(-r, r + 1e-9, step_px)
-        pts = a[None, None] + ts[:, None, None] * d + offs[None, :, None] * n
-        prof = _bilinear(f, pts[..., 0], pts[..., 1])
+        # (rows, samples) coordinates, x and y apart: the same sums as a + t d + o n per point
+        xs.append(((a[0] + ts[:, None] * d[0]) + offs[None, :] * n[0]).ravel())
+        ys.append(((a[1] + ts[:, None] * d[1]) + offs[None, :] * n[1]).ravel())
+        sides.append((a, d, n, ts, offs))
+    samples = _bilinear(f, np.concatenate(xs), np.concatenate(ys))
+    lines = []
+    start = 0
+    for a, d, n, ts, offs in sides:
+        prof = samples[start:start + ts.size * offs.size].reshape(ts.size, offs.size)
+        start += ts.size * offs.size
         q = max(len(offs) // 4, 1)
         lo = _row_median(prof[:, :q])
         hi = _row_median(prof[:, -q:])
@@ -318,9 +358,52 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float 
 def _bilinear(f, x, y) -> np.ndarray:
     """Bilinear samples of ``f`` (H, W) at pixel coordinates x (columns), y (rows), edges extended.
 
-    What ``scipy.ndimage.map_coordinates(f, [y, x], order=1, mode="nearest")`` computes, without
-    its per-call set-up (the refinement calls it for a few thousand points at a time).
+    What ``scipy.ndimage.map_coordinates(f, [y, x], order=1, mode="nearest")`` computes: one
+    ``cv2.remap`` of all the points (about 10 ns a point against 70 ns in numpy) where OpenCV's
+    remap interpolates at the float coordinates themselves (:func:`_remap_is_exact`), else in numpy.
     """
+    x = np.asarray(x, np.float64)
+    if x.size and _remap_is_exact():
+        import cv2
+
+        n = x.size
+        cols = min(n, _REMAP_COLS)
+        rows = -(-n // cols)
+        mx = np.empty(rows * cols, np.float32)
+        my = np.empty(rows * cols, np.float32)
+        mx[:n], my[:n] = x.ravel(), np.ravel(y)
+        mx[n:], my[n:] = 0.0, 0.0
+        src = np.ascontiguousarray(f, np.float32)
+        out = cv2.remap(src, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+        return out.ravel()[:n].reshape(x.shape).astype(f.dtype, copy=False)
+    return _bilinear_numpy(f, x, y)
+
+
+#: Map columns per remap row (OpenCV wants map sides under 32767).
+_REMAP_COLS = 4096
+_REMAP_EXACT: list = []
+
+
+def _remap_is_exact() -> bool:
+    """Whether ``cv2.remap`` (float maps, INTER_LINEAR) samples a ramp to 1e-3 px, probed once.
+
+    OpenCV 4.x rounds float map coordinates to 1/32 px (a bias of up to 0.016 px on an edge
+    parallel to the pixel grid); 5.x interpolates at the coordinates (1.5e-5 px measured).
+    """
+    if not _REMAP_EXACT:
+        import cv2
+
+        ramp = np.tile(np.arange(64, dtype=np.float32), (8, 1))
+        x = (np.arange(256, dtype=np.float32) * 0.2371) % 60 + 1
+        got = cv2.remap(ramp, x[None], np.full((1, x.size), 3.3, np.float32), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)[0]
+        _REMAP_EXACT.append(bool(np.max(np.abs(got - x)) < 1e-3))
+    return _REMAP_EXACT[0]
+
+
+def _bilinear_numpy(f, x, y) -> np.ndarray:
+    """:func:`_bilinear` in numpy (float64 weights; the reference the remap path is tested against)."""
     h, w = f.shape
     x = np.clip(x, 0.0, w - 1.0)
     y = np.clip(y, 0.0, h - 1.0)

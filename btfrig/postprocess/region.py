@@ -80,7 +80,7 @@ class Bracket:
                 raise ValueError(f"{e.bayer.path}: dark frame shape {e.dark.shape} != raw shape {e.bayer.raw.shape}")
         self.exposures = exposures
         # photosites are integers; only a dark frame can bring a NaN in (checked once, not per window)
-        self.finite = all(e.dark is None or bool(np.isfinite(np.sum(e.dark, dtype=np.float64))) for e in exposures)
+        self.finite = all(e.dark is None or _all_finite(e.dark) for e in exposures)
         self.noise_floor = float(noise_floor)
         self.full_scale = exposures[-1].bayer.full_scale
 
@@ -203,6 +203,19 @@ class Bracket:
 
 _BOX3 = np.ones((3, 3), np.uint8)
 _DARK_CACHE: dict = {}
+_FINITE_CACHE: dict = {}
+
+
+def _all_finite(dark) -> bool:
+    """Whether a dark frame has no NaN/Inf, kept for the next shot (a full-frame sum: 8 ms per 6 MP dark)."""
+    hit = _FINITE_CACHE.get(id(dark))
+    if hit is not None and hit[0] is dark:
+        return hit[1]
+    ok = bool(np.isfinite(np.sum(dark, dtype=np.float64)))
+    if len(_FINITE_CACHE) >= 8:
+        _FINITE_CACHE.clear()
+    _FINITE_CACHE[id(dark)] = (dark, ok)
+    return ok
 
 
 def _decimated_dark(dark, factor) -> np.ndarray:

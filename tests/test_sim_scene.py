@@ -93,3 +93,30 @@ def test_cropped_render_traces_everything_that_is_visible(theta, phi):
     assert np.all(crop[~inside] == 0) and np.all(full[~inside] == 0)
     lit = full[..., 1] > 0
     assert abs(crop[lit].mean() / full[lit].mean() - 1) < 0.01
+
+
+def test_window_render_is_the_same_window_of_the_full_render():
+    """``window=`` renders exactly those film pixels: the white target under the ``direct`` integrator
+    (a delta lamp: no Monte Carlo noise but the sub-pixel positions) equals the full render's
+    window to 1e-3 wherever the radiance is flat over 3 x 3 pixels, and marker edges land on the same
+    pixels (a shifted or flipped window would fail both). Mitsuba seeds a sample from its index in
+    the film's wavefront, so the window is another realization of those pixels, not the same bits."""
+    from scipy import ndimage
+
+    cam = CameraModel(128, 96, 416.7, 416.7, 63.5, 47.5)
+    rs = _scene(cam, spectral=False, spp=16, crop=False, integrator="direct")
+    g = shot(30, 40)
+    full = rs.render_undistorted(g, target="white", seed=3)
+    x0, y0, cw, ch = 40, 24, 48, 40
+    win = rs.render_undistorted(g, target="white", seed=3, window=(x0, y0, cw, ch))
+    assert win.shape == (ch, cw, 3) and win.dtype == np.float32
+    ref = full[y0:y0 + ch, x0:x0 + cw]
+    top = ref[..., 1].max()
+    gl = ref[..., 1]
+    flat = (ndimage.maximum_filter(gl, 3) - ndimage.minimum_filter(gl, 3)) <= 1e-3 * top
+    assert flat.sum() > 0.3 * flat.size
+    assert np.abs(win - ref)[flat].max() < 1e-3 * top
+    # edges (the markers, the opening's rim) on the same pixels: the whole window agrees on average
+    assert np.abs(win - ref).mean() < 0.01 * top
+    with pytest.raises(ValueError, match="not inside"):
+        rs.render_undistorted(g, target="white", window=(100, 0, 64, 10))

@@ -315,8 +315,16 @@ class RigScene:
 
     # -- rendering ---------------------------------------------------------------------------
     def render_undistorted(self, geometry, *, target: str = "sample", seed: int = 0,
-                           spp: int | None = None) -> np.ndarray:
-        """Camera raw RGB radiance (h_r, w_r, 3) float32 of the undistorted render with margin."""
+                           spp: int | None = None, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """Camera raw RGB radiance (h_r, w_r, 3) float32 of the undistorted render with margin.
+
+        ``window = (x0, y0, width, height)`` (render pixels of the undistorted film) renders that
+        window only, through the film's ``crop_offset`` / ``crop_size``, and returns it alone
+        (height, width, 3): studies of per-pixel error at large cameras (a 6 MP frame's
+        reference at hundreds of spp) then cost the window's area. Mitsuba seeds each sample
+        from its index in the film's wavefront, so a window is another Monte Carlo realization
+        of the same pixels than the full film (same expectation, same variance).
+        """
         mi = self.mi
         to_local = np.linalg.inv(np.asarray(geometry.sample_to_world, np.float64))
         cam_local = to_local @ np.asarray(geometry.camera_to_world, np.float64)
@@ -330,15 +338,21 @@ class RigScene:
         params["sensor.to_world"] = mi.ScalarTransform4f(mi_camera_to_world(cam_local))
         params["lamp.to_world"] = mi.ScalarTransform4f().look_at(lamp_local, aim_local, up)
         w, h = self.camera.render_size(self.ss)
-        (x0, y0), (cw, ch) = self.crop_window(scene, cam_local) if self.render_cfg.get("crop", True) else \
-            ((0, 0), (w, h))
+        if window is not None:
+            x0, y0, cw, ch = (int(k) for k in window)
+            if not (0 <= x0 and 0 <= y0 and cw >= 1 and ch >= 1 and x0 + cw <= w and y0 + ch <= h):
+                raise ValueError(f"window {tuple(window)} is not inside the {w} x {h} film")
+        elif self.render_cfg.get("crop", True):
+            (x0, y0), (cw, ch) = self.crop_window(scene, cam_local)
+        else:
+            (x0, y0), (cw, ch) = (0, 0), (w, h)
         params["sensor.film.crop_offset"] = mi.ScalarPoint2u(x0, y0)
         params["sensor.film.crop_size"] = mi.ScalarVector2u(cw, ch)
         params.update()
         img = self._render_passes(scene, seed=int(seed), spp=int(spp or self.render_cfg["spp"]))
         if not self.spectral:
             img = img[..., :3] if self.camera_rgb else img[..., :3] @ self.srgb_to_cam.T.astype(np.float32)
-        if (cw, ch) == (w, h):
+        if window is not None or (cw, ch) == (w, h):
             return img
         out = np.zeros((h, w, 3), np.float32)
         out[y0:y0 + ch, x0:x0 + cw] = img

@@ -195,13 +195,151 @@ def lamp_profile(xy) -> np.ndarray:
     return 1.0 - 0.12 * (np.sum(np.asarray(xy) ** 2, axis=-1) / 0.1**2)
 
 
+#: Texels per millimetre of the plate texture the fast renderer samples (plate, markers, target, lamp
+#: falloff): 16/mm is 0.0625 mm, about half a pixel of the 6 MP camera at the pole (0.11 mm per pixel).
+TEXTURE_TEXELS_PER_MM = 16.0
+#: Coarse grid step (px) of the cached undistortion map; it is interpolated bilinearly in float64.
+_UNDISTORT_STEP_PX = 8
+_cache: dict = {}
+
+
+def _plate_texture(target: str, layout: HolderLayout, lamp, camera, texels_per_mm: float) -> np.ndarray:
+    """Camera-RGB albedo times the lamp falloff (n, n, 3) float32 over the whole plate, row i = +y upward.
+
+    Texel (i, j) is the analytic albedo at its centre x = -P/2 + (j + 1/2) d, y = -P/2 + (i + 1/2) d
+    (P the plate size, d the texel size). Cached: one texture per (target, lamp, camera, layout) in a
+    process, the last four kept.
+    """
+    key = ("tex", target, str(lamp), camera, id(layout), float(texels_per_mm))
+    if key not in _cache:
+        n = int(np.ceil(layout.plate_size * 1000 * texels_per_mm))
+        c = -layout.plate_size / 2 + (np.arange(n) + 0.5) * (layout.plate_size / n)
+        tex = np.empty((n, n, 3), np.float32)
+        for i0 in range(0, n, 256):  # in row blocks: the analytic albedo is per point and memory-hungry
+            xx, yy = np.meshgrid(c, c[i0:i0 + 256])
+            xy = np.stack([xx.ravel(), yy.ravel()], axis=1)
+            tex[i0:i0 + 256] = (_albedo(xy, target, layout, lamp, camera) * lamp_profile(xy)[:, None]).reshape(
+                xx.shape + (3,))
+        for k in [k for k in _cache if k[0] == "tex"][:-3]:
+            del _cache[k]
+        _cache[key] = tex
+    return _cache[key]
+
+
+def _normalized_rays(cam: SynthCamera) -> np.ndarray:
+    """Undistorted normalized image coordinates (H, W, 2) float32 of every pixel centre; cached per camera.
+
+    ``cv2.undistortPoints`` runs on a grid every :data:`_UNDISTORT_STEP_PX` px and the pixels
+    interpolate it bilinearly (in float64; the lens's distortion is a low-order polynomial, so the
+    interpolation error is below 1e-4 px for the configs' lenses; float32 then rounds to 2e-4 px
+    at the 6 MP camera's corners).
+    """
+    import cv2
+
+    key = ("rays", cam.width, cam.height, cam.f_px, tuple(cam.dist))
+    if key in _cache:
+        return _cache[key]
+    cx, cy = cam.K[0, 2], cam.K[1, 2]
+    out = np.empty((cam.height, cam.width, 2), np.float32)
+    if not any(cam.dist):
+        out[..., 0] = ((np.arange(cam.width) - cx) / cam.f_px)[None, :]
+        out[..., 1] = ((np.arange(cam.height) - cy) / cam.f_px)[:, None]
+    else:
+        st = _UNDISTORT_STEP_PX
+        gu = np.arange(0, cam.width + st, st, dtype=np.float64)
+        gv = np.arange(0, cam.height + st, st, dtype=np.float64)
+        uv = np.stack(np.meshgrid(gu, gv), axis=-1).reshape(-1, 1, 2)
+        grid = cv2.undistortPoints(uv, cam.K, np.asarray(cam.dist, float), None, None, None,
+                                   (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+        grid = grid.reshape(len(gv), len(gu), 2)
+        fu = np.arange(cam.width) / st
+        iu = np.minimum(fu.astype(int), grid.shape[1] - 2)
+        wu = (fu - iu)[:, None]
+        for v in range(cam.height):  # row by row: the float64 temporaries stay small
+            fv = v / st
+            iv = min(int(fv), grid.shape[0] - 2)
+            wv = fv - iv
+            r0 = grid[iv, iu] * (1 - wu) + grid[iv, iu + 1] * wu
+            r1 = grid[iv + 1, iu] * (1 - wu) + grid[iv + 1, iu + 1] * wu
+            out[v] = r0 * (1 - wv) + r1 * wv
+    for k in [k for k in _cache if k[0] == "rays"]:
+        del _cache[k]
+    _cache[key] = out
+    return out
+
+
+def _signal_fast(cam: SynthCamera, R, t, box, *, target, supersample, layout, lamp, camera) -> np.ndarray:
+    """Mean albedo x falloff (v1-v0, u1-u0, 3) float32 over ``supersample``^2 sub-pixel points per pixel.
+
+    Each sub-pixel point's ray meets the plate plane exactly (the pixel centre's undistorted ray,
+    moved by the sub-pixel offset over the focal length: the lens's local scale differs from 1 by
+    < 0.5 % in the configs' fields, i.e. < 0.002 px at the sub-pixel points), and the plate texture
+    is sampled bilinearly there with ``cv2.remap``.
+    """
+    import cv2
+
+    u0, v0, u1, v1 = box
+    tex = _plate_texture(target, layout, lamp, camera, TEXTURE_TEXELS_PER_MM)
+    n_tex = tex.shape[0]
+    d_tex = layout.plate_size / n_tex
+    nrm = _normalized_rays(cam)[v0:v1, u0:u1]
+    Rm, tv = np.asarray(R, np.float64), np.asarray(t, np.float64)
+    o = -Rm.T @ tv  # camera centre in the sample frame
+    # texel coordinates of a plane point: (x + P/2) / d - 1/2, folded into the ray's terms (float32)
+    o_t = ((o[:2] + layout.plate_size / 2) / d_tex - 0.5).astype(np.float32)
+    Rt = Rm.astype(np.float32)
+    acc = np.zeros((v1 - v0, u1 - u0, 3), np.float32)
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    for oy in offs:
+        for ox in offs:
+            nx = nrm[..., 0] + np.float32(ox / cam.f_px)
+            ny = nrm[..., 1] + np.float32(oy / cam.f_px)
+            # ray direction in the sample frame: [nx, ny, 1] @ R
+            dx, dy, dz = (nx * Rt[0, k] + ny * Rt[1, k] + Rt[2, k] for k in range(3))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = np.float32(-o[2] / d_tex) / dz  # ray parameter in texels per unit direction
+            mx, my = o_t[0] + s * dx, o_t[1] + s * dy
+            miss = ~(s > 0) | ~np.isfinite(mx) | ~np.isfinite(my)
+            mx[miss], my[miss] = -10.0, -10.0
+            acc += cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return acc / supersample**2
+
+
+def _signal_exact(cam: SynthCamera, R, t, box, *, target, supersample, layout, lamp, camera) -> np.ndarray:
+    """The same mean as :func:`_signal_fast`, evaluated point by point from the analytic scene (slow).
+
+    The stand-in's original renderer (about a minute per 6 MP frame), kept as the reference that
+    the fast path is tested against.
+    """
+    u0, v0, u1, v1 = box
+    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=np.float64), np.arange(v0, v1, dtype=np.float64))
+    acc = np.zeros(uu.shape + (3,))
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    for oy in offs:
+        for ox in offs:
+            uv = np.stack([uu.ravel() + ox, vv.ravel() + oy], axis=1)
+            xy = _pixels_to_plane(uv, R, t, cam)
+            on = np.all(np.abs(np.nan_to_num(xy, nan=1.0)) <= layout.plate_size / 2, axis=1)
+            a = np.zeros((len(uv), 3))
+            a[on] = _albedo(xy[on], target, layout, lamp, camera) * lamp_profile(xy[on])[:, None]
+            acc += a.reshape(acc.shape)
+    return acc / supersample**2
+
+
 def render_cfa(cam: SynthCamera, R, t, *, target: str, light_dir, exposure: float, rng=None,
                supersample: int = 3, layout: HolderLayout = DEFAULT_HOLDER, lamp="D65",
-               camera: str = spectra.DEFAULT_CAMERA, lamp_on: bool = True, noise: bool = True) -> np.ndarray:
+               camera: str = spectra.DEFAULT_CAMERA, lamp_on: bool = True, noise: bool = True,
+               exact: bool = False) -> np.ndarray:
     """Render one RGGB raw frame (H, W) uint16 with black level, noise and clipping.
 
     ``exposure`` scales the signal: 1.0 puts a perfect white lit along the normal at the
-    lamp centre at 70 % of the sensor's range in green.
+    lamp centre at 70 % of the sensor's range in green. Each pixel is the mean over
+    ``supersample`` x ``supersample`` sub-pixel points. By default the scene is sampled from a
+    plate texture of :data:`TEXTURE_TEXELS_PER_MM` (about 1 s per 6 MP frame);
+    ``exact=True`` evaluates the analytic scene at every point (about a minute per 6 MP frame).
+    The two differ only where the scene has edges (markers, chart, chessboard), by the
+    texture's bilinear blur (a texel, 0.06 mm); ``tests/test_synthetic_fast.py`` states the
+    tolerance.
     """
     h, w = cam.height, cam.width
     ld = np.asarray(light_dir, np.float64)
@@ -211,31 +349,22 @@ def render_cfa(cam: SynthCamera, R, t, *, target: str, light_dir, exposure: floa
     box = project_points(np.array([[-hp, -hp, 0], [hp, -hp, 0], [hp, hp, 0], [-hp, hp, 0]]), R, t, cam)
     u0, v0 = np.clip(np.floor(box.min(0)).astype(int) - 2, 0, [w, h])
     u1, v1 = np.clip(np.ceil(box.max(0)).astype(int) + 3, 0, [w, h])
-    sig = np.zeros((h, w, 3), np.float64)
-    if lamp_on and u1 > u0 and v1 > v0:
-        uu, vv = np.meshgrid(np.arange(u0, u1, dtype=np.float64), np.arange(v0, v1, dtype=np.float64))
-        acc = np.zeros(uu.shape + (3,))
-        offs = (np.arange(supersample) + 0.5) / supersample - 0.5
-        for oy in offs:
-            for ox in offs:
-                uv = np.stack([uu.ravel() + ox, vv.ravel() + oy], axis=1)
-                xy = _pixels_to_plane(uv, R, t, cam)
-                on = np.all(np.abs(np.nan_to_num(xy, nan=1.0)) <= layout.plate_size / 2, axis=1)
-                a = np.zeros((len(uv), 3))
-                a[on] = _albedo(xy[on], target, layout, lamp, camera) * lamp_profile(xy[on])[:, None]
-                acc += a.reshape(acc.shape)
-        sig[v0:v1, u0:u1] = acc / supersample**2 * cos_l
     full = cam.white_level - cam.black_level
-    dn = sig * (0.7 * full * exposure)
-    cfa = np.empty((h, w))
-    cfa[0::2, 0::2] = dn[0::2, 0::2, 0]
-    cfa[0::2, 1::2] = dn[0::2, 1::2, 1]
-    cfa[1::2, 0::2] = dn[1::2, 0::2, 1]
-    cfa[1::2, 1::2] = dn[1::2, 1::2, 2]
+    cfa = np.zeros((h, w))
+    if lamp_on and u1 > u0 and v1 > v0:
+        fn = _signal_exact if exact else _signal_fast
+        dn = fn(cam, R, t, (u0, v0, u1, v1), target=target, supersample=supersample, layout=layout, lamp=lamp,
+                camera=camera) * (cos_l * 0.7 * full * exposure)
+        # RGGB: the channel of photosite (v, u) is (v % 2) + (u % 2)
+        ch = (np.arange(v0, v1)[:, None] % 2) + (np.arange(u0, u1)[None, :] % 2)
+        cfa[v0:v1, u0:u1] = np.take_along_axis(dn, ch[..., None], axis=2)[..., 0]
     if noise:
         rng = np.random.default_rng() if rng is None else rng
         e_per_dn = cam.full_well_e / full
-        cfa = rng.poisson(np.maximum(cfa, 0) * e_per_dn) / e_per_dn + rng.normal(0, cam.read_noise_dn, cfa.shape)
+        # shot noise where there is signal (the window; elsewhere it is 0), read noise everywhere
+        win = cfa[v0:v1, u0:u1]
+        win[...] = rng.poisson(np.maximum(win, 0) * e_per_dn) / e_per_dn
+        cfa += rng.normal(0, cam.read_noise_dn, cfa.shape)
     return np.clip(np.round(cfa + cam.black_level), 0, cam.white_level).astype(np.uint16)
 
 

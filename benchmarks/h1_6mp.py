@@ -82,13 +82,29 @@ def make_run(run: Path, *, thetas, phi_deg: float, light_step: int) -> dict:
     return {"truth": truth, "render_cpu_s": cpu, "render_wall_s": wall, "frames": n_frames}
 
 
+def _true_dirs(p: dict, cam) -> dict:
+    """The shot's true actual view and light directions from its true pose (R, t).
+
+    ``make_synthetic_run``'s truth records carry the plan's nominal directions under ``view_dir`` /
+    ``light_dir`` (the plan entry is merged last), so they are derived here as it derives them.
+    """
+    from btfrig.testing.synthetic import look_at_pose
+
+    R, t = np.asarray(p["R"], float), np.asarray(p["t"], float)
+    R0, _ = look_at_pose(p["view_dir"], cam.distance)
+    c = -R.T @ t
+    ld = R.T @ (R0 @ np.asarray(p["light_dir"], float))
+    return {"view_dir": c / np.linalg.norm(c), "light_dir": ld / np.linalg.norm(ld)}
+
+
 def per_view_table(stack_path: Path, summary: dict, truth: dict, thetas) -> list[dict]:
     from btfrig.stackformat import open_stack
 
     st = open_stack(stack_path)
     vdir, ldir = np.asarray(st.view_dir[...]), np.asarray(st.light_dir[...])
     shots = {(e["view_index"], e["light_index"]): e for e in summary["shots"]}
-    tr = {(p["view_index"], p["light_index"]): p for p in truth["shots"].values() if p.get("role") == "sample"}
+    tr = {(p["view_index"], p["light_index"]): _true_dirs(p, truth["cam"]) for p in truth["shots"].values()
+          if p.get("role") == "sample"}
     rows = []
     for v, th in enumerate(thetas):
         es = [shots[k] for k in sorted(shots) if k[0] == v]
@@ -118,7 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--light-step", type=int, default=1, help="every N-th of H1's 81 lights (default every one)")
     ap.add_argument("--resolution", type=int, default=1024)
     ap.add_argument("--keep", default=None, help="keep the run and stack in this directory")
-    ap.add_argument("--reuse", action="store_true", help="with --keep: reuse a rendered run there")
+    ap.add_argument("--reuse", action="store_true", help="with --keep: reuse the rendered run and stack there")
     ap.add_argument("--json", default=str(JSON_OUT))
     args = ap.parse_args(argv)
     thetas = [float(x) for x in args.view_thetas.split(",")]
@@ -142,10 +158,15 @@ def main(argv=None) -> int:
               f"{made['render_cpu_s'] / made['frames']:.2f} CPU-s per frame ({made['render_wall_s']:.0f} s wall)",
               flush=True)
         stack = work / "stack.zarr"
-        shutil.rmtree(stack, ignore_errors=True)
-        r = run_child([sys.executable, "-m", "btfrig.cli", "postprocess", str(run), "--out", str(stack),
-                       "--resolution", str(args.resolution), "--dtype", "float16", "--workers", "1", "--json",
-                       "--quiet"], work / "postprocess.log")
+        pp_file = work / "postprocess-rusage.json"
+        if args.reuse and pp_file.exists():
+            r = json.loads(pp_file.read_text())
+        else:
+            shutil.rmtree(stack, ignore_errors=True)
+            r = run_child([sys.executable, "-m", "btfrig.cli", "postprocess", str(run), "--out", str(stack),
+                           "--resolution", str(args.resolution), "--dtype", "float16", "--workers", "1", "--json",
+                           "--quiet"], work / "postprocess.log")
+            pp_file.write_text(json.dumps(r))
         from btfrig.postprocess.pipeline import summary_path
 
         summary = json.loads(summary_path(stack).read_text())

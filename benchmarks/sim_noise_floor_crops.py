@@ -186,8 +186,15 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-spp", type=int, default=256)
     ap.add_argument("--max-window", type=int, default=192, help="largest window side at the 6 MP camera, px")
     ap.add_argument("--configs", default="configs/sim-rig.yaml,configs/sim-rig-6mp.yaml")
+    ap.add_argument("--settings", default=None, help="comma-separated SETTINGS names (default: all)")
     ap.add_argument("--json", default=str(JSON_OUT))
     args = ap.parse_args(argv)
+    if args.settings:
+        known = dict(SETTINGS)
+        names = [n.strip() for n in args.settings.split(",")]
+        if ACCEPTED_512 not in names or any(n not in known for n in names):
+            raise SystemExit(f"--settings: names of {list(known)}, including {ACCEPTED_512!r} (the bar)")
+        SETTINGS[:] = [(n, known[n]) for n in names]
     views = [float(x) for x in args.views.split(",")]
     results = [study(c, views, args) for c in args.configs.split(",")]
     summary = report(results, views)

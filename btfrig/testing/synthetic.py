@@ -198,6 +198,9 @@ def lamp_profile(xy) -> np.ndarray:
 #: Texels per millimetre of the plate texture the fast renderer samples (plate, markers, target, lamp
 #: falloff): 16/mm is 0.0625 mm, about half a pixel of the 6 MP camera at the pole (0.11 mm per pixel).
 TEXTURE_TEXELS_PER_MM = 16.0
+#: Frames with at most this many sub-pixel points take the exact path by default (about 10 CPU-s at
+#: most, what building one plate texture costs).
+AUTO_EXACT_SAMPLES = 2**20
 #: Coarse grid step (px) of the cached undistortion map; it is interpolated bilinearly in float64.
 _UNDISTORT_STEP_PX = 8
 _cache: dict = {}
@@ -329,17 +332,20 @@ def _signal_exact(cam: SynthCamera, R, t, box, *, target, supersample, layout, l
 def render_cfa(cam: SynthCamera, R, t, *, target: str, light_dir, exposure: float, rng=None,
                supersample: int = 3, layout: HolderLayout = DEFAULT_HOLDER, lamp="D65",
                camera: str = spectra.DEFAULT_CAMERA, lamp_on: bool = True, noise: bool = True,
-               exact: bool = False) -> np.ndarray:
+               exact: bool | None = None) -> np.ndarray:
     """Render one RGGB raw frame (H, W) uint16 with black level, noise and clipping.
 
     ``exposure`` scales the signal: 1.0 puts a perfect white lit along the normal at the
     lamp centre at 70 % of the sensor's range in green. Each pixel is the mean over
     ``supersample`` x ``supersample`` sub-pixel points. By default the scene is sampled from a
-    plate texture of :data:`TEXTURE_TEXELS_PER_MM` (about 1 s per 6 MP frame);
-    ``exact=True`` evaluates the analytic scene at every point (about a minute per 6 MP frame).
-    The two differ only where the scene has edges (markers, chart, chessboard), by the
-    texture's bilinear blur (a texel, 0.06 mm); ``tests/test_synthetic_fast.py`` states the
-    tolerance.
+    plate texture of :data:`TEXTURE_TEXELS_PER_MM` (about 1.4 CPU-s per 6 MP frame, plus about
+    10 CPU-s once per target and process to build the texture); ``exact=True`` evaluates the
+    analytic scene at every point (about a minute per 6 MP frame). The two differ only where the
+    scene has edges (markers, chart, chessboard), by the texture's bilinear blur (a texel,
+    0.06 mm); ``tests/test_synthetic_fast.py`` states the tolerance. ``exact=None`` (default)
+    takes the exact path for frames of at most :data:`AUTO_EXACT_SAMPLES` sub-pixel points, where
+    it is cheaper than building the texture (the small frames of the tests render as before,
+    bit for bit), the fast one above. The noise draws are the same in both.
     """
     h, w = cam.height, cam.width
     ld = np.asarray(light_dir, np.float64)
@@ -352,19 +358,18 @@ def render_cfa(cam: SynthCamera, R, t, *, target: str, light_dir, exposure: floa
     full = cam.white_level - cam.black_level
     cfa = np.zeros((h, w))
     if lamp_on and u1 > u0 and v1 > v0:
+        if exact is None:
+            exact = (u1 - u0) * (v1 - v0) * supersample**2 <= AUTO_EXACT_SAMPLES
         fn = _signal_exact if exact else _signal_fast
         dn = fn(cam, R, t, (u0, v0, u1, v1), target=target, supersample=supersample, layout=layout, lamp=lamp,
-                camera=camera) * (cos_l * 0.7 * full * exposure)
+                camera=camera) * cos_l * (0.7 * full * exposure)  # the old renderer's order: same bits
         # RGGB: the channel of photosite (v, u) is (v % 2) + (u % 2)
         ch = (np.arange(v0, v1)[:, None] % 2) + (np.arange(u0, u1)[None, :] % 2)
         cfa[v0:v1, u0:u1] = np.take_along_axis(dn, ch[..., None], axis=2)[..., 0]
     if noise:
         rng = np.random.default_rng() if rng is None else rng
         e_per_dn = cam.full_well_e / full
-        # shot noise where there is signal (the window; elsewhere it is 0), read noise everywhere
-        win = cfa[v0:v1, u0:u1]
-        win[...] = rng.poisson(np.maximum(win, 0) * e_per_dn) / e_per_dn
-        cfa += rng.normal(0, cam.read_noise_dn, cfa.shape)
+        cfa = rng.poisson(np.maximum(cfa, 0) * e_per_dn) / e_per_dn + rng.normal(0, cam.read_noise_dn, cfa.shape)
     return np.clip(np.round(cfa + cam.black_level), 0, cam.white_level).astype(np.uint16)
 
 

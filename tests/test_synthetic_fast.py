@@ -16,8 +16,8 @@ MEAN_TOL, FRAC_1PCT_TOL, FLAT_TOL = 2e-3, 0.05, 2e-3
 
 @pytest.fixture(scope="module")
 def cam():
-    # the 6 MP lens (configs/sim-rig-6mp.yaml) at 1/5 the pixels per axis, with tangential terms too
-    return SynthCamera(f_px=8888.9, dist=(-0.04, 0.01, 0.0005, -0.0003, 0.0)).scaled(0.2)
+    # the 6 MP lens (configs/sim-rig-6mp.yaml) at 0.15 x the pixels per axis (455 x 301), tangential terms too
+    return SynthCamera(f_px=8888.9, dist=(-0.04, 0.01, 0.0005, -0.0003, 0.0)).scaled(0.15)
 
 
 @pytest.mark.parametrize("theta, target", [(0, "sample"), (45, "chessboard"), (70, "chart"), (85, "white")])
@@ -57,3 +57,20 @@ def test_fast_render_has_the_sensor_noise_of_the_exact_one(cam):
     ratio = np.std(a[win] - b[win]) / np.mean(expected)
     assert 0.85 < ratio < 1.15, ratio
     assert not np.array_equal(a, c)  # the rng is used
+
+
+@pytest.mark.parametrize("target", ["sample", "white", "chart", "chessboard"])
+def test_plate_texture_is_the_analytic_albedo_at_its_texel_centres(target):
+    from btfrig.holder import DEFAULT_HOLDER as L
+    from btfrig.postprocess import spectra
+    from btfrig.testing import synthetic as syn
+
+    tex = syn._plate_texture(target, L, "D65", spectra.DEFAULT_CAMERA, 4.0)
+    n = tex.shape[0]
+    c = -L.plate_size / 2 + (np.arange(n) + 0.5) * (L.plate_size / n)
+    rng = np.random.default_rng(0)
+    i, j = rng.integers(0, n, 4000), rng.integers(0, n, 4000)
+    xy = np.stack([c[j], c[i]], axis=1)
+    want = syn._albedo(xy, target, L, "D65", spectra.DEFAULT_CAMERA) * syn.lamp_profile(xy)[:, None]
+    np.testing.assert_allclose(tex[i, j], want, rtol=1e-6, atol=1e-7)
+    assert len(np.unique(tex[i, j].round(4), axis=0)) > (2 if target == "white" else 4)

@@ -206,23 +206,70 @@ _UNDISTORT_STEP_PX = 8
 _cache: dict = {}
 
 
+def _paint_plate(c: np.ndarray, target: str, layout: HolderLayout, lamp, camera) -> np.ndarray:
+    """:func:`_albedo` times :func:`lamp_profile` (n, n, 3) float64 at the grid points (x = c[j], y = c[i]).
+
+    The same formulas as :func:`_albedo`, evaluated on the separable grid: every region of the
+    plate (marker zones and modules, the opening, chart patches, chessboard squares) is a product
+    of a row and a column condition, so it is painted by slices instead of point by point.
+    """
+    n = len(c)
+    tex = np.empty((n, n, 3))
+    tex[:] = _flat(layout.plate_reflectance, lamp, camera)
+    black, white = _flat(0.03, lamp, camera), _flat(0.85, lamp, camera)
+    bits = _marker_bits(layout)
+    hs, q, nm = layout.marker_size / 2, layout.marker_margin, layout.marker_modules
+    for i, (mx, my) in enumerate(layout.marker_centres):
+        dx, dy = c - mx, c - my
+        tex[np.ix_(np.abs(dy) <= hs + q, np.abs(dx) <= hs + q)] = white
+        ic, ir = np.abs(dx) < hs, np.abs(dy) < hs
+        col = np.clip(((dx[ic] + hs) / layout.marker_size * nm).astype(int), 0, nm - 1)
+        row = np.clip(((hs - dy[ir]) / layout.marker_size * nm).astype(int), 0, nm - 1)
+        tex[np.ix_(ir, ic)] = np.where(bits[i][row][:, col][..., None], white, black)
+    ho = layout.opening_size / 2
+    oc = np.abs(c) <= ho
+    co = c[oc]
+    if target == "sample":
+        patch = spectra.camera_rgb(spectra.chart_reflectances()[list(SAMPLE_PATCHES)], lamp=lamp, camera=camera)
+        xo, yo = np.meshgrid(co, co)
+        vals = sample_weights(np.stack([xo, yo], axis=-1)) @ patch
+    elif target == "white":
+        from btfrig.holder import WHITE_REFLECTANCE
+
+        vals = np.broadcast_to(_flat(WHITE_REFLECTANCE, lamp, camera), (len(co), len(co), 3))
+    elif target == "chart":
+        from btfrig.holder import chart_patch_centres
+
+        cam_rgb = spectra.camera_rgb(spectra.chart_reflectances(), lamp=lamp, camera=camera)
+        vals = np.tile(black, (len(co), len(co), 1))
+        for k, (px, py) in enumerate(chart_patch_centres(layout)):
+            vals[np.ix_(np.abs(co - py) <= layout.chart_patch / 2, np.abs(co - px) <= layout.chart_patch / 2)] = \
+                cam_rgb[k]
+    elif target == "chessboard":
+        nb, sq = layout.board_squares, layout.board_square
+        i = np.floor((ho - co - (ho - nb * sq / 2)) / sq).astype(int)[:, None]
+        j = np.floor((co + nb * sq / 2) / sq).astype(int)[None, :]
+        on = (i >= 0) & (i < nb) & (j >= 0) & (j < nb)
+        vals = np.tile(white, (len(co), len(co), 1))
+        vals[on & ((i + j) % 2 == 0)] = black
+    else:
+        raise ValueError(f"unknown target {target!r}")
+    tex[np.ix_(oc, oc)] = vals
+    return tex * (1.0 - 0.12 * ((c[None, :] ** 2 + c[:, None] ** 2) / 0.1**2))[..., None]
+
+
 def _plate_texture(target: str, layout: HolderLayout, lamp, camera, texels_per_mm: float) -> np.ndarray:
     """Camera-RGB albedo times the lamp falloff (n, n, 3) float32 over the whole plate, row i = +y upward.
 
     Texel (i, j) is the analytic albedo at its centre x = -P/2 + (j + 1/2) d, y = -P/2 + (i + 1/2) d
-    (P the plate size, d the texel size). Cached: one texture per (target, lamp, camera, layout) in a
-    process, the last four kept.
+    (P the plate size, d the texel size), painted by :func:`_paint_plate`. Cached: one texture per
+    (target, lamp, camera, layout) in a process, the last four kept.
     """
     key = ("tex", target, str(lamp), camera, id(layout), float(texels_per_mm))
     if key not in _cache:
         n = int(np.ceil(layout.plate_size * 1000 * texels_per_mm))
         c = -layout.plate_size / 2 + (np.arange(n) + 0.5) * (layout.plate_size / n)
-        tex = np.empty((n, n, 3), np.float32)
-        for i0 in range(0, n, 256):  # in row blocks: the analytic albedo is per point and memory-hungry
-            xx, yy = np.meshgrid(c, c[i0:i0 + 256])
-            xy = np.stack([xx.ravel(), yy.ravel()], axis=1)
-            tex[i0:i0 + 256] = (_albedo(xy, target, layout, lamp, camera) * lamp_profile(xy)[:, None]).reshape(
-                xx.shape + (3,))
+        tex = _paint_plate(c, target, layout, lamp, camera).astype(np.float32)
         for k in [k for k in _cache if k[0] == "tex"][:-3]:
             del _cache[k]
         _cache[key] = tex

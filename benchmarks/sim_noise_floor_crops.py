@@ -119,11 +119,11 @@ def study(cfg_path: str, views, args) -> dict:
     for th in views:
         g = shot(th)
         win = opening_window(ref_rs, g, max_side=cap)
-        scene, _ = ref_rs._scene("sample")
+        ref, t_ref = timed(ref_rs, g, target="sample", seed=7, window=win)
+        scene, _ = ref_rs._scene("sample")  # loaded by the render above (the lamp's intensity needs a shot)
         cam_local = np.linalg.inv(g.sample_to_world) @ g.camera_to_world
         _, (cw, ch) = ref_rs.crop_window(scene, cam_local)
         area_ratio = cw * ch / (win[2] * win[3])
-        ref, t_ref = timed(ref_rs, g, target="sample", seed=7, window=win)
         white, _ = timed(white_rs, g, target="white", seed=7, window=win)
         from btfrig.holder import WHITE_REFLECTANCE
 

@@ -9,8 +9,8 @@ from btfrig.testing.synthetic import SynthCamera, look_at_pose, perturb_pose, re
 #: Tolerances of the fast path against the exact one, as a fraction of the frame's brightest value
 #: (noise-free frames). The two sample the same sub-pixel points; the fast one reads a 16/mm
 #: texture bilinearly, so they differ only on edges (markers, chart, chessboard squares), by up to
-#: a texel's blur: measured on this 606 x 402 frame (3x3 sub-pixel points) at 0-85 deg, max 0.15
-#: on a few edge pixels, mean 4e-4, 1.7 % of the lit pixels off by more than 1 %.
+#: a texel's blur: measured on a 606 x 402 frame (3 x 3 sub-pixel points, sample target, 0 deg) while
+#: writing it, max 0.15 on a few edge pixels, mean 4e-4, 1.7 % of the lit pixels off by more than 1 %.
 MEAN_TOL, FRAC_1PCT_TOL, FLAT_TOL = 2e-3, 0.05, 2e-3
 
 
@@ -39,8 +39,9 @@ def test_fast_render_matches_the_exact_one(cam, theta, target):
     from scipy import ndimage
 
     flat = lit & (ndimage.maximum_filter(exact, 5) - ndimage.minimum_filter(exact, 5) < 0.05 * top)
-    assert flat.sum() > 500
-    assert np.percentile(d[flat], 99) < FLAT_TOL
+    if theta < 80:  # at 85 deg the opening is ~9 px tall: no 5 x 5 neighbourhood is free of its edges
+        assert flat.sum() > 500
+        assert np.percentile(d[flat], 99) < FLAT_TOL
 
 
 def test_fast_render_has_the_sensor_noise_of_the_exact_one(cam):

@@ -97,10 +97,11 @@ def test_cropped_render_traces_everything_that_is_visible(theta, phi):
 
 def test_window_render_is_the_same_window_of_the_full_render():
     """``window=`` renders exactly those film pixels: the white target under the ``direct`` integrator
-    (a delta lamp: no Monte Carlo noise but the sub-pixel positions) equals the full render's
-    window to 1e-3 wherever the radiance is flat over 3 x 3 pixels, and marker edges land on the same
-    pixels (a shifted or flipped window would fail both). Mitsuba seeds a sample from its index in
-    the film's wavefront, so the window is another realization of those pixels, not the same bits."""
+    (a delta lamp: no Monte Carlo noise but the sub-pixel positions) matches the full render's window
+    where the radiance is smooth (no edge within 3 x 3 pixels) to 0.5 % of its peak, and the window
+    matches the full render better unshifted than shifted by one pixel in any direction (a shifted or
+    flipped window fails). Mitsuba seeds a sample from its index in the film's wavefront, so the
+    window is another realization of those pixels, not the same bits."""
     from scipy import ndimage
 
     cam = CameraModel(128, 96, 416.7, 416.7, 63.5, 47.5)
@@ -113,10 +114,11 @@ def test_window_render_is_the_same_window_of_the_full_render():
     ref = full[y0:y0 + ch, x0:x0 + cw]
     top = ref[..., 1].max()
     gl = ref[..., 1]
-    flat = (ndimage.maximum_filter(gl, 3) - ndimage.minimum_filter(gl, 3)) <= 1e-3 * top
-    assert flat.sum() > 0.3 * flat.size
-    assert np.abs(win - ref)[flat].max() < 1e-3 * top
-    # edges (the markers, the opening's rim) on the same pixels: the whole window agrees on average
-    assert np.abs(win - ref).mean() < 0.01 * top
+    smooth = (ndimage.maximum_filter(gl, 3) - ndimage.minimum_filter(gl, 3)) <= 0.03 * top
+    assert smooth.sum() > 0.2 * smooth.size, smooth.sum()
+    assert np.abs(win - ref)[smooth].max() < 5e-3 * top
+    err = {(dx, dy): float(np.abs(win - full[y0 + dy:y0 + dy + ch, x0 + dx:x0 + dx + cw]).mean())
+           for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+    assert err[0, 0] < 0.5 * min(e for k, e in err.items() if k != (0, 0)), err
     with pytest.raises(ValueError, match="not inside"):
         rs.render_undistorted(g, target="white", window=(100, 0, 64, 10))

@@ -112,6 +112,12 @@ def test_the_stack_carries_a_noise_array_and_older_stacks_read_without_it(tmp_pa
     assert a.has_noise and not b.has_noise
     assert str(a.noise.dtype) == "float16" and a.noise.chunks == a.normtex.chunks
     assert np.allclose(np.asarray(a.noise[1, 0]), 0.01, rtol=1e-3)
+    import json
+
+    from btfrig.stackformat import DIMS
+
+    meta = json.loads((tmp_path / "n.zarr" / "noise" / "zarr.json").read_text())
+    assert meta["dimension_names"] == list(DIMS["noise"])
     with pytest.raises(ValueError, match="no noise array"):
         open_stack(tmp_path / "o.zarr", mode="r+").write_shot_chunks(0, 0, tex, None, sig)
     import shutil  # a version-4 stack that lost its noise array is damaged, not an older stack

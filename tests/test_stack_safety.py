@@ -315,6 +315,9 @@ def test_fuzz_stack_reader(tmp_path):
 def test_arrays_carry_dimension_names(tmp_path):
     p = _small(tmp_path)
     for name, dims in DIMS.items():
+        if name == "noise":  # optional (format 4): this stack was made without it
+            assert not (p / name).exists()
+            continue
         meta = json.loads((p / name / "zarr.json").read_text())
         assert meta["dimension_names"] == list(dims)
         assert len(dims) == len(meta["shape"])

@@ -74,3 +74,21 @@ def test_camera_rgb_mode_matches_spectral_on_the_chart():
         imgs[spec] = RigScene(load_material("flat"), cam, render=r, lamp=d["lamp"]).render(g, target="chart")
     c = np.s_[70:120, 100:160]
     assert np.allclose(imgs[False][c].mean(axis=(0, 1)), imgs[True][c].mean(axis=(0, 1)), rtol=0.01)
+
+
+def test_srgb_spectrum_in_the_scalar_fallback_equals_llvm(tmp_path):
+    # the scalar variants are the fallback when the llvm probe fails (a loaded machine's probe timing
+    # out): the spectrum must come out the same there, not a TypeError from an (4, N) Spectrum
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np; from btfrig.sim.spectral import srgb_reflectance_spectrum as f; "
+            "np.save(sys.argv[1], f((0.2, 0.5, 0.7)))")
+    out = {}
+    for backend in ("llvm", "scalar"):
+        out[backend] = tmp_path / f"{backend}.npy"
+        subprocess.run([sys.executable, "-c", code, str(out[backend])], check=True,
+                       env=dict(os.environ, BTFRIG_MI_BACKEND=backend))
+    a, s = np.load(out["llvm"]), np.load(out["scalar"])
+    assert a.shape == s.shape and np.allclose(a, s, atol=1e-6) and a.std() > 0

@@ -207,10 +207,19 @@ def srgb_reflectance_spectrum(rgb: tuple) -> np.ndarray:
     try:
         mi = set_variant(spectral=True)
         tex = mi.load_dict({"type": "srgb", "color": [float(c) for c in rgb]})
-        si = dr.zeros(mi.SurfaceInteraction3f, len(WAVELENGTHS))
-        w = np.repeat(WAVELENGTHS[None, :], 4, axis=0).astype(np.float32)
-        si.wavelengths = mi.UnpolarizedSpectrum(w)
-        out = np.array(tex.eval(si), np.float64)[0]
+        if mi.variant().startswith("scalar"):
+            # one interaction at a time (scalar Spectrum cannot be built from an (4, N) array; this
+            # variant is the fallback when the llvm one cannot start)
+            out = np.empty(len(WAVELENGTHS), np.float64)
+            for j, lam in enumerate(WAVELENGTHS):
+                si = dr.zeros(mi.SurfaceInteraction3f)
+                si.wavelengths = mi.UnpolarizedSpectrum(float(lam))
+                out[j] = float(tex.eval(si)[0])
+        else:
+            si = dr.zeros(mi.SurfaceInteraction3f, len(WAVELENGTHS))
+            w = np.repeat(WAVELENGTHS[None, :], 4, axis=0).astype(np.float32)
+            si.wavelengths = mi.UnpolarizedSpectrum(w)
+            out = np.array(tex.eval(si), np.float64)[0]
     finally:
         if before is not None and mi.variant() != before:
             mi.set_variant(before)

@@ -81,6 +81,7 @@ __all__ = [
     "SamplingRecord",
     "read_run",
     "read_journal",
+    "JournalProgress",
     "frame_name",
     "software_versions",
     "PlanShot",
@@ -799,3 +800,56 @@ def read_run(run_dir, *, verify: bool = True) -> Run:
     """
     run_dir = Path(run_dir)
     return Run(run_dir, read_journal(run_dir), verify=verify)
+
+
+class JournalProgress:
+    """How many planned frames the journal holds so far, read incrementally (for progress lines).
+
+    Each :meth:`poll` parses only the lines appended since the last one, so following a long run
+    costs what it writes, not its whole journal every time (re-reading a 6736-shot journal every
+    5 s took about a fifth of a core). It counts as :meth:`Run.status` of ``read_run(verify=False)``
+    does (the last record of a planned ``(shot, bracket_index)`` counts, a ``fault`` with
+    ``superseded`` uncounts), except that it does not look at the frame files: use
+    :func:`read_run` for anything but progress.
+    """
+
+    def __init__(self, run_dir):
+        self.run_dir = Path(run_dir)
+        self._offset = 0
+        self._rest = b""
+        self._meta: list[dict] = []  # start, plan and exposure records: what the planned keys depend on
+        self._journaled: set = set()
+        self._keys: set | None = None
+        self.total = 0
+        #: the run's plan (the last ``plan`` record's shots), once read
+        self.plan: list = []
+
+    def poll(self) -> tuple[int, int]:
+        """``(frames journaled, frames planned)`` now. Raises :class:`RunFormatError` until the
+        journal has its start record."""
+        with open(self.run_dir / JOURNAL, "rb") as fh:
+            fh.seek(self._offset)
+            data = fh.read()
+        self._offset += len(data)
+        lines = (self._rest + data).split(b"\n")
+        self._rest = lines.pop()
+        for line in lines:
+            try:
+                r = json.loads(line)
+            except ValueError:
+                continue  # a line cut by a crash; resume writes it again
+            t = r.get("type") if isinstance(r, dict) else None
+            if t == "shot" and "shot" in r:
+                self._journaled.add((r["shot"], r.get("bracket_index", 0)))
+            elif t == "fault" and isinstance(r.get("superseded"), list):
+                for k in r["superseded"]:
+                    if isinstance(k, list) and len(k) == 2:
+                        self._journaled.discard((k[0], k[1]))
+            elif t in ("start", "plan", "exposure"):
+                self._meta.append(r)
+                self._keys = None
+        if self._keys is None:
+            run = Run(self.run_dir, self._meta, verify=False)
+            keys = run.frame_keys()
+            self._keys, self.total, self.plan = set(keys), len(keys), run.plan
+        return len(self._journaled & self._keys), self.total

@@ -141,3 +141,35 @@ def test_the_writer_subscribes_to_journal_documents_only(tmp_path):
     recs = read_journal(tmp_path / "run")
     assert [(r["type"], r["seq"]) for r in recs] == [("start", 0), ("stop", 1)]
     assert recs[0]["run_id"] == "t" and recs[1]["exit_status"] == "success"
+
+
+def test_journal_progress_reads_only_what_was_appended_and_counts_like_the_run(tmp_path, monkeypatch):
+    from btfrig import runformat
+    from btfrig.runformat import JournalProgress
+
+    w = _new_run(tmp_path, n_shots=4, n_brackets=2)
+    prog = JournalProgress(tmp_path / "run")
+    parsed = []
+    real_loads = json.loads
+    monkeypatch.setattr(runformat.json, "loads", lambda b, *a, **k: parsed.append(b) or real_loads(b, *a, **k))
+
+    def both():
+        st = read_run(tmp_path / "run", verify=False).status()
+        n_before = len(parsed)
+        got = prog.poll()
+        return got, (st.done, st.total), len(parsed) - n_before
+
+    assert both()[:2] == ((0, 8), (0, 8))
+    _capture(w, 0, 0)
+    _capture(w, 0, 1)
+    got, want, n_parsed = both()
+    assert got == want == (2, 8) and n_parsed == 2  # the two new lines only, not the whole journal
+    w.append("fault", device="rig", kind="pose", message="bad pose", superseded=[[0, 1]])
+    _capture(w, 1, 0)
+    assert both()[:2] == ((2, 8), (2, 8))
+    _capture(w, 0, 1)  # the retake
+    w.close()
+    with open(tmp_path / "run" / JOURNAL, "ab") as fh:
+        fh.write(b'{"type": "shot", "shot": 2')  # a line still being written: not counted yet
+    got, want, _ = both()
+    assert got == want == (3, 8)

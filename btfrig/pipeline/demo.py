@@ -140,8 +140,9 @@ def _btfrig_argv(*args) -> list[str]:
 STALL_S = 600.0
 
 
-#: Seconds between two progress polls: a poll reads the run's journal (6736 shots for ``--full``), and
-#: polling every second cost the demo's own process ~40 % of the measurement's CPU time on a loaded machine.
+#: Seconds between two progress polls. A poll once re-read the run's whole journal (6736 shots for
+#: ``--full``): every second that cost ~40 % of the measurement's CPU time, every 5 s still ~20 % of a core;
+#: it now reads only the appended lines (:class:`btfrig.runformat.JournalProgress`).
 POLL_EVERY_S = 5.0
 
 
@@ -225,20 +226,21 @@ def _in_process(stage: str, fn, *args, **kwargs):
 
 def _measure_progress(run_dir, *, streamed: bool = False):
     """Frames taken (and, ``streamed``, shots the stream has postprocessed) out of the total."""
-    def poll():
-        from btfrig.runformat import read_run
+    from btfrig.runformat import JournalProgress
 
-        run = read_run(run_dir, verify=False)
-        st = run.status()
+    journal = JournalProgress(run_dir)  # reads only what was appended since the last poll
+
+    def poll():
+        done, total = journal.poll()
         if not streamed:
-            return st.done, st.total
-        n = sum(1 for s in run.plan if s.get("role") == "sample")
+            return done, total
+        n = sum(1 for s in journal.plan if s.get("role") == "sample")
         done_file = Path(run_dir) / ".stream" / "done.jsonl"
         if done_file.exists():
             pp = done_file.read_bytes().count(b"\n")
         else:
             pp = n if (Path(run_dir) / "normtextures.zarr").exists() else 0
-        return st.done + min(pp, n), st.total + n
+        return done + min(pp, n), total + n
     return poll
 
 

@@ -189,24 +189,40 @@ def _params(dtype, transform, components, error_target) -> dict:
     return {"dtype": dtype, "transform": transform, "components": components, "error_target": error_target}
 
 
+def _slot_factors(src, *, components, error_target, transform):
+    """``(mean, comps, weights)`` of each view slot of ``src`` in order, one slot in memory at a time.
+
+    ``transform="log"`` fits ``log(max(X, 0) + LOG_EPS)``, computed in place on the slot's own float32
+    copy; the slot is centred in place too (``slot_pca(overwrite=True)``).
+    """
+    if transform not in ("linear", "log"):
+        raise ConfigError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
+
+    def slots():
+        for v in range(src.V):
+            X = np.asarray(src.view_slot(v), np.float32)
+            if not X.flags.owndata or not X.flags.writeable:  # a view of the caller's data: work on a copy
+                X = X.copy()
+            X = X.reshape(src.L, -1)
+            if transform == "log":
+                np.clip(X, 0, None, out=X)
+                X += np.float32(LOG_EPS)
+                np.log(X, out=X)
+            res = slot_pca(X, components=components, error_target=error_target, overwrite=True)[:3]
+            del X  # the centred slot goes before the next one is read (a generator frame keeps locals)
+            yield res
+    return slots()
+
+
 class PerViewPCA:
     """Per-view PCA codec (see module docstring)."""
 
     name = "pvpca"
 
     def encode(self, src, *, components=16, error_target=None, dtype="float16", transform="linear") -> Encoded:
-        if transform not in ("linear", "log"):
-            raise ConfigError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
         V, L, H, W = src.V, src.L, src.H, src.W
-
-        def slots():
-            for v in range(V):
-                X = src.view_slot(v).reshape(L, -1)
-                if transform == "log":
-                    X = np.log(np.clip(X, 0, None) + LOG_EPS)
-                yield slot_pca(X, components=components, error_target=error_target)[:3]
-
-        return pack_slots((V, L, H, W), slots(), dtype=dtype, transform=transform,
+        slots = _slot_factors(src, components=components, error_target=error_target, transform=transform)
+        return pack_slots((V, L, H, W), slots, dtype=dtype, transform=transform,
                           components=components, error_target=error_target)
 
     def encode_into(self, src, sink, *, components=16, error_target=None, dtype="float16",
@@ -218,22 +234,9 @@ class PerViewPCA:
         light images, centred in place, and its eigen-textures) plus the weights and scales
         (V x L x c values), whatever the number of view slots.
         """
-        if transform not in ("linear", "log"):
-            raise ConfigError(f"pvpca: transform must be 'linear' or 'log', not {transform!r}")
         V, L, H, W = src.V, src.L, src.H, src.W
-
-        def slots():
-            for v in range(V):
-                X = src.view_slot(v).reshape(L, -1)
-                if transform == "log":  # in place: the same float32 values as log(clip(X, 0) + eps)
-                    np.clip(X, 0, None, out=X)
-                    X += np.float32(LOG_EPS)
-                    np.log(X, out=X)
-                res = slot_pca(X, components=components, error_target=error_target, overwrite=True)[:3]
-                del X  # the centred slot goes before the next one is read (a generator frame keeps locals)
-                yield res
-
-        stream_slots(sink, (V, L, H, W), slots(), dtype=dtype, transform=transform, components=components,
+        slots = _slot_factors(src, components=components, error_target=error_target, transform=transform)
+        stream_slots(sink, (V, L, H, W), slots, dtype=dtype, transform=transform, components=components,
                      error_target=error_target)
 
     class Decoder:

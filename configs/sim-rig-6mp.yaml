@@ -65,7 +65,9 @@ sim:
   # schema defaults (btfrig/sim/schema.py): camera RGB, 8 spp multijitter, depth 3 - the cheapest setting whose
   # error in the normtextures stays under 10 % of the pipeline's own floor at 512 x 384 (benchmarks/sim_noise_floor.py).
   # For this camera benchmarks/sim_noise_floor_crops.py carries that rule over per pixel on film windows
-  # (docs/full-job.md); it has not run yet, so these are still the 512 x 384 camera's settings.
+  # (docs/full-job.md): its cheapest accepted setting at 3032 x 2008 is camera RGB 8 spp, depth 3 (44.81 dB against
+  # the spectral depth-6 reference, bar 44.06 dB; 4 spp 43.70 dB and depth 2 40.06 dB are refused), about 19 CPU-s
+  # a frame extrapolated from the windows.
   render: {spectral: false, rgb_mode: camera, spp: 8, sampler: multijitter, max_depth: 3, integrator: path, crop: true,
            resolution_scale: 1, mesh_texels_per_mm: 4.0, margin_px: 2, plate_texels_per_mm: 4.0}
   lamp: {spectrum: D65, irradiance: 1.0}

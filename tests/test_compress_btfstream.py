@@ -17,6 +17,14 @@ from btfrig.compress.source import DecodedSource
 from compress_helpers import small_btf
 
 
+
+@pytest.fixture(autouse=True)
+def _always_streamed(monkeypatch):
+    """These stacks are small: stream them anyway (compress_to_btf encodes small ones in memory)."""
+    import btfrig.compress.btfstream as btfstream
+
+    monkeypatch.setattr(btfstream, "STREAM_FROM_BYTES", 0)
+
 def _same_arrays(a, b):
     assert list(a.arrays) == list(b.arrays)
     for k in a.arrays:

@@ -234,7 +234,10 @@ def _bracket(monkeypatch, exposures_s):
 def test_every_exposure_of_a_bracket_is_judged(tmp_path, monkeypatch):
     """A flicker and a failed focus in the longer exposure of a 5 ms / 20 ms bracket (the 20 ms frame is
     the structure frame here: the plate stays below saturation) are retaken; with the shortest exposure
-    alone judged they went unnoticed."""
+    alone judged they went unnoticed. (Off by default: shotcheck.JUDGE_LONGER_EXPOSURES.)"""
+    import btfrig.acquisition.shotcheck as shotcheck
+
+    monkeypatch.setattr(shotcheck, "JUDGE_LONGER_EXPOSURES", True)
     _bracket(monkeypatch, [0.005, 0.02])
     flick, blur = 9, 11  # third or later frames of their views (tests/test_shotcheck.py _targets)
     assert {flick, blur} <= set(_targets(_config(tmp_path, [])))

@@ -156,7 +156,7 @@ def test_a_worker_refuses_a_shot_with_nan_texels(tmp_path, monkeypatch):
     tex = np.full((4, 4, 3), 0.5, np.float32)
     tex[1, 2, 0] = np.nan
 
-    def fake(shot, cal, *, resolution):
+    def fake(shot, cal, *, resolution, **_):
         return tex, np.ones((4, 4), bool), dirs[0], dirs[1], True, {}
 
     monkeypatch.setattr(pp, "process_sample_shot", fake)

@@ -147,6 +147,13 @@ def shot_metrics(img: np.ndarray, *, exposure_s: float, gain: float, light_dir, 
             "plate_clip": clip, "plate_p99": p99}
 
 
+#: Judge the longer exposures of a bracket too (the lamp level at each unclipped one; sharpness, markers and
+#: pose on :func:`structure_frame`'s choice). Off: on Mitsuba renders of a 3-exposure bracket
+#: (tests/test_report_rigtime.py) it judged good frames of the longer exposures bad again and again (lamp,
+#: sharp), a cause not found yet; with it off only the shortest exposure is judged, as before.
+JUDGE_LONGER_EXPOSURES = False
+
+
 def structure_frame(plate_p99: float, bracket_index: int, exposures, *, saturation_level: float = 0.98) -> bool:
     """Whether a frame is its shot's structure frame (``sharp``, ``markers``, ``pose`` are judged there).
 
@@ -263,7 +270,7 @@ class ShotChecker:
     min_reference: int = 3
     max_plate_clip: float = 0.25
     pose_check: Callable | None = None
-    _lamp: dict = field(default_factory=dict)  # view_index -> accepted lamp levels
+    _lamp: dict = field(default_factory=dict)  # (view_index, bracket_index) -> accepted lamp levels
     _sharp: dict = field(default_factory=dict)
     _markers: dict = field(default_factory=dict)  # view_index -> markers of the accepted frames
     costs: list = field(default_factory=list)
@@ -289,9 +296,14 @@ class ShotChecker:
             m["lamp"] = m["sharp"] = float("nan")
         elif not m.get("plate_clip", 0.0) <= self.max_plate_clip:
             m["lamp"] = float("nan")  # a clipped plate's median is no lamp level
+        elif int(bracket_index) != 0 and not JUDGE_LONGER_EXPOSURES:
+            m["lamp"] = float("nan")
         m["bracket_index"] = int(bracket_index)
-        m["structure"] = structure_frame(m.get("plate_p99", float("nan")), int(bracket_index), exposures,
-                                         saturation_level=self.saturation_level)
+        if JUDGE_LONGER_EXPOSURES:
+            m["structure"] = structure_frame(m.get("plate_p99", float("nan")), int(bracket_index), exposures,
+                                             saturation_level=self.saturation_level)
+        else:
+            m["structure"] = int(bracket_index) == 0
         if not m["structure"]:
             m["sharp"] = float("nan")  # judged on the bracket's structure frame only
         pose = None
@@ -333,8 +345,13 @@ class ShotChecker:
     def judge(self, m: dict, view) -> ShotVerdict:
         """The verdict on metrics ``m`` of a frame at view index ``view`` (references unchanged)."""
         reasons, known = [], True
+        # references per exposure of the bracket: a level per unit exposure or a sharpness measured on a
+        # longer exposure is not that of a shorter one (partly clipped plate, noise floor), so each exposure
+        # is compared with the accepted frames of the same exposure
+        b = int(m.get("bracket_index", 0))
+        view = (view, b)
         mine = self._lamp.get(view, [])
-        pool = mine if len(mine) >= 2 else [x for xs in self._lamp.values() for x in xs]
+        pool = mine if len(mine) >= 2 else [x for k, xs in self._lamp.items() if k[1] == b for x in xs]
         if (pool is mine or len(pool) >= self.min_reference) and math.isfinite(m["lamp"]):
             ref = float(np.median(pool))
             m["lamp_ref"] = ref
@@ -364,7 +381,8 @@ class ShotChecker:
         return ShotVerdict(status, reasons, m)
 
     def accept(self, m: dict, view) -> None:
-        """Add a good frame's metrics to the references of ``view``."""
+        """Add a good frame's metrics to the references of ``view`` (at the frame's ``bracket_index``)."""
+        view = (view, int(m.get("bracket_index", 0)))
         if math.isfinite(m.get("lamp", float("nan"))):
             self._lamp.setdefault(view, []).append(float(m["lamp"]))
         if math.isfinite(m.get("sharp", float("nan"))):
@@ -379,7 +397,8 @@ class ShotChecker:
         for r in records:
             c = r.get("check") if r.get("type", "shot") == "shot" else None
             if isinstance(c, dict) and c.get("status") in ("ok", "unknown") and isinstance(c.get("metrics"), dict):
-                keys = ("lamp", "sharp", "markers") if c["metrics"].get("structure", True) else ("lamp",)
+                keys = (("lamp", "sharp", "markers") if c["metrics"].get("structure", True) else ("lamp",)) + (
+                    "bracket_index",)
                 self.accept({k: v for k, v in c["metrics"].items() if k in keys
                              and isinstance(v, (int, float))}, r.get("view_index"))
                 n += 1

@@ -141,7 +141,7 @@ def _le(arr, what: str) -> np.ndarray:
 
 def _bytes_view(a: np.ndarray) -> memoryview:
     """The bytes of a C-contiguous array, as a flat memoryview of its own buffer."""
-    return memoryview(a.reshape(-1).view(np.uint8)) if a.size else memoryview(b"")
+    return a.reshape(-1).view(np.uint8).data if a.size else memoryview(b"")
 
 
 #: Arrays of the file's own (not the codec's): the measured directions and the pair list.
@@ -328,7 +328,7 @@ def _read(f: io.BufferedReader, size: int, name: str, *, mapped: Path | None = N
         f.seek(end)
         if f.read(b0 - end).strip(b"\0"):
             _fail(name, f"the padding before array {bn!r} is not zeros (damaged file)")
-    arrays = {}
+    arrays: dict[str, np.ndarray] = {}
     for e in table:
         if mapped is not None and e["nbytes"] >= LAZY_ARRAY_BYTES:
             # bounds were checked above; the checksum and values are verify_btf's (lazy: not read here)

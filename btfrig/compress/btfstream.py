@@ -186,6 +186,7 @@ class BTFStreamWriter:
                                  f"({self._streaming.name if self._streaming else name!r} does); use put()")
             self._streaming, a.offset = a, self._stream_end
         b = _bytes_view(x)
+        assert a.offset is not None  # laid out by begin() (fixed) or just above (the streamed array)
         self._f.seek(a.offset + a.nbytes)
         for i in range(0, len(b), WRITE_BLOCK):
             self._f.write(b[i:i + WRITE_BLOCK])
@@ -250,6 +251,11 @@ class BTFStreamWriter:
         log.info("wrote %s (%s, %d bytes, streamed)", self.path, self.method, end)
 
 
+#: Stacks of at least this many bytes in float16 are encoded streamed (:class:`BTFStreamWriter`); smaller ones in
+#: memory (the same arrays; the file only lacks the streamed header's padding).
+STREAM_FROM_BYTES = 64 * 2**20
+
+
 def compress_to_btf(source, path, *, method: str = "pvpca", attrs: dict | None = None, meta: dict | None = None,
                     **options) -> Path:
     """Encode ``source`` (a stack or :class:`~btfrig.compress.source.Source`) with ``method`` into ``path``.
@@ -269,7 +275,9 @@ def compress_to_btf(source, path, *, method: str = "pvpca", attrs: dict | None =
     meta = meta if meta is not None else _meta_from_attrs(attrs or {})
     src = as_source(source)
     codec = cls()
-    if not hasattr(codec, "encode_into"):
+    if not hasattr(codec, "encode_into") or src.V * src.L * src.H * src.W * 3 * 2 < STREAM_FROM_BYTES:
+        # a small stack is encoded in memory: the streamed header's reserve (the widest offsets and
+        # sizes) would outweigh a tiny file's arrays
         return write_btf(path, encode(src, method=method, **options), meta=meta)
     missing = src.missing_slots()  # refuses a view slot with nothing measured before the file is opened
     params: dict = {}

@@ -36,3 +36,55 @@ def test_an_unknown_codec_or_option_is_refused_before_any_encoding(tmp_path, set
 
     with pytest.raises(ConfigError, match=match):  # before the stack is even opened
         codec_trade(tmp_path / "absent.zarr", settings=(("pvpca", {"components": 2}), setting))
+
+
+def test_a_large_stack_is_measured_on_view_slots_spread_over_elevation(tmp_path, monkeypatch):
+    import numpy as np
+
+    from btfrig.compress import codecs
+    from btfrig.compress.source import ViewSubset, spread_view_slots
+    from btfrig.pipeline import trade
+    from btfrig.stackformat import open_stack
+
+    st = make_stack(tmp_path / "s.zarr", ring_dirs((0, 30, 60), (1, 4, 4)), ring_dirs((0, 45), (1, 4)))
+    src = codecs.as_source(open_stack(st.path))
+    theta = np.degrees(np.arccos(src.view_dir[:, 2]))
+    picked = spread_view_slots(src.view_dir, 3)
+    assert np.allclose(theta[picked], [0, 30, 60])
+    sub = ViewSubset(src, picked)
+    assert sub.shape5 == (3, *src.shape5[1:]) and np.array_equal(sub.view_slot(2), src.view_slot(int(picked[2])))
+    assert np.array_equal(sub.view_dir, src.view_dir[picked])
+    assert sub.sampling["measured_view_dir"].shape == (3, src.L, 3)
+    with pytest.raises(ValueError, match="not distinct"):
+        ViewSubset(src, [1, 1])
+    # "auto": all slots while the float32 stack fits the cache, else LARGE_STACK_VIEW_SLOTS of them
+    assert len(trade.trade_view_slots(src)) == src.V
+    monkeypatch.setattr(trade, "CACHE_BYTES", 1024)
+    monkeypatch.setattr(trade, "LARGE_STACK_VIEW_SLOTS", 4)
+    rows = trade.codec_trade(st.path, out=tmp_path / "t.json", settings=(("pvpca", {"components": 2}),))
+    data = json.loads((tmp_path / "t.json").read_text())
+    assert len(data["view_slots"]) == 4 and data["stack_view_slots"] == src.V == 9
+    # the size is that of the slots measured, and the error is that of the subset's shots
+    assert data["uncompressed_float16_bytes"] == 4 * src.L * src.H * src.W * 3 * 2
+    assert rows[0]["rmse"] < 2e-3
+
+
+def test_the_error_counts_only_measured_shots_of_a_subset(tmp_path):
+    import numpy as np
+
+    from btfrig.compress.source import Source, ViewSubset
+    from btfrig.pipeline.trade import stack_errors
+
+    data = np.random.default_rng(0).random((3, 5, 4, 4, 3)).astype(np.float32)
+    missing = np.zeros((3, 5), bool)
+    missing[2, 1] = True
+    src = Source(data=data, view_dir=ring_dirs((0, 30), (1, 2)), light_dir=ring_dirs((0, 45), (1, 4)),
+                 missing=missing)
+    sub = ViewSubset(src, [0, 2])
+    assert sub.missing_slots().mask.tolist() == [[False] * 5, [False, True, False, False, False]]
+
+    class Exact:  # decodes the raw data: the only error is the missing shot, which must not count
+        def texture(self, v, l):
+            return data[[0, 2][v], l]
+
+    assert stack_errors(sub, Exact())["rmse"] == 0.0

@@ -24,7 +24,7 @@ from btfrig.errors import FileFormatError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Source", "DecodedSource", "as_source", "stack_sampling"]
+__all__ = ["Source", "DecodedSource", "ViewSubset", "spread_view_slots", "as_source", "stack_sampling"]
 
 
 class Source:
@@ -170,6 +170,75 @@ class DecodedSource(Source):
 
     def view_slot(self, v: int) -> np.ndarray:
         return np.stack([self.texture(v, l) for l in range(self.L)]).astype(np.float32)
+
+
+class ViewSubset(Source):
+    """Some view slots of a :class:`Source` (all its lights), as a source of their own.
+
+    Slot ``i`` of the subset is slot ``views[i]`` of ``parent``, read (and its missing shots
+    filled) by the parent; directions, measured sampling and missing mask are sliced to match.
+    For measuring on part of a large stack (the codec trade table of an 81 x 81 run).
+    """
+
+    def __init__(self, parent: Source, views):
+        views = np.asarray(views, np.int64).reshape(-1)
+        if views.size == 0 or views.min() < 0 or views.max() >= parent.V or len(set(views.tolist())) != views.size:
+            raise ValueError(f"{parent.name}: view slots {views.tolist()} are not distinct slots of 0..{parent.V - 1}")
+        self.parent, self.views = parent, views
+        self.stack, self.data = None, None
+        self.shape5 = (views.size, *parent.shape5[1:])
+        self.V, self.L, self.H, self.W, _ = self.shape5
+        self.view_dir = np.asarray(parent.view_dir)[views]
+        self.light_dir = parent.light_dir
+        self.name = f"{parent.name} (view slots {', '.join(map(str, views.tolist()))})"
+        self.attrs = parent.attrs
+        self.sampling = {k: np.asarray(a)[views] for k, a in parent.sampling.items() if k.startswith("measured_")}
+        if "pairs" in parent.sampling:  # the pairs of the kept slots, renumbered
+            pairs = np.asarray(parent.sampling["pairs"], np.int64).reshape(-1, 2)
+            new_index = {int(v): i for i, v in enumerate(views)}
+            self.sampling["pairs"] = np.array([(new_index[int(v)], int(l)) for v, l in pairs if int(v) in new_index],
+                                              np.int64).reshape(-1, 2)
+        self._missing_mask = parent.missing_slots().mask[views]
+        self.__dict__["_fill"] = None  # planned lazily from the sliced mask (the fill is the parent's)
+
+    def missing_slots(self) -> MissingSlots:
+        if self.__dict__.get("_fill") is None:
+            self.__dict__["_fill"] = plan_fill(self._missing_mask, self.light_dir, name=self.name)
+        return self.__dict__["_fill"]
+
+    def view_slot(self, v: int) -> np.ndarray:
+        cache = getattr(self, "_cache", None)
+        if cache is not None and v in cache:
+            return cache[v].copy()
+        x = self.parent.view_slot(int(self.views[v]))  # filled and checked there
+        if cache is not None:
+            cache[v] = x.copy()
+        return x
+
+
+def spread_view_slots(view_dir, n: int) -> np.ndarray:
+    """``n`` view slot indices spread over elevation: the slots sorted by polar angle (then
+    azimuth), taken at evenly spaced ranks from the most frontal to the most grazing.
+
+    Parameters
+    ----------
+    view_dir : (V, 3) array
+        Unit view directions, sample-local frame (z = normal).
+    n : int
+        How many (all of them when ``n >= V``).
+
+    Returns
+    -------
+    (min(n, V),) int64, ascending.
+    """
+    d = np.asarray(view_dir, np.float64).reshape(-1, 3)
+    V = len(d)
+    if n >= V:
+        return np.arange(V)
+    theta = np.arccos(np.clip(d[:, 2], -1, 1))
+    order = np.lexsort((np.arctan2(d[:, 1], d[:, 0]), np.round(theta, 6)))
+    ranks = np.unique(np.round(np.linspace(0, V - 1, max(int(n), 1))).astype(np.int64))
+    return np.sort(order[ranks])
 
 
 def stack_sampling(stack) -> dict:

@@ -294,7 +294,16 @@ def render_html(run_dir, *, stack=None, summary=None, compressed=None, exported=
             return _absent("no codec trade table (codec_trade.json; `btfrig demo` writes one)")
         data = json.loads(art.trade.read_text())
         rows = data["rows"] if isinstance(data, dict) else data
-        return _table(rows) if rows else _absent(f"{art.trade} is empty")
+        if not rows:
+            return _absent(f"{art.trade} is empty")
+        views = data.get("view_slots") if isinstance(data, dict) else None
+        of = data.get("stack_view_slots") if isinstance(data, dict) else None
+        note = ("" if views is None or of is None or len(views) == of else
+                f"<p>Measured on {len(views)} of the stack's {of} view slots (every light; slots "
+                f"{html.escape(', '.join(map(str, views)))}, spread over elevation): the stack is too large to "
+                "encode seven times here. The ratios of codecs with one basis for all views (fullpca, "
+                "clusterpca, dfmf) are those of this subset.</p>")
+        return note + _table(rows)
 
     for title, fn in (("Overview", overview), ("Sampling on the hemisphere", sampling),
                       ("Missing slots (no valid data: interpolated)", missing_slots),

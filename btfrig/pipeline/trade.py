@@ -1,7 +1,11 @@
 """The codec trade table of one stack: size, error and time of each registered codec setting.
 
 Numbers are measured on the stack itself (every shot decoded and compared), so the table
-in the report is the data's own, not a typed-in figure.
+in the report is the data's own, not a typed-in figure. A stack larger than the in-memory
+cache (an 81 x 81 run at 256^2 is 5 GiB in float32) is measured on view slots spread over
+elevation (:data:`LARGE_STACK_VIEW_SLOTS` of them, every light): the table says which, and the
+ratios of the codecs that share one basis across views (fullpca, clusterpca, dfmf) are then
+those of the subset, smaller than the full stack's.
 """
 
 from __future__ import annotations
@@ -12,11 +16,12 @@ import time
 
 import numpy as np
 
+from btfrig.compress.source import ViewSubset, spread_view_slots
 from btfrig.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DEFAULT_SETTINGS", "codec_trade", "stack_errors"]
+__all__ = ["DEFAULT_SETTINGS", "LARGE_STACK_VIEW_SLOTS", "CACHE_BYTES", "codec_trade", "stack_errors", "trade_view_slots"]
 
 #: (method, options) rows of the default table.
 DEFAULT_SETTINGS = (
@@ -25,18 +30,37 @@ DEFAULT_SETTINGS = (
     ("clusterpca", {"clusters": 8, "components": 4}), ("dfmf", {"components": 16}),
 )
 
+#: view slots a stack too large for :data:`CACHE_BYTES` is measured on
+LARGE_STACK_VIEW_SLOTS = 9
+#: the stack (float32) is read into memory once when it fits in this
+CACHE_BYTES = 2**30
+
+
+def trade_view_slots(src, view_slots="auto") -> np.ndarray:
+    """The view slots the table is measured on: all of them when the float32 stack fits in
+    :data:`CACHE_BYTES`, else :data:`LARGE_STACK_VIEW_SLOTS` spread over elevation
+    (``view_slots="auto"``); an int asks for that many spread slots, a sequence names them."""
+    if isinstance(view_slots, str):
+        if view_slots != "auto":
+            raise ValueError(f"view_slots: 'auto', a count or a list of slots, not {view_slots!r}")
+        fits = src.V * src.L * src.H * src.W * 3 * 4 <= CACHE_BYTES
+        return np.arange(src.V) if fits else spread_view_slots(src.view_dir, LARGE_STACK_VIEW_SLOTS)
+    if np.ndim(view_slots) == 0:
+        return spread_view_slots(src.view_dir, int(view_slots))
+    return np.asarray(view_slots, np.int64)
+
 
 def stack_errors(source, dec) -> dict:
     """RMSE, max abs error and PSNR (peak 1.0 = white reflectance) of a decoder over all shots.
 
-    Only measured shots (not in the stack's ``missing_mask``) count when the source is a stack.
+    Only measured shots count (not the source's missing slots, whose fill is not data).
     """
-    ok = ~source.stack.missing_mask() if getattr(source, "stack", None) is not None else None
+    ok = ~source.missing_slots().mask
     se, n, mx = 0.0, 0, 0.0
     for v in range(source.V):
         slot = source.view_slot(v)
         for l in range(source.L):
-            if ok is not None and not ok[v, l]:
+            if not ok[v, l]:
                 continue
             d = dec.texture(v, l).astype(np.float64) - slot[l]
             se += float(np.sum(d * d))
@@ -46,19 +70,40 @@ def stack_errors(source, dec) -> dict:
     return {"rmse": rmse, "max_abs": mx, "psnr_db": float(20 * np.log10(1.0 / rmse)) if rmse > 0 else float("inf")}
 
 
-def codec_trade(stack_path, *, out=None, settings=DEFAULT_SETTINGS) -> list[dict]:
+def codec_trade(stack_path, *, out=None, settings=DEFAULT_SETTINGS, view_slots="auto") -> list[dict]:
     """Encode the stack with each setting, decode every shot, and tabulate; optionally write JSON.
 
-    Returns rows with ``codec``, ``options``, ``bytes`` (the codec's arrays), ``ratio``
-    (float16 uncompressed / compressed), ``rmse``, ``max_abs``, ``psnr_db``, ``encode_s``.
+    Parameters
+    ----------
+    stack_path : path
+        A normtexture stack.
+    out : path, optional
+        Write the table as JSON (atomically): ``rows``, ``view_slots`` (the slots measured),
+        ``stack_view_slots`` (V of the stack) and the uncompressed float16 size of the slots measured.
+    settings : sequence of (method, options)
+        The rows; every one is checked before anything is encoded.
+    view_slots : "auto", int or sequence of int
+        Which view slots to measure on (:func:`trade_view_slots`; "auto": all of a stack that
+        fits in memory, else 9 spread over elevation).
+
+    Returns
+    -------
+    list of dict
+        Rows with ``codec``, ``options``, ``bytes`` (the codec's arrays), ``ratio`` (float16
+        uncompressed / compressed, of the slots measured), ``rmse``, ``max_abs``, ``psnr_db``,
+        ``encode_s``; a setting that fails has ``error`` instead.
     """
     from btfrig.compress import codecs
     from btfrig.stackformat import open_stack
 
     for method, opts in settings:  # a typo in the table is refused before hours of encoding
         codecs.check_options(method, opts)
-    src = codecs.as_source(open_stack(stack_path))
-    src.enable_cache()  # every setting reads the stack twice: from memory when it fits in 1 GiB
+    full = codecs.as_source(open_stack(stack_path))
+    views = trade_view_slots(full, view_slots)
+    src = full if len(views) == full.V and np.array_equal(views, np.arange(full.V)) else ViewSubset(full, views)
+    if src is not full:
+        log.info("codec trade table on %d of %d view slots (%s), every light", src.V, full.V, views.tolist())
+    src.enable_cache(CACHE_BYTES)  # every setting reads the stack twice: from memory when it fits in 1 GiB
     raw = codecs.raw_nbytes((src.V, src.L, src.H, src.W), 2)
     rows = []
     for method, opts in settings:
@@ -74,5 +119,6 @@ def codec_trade(stack_path, *, out=None, settings=DEFAULT_SETTINGS) -> list[dict
                      "ratio": round(raw / max(enc.nbytes, 1), 1), **err, "encode_s": round(dt, 2)})
     if out is not None:
         atomic_write_bytes(out, json.dumps({"stack": str(stack_path), "uncompressed_float16_bytes": raw,
+                                            "view_slots": views.tolist(), "stack_view_slots": full.V,
                                             "rows": rows}, indent=1).encode())
     return rows

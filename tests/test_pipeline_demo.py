@@ -240,3 +240,48 @@ def test_progress_is_polled_at_most_every_poll_every_s(tmp_path):
                         poll_every_s=3.0)
     assert 1 <= len(calls) <= 3, calls
     assert all(b - a >= 2.9 for a, b in zip(calls, calls[1:])), calls
+
+
+def test_sigterm_stops_the_running_stage_and_ends_with_one_line(tmp_path):
+    """A user's ``kill`` (or a batch scheduler's) of ``btfrig demo``: the measure stage gets the signal
+    too, stops at a shot boundary, and the demo says in one line what it stopped and how to resume."""
+    import os
+    import signal
+    import subprocess
+
+    import yaml
+
+    cfg = yaml.safe_load(CONFIG.read_text())
+    cfg["sim"] = {"renderer": "planar", "time_scale": 10.0}  # slow enough to be caught measuring
+    cfg["acquisition"] = {"calibration": {"geocal_poses": 0}, "exposure": {"policy": "fixed", "exposure_s": 0.01}}
+    (tmp_path / "planar.yaml").write_text(yaml.safe_dump(cfg))
+    (tmp_path / "s.csv").write_text("theta_deg,phi_deg\n0,0\n40,0\n40,120\n")
+    proc = subprocess.Popen([sys.executable, "-m", "btfrig.cli", "demo", "--out", "d", "--config", "planar.yaml",
+                             "--sampling", "s.csv", "--resolution", "16", "--brackets", "1", "--components", "2",
+                             "--time-scale", "10"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    journals = []
+    while time.monotonic() < deadline and not journals:
+        time.sleep(0.5)
+        journals = [j for j in tmp_path.glob("d/demo-*/run/journal.jsonl") if b'"type":"shot"' in j.read_bytes()]
+    assert journals, "the measurement never took a frame"
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    last = err.strip().splitlines()[-1]
+    run = journals[0].parent
+    assert last == f"btfrig demo: stopped by SIGTERM during stage measure; the measurement is resumable: " \
+                   f"btfrig resume {run.relative_to(tmp_path)}", err
+    assert "Traceback" not in err
+    # the stage stopped with the demo: no child is left measuring into the run
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        assert str(run).encode() not in cmd and b"d/demo-" not in cmd, cmd
+    from btfrig.runformat import read_run
+
+    st = read_run(run, verify=False).status()
+    assert st.exit_status == "aborted" and 0 < st.done < st.total, st

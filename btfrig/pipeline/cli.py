@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 
 log = logging.getLogger(__name__)
 
@@ -50,8 +51,22 @@ def _batch(args) -> int:
 
 
 def _demo(args) -> int:
-    from btfrig.pipeline.demo import run_demo
+    import signal  # noqa: PLC0415
 
+    from btfrig.pipeline.demo import DemoSignal, DemoStopped, handle_termination, run_demo, stopped
+
+    handle_termination()  # SIGTERM stops the running stage and ends with one line, like Ctrl-C
+    try:
+        return _run_demo(args, run_demo)
+    except (DemoSignal, KeyboardInterrupt) as sig:  # between stages or in an in-process stage
+        exc = stopped(sig.signum if isinstance(sig, DemoSignal) else signal.SIGINT)
+    except DemoStopped as stop:
+        exc = stop
+    print(f"btfrig demo: {exc}", file=sys.stderr)
+    return exc.exit_code
+
+
+def _run_demo(args, run_demo) -> int:
     result = run_demo(out=args.out, sampling=args.sampling, resolution=args.resolution, material=args.material,
                       full=args.full, config=args.config, seed=args.seed, spp=args.spp,
                       time_scale=args.time_scale, brackets=args.brackets, components=args.components,

@@ -19,7 +19,9 @@ memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
 With ``--stream`` (the default of ``--full``; ``--no-stream`` turns it off) stages 2 and 3 run inside stage 1: ``measure --postprocess
 --compress pvpca`` postprocesses each shot while the rig measures (:mod:`btfrig.pipeline.stream`).
 A stage that fails ends the demo with one line: the stage, its exit status or exception, the
-stage's last line of output and its log.
+stage's last line of output and its log. So does SIGTERM or Ctrl-C (:class:`DemoStopped`): the
+running stage gets the same signal (a measurement then stops at a shot boundary, resumable with
+``btfrig resume RUN``), is waited for, and the line says which stage was stopped and how to go on.
 
 ``RUN/artefacts.json`` lists every product by a path relative to the run directory, so the
 report finds them from any working directory.
@@ -36,6 +38,7 @@ import json
 import logging
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -50,7 +53,8 @@ from btfrig.resources import resolve, shipped_names
 
 log = logging.getLogger(__name__)
 
-__all__ = ["run_demo", "streams", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed", "components_warning"]
+__all__ = ["run_demo", "streams", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed",
+           "components_warning", "DemoSignal", "DemoStopped", "handle_termination", "stopped"]
 
 #: Default settings: finish well inside 15 minutes on 2 cores.
 DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0,
@@ -65,6 +69,58 @@ DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))
 
 class StageFailed(BtfrigError):
     """A demo stage exited non-zero; the message names the stage and its log."""
+
+
+class DemoSignal(BaseException):
+    """SIGTERM arrived (raised by :func:`handle_termination`'s handler; not an ``Exception``, so no
+    stage's error handling swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class DemoStopped(BtfrigError):
+    """The demo was stopped by a signal; ``exit_code`` is 128 + the signal number."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.exit_code = 128 + int(signum)
+
+
+def handle_termination():
+    """Make SIGTERM raise :class:`DemoSignal` in the main thread (Ctrl-C raises KeyboardInterrupt anyway)."""
+    def on_term(signum, frame):
+        raise DemoSignal(signum)
+    signal.signal(signal.SIGTERM, on_term)
+
+
+#: the stage running now and its run directory, for the stop message
+_NOW: dict = {"stage": None, "run": None}
+
+
+def _stop_child(proc, signum: int, stage: str, log_path: Path, grace_s: float = 120.0) -> None:
+    """Pass ``signum`` on to a running stage and wait for it (a measurement stops at a shot boundary and
+    leaves a resumable run); kill it after ``grace_s``."""
+    if proc.poll() is not None:
+        return
+    try:
+        proc.send_signal(signum)
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        log.warning("stage %s did not stop within %.0f s of signal %d; killed (log: %s)", stage, grace_s, signum,
+                    log_path)
+        proc.kill()
+        proc.wait()
+
+
+def stopped(signum: int) -> DemoStopped:
+    """The one-line stop of the demo by ``signum``: the stage it stopped and how to go on."""
+    stage, run = _NOW["stage"], _NOW["run"]
+    name = signal.Signals(signum).name
+    hint = (f"; the measurement is resumable: btfrig resume {run}" if stage == "measure" and run is not None else
+            "; its outputs so far are kept")
+    return DemoStopped(f"stopped by {name} during stage {stage or 'setup'}{hint}", signum)
 
 
 def demo_sampling_csv(path: Path, rings=DEMO_RINGS) -> Path:
@@ -168,32 +224,16 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
         lf.write("$ " + " ".join(argv) + "\n")
         lf.flush()
         proc = subprocess.Popen(argv, stdout=lf, stderr=subprocess.STDOUT, env={**os.environ})
-        last_done, last_move, last_poll = -1, time.monotonic(), -math.inf
-        while proc.poll() is None:
-            time.sleep(1.0)
-            eta = None
-            if poll is not None:
-                if time.monotonic() - last_move > stall_s:
-                    proc.kill()
-                    proc.wait()
-                    raise StageFailed(f"stage {stage} stalled: no progress for {stall_s:.0f} s "
-                                      f"({max(last_done, 0)} {unit} done); stopped it. Log: {log_path}")
-                if time.monotonic() - last_poll < poll_every_s:
-                    continue
-                last_poll = time.monotonic()
-                try:
-                    done, tot = poll()
-                except Exception:  # noqa: BLE001 - progress is best effort while the stage starts up
-                    done, tot = None, None
-                if done is not None:
-                    if done != last_done:
-                        last_done, last_move = done, time.monotonic()
-                    prog.total = max(1, tot)
-                    prog.update(done)
-                    continue
-            if eta_hint is not None:
-                eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
-            prog.update(0, eta_s=eta)
+        _NOW["stage"] = stage
+        try:
+            _wait_stage(proc, stage, prog, poll=poll, stall_s=stall_s, poll_every_s=poll_every_s, unit=unit,
+                        eta_hint=eta_hint, log_path=log_path)
+        except DemoSignal as sig:
+            _stop_child(proc, sig.signum, stage, log_path)
+            raise stopped(sig.signum) from None
+        except KeyboardInterrupt:
+            _stop_child(proc, signal.SIGINT, stage, log_path)
+            raise stopped(signal.SIGINT) from None
     if proc.returncode < 0 and signal_retries > 0:
         stream.write(f"btfrig demo: stage {stage} died of signal {-proc.returncode}; running it once more "
                      f"(log of the failed attempt kept beside {log_path})\n")
@@ -203,6 +243,36 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
     if proc.returncode != 0:
         raise StageFailed(f"stage {stage} failed (exit {proc.returncode}): {_last_line(log_path)}; log: {log_path}")
     return prog.finish()
+
+
+def _wait_stage(proc, stage, prog, *, poll, stall_s, poll_every_s, unit, eta_hint, log_path) -> None:
+    """Wait for the stage's process, updating its progress line; stop it when stalled."""
+    last_done, last_move, last_poll = -1, time.monotonic(), -math.inf
+    while proc.poll() is None:
+        time.sleep(1.0)
+        eta = None
+        if poll is not None:
+            if time.monotonic() - last_move > stall_s:
+                proc.kill()
+                proc.wait()
+                raise StageFailed(f"stage {stage} stalled: no progress for {stall_s:.0f} s "
+                                  f"({max(last_done, 0)} {unit} done); stopped it. Log: {log_path}")
+            if time.monotonic() - last_poll < poll_every_s:
+                continue
+            last_poll = time.monotonic()
+            try:
+                done, tot = poll()
+            except Exception:  # noqa: BLE001 - progress is best effort while the stage starts up
+                done, tot = None, None
+            if done is not None:
+                if done != last_done:
+                    last_done, last_move = done, time.monotonic()
+                prog.total = max(1, tot)
+                prog.update(done)
+                continue
+        if eta_hint is not None:
+            eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
+        prog.update(0, eta_s=eta)
 
 
 def _last_line(log_path: Path) -> str:
@@ -216,6 +286,7 @@ def _last_line(log_path: Path) -> str:
 
 def _in_process(stage: str, fn, *args, **kwargs):
     """Run an in-process stage; any failure ends the demo with one line naming the stage."""
+    _NOW["stage"] = stage
     try:
         return fn(*args, **kwargs)
     except Exception as exc:  # noqa: BLE001 - the demo's contract: a failed stage is one line, not a traceback
@@ -302,6 +373,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     cfg = _derive_config(config, d / "rig.yaml", material=base["material"], resolution=base["resolution"],
                          spp=base["spp"], brackets=base["brackets"])
     run = d / "run"
+    _NOW.update(stage=None, run=run)
     timings = {}
     streamed = streams(full=full, streamed=streamed)
     t0 = time.monotonic()

@@ -33,7 +33,7 @@ from btfrig.errors import ConfigError
 log = logging.getLogger(__name__)
 
 __all__ = ["Encoded", "Codec", "BTFDecoder", "quantize", "dequantize", "store", "load", "choose_components",
-           "blas_threads", "texel_index", "raw_nbytes"]
+           "blas_threads", "texel_index", "raw_nbytes", "slot_textures"]
 
 STORAGE_DTYPES = ("float16", "float32", "int8")
 
@@ -185,6 +185,18 @@ def blas_threads(n=None) -> Iterator[None]:
                 _LIMITED.pop(me, None)
             else:
                 _LIMITED[me] = prev
+
+
+def slot_textures(dec, v: int) -> np.ndarray:
+    """Every light of view slot ``v`` decoded: (L, H, W, 3) float32.
+
+    Uses the decoder's own ``view_slot(v)`` where it has one (one product per slot instead of
+    one per shot: per-view PCA decodes a slot 10-50x faster so), else stacks ``texture(v, l)``.
+    """
+    fn = getattr(dec, "view_slot", None)
+    if fn is not None:
+        return np.asarray(fn(int(v)), np.float32)
+    return np.stack([np.asarray(dec.texture(int(v), l), np.float32) for l in range(dec.shape[1])])
 
 
 def texel_index(texels, H: int, W: int) -> np.ndarray:

@@ -158,6 +158,19 @@ class DFMF:
             rgb = np.asarray(c, np.float32) if self.model == 0 else model11_to_rgb(c, clamp=True)
             return (rgb * self.scale).reshape(H, W, 3)
 
+        def view_slot(self, v: int) -> np.ndarray:
+            """Every light of view slot ``v`` as :meth:`texture` returns it: (L, H, W, 3) float32."""
+            V, L, H, W = self.shape
+            c = np.stack([self.u[ch][v * L:(v + 1) * L] @ self.sxv[ch].T for ch in range(3)], axis=-1)
+            return (self._rgb(c) * self.scale).reshape(L, H, W, 3).astype(np.float32, copy=False)
+
+        def reader_view_slot(self, v: int) -> np.ndarray:
+            """Every light of view slot ``v`` as :meth:`reader_texture` returns it: (L, H, W, 3) float32."""
+            V, L, H, W = self.shape
+            c = np.stack([self.u[ch][v * L:(v + 1) * L] @ self.sxv[ch].T for ch in range(3)], axis=-1)
+            rgb = c if self.model == 0 else model11_to_rgb(c, clamp=True)
+            return (np.asarray(rgb, np.float32) * self.scale).reshape(L, H, W, 3)
+
         def _rgb(self, c):
             return np.asarray(c, np.float32) if self.model == 0 else model11_to_rgb(c)
 

@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
-from btfrig.compress.codecbase import Encoded, blas_threads
+from btfrig.compress.codecbase import Encoded, blas_threads, slot_textures
 from btfrig.compress.codecs import decoder
 from btfrig.compress.missing import FIELD as MISSING_FIELD
 from btfrig.compress.missing import FilledDecoder, MissingSlots
@@ -349,6 +349,17 @@ class BTF:
         with blas_threads():
             x = np.array(self._dec.texture(int(v), int(l)), np.float32)
         return self._decoded(x, f"shot (view {v}, light {l})", clamp)
+
+    def slot_textures(self, v: int, *, clamp: bool = True) -> np.ndarray:
+        """Every light of view slot ``v`` reconstructed: (L, H, W, 3) float32, as
+        :meth:`slot_texture` returns them one by one (``clamp``, missing slots filled), decoded
+        with one product per slot where the codec allows it (per-view PCA)."""
+        V = self.shape[0]
+        if not 0 <= v < V:
+            raise IndexError(f"view slot {v} outside 0..{V - 1}")
+        with blas_threads():
+            x = np.array(slot_textures(self._dec, int(v)), np.float32)
+        return self._decoded(x, f"view slot {v}", clamp)
 
     def is_missing(self, v: int, l: int) -> bool:
         """Whether the file marks slot (view ``v``, light ``l``) missing (its decode is interpolated)."""

@@ -8,6 +8,11 @@ are what model 11 loses. :func:`export_ubo2014` transcodes a BTF into the model 
 into both (``"auto"``) and keeps the one whose decode, as a public reader returns it, is closer
 to the source BTF: PSNR against the source's (clamped) decode over every measured shot,
 peak = the source maximum.
+
+A BTF of more than :data:`STREAM_VALUES` values per channel (81 x 81 at 256^2: 430 M) is
+transcoded by :func:`~btfrig.compress.dfmfstream.encode_dfmf_models`: both colour models in
+the same passes over the view slots, each slot decoded once per pass, and the PSNRs in one more
+pass; memory stays that of a few slots and the sketches.
 """
 
 from __future__ import annotations
@@ -28,10 +33,12 @@ from btfrig.errors import ConfigError, UnusableOutputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ExportResult", "export_ubo2014", "reader_psnr", "check_ubo2014_layout", "ExportLayoutError",
-           "COLOUR_MODEL_CHOICES"]
+__all__ = ["ExportResult", "export_ubo2014", "reader_psnr", "reader_psnrs", "check_ubo2014_layout",
+           "ExportLayoutError", "COLOUR_MODEL_CHOICES", "STREAM_VALUES"]
 
 COLOUR_MODEL_CHOICES = ("auto", "0", "11")
+#: values per channel (V*L*H*W) above which the transcode streams over view slots
+STREAM_VALUES = 64 * 2**20
 
 
 @dataclass
@@ -77,35 +84,55 @@ class ExportLayoutError(UnusableOutputError, ValueError):
 
 def reader_psnr(btf, enc: Encoded) -> float:
     """PSNR (dB) of ``enc`` decoded as a public UBO2014 reader returns it (times ``rgb_scale``, 1 in
-    exported files) against ``btf``'s clamped decode, over every measured shot; peak = the source maximum."""
-    dec = decoder(enc)
-    if not isinstance(dec, DFMF.Decoder):
-        raise ValueError(f"reader_psnr: needs a 'dfmf' encoding, not {enc.method!r}")
-    V, L = btf.shape[:2]
-    sse, n, peak = 0.0, 0, 0.0
-    with blas_threads():  # once for the V x L decodes, not once per decode
-        for v in range(V):
-            for l in range(L):
-                ref = btf.slot_texture(v, l).astype(np.float64)
-                got = dec.reader_texture(v, l).astype(np.float64)
-                sse += float(np.sum((ref - got) ** 2))
-                n += ref.size
-                peak = max(peak, float(ref.max()))
+    exported files) against ``btf``'s clamped decode, over every shot; peak = the source maximum."""
+    return reader_psnrs(btf, {0: enc})[0]
+
+
+def reader_psnrs(btf, encs: dict) -> dict:
+    """:func:`reader_psnr` of several DFMF encodings of ``btf`` (``{key: Encoded}``), in one pass
+    that decodes each view slot of ``btf`` once; returns ``{key: dB}``."""
+    decs = {}
+    for key, enc in encs.items():
+        dec = decoder(enc)
+        if not isinstance(dec, DFMF.Decoder):
+            raise ValueError(f"reader_psnr: needs a 'dfmf' encoding, not {enc.method!r}")
+        decs[key] = dec
+    from btfrig.compress.dfmfstream import default_workers, map_slots  # noqa: PLC0415
+
+    V = btf.shape[0]
+    sse, n, peak = dict.fromkeys(decs, 0.0), 0, 0.0
+
+    def one(v):
+        ref = btf.slot_textures(v)
+        return ref.size, float(ref.max()), {key: float(np.square(dec.reader_view_slot(v) - ref, dtype=np.float64).sum())
+                                            for key, dec in decs.items()}
+
+    with blas_threads():  # once for the V slot decodes, not once per decode
+        for size, top, errs in map_slots(one, V, default_workers() if V > 1 else 1):  # in slot order: reproducible
+            n += size
+            peak = max(peak, top)
+            for key, e in errs.items():
+                sse[key] += e
     if peak <= 0:
         raise UnusableOutputError(f"{btf.path}: decodes to zero everywhere (no light reached the camera in "
                                   "any shot?); nothing to export - check the run's postprocess summary")
-    if sse == 0:
-        return float("inf")
-    return float(20 * np.log10(max(peak, 1e-12) / np.sqrt(sse / n)))
+    return {key: float("inf") if e == 0 else float(20 * np.log10(max(peak, 1e-12) / np.sqrt(e / n)))
+            for key, e in sse.items()}
+
+
+def _reusable(btf, model: int) -> bool:
+    """Whether ``btf`` is already UBO2014's codec in ``model`` at true scale (written as it is)."""
+    enc = btf.encoded
+    if btf.missing is not None and btf.missing.count:
+        return False  # re-encoded through slot_texture, which returns the fill (export_ubo2014 logs it)
+    return (enc.method == "dfmf" and int(enc.params.get("colour_model", 11)) == model
+            and float(enc.params.get("rgb_scale", 1.0)) == 1.0)
 
 
 def _transcode(btf, model: int, components: int) -> Encoded:
     enc = btf.encoded
-    if btf.missing is not None and btf.missing.count:
-        pass  # re-encoded through slot_texture, which returns the fill (export_ubo2014 logs it)
-    elif (enc.method == "dfmf" and int(enc.params.get("colour_model", 11)) == model
-            and float(enc.params.get("rgb_scale", 1.0)) == 1.0):
-        return enc  # already UBO2014's codec and model at true scale: written as it is
+    if _reusable(btf, model):
+        return enc
     log.info("transcoding %s -> dfmf model %d (%d components per channel)", enc.method, model, components)
     src = DecodedSource(btf.slot_texture, shape=btf.shape, view_dir=btf.view_dir, light_dir=btf.light_dir,
                         name=str(btf.path))
@@ -143,10 +170,26 @@ def export_ubo2014(btf, path, *, colour_model: str | int = "auto", components: i
         log.warning("%s: %d of %d slots are marked missing; the export holds them %s (a .btf cannot mark them)",
                     btf.path, btf.missing.count, btf.missing.mask.size, METHOD_TEXT)
     tried = {}
+    V, L, H, W = btf.shape
+    if V * L * H * W > STREAM_VALUES:
+        encs = {m: btf.encoded for m in models if _reusable(btf, m)}
+        todo = [m for m in models if m not in encs]
+        if todo:
+            from btfrig.compress.dfmfstream import encode_dfmf_models  # noqa: PLC0415
+
+            log.info("transcoding %s -> dfmf models %s (%d components per channel), streamed over %d view slots",
+                     btf.encoded.method, todo, components, V)
+            encs.update(encode_dfmf_models(
+                btf.slot_textures, btf.shape, models=todo, components=components, view_dir=btf.view_dir,
+                light_dir=btf.light_dir, progress=lambda i, k: log.info("dfmf: pass %d of %d over the view slots done", i, k)))
+        psnr = reader_psnrs(btf, encs)
+        tried = {m: (psnr[m], encs[m]) for m in models}
+    else:
+        for m in models:
+            with blas_threads():  # the transcode decodes every shot: limit the threads once, not per shot
+                enc = _transcode(btf, m, components)
+                tried[m] = (reader_psnr(btf, enc), enc)
     for m in models:
-        with blas_threads():  # the transcode decodes every shot: limit the threads once, not per shot
-            enc = _transcode(btf, m, components)
-            tried[m] = (reader_psnr(btf, enc), enc)
         log.info("colour model %d: PSNR %.2f dB against %s", m, tried[m][0], btf.path)
     best = max(tried, key=lambda m: tried[m][0])
     enc = tried[best][1]

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from btfrig.compress.codecbase import texel_index
+from btfrig.compress.codecbase import slot_textures, texel_index
 from btfrig.errors import FileFormatError, UnusableOutputError
 from btfrig.frames import inverse_angle_weights
 
@@ -207,6 +207,17 @@ class FilledDecoder:
             if w > 0:
                 out += np.float32(w) * np.asarray(self.dec.texture(v, int(s)), np.float32)
         return out
+
+    def view_slot(self, v: int) -> np.ndarray:
+        """Every light of view slot ``v`` (L, H, W, 3): the decoder's slot, its missing lights filled."""
+        x = slot_textures(self.dec, v)
+        rows = np.flatnonzero(self.missing.mask[v])
+        fills = {int(l): sum(np.float32(w) * x[int(s)] for s, w in zip(self.missing.sources[self._row[v, l]],
+                                                                     self.missing.weights[self._row[v, l]]) if w > 0)
+                 for l in rows}
+        for l, img in fills.items():
+            x[l] = img
+        return x
 
     def texels(self, v, l, t) -> np.ndarray:
         v = np.asarray(v, np.int64)

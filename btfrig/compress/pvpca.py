@@ -295,6 +295,14 @@ class PerViewPCA:
                                                 axes=1)
             return self._out(x).reshape(H, W, 3).astype(np.float32)
 
+        def view_slot(self, v: int) -> np.ndarray:
+            """Every light of view slot ``v``: (L, H, W, 3) float32, one product for the slot."""
+            V, L, H, W = self.shape
+            o0, o1 = self.offs[v], self.offs[v + 1]
+            x = self._mean_at(v).reshape(1, -1) + self.weights[:, o0:o1] @ np.asarray(
+                self.comps[o0:o1], np.float32).reshape(o1 - o0, -1)
+            return self._out(x).reshape(L, H, W, 3).astype(np.float32, copy=False)
+
         def texels(self, v, l, t) -> np.ndarray:
             v = np.asarray(v, np.int64)
             l = np.asarray(l, np.int64)

@@ -68,19 +68,22 @@ def compression_fidelity(stack_path, compressed, exported=None) -> dict:
         ev, el = match_slots(src.view_dir, exp.view_dir), match_slots(src.light_dir, exp.light_dir)
     se = {"src": 0.0, "exp_src": 0.0, "exp_stack": 0.0}
     n = 0
-    with blas_threads():  # one BLAS limit for the 2 V L decodes (each one costs ~0.3 ms otherwise)
+    def sq(x, y) -> float:
+        return float(np.square(x - y, dtype=np.float64).sum())
+
+    with blas_threads():  # one BLAS limit for the 2 V decodes of whole view slots
         for v in range(V):
-            slot = st.view_slot(v).astype(np.float64)
-            for li in range(L):
-                if not ok[v, li]:
-                    continue
-                a = src.slot_texture(v, li).astype(np.float64)
-                se["src"] += float(np.sum((a - slot[li]) ** 2))
-                if exp is not None:
-                    b = exp.slot_texture(int(ev[v]), int(el[li])).astype(np.float64)
-                    se["exp_src"] += float(np.sum((b - a) ** 2))
-                    se["exp_stack"] += float(np.sum((b - slot[li]) ** 2))
-                n += a.size
+            keep = ok[v]
+            if not keep.any():
+                continue
+            slot = st.view_slot(v)[keep]
+            a = src.slot_textures(v)[keep]  # one product per view slot (81 x 81: 7x faster than per shot)
+            se["src"] += sq(a, slot)
+            if exp is not None:
+                b = exp.slot_textures(int(ev[v]))[el][keep]
+                se["exp_src"] += sq(b, a)
+                se["exp_stack"] += sq(b, slot)
+            n += a.size
     raw = raw_nbytes(src.shape, 2)
     size = Path(compressed).stat().st_size
     params = src.encoded.params

@@ -5,10 +5,13 @@ knows each shot's true pose and actual directions) with the camera of ``configs/
 (3032 x 2008, f = 8888.9 px, k1 = -0.04, k2 = 0.01), a few view directions (``--view-thetas``,
 default the pole, 45, 75 and 85 deg, azimuth ``--view-phi``) and the lights of the H1 sampling
 (every one of its 81 by default; ``--light-step N`` keeps every N-th), cross whites, a colour
-chart and a dark; then, as its own child process,
+chart and a dark; then, as its own child process, what
 
-    btfrig postprocess RUN --resolution 1024 --dtype float16 --workers 1 --json
+    btfrig postprocess RUN --resolution 1024 --dtype float16 --workers 1
 
+runs (``postprocess_run``), with the synthetic run's pose prior ( :class:`btfrig.testing.synthrun.LookAtPrior`: a synthetic
+run has no axes, so the prior is its stand-in rig's commanded look-at pose, which the run perturbs
+by 0.3 deg and 0.5 mm as a real rig's positioning error moves the commanded pose)
 and per view: sample shots registered (ok) / flagged, registration method counts, the
 registration error against the truth (angle between the stack's measured view direction and the
 shot's true actual one, and the same for the light, deg; ok shots), the postprocess's own estimate
@@ -163,9 +166,14 @@ def main(argv=None) -> int:
             r = json.loads(pp_file.read_text())
         else:
             shutil.rmtree(stack, ignore_errors=True)
-            r = run_child([sys.executable, "-m", "btfrig.cli", "postprocess", str(run), "--out", str(stack),
-                           "--resolution", str(args.resolution), "--dtype", "float16", "--workers", "1", "--json",
-                           "--quiet"], work / "postprocess.log")
+            # ``btfrig postprocess`` with the synthetic run's pose prior (its stand-in rig's commanded look-at
+            # pose: btfrig.testing.synthrun.LookAtPrior) where the command would build the rig's from the config
+            code = ("import sys; from btfrig.postprocess.pipeline import postprocess_run; "
+                    "from btfrig.testing.synthrun import synthetic_pose_prior; "
+                    "postprocess_run(sys.argv[1], out=sys.argv[2], resolution=int(sys.argv[3]), dtype='float16', "
+                    "workers=1, pose_prior_for=synthetic_pose_prior)")
+            r = run_child([sys.executable, "-c", code, str(run), str(stack), str(args.resolution)],
+                          work / "postprocess.log")
             pp_file.write_text(json.dumps(r))
         from btfrig.postprocess.pipeline import summary_path
 

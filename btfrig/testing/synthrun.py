@@ -38,6 +38,31 @@ def _actual_dirs(R, t, lamp_dir_cam):
     return v, ld / np.linalg.norm(ld)
 
 
+class LookAtPrior:
+    """The pose prior of a synthetic run, a stand-in for the rig's (:class:`btfrig.rig.kinematics.PosePrior`).
+
+    A synthetic run has no axes: each shot's commanded pose is the nominal
+    :func:`~btfrig.testing.synthetic.look_at_pose` of its view direction at ``distance`` (m), which
+    :func:`make_synthetic_run` perturbs by its positioning error (``jitter_deg``, ``jitter_m``), as a
+    real rig's forward kinematics gives the commanded pose that its positioning error moves.
+    Picklable; returns ``(R, t)`` or None for a record without a view direction.
+    """
+
+    def __init__(self, distance: float):
+        self.distance = float(distance)
+
+    def __call__(self, record: dict):
+        vd = record.get("view_dir")
+        return None if vd is None else look_at_pose(np.asarray(vd, np.float64), self.distance)
+
+
+def synthetic_pose_prior(config_data: dict | None) -> LookAtPrior | None:
+    """``pose_prior_for`` of :func:`btfrig.postprocess.pipeline.postprocess_run` for a synthetic run
+    (its config's ``synthetic.distance_m``); None for any other run."""
+    s = (config_data or {}).get("synthetic") or {}
+    return LookAtPrior(float(s["distance_m"])) if s.get("commanded_pose") == "look-at" and "distance_m" in s else None
+
+
 def make_synthetic_run(run_dir, *, cam: SynthCamera | None = None, view_dirs=None, light_dirs=None,
                        white: str = "cross", chart: bool = True, geocal: int = 0, brackets=(1.0,),
                        exposure_s: float = 0.01, jitter_deg: float = 0.3, jitter_m: float = 0.0005,
@@ -60,7 +85,9 @@ def make_synthetic_run(run_dir, *, cam: SynthCamera | None = None, view_dirs=Non
     cfg = {"camera": {"model": "btfrig synthetic", "width": cam.width, "height": cam.height,
                       "intrinsics": {"fx": cam.f_px, "fy": cam.f_px, "cx": float(cam.K[0, 2]), "cy": float(cam.K[1, 2])},
                       "distortion": dict(zip(("k1", "k2", "p1", "p2", "k3"), map(float, cam.dist)))},
-           "sim": {"renderer": "synthetic", "lamp": {"spectrum": lamp}}}
+           "sim": {"renderer": "synthetic", "lamp": {"spectrum": lamp}},
+           # the stand-in rig's commanded pose: the look-at pose at this distance (synthetic_pose_prior)
+           "synthetic": {"distance_m": float(cam.distance), "commanded_pose": "look-at"}}
     plan = []
     iv0 = int(np.argmax(vd[:, 2]))
     il0 = int(np.argmax(ld[:, 2]))
@@ -98,7 +125,9 @@ def make_synthetic_run(run_dir, *, cam: SynthCamera | None = None, view_dirs=Non
             R, t = perturb_pose(R0, t0, rng, rot_deg=jitter_deg, trans_m=jitter_m)
             lamp_cam = R0 @ np.asarray(p["light_dir"], float)
             v_act, l_act = _actual_dirs(R, t, lamp_cam)
-            truth[p["shot"]] = {"R": R, "t": t, "view_dir": v_act, "light_dir": l_act, **p}
+            # the true actual directions replace the plan's nominal ones (kept as nominal_*)
+            truth[p["shot"]] = {**p, "R": R, "t": t, "view_dir": v_act, "light_dir": l_act,
+                                "nominal_view_dir": p["view_dir"], "nominal_light_dir": p["light_dir"]}
             for b, e in enumerate(exps):
                 cfa = render_cfa(cam, R, t, target=p["target"], light_dir=l_act, rng=rng_noise, supersample=supersample,
                                  exposure=exposure_scale * e / exposure_s, lamp=lamp, lamp_on=p["role"] != "dark",

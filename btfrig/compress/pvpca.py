@@ -300,7 +300,7 @@ class PerViewPCA:
             V, L, H, W = self.shape
             o0, o1 = self.offs[v], self.offs[v + 1]
             x = self._mean_at(v).reshape(1, -1) + self.weights[:, o0:o1] @ np.asarray(
-                self.comps[o0:o1], np.float32).reshape(o1 - o0, -1)
+                self.comps[o0:o1], np.float32).reshape(o1 - o0, H * W * 3)  # 0 components: the mean
             return self._out(x).reshape(L, H, W, 3).astype(np.float32, copy=False)
 
         def texels(self, v, l, t) -> np.ndarray:

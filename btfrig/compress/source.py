@@ -100,6 +100,13 @@ class Source:
         cache = getattr(self, "_cache", None)
         if cache is not None and v in cache:
             return cache[v].copy()
+        x = self._read_slot(v)
+        if cache is not None:
+            cache[v] = x.copy()
+        return x
+
+    def _read_slot(self, v: int) -> np.ndarray:
+        """View slot ``v`` from the stack or array, missing shots filled, NaN/Inf refused."""
         x = (self.stack.view_slot(v) if self.stack is not None
              else np.array(self.data[v], dtype=np.float32))
         x = self._fill_missing(v, x)
@@ -108,8 +115,6 @@ class Source:
             # in a stack file this is damage the user can act on; in an array, the caller's bug
             error = ValueError if self.stack is None else FileFormatError
             raise error(f"{self.name}: shot (view {v}, light {bad}) has NaN/Inf texels")
-        if cache is not None:
-            cache[v] = x.copy()
         return x
 
     def _fill_missing(self, v, x):
@@ -206,14 +211,8 @@ class ViewSubset(Source):
             self.__dict__["_fill"] = plan_fill(self._missing_mask, self.light_dir, name=self.name)
         return self.__dict__["_fill"]
 
-    def view_slot(self, v: int) -> np.ndarray:
-        cache = getattr(self, "_cache", None)
-        if cache is not None and v in cache:
-            return cache[v].copy()
-        x = self.parent.view_slot(int(self.views[v]))  # filled and checked there
-        if cache is not None:
-            cache[v] = x.copy()
-        return x
+    def _read_slot(self, v: int) -> np.ndarray:
+        return self.parent.view_slot(int(self.views[v]))  # filled and checked there
 
 
 def spread_view_slots(view_dir, n: int) -> np.ndarray:

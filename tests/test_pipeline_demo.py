@@ -271,8 +271,9 @@ def test_sigterm_stops_the_running_stage_and_ends_with_one_line(tmp_path):
     assert proc.returncode == 128 + signal.SIGTERM, err
     last = err.strip().splitlines()[-1]
     run = journals[0].parent
+    demo_dir = run.parent.relative_to(tmp_path)
     assert last == f"btfrig demo: stopped by SIGTERM during stage measure; the measurement is resumable: " \
-                   f"btfrig resume {run.relative_to(tmp_path)}", err
+                   f"btfrig resume {run.relative_to(tmp_path)}; go on with: btfrig demo --resume {demo_dir}", err
     assert "Traceback" not in err
     # the stage stopped with the demo: no child is left measuring into the run
     for pid in filter(str.isdigit, os.listdir("/proc")):
@@ -285,3 +286,27 @@ def test_sigterm_stops_the_running_stage_and_ends_with_one_line(tmp_path):
 
     st = read_run(run, verify=False).status()
     assert st.exit_status == "aborted" and 0 < st.done < st.total, st
+    # the line's own command goes on: the measurement resumed, then every later stage
+    res = subprocess.run([sys.executable, "-m", "btfrig.cli", "demo", "--resume", str(demo_dir)], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert f"going on with {demo_dir}" in res.stderr and "[measure] done" in res.stderr, res.stderr
+    assert "$ " + sys.executable + " -m btfrig.cli resume" in (run.parent / "logs" / "measure.log").read_text()
+    st = read_run(run, verify=False).status()
+    assert st.done == st.total and st.n_resumes == 1, st
+    info = json.loads((run.parent / "demo.json").read_text())
+    assert (run.parent / "report.html").is_file() and info["timings_s"]["measure"] > 0
+    first = {p.name: p.stat().st_mtime_ns for p in (run.parent / "sample.btfz", run.parent / "sample.btf",
+                                                    run.parent / "render.png", run / "codec_trade.json")}
+    # a finished demo resumed keeps every output and writes only the report again
+    res = subprocess.run([sys.executable, "-m", "btfrig.cli", "demo", "--resume", str(demo_dir)], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    for stage in ("measure", "export", "fidelity", "trade", "render", "view"):
+        assert f"stage {stage}: kept" in res.stderr, (stage, res.stderr)
+    assert {p.name: p.stat().st_mtime_ns for p in (run.parent / "sample.btfz", run.parent / "sample.btf",
+                                                   run.parent / "render.png", run / "codec_trade.json")} == first
+    # a resumed demo takes no other settings
+    res = subprocess.run([sys.executable, "-m", "btfrig.cli", "demo", "--resume", str(demo_dir), "--seed", "3"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1 and "do not pass --config or --seed" in res.stderr.strip().splitlines()[-1]

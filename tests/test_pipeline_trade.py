@@ -84,7 +84,66 @@ def test_the_error_counts_only_measured_shots_of_a_subset(tmp_path):
     assert sub.missing_slots().mask.tolist() == [[False] * 5, [False, True, False, False, False]]
 
     class Exact:  # decodes the raw data: the only error is the missing shot, which must not count
+        shape = (2, 5, 4, 4)
+
         def texture(self, v, l):
             return data[[0, 2][v], l]
 
     assert stack_errors(sub, Exact())["rmse"] == 0.0
+
+
+def test_btfrig_trade_writes_after_every_row_and_resumes_an_interrupted_table(tmp_path, monkeypatch, capsys):
+    """``btfrig trade``: the JSON is written after each setting (an interrupted table keeps its
+    rows, ``complete`` false); ``--resume`` keeps those rows and measures only the rest."""
+    from btfrig.cli import main
+    from btfrig.pipeline import trade
+
+    st = make_stack(tmp_path / "s.zarr", ring_dirs(), ring_dirs((0, 45), (1, 4)))
+    out = tmp_path / "t.json"
+    settings = (("pvpca", {"components": 2}), ("fullpca", {"components": 4}), ("pvpca", {"components": 3}))
+    monkeypatch.setattr(trade, "DEFAULT_SETTINGS", settings)
+    from btfrig.compress import codecs
+
+    calls = []
+
+    real_encode = codecs.encode
+
+    def dying_encode(src, *, method, **opts):
+        calls.append((method, opts))
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the operator's Ctrl-C in the second setting
+        return real_encode(src, method=method, **opts)
+
+    monkeypatch.setattr(codecs, "encode", dying_encode)
+    poll = trade.trade_progress(out)
+    assert poll() == (0, 1)
+    assert main(["trade", str(st.path), "-o", str(out)]) == 130  # "btfrig trade: interrupted"
+    part = json.loads(out.read_text())
+    assert part["complete"] is False and [r["codec"] for r in part["rows"]] == ["pvpca"]
+    assert poll() == (1, 3)
+    calls.clear()
+    monkeypatch.setattr(codecs, "encode", lambda src, *, method, **o: (calls.append((method, o)),
+                                                                          real_encode(src, method=method, **o))[1])
+    assert main(["trade", str(st.path), "-o", str(out), "--resume"]) == 0
+    done = json.loads(out.read_text())
+    assert done["complete"] is True and [r["codec"] for r in done["rows"]] == ["pvpca", "fullpca", "pvpca"]
+    assert done["rows"][0] == part["rows"][0] and calls == [("fullpca", {"components": 4}), ("pvpca", {"components": 3})]
+    assert poll() == (3, 3)
+    err = capsys.readouterr().err
+    assert "trade: fullpca" in err and "dB" in err
+    # without --resume every row is measured again
+    calls.clear()
+    assert main(["trade", str(st.path), "-o", str(out)]) == 0 and len(calls) == 3
+
+
+def test_btfrig_trade_refuses_to_overwrite_what_is_not_a_trade_table(tmp_path, capsys):
+    from btfrig.cli import main
+
+    st = make_stack(tmp_path / "s.zarr", ring_dirs(), ring_dirs((0, 45), (1, 4)))
+    precious = tmp_path / "notes.json"
+    precious.write_text('{"mine": 1}')
+    assert main(["trade", str(st.path), "-o", str(precious)]) != 0
+    assert precious.read_text() == '{"mine": 1}'
+    assert "not a codec trade table" in capsys.readouterr().err
+    assert main(["trade", str(st.path), "-o", str(tmp_path / "t.json"), "--view-slots", "two"]) != 0
+    assert "--view-slots" in capsys.readouterr().err

@@ -23,19 +23,51 @@ from btfrig.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ClusterPCA", "local_pca"]
+__all__ = ["EXACT_SIDE", "ClusterPCA", "local_pca"]
 
 
-def _cluster_pca(Xk, c):
-    """Mean and up to ``c`` orthonormal principal directions of rows ``Xk`` (n, D)."""
+#: a cluster whose smaller side (texels or values) is at most this gets an exact
+#: eigendecomposition; above it, a randomized subspace iteration (Halko et al. 2011)
+EXACT_SIDE = 768
+#: randomized path: extra directions and power iterations
+OVERSAMPLE, POWER_ITER = 8, 4
+
+
+def _cluster_pca(Xk, c, *, seed=0):
+    """Mean and up to ``c`` orthonormal principal directions of rows ``Xk`` (n, D).
+
+    The eigenproblem is solved on the smaller side: the n x n Gram matrix when the cluster
+    has fewer texels than values, else the D x D covariance. A cluster of an 81 x 81 stack
+    at 256^2 has thousands of texels and thousands of values: its top ``c`` directions come
+    from a randomized subspace iteration (``POWER_ITER`` passes, deterministic in ``seed``)
+    instead of a dense decomposition, whose cost grows with the cube of the smaller side.
+    """
     m = Xk.mean(axis=0)
     Xc = Xk - m
-    if len(Xk) <= 1 or c == 0:
-        return m, np.zeros((0, Xk.shape[1]), np.float32)
-    ev, E = np.linalg.eigh((Xc @ Xc.T).astype(np.float64))
-    ev, E = ev[::-1], E[:, ::-1]
-    k = int(min(c, np.sum(ev > 1e-10 * max(ev[0], 1e-300))))
-    B = E[:, :k].T.astype(np.float32) @ Xc
+    n, D = Xc.shape
+    if n <= 1 or c == 0:
+        return m, np.zeros((0, D), np.float32)
+    if min(n, D) <= EXACT_SIDE or c + OVERSAMPLE >= min(n, D):
+        if n <= D:  # in float64: a float32 Gram matrix's rounding (1e-7 of the top) would pass as rank
+            X64 = Xc.astype(np.float64)
+            ev, E = np.linalg.eigh(X64 @ X64.T)
+            ev, E = ev[::-1], E[:, ::-1]
+            k = int(min(c, np.sum(ev > 1e-10 * max(ev[0], 1e-300))))
+            B = E[:, :k].T.astype(np.float32) @ Xc
+        else:
+            X64 = Xc.astype(np.float64)
+            ev, E = np.linalg.eigh(X64.T @ X64)
+            ev, E = ev[::-1], E[:, ::-1]
+            k = int(min(c, np.sum(ev > 1e-10 * max(ev[0], 1e-300))))
+            B = E[:, :k].T.astype(np.float32)
+    else:
+        rng = np.random.default_rng(seed)
+        Q = np.linalg.qr(Xc @ rng.standard_normal((D, c + OVERSAMPLE), dtype=np.float32))[0]
+        for _ in range(POWER_ITER):
+            Q = np.linalg.qr(Xc @ np.linalg.qr(Xc.T @ Q)[0])[0]
+        s, Vt = np.linalg.svd((Q.T @ Xc).astype(np.float64), full_matrices=False)[1:]
+        k = int(min(c, np.sum(s ** 2 > 1e-10 * max(s[0] ** 2, 1e-300))))
+        B = Vt[:k].astype(np.float32)
     B /= np.maximum(np.linalg.norm(B, axis=1, keepdims=True), 1e-30)
     return m, B.astype(np.float32)
 
@@ -66,7 +98,7 @@ def local_pca(X, *, clusters, components, iterations=8, seed=0):
             idx = np.flatnonzero(labels == k)
             if len(idx) == 0:  # an empty cluster restarts at a random texel
                 idx = np.array([int(rng.integers(N))])
-            m, B = _cluster_pca(X[idx], components)
+            m, B = _cluster_pca(X[idx], components, seed=seed * 1009 + k)
             means[k], bases[k, :len(B)] = m, B
         # squared residual of x in cluster k: |x - m|^2 - |B (x - m)|^2
         XM = X @ means.T  # (N, K)

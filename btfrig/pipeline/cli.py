@@ -50,10 +50,73 @@ def _batch(args) -> int:
     return 0 if all(o.status in ("done", "skipped") for o in outcomes) else 1
 
 
+def _view_slots(text: str):
+    """``--view-slots``: auto, a count, or a comma-separated list of slot indices."""
+    from btfrig.errors import ConfigError
+
+    text = text.strip()
+    if text == "auto":
+        return "auto"
+    try:
+        vals = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--view-slots: 'auto', a count or a comma-separated list of view slots, "
+                          f"not {text!r}") from None
+    if any(v < 0 for v in vals) or (len(vals) == 1 and "," not in text and vals[0] < 1):
+        raise ConfigError(f"--view-slots: counts and slots must be positive, not {text!r}")
+    return vals[0] if len(vals) == 1 and "," not in text else vals
+
+
+def _check_trade_output(path) -> "Path":
+    """Refuse an output that exists and is not a codec trade table (nothing else is overwritten)."""
+    from pathlib import Path
+
+    from btfrig.errors import ConfigError, OutputExistsError
+
+    p = Path(path)
+    if p.is_dir():
+        raise OutputExistsError(f"{p}: is a directory; -o names the output file")
+    if p.exists() or p.is_symlink():
+        try:
+            t = json.loads(p.read_bytes()) if p.is_file() else None
+        except (OSError, ValueError):
+            t = None
+        if not (isinstance(t, dict) and "rows" in t and "view_slots" in t):
+            raise OutputExistsError(f"{p}: exists and is not a codec trade table; not overwritten "
+                                    "(remove it or choose another -o)")
+    if not p.parent.is_dir():
+        raise ConfigError(f"{p}: the output's directory {p.parent} does not exist")
+    return p
+
+
+def _trade(args) -> int:
+    from btfrig.compress.cli import resolve_stack
+    from btfrig.pipeline import trade
+    from btfrig.progress import ProgressLine
+
+    stack = resolve_stack(args.stack)
+    out = _check_trade_output(args.output)
+    prog = ProgressLine("trade", len(trade.DEFAULT_SETTINGS), unit="settings", every_s=0.0)
+
+    def progress(done, total, row):
+        what = row.get("error") or (f"{row['psnr_db']:.2f} dB, ratio {row['ratio']}, "
+                                    f"encode {row['encode_s']} s")
+        print(f"trade: {row['codec']} {row['options']}: {what}", file=sys.stderr, flush=True)
+        prog.total = total
+        prog.update(done)
+
+    rows = trade.codec_trade(stack, out=out, view_slots=_view_slots(args.view_slots), progress=progress,
+                       resume=args.resume)
+    prog.finish()
+    print(out)
+    return 0 if all("error" not in r for r in rows) else 1
+
+
 def _demo(args) -> int:
     import signal  # noqa: PLC0415
 
-    from btfrig.pipeline.demo import DemoSignal, DemoStopped, handle_termination, run_demo, stopped
+    from btfrig.pipeline.demo import (DemoSignal, DemoStopped, StageFailed, handle_termination, resume_hint,
+                                      run_demo, stopped)
 
     handle_termination()  # SIGTERM stops the running stage and ends with one line, like Ctrl-C
     try:
@@ -62,20 +125,37 @@ def _demo(args) -> int:
         exc = stopped(sig.signum if isinstance(sig, DemoSignal) else signal.SIGINT)
     except DemoStopped as stop:
         exc = stop
+    except StageFailed as failed:  # the stages done are kept: say how to go on once it is fixed
+        print(f"btfrig demo: error: {failed}{resume_hint()}", file=sys.stderr)
+        return 1
     print(f"btfrig demo: {exc}", file=sys.stderr)
     return exc.exit_code
 
 
 def _run_demo(args, run_demo) -> int:
+    if args.resume is not None and (args.config is not None or args.seed is not None):
+        from btfrig.errors import ConfigError
+
+        raise ConfigError(f"--resume {args.resume}: goes on with the config and seed the demo started with; "
+                          "do not pass --config or --seed")
+    picked = {k: v for k, v in (("config", args.config), ("seed", args.seed)) if v is not None}
     result = run_demo(out=args.out, sampling=args.sampling, resolution=args.resolution, material=args.material,
-                      full=args.full, config=args.config, seed=args.seed, spp=args.spp,
-                      time_scale=args.time_scale, brackets=args.brackets, components=args.components,
-                      streamed=args.stream)
+                      full=args.full, spp=args.spp, time_scale=args.time_scale, brackets=args.brackets,
+                      components=args.components, streamed=args.stream, resume=args.resume, **picked)
     print(json.dumps({k: str(v) for k, v in result.items()}, indent=1))
     return 0
 
 
 def register(subparsers) -> None:
+    p = subparsers.add_parser("trade", help="measure the codec trade table of a stack (size, error, time)")
+    p.add_argument("stack", help="normtexture stack (.zarr) or a run directory")
+    p.add_argument("-o", "--output", default="codec_trade.json", help="output JSON (default codec_trade.json)")
+    p.add_argument("--view-slots", default="auto", help="auto (all of a stack that fits in 1 GiB, else 9 "
+                   "spread over elevation), a count, or a comma-separated list of view slots")
+    p.add_argument("--resume", action="store_true", help="keep the rows an interrupted table at OUTPUT "
+                   "measured on the same stack and slots")
+    p.set_defaults(func=_trade)
+
     p = subparsers.add_parser("report", help="write a self-contained HTML report of a run")
     p.add_argument("run", help="run directory")
     p.add_argument("-o", "--output", default=None, help="output HTML file (default RUN/report.html)")
@@ -120,8 +200,8 @@ def register(subparsers) -> None:
     p.add_argument("--sampling", default=None, help="sampling scheme (default: a reduced scheme; --full: h2)")
     p.add_argument("--resolution", type=int, default=None, help="normtexture side (default 64; --full: 256)")
     p.add_argument("--material", default=None, help="simulated material (configs/materials/)")
-    p.add_argument("--config", default="configs/sim-rig.yaml", help="rig config (default configs/sim-rig.yaml)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=None, help="rig config (default configs/sim-rig.yaml)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the simulator (default 0)")
     p.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel")
     p.add_argument("--time-scale", type=float, default=None, help="simulated rig speed-up (default 1000)")
     p.add_argument("--brackets", type=int, default=None, choices=(1, 2, 3),
@@ -132,5 +212,8 @@ def register(subparsers) -> None:
     p.add_argument("--stream", action=argparse.BooleanOptionalAction, default=None,
                    help="postprocess and compress inside the measurement (measure --postprocess; "
                    "default with --full, --no-stream runs them as stages after it)")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="go on with an earlier demo directory (OUT/demo-...) that stopped or failed: with its own "
+                   "settings, the measurement resumed, the stages done kept and the rest run")
     p.set_defaults(func=_demo)
 

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import yaml
 
-from btfrig.errors import BtfrigError, MissingInputError
+from btfrig.errors import BtfrigError, ConfigError, MissingInputError
 from btfrig.fileio import atomic_write_bytes
 from btfrig.progress import ProgressLine, format_eta
 from btfrig.resources import resolve, shipped_names
@@ -54,7 +54,8 @@ from btfrig.resources import resolve, shipped_names
 log = logging.getLogger(__name__)
 
 __all__ = ["run_demo", "streams", "DEFAULTS", "FULL", "demo_sampling_csv", "new_demo_dir", "StageFailed",
-           "components_warning", "DemoSignal", "DemoStopped", "handle_termination", "stopped"]
+           "components_warning", "DemoSignal", "DemoStopped", "handle_termination", "stopped", "resume_hint",
+           "SETTINGS_FILE"]
 
 #: Default settings: finish well inside 15 minutes on 2 cores.
 DEFAULTS = {"sampling": "demo", "resolution": 64, "material": "woven", "spp": 8, "time_scale": 1000.0,
@@ -96,7 +97,7 @@ def handle_termination():
 
 
 #: the stage running now and its run directory, for the stop message
-_NOW: dict = {"stage": None, "run": None}
+_NOW: dict = {"stage": None, "run": None, "demo": None}
 
 
 def _stop_child(proc, signum: int, stage: str, log_path: Path, grace_s: float = 120.0) -> None:
@@ -120,7 +121,12 @@ def stopped(signum: int) -> DemoStopped:
     name = signal.Signals(signum).name
     hint = (f"; the measurement is resumable: btfrig resume {run}" if stage == "measure" and run is not None else
             "; its outputs so far are kept")
-    return DemoStopped(f"stopped by {name} during stage {stage or 'setup'}{hint}", signum)
+    return DemoStopped(f"stopped by {name} during stage {stage or 'setup'}{hint}{resume_hint()}", signum)
+
+
+def resume_hint() -> str:
+    """``"; go on with: btfrig demo --resume DIR"`` for the demo running now (empty before it has a directory)."""
+    return f"; go on with: btfrig demo --resume {_NOW['demo']}" if _NOW.get("demo") is not None else ""
 
 
 def demo_sampling_csv(path: Path, rings=DEMO_RINGS) -> Path:
@@ -328,9 +334,81 @@ def _stack_progress(stack_path, n_shots):
     return poll
 
 
+#: the trade table's stage is stalled when no setting finished for this long (one setting of an
+#: 81 x 81 stack takes about a minute on 9 view slots)
+TRADE_STALL_S = 1800.0
+#: the settings a demo started with, for ``btfrig demo --resume``
+SETTINGS_FILE = "demo-settings.json"
+
+
+def _new_demo(*, out, config, full, streamed, stream, given, seed):
+    """Make the new demo directory, its rig config and sampling, and write its settings."""
+    base = dict(FULL if full else DEFAULTS)
+    base.update({k: v for k, v in given.items() if v is not None})
+    config = resolve(config)  # the user's file, else a shipped config of that name
+    if not config.exists():
+        raise MissingInputError(f"{config}: rig config not found (pass --config with a path or a shipped "
+                                f"config: {', '.join(shipped_names())})")
+    d = new_demo_dir(out)
+    stream.write(f"btfrig demo: writing to {d}\n")
+    samp = str(demo_sampling_csv(d / "sampling.csv")) if base["sampling"] == "demo" else base["sampling"]
+    _derive_config(config, d / "rig.yaml", material=base["material"], resolution=base["resolution"],
+                   spp=base["spp"], brackets=base["brackets"])
+    streamed = streams(full=full, streamed=streamed)
+    atomic_write_bytes(d / SETTINGS_FILE, json.dumps({"settings": base, "sampling": samp, "streamed": streamed,
+                                                      "seed": int(seed), "config": str(config)},
+                                                     indent=1).encode())
+    return d, base, samp, streamed
+
+
+def _resumed_settings(resume, *, given):
+    """``(dir, settings, sampling, streamed, seed)`` of an earlier demo; refuses other settings."""
+    d = Path(resume)
+    f = d / SETTINGS_FILE
+    if not f.is_file():
+        raise MissingInputError(f"{f}: not found; --resume takes a directory btfrig demo made "
+                                "(OUT/demo-...), which records the settings it started with")
+    passed = sorted(k for k, v in given.items() if v is not None)
+    if passed:
+        raise ConfigError(f"--resume {d}: goes on with the settings the demo started with ({f}); "
+                          f"do not pass {', '.join('--' + k.replace('_', '-') for k in passed)}")
+    try:
+        data = json.loads(f.read_bytes())
+        base, samp, streamed, seed = data["settings"], data["sampling"], bool(data["streamed"]), int(data["seed"])
+        missing = sorted(set(DEFAULTS) - set(base))
+        if missing:
+            raise KeyError(missing[0])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{f}: not a demo settings file ({type(exc).__name__}: {exc})") from None
+    if not (d / "rig.yaml").is_file():
+        raise MissingInputError(f"{d / 'rig.yaml'}: the demo's rig config is missing; cannot go on")
+    return d, base, samp, streamed, seed
+
+
+def _kept(stage: str, path, stream) -> bool:
+    """Whether ``path`` is present (a resumed demo's finished output); if so, say it is kept."""
+    if path is None or not Path(path).exists():
+        return False
+    stream.write(f"btfrig demo: stage {stage}: kept {path} (done before --resume)\n")
+    return True
+
+
+def _unless_kept(stage: str, path, stream, run_it) -> float:
+    """The stage's seconds: 0.0 when its output ``path`` is kept (:func:`_kept`), else ``run_it()``'s."""
+    return 0.0 if _kept(stage, path, stream) else run_it()
+
+
+def _complete_table(path) -> bool:
+    try:
+        return json.loads(Path(path).read_bytes()).get("complete", True) is True
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, full=False,
              config="configs/sim-rig.yaml", seed=0, spp=None, time_scale=None, brackets=None,
-             components=None, stall_s: float = STALL_S, stream=None, streamed: bool | None = None) -> dict:
+             components=None, stall_s: float = STALL_S, stream=None, streamed: bool | None = None,
+             resume=None) -> dict:
     """Run the whole simulated measurement; returns the paths of what it produced.
 
     Parameters
@@ -355,44 +433,60 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     streamed : bool, optional
         Postprocess and compress inside the measurement (``measure --postprocess --compress
         pvpca``: :mod:`btfrig.pipeline.stream`) instead of as stages after it; default: with ``full``.
+    resume : path, optional
+        An earlier demo directory to go on with (``btfrig demo --resume DIR``), with the settings
+        it started with (``DIR/demo-settings.json``; no other setting may be passed): an
+        unfinished measurement is resumed (``btfrig resume``), every stage whose output is there
+        is kept (outputs are only ever written whole), an interrupted trade table keeps its rows,
+        and the rest runs.
     """
     stream = stream if stream is not None else sys.stderr
-    base = dict(FULL if full else DEFAULTS)
-    for k, v in (("sampling", sampling), ("resolution", resolution), ("material", material), ("spp", spp),
-                 ("time_scale", time_scale), ("brackets", brackets), ("components", components)):
-        if v is not None:
-            base[k] = v
-    config = resolve(config)  # the user's file, else a shipped config of that name
-    if not config.exists():
-        raise MissingInputError(f"{config}: rig config not found (pass --config with a path or a shipped "
-                                f"config: {', '.join(shipped_names())})")
-    d = new_demo_dir(out)
-    logs = d / "logs"
-    stream.write(f"btfrig demo: writing to {d}\n")
-    samp = str(demo_sampling_csv(d / "sampling.csv")) if base["sampling"] == "demo" else base["sampling"]
-    cfg = _derive_config(config, d / "rig.yaml", material=base["material"], resolution=base["resolution"],
-                         spp=base["spp"], brackets=base["brackets"])
-    run = d / "run"
-    _NOW.update(stage=None, run=run)
+    if resume is not None:
+        d, base, samp, streamed, seed = _resumed_settings(resume, given=dict(
+            sampling=sampling, resolution=resolution, material=material, spp=spp, time_scale=time_scale,
+            brackets=brackets, components=components, streamed=streamed, full=full or None))
+        stream.write(f"btfrig demo: going on with {d}\n")
+    else:
+        d, base, samp, streamed = _new_demo(out=out, config=config, full=full, streamed=streamed, stream=stream,
+                                            given=dict(sampling=sampling, resolution=resolution,
+                                                       material=material, spp=spp, time_scale=time_scale,
+                                                       brackets=brackets, components=components), seed=seed)
+    cfg, logs, run = d / "rig.yaml", d / "logs", d / "run"
+    _NOW.update(stage=None, run=run, demo=d)  # the CLI's stop and failure lines say how to go on
     timings = {}
-    streamed = streams(full=full, streamed=streamed)
     t0 = time.monotonic()
-    extra = ("--postprocess", "--compress", "pvpca", "--components", base["components"]) if streamed else ()
-    timings["measure"] = _run_stage(
-        "measure", _btfrig_argv("measure", cfg, "--out", run, "--sampling", samp, "--seed", seed,
-                                "--time-scale", base["time_scale"], *extra),
-        logs=logs, stream=stream, poll=_measure_progress(run, streamed=streamed),
-        unit="frames + shots" if streamed else "frames", stall_s=stall_s)
+    compressed = d / "sample.btfz"
+    if resume is not None and compressed.exists() and (run / "normtextures.zarr").exists():
+        _kept("measure", compressed, stream)  # the demo moves the .btfz out of the run once it is measured
+        timings["measure"] = 0.0
+    elif resume is not None and (run / "journal.jsonl").exists():
+        timings["measure"] = _run_stage(
+            "measure", _btfrig_argv("resume", run, "--time-scale", base["time_scale"],
+                                    *(("--postprocess",) if streamed else ())),
+            logs=logs, stream=stream, poll=_measure_progress(run, streamed=streamed),
+            unit="frames + shots" if streamed else "frames", stall_s=stall_s)
+    else:
+        extra = ("--postprocess", "--compress", "pvpca", "--components", base["components"]) if streamed else ()
+        if resume is not None and run.exists():  # died before its journal: measure again from nothing
+            raise MissingInputError(f"{run}: a run directory without a journal; remove it (it holds no "
+                                    "measurement) and run btfrig demo --resume again")
+        timings["measure"] = _run_stage(
+            "measure", _btfrig_argv("measure", cfg, "--out", run, "--sampling", samp, "--seed", seed,
+                                    "--time-scale", base["time_scale"], *extra),
+            logs=logs, stream=stream, poll=_measure_progress(run, streamed=streamed),
+            unit="frames + shots" if streamed else "frames", stall_s=stall_s)
     from btfrig.runformat import read_run
 
     stack = run / "normtextures.zarr"
-    compressed = d / "sample.btfz"
     from btfrig.stackformat import open_stack
 
     if streamed:  # the measurement wrote the stack and RUN/sample.btfz itself
-        os.replace(run / "sample.btfz", compressed)
+        if not compressed.exists():
+            os.replace(run / "sample.btfz", compressed)
         timings["postprocess"] = timings["compress"] = 0.0
         stream.write("btfrig demo: postprocess and compress ran inside the measurement (streamed)\n")
+    elif _kept("postprocess", stack if resume is not None else None, stream):
+        timings["postprocess"] = 0.0
     else:
         n_sample = len({(r["view_index"], r["light_index"]) for r in read_run(run, verify=False).shots("sample")})
         timings["postprocess"] = _run_stage("postprocess", _btfrig_argv("postprocess", run), logs=logs,
@@ -401,27 +495,36 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     warning = components_warning(base["components"], open_stack(stack).shape[1])
     if warning:
         stream.write(f"btfrig demo: warning: {warning}\n")
+    keep = resume is not None
     if not streamed:
-        timings["compress"] = _run_stage("compress", _btfrig_argv("compress", stack, "--method", "pvpca",
-                                                                  "--components", base["components"], "-o",
-                                                                  compressed), logs=logs, stream=stream)
+        timings["compress"] = _unless_kept("compress", compressed if keep else None, stream, lambda: _run_stage(
+            "compress", _btfrig_argv("compress", stack, "--method", "pvpca", "--components", base["components"],
+                                     "-o", compressed), logs=logs, stream=stream))
     exported = d / "sample.btf"
-    timings["export"] = _run_stage("export", _btfrig_argv("export", compressed, "--format", "ubo2014",
-                                                          "-o", exported), logs=logs, stream=stream)
+    timings["export"] = _unless_kept("export", exported if keep else None, stream, lambda: _run_stage(
+        "export", _btfrig_argv("export", compressed, "--format", "ubo2014", "-o", exported), logs=logs,
+        stream=stream))
     from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
 
-    prog = ProgressLine("fidelity", 1, stream=stream, unit="files")
-    fid = _in_process("fidelity", compression_fidelity, stack, compressed, exported)
-    _in_process("fidelity", write_fidelity, run / "fidelity.json", fid)
-    timings["fidelity"] = prog.finish()
+    fid_path = run / "fidelity.json"
+    if keep and fid_path.exists():
+        _kept("fidelity", fid_path, stream)
+        timings["fidelity"] = 0.0
+        fid = json.loads(fid_path.read_bytes())
+    else:
+        prog = ProgressLine("fidelity", 1, stream=stream, unit="files")
+        fid = _in_process("fidelity", compression_fidelity, stack, compressed, exported)
+        _in_process("fidelity", write_fidelity, fid_path, fid)
+        timings["fidelity"] = prog.finish()
     for line in fidelity_lines(fid):
         stream.write(f"btfrig demo: {line}\n")
-    prog = ProgressLine("trade", 1, stream=stream, unit="tables")
-    from btfrig.pipeline.trade import codec_trade
+    from btfrig.pipeline.trade import trade_progress
 
-    trade = run / "codec_trade.json"
-    _in_process("trade", codec_trade, stack, out=trade)
-    timings["trade"] = prog.finish()
+    trade = run / "codec_trade.json"  # a child process: a signal stops it at once, and its rows so far are kept
+    timings["trade"] = _unless_kept(
+        "trade", trade if keep and _complete_table(trade) else None, stream, lambda: _run_stage(
+            "trade", _btfrig_argv("trade", stack, "-o", trade, "--resume"), logs=logs, stream=stream,
+            poll=trade_progress(trade), unit="settings", stall_s=max(stall_s, TRADE_STALL_S)))
     summary = next((p for p in (run / "postprocess.json", stack / "summary.json", run / "summary.json")
                     if p.exists()), None)
     manifest = {k: _run_relative(v, run) for k, v in (
@@ -429,13 +532,14 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         ("summary", summary), ("fidelity", run / "fidelity.json"))}
     atomic_write_bytes(run / "artefacts.json", json.dumps(manifest, indent=1).encode())
     render = d / "render.png"  # before the report, which embeds it
-    timings["render"] = _run_stage("render", _btfrig_argv("render", compressed, "--scene", "sphere", "--spp", 32,
-                                                          "--resolution", 320, "-o", render), logs=logs,
-                                   stream=stream, signal_retries=1)  # Dr.Jit's LLVM backend once segfaulted here
+    timings["render"] = _unless_kept("render", render if keep else None, stream, lambda: _run_stage(
+        "render", _btfrig_argv("render", compressed, "--scene", "sphere", "--spp", 32, "--resolution", 320,
+                               "-o", render), logs=logs,
+        stream=stream, signal_retries=1))  # Dr.Jit's LLVM backend once segfaulted here
     viewer = d / "viewer.html"  # before the report, which links to it
-    timings["view"] = _run_stage("view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run), logs=logs,
-                                 stream=stream)
-    report = d / "report.html"
+    timings["view"] = _unless_kept("view", viewer if keep else None, stream, lambda: _run_stage(
+        "view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run), logs=logs, stream=stream))
+    report = d / "report.html"  # always written again: it shows every stage's outputs
     timings["report"] = _run_stage("report", _btfrig_argv("report", run, "-o", report), logs=logs, stream=stream)
     total = time.monotonic() - t0
     result = {"dir": d, "run": run, "stack": stack, "compressed": compressed, "exported": exported,
@@ -444,4 +548,5 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         {"settings": {**base, "sampling": samp}, "timings_s": timings, "total_s": total,
          "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())
     stream.write(f"btfrig demo: done in {format_eta(total)}; report: {report}\n")
+    _NOW.update(stage=None, demo=None)
     return result

@@ -69,3 +69,55 @@ def test_white_rules_restrict_the_lookup_and_are_checked():
         WhiteReference(rules=("closest",))
     with pytest.raises(ValueError, match="by the rules"):
         WhiteReference(entries=wr.entries, rules=("exact",)).lookup(y, x, resolution=2)
+
+
+def _reference_lookup(entries, view_dir, light_dir, same=np.deg2rad(0.75)):
+    """The white rules written out one entry at a time (the lookup before it was vectorized)."""
+    from btfrig.frames import angle_between as ang
+
+    def find(v, l):
+        return next((e for e in entries if ang(e.view_dir, v) < same and ang(e.light_dir, l) < same), None)
+
+    e = find(view_dir, light_dir)
+    if e is not None:
+        return e.E, "exact"
+    for a in sorted((x for x in entries if ang(x.light_dir, light_dir) < same), key=lambda x: ang(x.view_dir, view_dir)):
+        for b in sorted((x for x in entries if ang(x.view_dir, view_dir) < same), key=lambda x: ang(x.light_dir, light_dir)):
+            c = find(a.view_dir, b.light_dir)
+            if c is not None:
+                return a.E * (b.E / c.E), "separable"
+    d = [ang(x.view_dir, view_dir) + ang(x.light_dir, light_dir) for x in entries]
+    return entries[int(np.argmin(d))].E, "nearest"
+
+
+def test_the_vectorized_lookup_picks_the_same_white_as_the_rules_one_entry_at_a_time():
+    """A cross white plan (two views at every light) with duplicates and jitter below the 0.75 deg
+    match: every rule, ties and order of preference included, gives the same map as the
+    entry-by-entry rules; a new list of entries is seen."""
+    rng = np.random.default_rng(5)
+    views = [dir_from_angles(np.deg2rad(t), np.deg2rad(p)) for t, p in ((0, 0), (30, 0), (30, 90), (60, 45), (75, 10))]
+    lights = [dir_from_angles(np.deg2rad(t), np.deg2rad(p)) for t, p in ((0, 0), (45, 180), (45, 270), (70, 30))]
+
+    def jitter(d):
+        d = np.asarray(d, float) + rng.normal(0, np.deg2rad(0.2), 3)
+        return d / np.linalg.norm(d)
+
+    wr = WhiteReference()
+    for v in views:  # every view at light 1 (twice: ties), the frontal view at every light
+        for _ in range(2):
+            wr.add(jitter(v), jitter(lights[1]), rng.uniform(1, 2, (4, 4, 3)))
+    for l in lights:  # and a second view at every light: the separable rule has two A to choose from
+        wr.add(jitter(views[0]), jitter(l), rng.uniform(1, 2, (4, 4, 3)))
+        wr.add(jitter(views[1]), jitter(l), rng.uniform(1, 2, (4, 4, 3)))
+    hows = set()
+    for v in views + [dir_from_angles(np.deg2rad(20), 1.0)]:
+        for l in lights + [dir_from_angles(np.deg2rad(50), 2.0)]:
+            E, how = wr.lookup(v, l, resolution=4)
+            want, want_how = _reference_lookup(wr.entries, v, l)
+            assert how == want_how, (v, l)
+            np.testing.assert_array_equal(E, want.astype(np.float32))
+            hows.add(how)
+    assert hows == {"exact", "separable", "nearest"}
+    wr.entries = wr.entries[:3]  # a new list (benchmarks/white_strategies.py does this) is not the cached one
+    E, how = wr.lookup(views[4], lights[3], resolution=4)
+    assert how == "nearest" and np.array_equal(E, _reference_lookup(wr.entries, views[4], lights[3])[0])

@@ -131,18 +131,20 @@ def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: flo
     return g
 
 
-def reflectance_sigma(texture_rad, variance, E, colour=None) -> np.ndarray:
+def reflectance_sigma(texture_rad, variance, E, colour=None, *, corrected=None) -> np.ndarray:
     """Sigma (R, R, 3) float32 of the reflectance ``colour(texture_rad / E)`` given ``variance`` of ``texture_rad``.
 
     The colour correction (``colour.apply``) is linearized at each texel by one finite difference of one
     sigma per camera channel (channels are independent: each comes from its own photosites).
+    ``corrected``: ``colour.apply(texture_rad / E)`` when the caller has it already (it is the
+    shot's own reflectance), which saves one of the four corrections.
     """
     E = np.asarray(E, np.float32)
     sig = np.sqrt(np.clip(np.asarray(variance, np.float32), 0.0, None)) / E
     if colour is None:
         return sig.astype(np.float32)
     t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32)
-    base = colour.apply(t0)
+    base = colour.apply(t0) if corrected is None else np.asarray(corrected, np.float32)
     var = np.zeros(base.shape, np.float32)
     for c in range(3):
         step = np.zeros_like(t0)

@@ -74,6 +74,7 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_
         tex = m.texture / E
         if cal.colour is not None:
             tex = cal.colour.apply(tex)
+        corrected = tex if cal.colour is not None and tex.dtype == np.float32 else None
         width = int(s["edge_blend_texels"])
         tex, valid = edge_blend(tex, m.valid, width=width)
         valid = valid & ~nonfinite_pixels(tex)
@@ -81,7 +82,7 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_
         if m.variance is not None and noise_out is not None:
             from btfrig.postprocess.noise import reflectance_sigma
 
-            sig = reflectance_sigma(m.texture, m.variance, E, cal.colour)
+            sig = reflectance_sigma(m.texture, m.variance, E, cal.colour, corrected=corrected)
             if width > 0:  # the blend mixes two texels: their variances add (squared weights overestimated)
                 sig = np.sqrt(np.clip(edge_blend(sig * sig, None, width=width)[0], 0, None))
             noise_out["noise"] = np.where(valid[..., None], np.nan_to_num(sig), 0.0).astype(np.float32)

@@ -103,11 +103,22 @@ class WhiteReference:
     def __len__(self) -> int:
         return len(self.entries)
 
+    def _dirs(self):
+        """The entries' directions (n, 3) and their pairwise angles, rebuilt when ``entries`` changes
+        (an append, or a new list assigned): a lookup is then a few array operations, not thousands of
+        :func:`angle_between` calls (47 ms of a 256^2 shot's 0.26 CPU-s at 162 white shots)."""
+        key = (id(self.entries), len(self.entries))
+        if getattr(self, "_cache_key", None) != key:
+            V = np.array([e.view_dir for e in self.entries], np.float64).reshape(-1, 3)
+            L = np.array([e.light_dir for e in self.entries], np.float64).reshape(-1, 3)
+            self._cache = (V, L, angle_between(V[:, None], V[None]), angle_between(L[:, None], L[None]))
+            self._cache_key = key
+        return self._cache
+
     def _find(self, view_dir, light_dir):
-        for e in self.entries:
-            if angle_between(e.view_dir, view_dir) < _SAME_RAD and angle_between(e.light_dir, light_dir) < _SAME_RAD:
-                return e
-        return None
+        V, L, _, _ = self._dirs()
+        hit = np.flatnonzero((angle_between(V, view_dir) < _SAME_RAD) & (angle_between(L, light_dir) < _SAME_RAD))
+        return self.entries[int(hit[0])] if len(hit) else None
 
     def lookup(self, view_dir, light_dir, *, resolution: int):
         """``(E, how)``: the normal irradiance (R, R, 3) float32 for a shot, and which rule gave it."""
@@ -134,18 +145,23 @@ class WhiteReference:
         return None if e is None else e.E
 
     def _separable(self, view_dir, light_dir):
-        # A at this light (any view), B at this view (any light), C at (A.view, B.light)
-        for a in sorted((x for x in self.entries if angle_between(x.light_dir, light_dir) < _SAME_RAD),
-                        key=lambda x: angle_between(x.view_dir, view_dir)):
-            for b in sorted((x for x in self.entries if angle_between(x.view_dir, view_dir) < _SAME_RAD),
-                            key=lambda x: angle_between(x.light_dir, light_dir)):
-                c = self._find(a.view_dir, b.light_dir)
-                if c is not None:
-                    return a.E * (b.E / c.E)
+        # A at this light (any view), B at this view (any light), C at (A.view, B.light); the first C
+        # found with A nearest this view and B nearest this light (stable sorts: ties in entry order)
+        V, L, VV, LL = self._dirs()
+        av, al = angle_between(V, view_dir), angle_between(L, light_dir)
+        A = [i for i in np.argsort(av, kind="stable") if al[i] < _SAME_RAD]
+        B = [j for j in np.argsort(al, kind="stable") if av[j] < _SAME_RAD]
+        for a in A:
+            at_a = VV[:, a] < _SAME_RAD
+            for b in B:
+                c = np.flatnonzero(at_a & (LL[:, b] < _SAME_RAD))
+                if len(c):
+                    return self.entries[a].E * (self.entries[b].E / self.entries[int(c[0])].E)
         return None
 
     def _nearest(self, view_dir, light_dir):
-        d = [angle_between(x.view_dir, view_dir) + angle_between(x.light_dir, light_dir) for x in self.entries]
+        V, L, _, _ = self._dirs()
+        d = angle_between(V, view_dir) + angle_between(L, light_dir)
         log.info("white reference for view %s light %s: nearest white shot (%.1f deg away)",
-                 np.round(view_dir, 3), np.round(light_dir, 3), np.rad2deg(min(d)))
+                 np.round(view_dir, 3), np.round(light_dir, 3), np.rad2deg(d.min()))
         return self.entries[int(np.argmin(d))].E

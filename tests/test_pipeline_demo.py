@@ -310,3 +310,20 @@ def test_sigterm_stops_the_running_stage_and_ends_with_one_line(tmp_path):
     res = subprocess.run([sys.executable, "-m", "btfrig.cli", "demo", "--resume", str(demo_dir), "--seed", "3"],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert res.returncode == 1 and "do not pass --config or --seed" in res.stderr.strip().splitlines()[-1]
+
+
+def test_resume_refuses_a_directory_the_demo_did_not_make_and_other_settings(tmp_path):
+    import io
+
+    from btfrig.errors import ConfigError, MissingInputError
+
+    with pytest.raises(MissingInputError, match="demo-settings.json: not found; --resume takes a directory"):
+        demo.run_demo(resume=tmp_path, stream=io.StringIO())
+    (tmp_path / demo.SETTINGS_FILE).write_text(json.dumps({"settings": dict(demo.DEFAULTS), "sampling": "demo",
+                                                           "streamed": False, "seed": 0, "config": "x"}))
+    with pytest.raises(ConfigError, match="do not pass --resolution"):
+        demo.run_demo(resume=tmp_path, resolution=32, stream=io.StringIO())
+    (tmp_path / demo.SETTINGS_FILE).write_text('{"settings": {"sampling": "demo"}}')
+    with pytest.raises(ConfigError, match="not a demo settings file"):
+        demo.run_demo(resume=tmp_path, stream=io.StringIO())
+    assert sorted(p.name for p in tmp_path.iterdir()) == [demo.SETTINGS_FILE]  # nothing made or removed

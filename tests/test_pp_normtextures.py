@@ -40,3 +40,29 @@ def test_previews_png_and_exr(tmp_path):
         assert px.shape == (16, 16, 3)
         want = tex if ext == "exr" else np.round(encode_srgb(tex) * 255) / 255
         np.testing.assert_allclose(px, want, atol=1e-6)
+
+
+def test_invalid_texels_take_their_nearest_valid_texels_value():
+    """The 3-texel border that rectify's edge margin marks invalid (and a saturated texel inside)
+    is filled from the nearest valid texel, so the texture has no black frame; the mask is not
+    touched, and a texture without a valid texel is zeros."""
+    from btfrig.postprocess.normtextures import fill_invalid
+
+    rng = np.random.default_rng(2)
+    tex = rng.uniform(0.1, 1.0, (16, 16, 3)).astype(np.float32)
+    valid = np.zeros((16, 16), bool)
+    valid[3:-3, 3:-3] = True
+    valid[8, 8] = False
+    tex[~valid] = np.nan  # what rectify may leave there
+    out = fill_invalid(tex, valid)
+    assert out.dtype == np.float32 and np.isfinite(out).all()
+    np.testing.assert_array_equal(out[valid], tex[valid])
+    np.testing.assert_array_equal(out[0, 0], tex[3, 3])  # a corner takes the valid corner
+    np.testing.assert_array_equal(out[1, 9], tex[3, 9])  # an edge texel, the valid texel straight inwards
+    np.testing.assert_array_equal(out[15, 9], tex[12, 9])
+    assert any(np.array_equal(out[8, 8], tex[y, x]) for y, x in ((7, 8), (9, 8), (8, 7), (8, 9)))
+    assert np.isnan(tex[~valid]).all()  # the input is not modified
+    np.testing.assert_array_equal(fill_invalid(tex, np.zeros((16, 16), bool)), np.zeros_like(tex))
+    inner = tex[3:-3, 3:-3].copy()
+    inner[5, 5] = 0.5
+    np.testing.assert_array_equal(fill_invalid(inner, np.ones((10, 10), bool)), inner)

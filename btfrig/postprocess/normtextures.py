@@ -18,7 +18,7 @@ from btfrig.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["edge_blend", "write_preview", "encode_srgb"]
+__all__ = ["edge_blend", "fill_invalid", "write_preview", "encode_srgb"]
 
 
 def edge_blend(texture, valid=None, *, width: int):
@@ -57,6 +57,31 @@ def edge_blend(texture, valid=None, *, width: int):
         mixed = (a.reshape(shape[:2]) < 1)
         ok = ok & (np.roll(ok, n // 2, axis=axis) | ~mixed)
     return out.astype(tex.dtype), ok
+
+
+def fill_invalid(texture, valid) -> np.ndarray:
+    """The texture with every invalid texel set to its nearest valid texel's value (float32).
+
+    A normtexture's invalid texels (its border within ``edge_margin_px`` of the opening's edge,
+    saturated or non-finite ones) stay invalid in the stack's mask, but their values are no
+    longer 0: a BTF made of zeros there shows a black frame wherever it is tiled. Nearest is
+    Euclidean (``scipy.ndimage.distance_transform_edt``); a texture without a valid texel is zeros.
+
+    Parameters
+    ----------
+    texture : ndarray (H, W, C) float
+    valid : ndarray (H, W) bool
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    tex = np.asarray(texture, np.float32)
+    valid = np.asarray(valid, bool)
+    if valid.all():
+        return tex
+    if not valid.any():
+        return np.zeros_like(tex)
+    iy, ix = distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    return tex[iy, ix]
 
 
 def encode_srgb(linear) -> np.ndarray:

@@ -26,7 +26,7 @@ from btfrig.errors import ConfigError, DiskFullError, OutputExistsError, Unusabl
 from btfrig.frames import angles_from_dir
 from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.calibrate import group_shots, prepare_calibration
-from btfrig.postprocess.normtextures import edge_blend, write_preview
+from btfrig.postprocess.normtextures import edge_blend, fill_invalid, write_preview
 from btfrig.postprocess.registration import nonfinite_pixels
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, ShotFlag, measure_shot
 from btfrig.progress import ProgressLine
@@ -78,7 +78,7 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_
         width = int(s["edge_blend_texels"])
         tex, valid = edge_blend(tex, m.valid, width=width)
         valid = valid & ~nonfinite_pixels(tex)
-        tex = np.where(valid[..., None], tex, 0.0).astype(np.float32)
+        tex = fill_invalid(tex, valid)  # invalid stays so in the mask; its value is the nearest valid texel's
         if m.variance is not None and noise_out is not None:
             from btfrig.postprocess.noise import reflectance_sigma
 

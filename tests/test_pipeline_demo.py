@@ -323,6 +323,14 @@ def test_resume_refuses_a_directory_the_demo_did_not_make_and_other_settings(tmp
                                                            "streamed": False, "seed": 0, "config": "x"}))
     with pytest.raises(ConfigError, match="do not pass --resolution"):
         demo.run_demo(resume=tmp_path, resolution=32, stream=io.StringIO())
+    (tmp_path / demo.SETTINGS_FILE).write_text(json.dumps({"settings": dict(demo.DEFAULTS),
+                                                           "sampling": "elsewhere/d/demo-1/sampling.csv",
+                                                           "streamed": False, "seed": 4, "config": "x"}))
+    (tmp_path / "rig.yaml").write_text("{}")
+    d, base, samp, streamed, seed = demo._resumed_settings(tmp_path, given={})
+    # the sampling CSV recorded relative to the first run's working directory is the demo's own
+    assert samp == str(tmp_path / "sampling.csv") and seed == 4 and streamed is False and base == demo.DEFAULTS
+    (tmp_path / "rig.yaml").unlink()
     (tmp_path / demo.SETTINGS_FILE).write_text('{"settings": {"sampling": "demo"}}')
     with pytest.raises(ConfigError, match="not a demo settings file"):
         demo.run_demo(resume=tmp_path, stream=io.StringIO())

@@ -127,7 +127,8 @@ def test_btfrig_trade_writes_after_every_row_and_resumes_an_interrupted_table(tm
     assert main(["trade", str(st.path), "-o", str(out), "--resume"]) == 0
     done = json.loads(out.read_text())
     assert done["complete"] is True and [r["codec"] for r in done["rows"]] == ["pvpca", "fullpca", "pvpca"]
-    assert done["rows"][0] == part["rows"][0] and calls == [("fullpca", {"components": 4}), ("pvpca", {"components": 3})]
+    assert done["rows"][0] == part["rows"][0]
+    assert calls == [("fullpca", {"components": 4}), ("pvpca", {"components": 3})]
     assert poll() == (3, 3)
     err = capsys.readouterr().err
     assert "trade: fullpca" in err and "dB" in err
@@ -147,3 +148,18 @@ def test_btfrig_trade_refuses_to_overwrite_what_is_not_a_trade_table(tmp_path, c
     assert "not a codec trade table" in capsys.readouterr().err
     assert main(["trade", str(st.path), "-o", str(tmp_path / "t.json"), "--view-slots", "two"]) != 0
     assert "--view-slots" in capsys.readouterr().err
+
+
+def test_btfrig_trade_keeps_a_failing_setting_as_a_row_and_fails_only_when_none_ran(tmp_path, monkeypatch, capsys):
+    from btfrig.cli import main
+    from btfrig.pipeline import trade
+
+    st = make_stack(tmp_path / "s.zarr", ring_dirs(), ring_dirs((0, 45), (1, 4)))
+    bad = ("pvpca", {"components": 2, "transform": "bogus"})
+    monkeypatch.setattr(trade, "DEFAULT_SETTINGS", (("pvpca", {"components": 2}), bad))
+    assert main(["trade", str(st.path), "-o", str(tmp_path / "t.json")]) == 0
+    rows = json.loads((tmp_path / "t.json").read_text())["rows"]
+    assert "error" not in rows[0] and "transform" in rows[1]["error"]
+    assert "transform" in capsys.readouterr().err
+    monkeypatch.setattr(trade, "DEFAULT_SETTINGS", (bad,))
+    assert main(["trade", str(st.path), "-o", str(tmp_path / "u.json")]) == 1

@@ -81,8 +81,10 @@ def _reference_lookup(entries, view_dir, light_dir, same=np.deg2rad(0.75)):
     e = find(view_dir, light_dir)
     if e is not None:
         return e.E, "exact"
-    for a in sorted((x for x in entries if ang(x.light_dir, light_dir) < same), key=lambda x: ang(x.view_dir, view_dir)):
-        for b in sorted((x for x in entries if ang(x.view_dir, view_dir) < same), key=lambda x: ang(x.light_dir, light_dir)):
+    at_light = [x for x in entries if ang(x.light_dir, light_dir) < same]
+    at_view = [x for x in entries if ang(x.view_dir, view_dir) < same]
+    for a in sorted(at_light, key=lambda x: ang(x.view_dir, view_dir)):
+        for b in sorted(at_view, key=lambda x: ang(x.light_dir, light_dir)):
             c = find(a.view_dir, b.light_dir)
             if c is not None:
                 return a.E * (b.E / c.E), "separable"

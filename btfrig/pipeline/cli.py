@@ -106,10 +106,12 @@ def _trade(args) -> int:
         prog.update(done)
 
     rows = trade.codec_trade(stack, out=out, view_slots=_view_slots(args.view_slots), progress=progress,
-                       resume=args.resume)
+                             resume=args.resume)
     prog.finish()
     print(out)
-    return 0 if all("error" not in r for r in rows) else 1
+    # a setting that cannot run on this stack (clusterpca's memory limit at 1024^2) is a row with its
+    # error, printed above; the table fails only when no setting could be measured
+    return 0 if any("error" not in r for r in rows) else 1
 
 
 def _demo(args) -> int:

@@ -382,6 +382,8 @@ def _resumed_settings(resume, *, given):
         raise ConfigError(f"{f}: not a demo settings file ({type(exc).__name__}: {exc})") from None
     if not (d / "rig.yaml").is_file():
         raise MissingInputError(f"{d / 'rig.yaml'}: the demo's rig config is missing; cannot go on")
+    if base["sampling"] == "demo":  # the demo's own CSV, wherever DIR is seen from now
+        samp = str(d / "sampling.csv")
     return d, base, samp, streamed, seed
 
 

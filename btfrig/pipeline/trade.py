@@ -134,9 +134,9 @@ def codec_trade(stack_path, *, out=None, settings=None, view_slots="auto", progr
 
     def write(complete: bool):
         if out is not None:
-            atomic_write_bytes(out, json.dumps({"stack": str(stack_path), "uncompressed_float16_bytes": raw,
-                                                "view_slots": views.tolist(), "stack_view_slots": full.V,
-                                                "complete": complete, "settings": len(settings), "rows": rows}, indent=1).encode())
+            table = {"stack": str(stack_path), "uncompressed_float16_bytes": raw, "view_slots": views.tolist(),
+                     "stack_view_slots": full.V, "complete": complete, "settings": len(settings), "rows": rows}
+            atomic_write_bytes(out, json.dumps(table, indent=1).encode())
 
     for i, (method, opts) in enumerate(settings):
         key = (method, json.dumps(opts, sort_keys=True))

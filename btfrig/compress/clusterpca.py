@@ -48,18 +48,13 @@ def _cluster_pca(Xk, c, *, seed=0):
     if n <= 1 or c == 0:
         return m, np.zeros((0, D), np.float32)
     if min(n, D) <= EXACT_SIDE or c + OVERSAMPLE >= min(n, D):
-        if n <= D:  # in float64: a float32 Gram matrix's rounding (1e-7 of the top) would pass as rank
-            X64 = Xc.astype(np.float64)
-            ev, E = np.linalg.eigh(X64 @ X64.T)
-            ev, E = ev[::-1], E[:, ::-1]
-            k = int(min(c, np.sum(ev > 1e-10 * max(ev[0], 1e-300))))
-            B = E[:, :k].T.astype(np.float32) @ Xc
-        else:
-            X64 = Xc.astype(np.float64)
-            ev, E = np.linalg.eigh(X64.T @ X64)
-            ev, E = ev[::-1], E[:, ::-1]
-            k = int(min(c, np.sum(ev > 1e-10 * max(ev[0], 1e-300))))
-            B = E[:, :k].T.astype(np.float32)
+        X64 = Xc.astype(np.float64)  # a float32 Gram matrix's rounding (1e-7 of the top) would pass as rank
+        ev, E = np.linalg.eigh(X64 @ X64.T if n <= D else X64.T @ X64)
+        ev, E = ev[::-1], E[:, ::-1]
+        k = int(min(c, np.sum(ev > 1e-10 * max(ev[0], 1e-300))))
+        B = E[:, :k].T.astype(np.float32)  # the directions themselves (covariance) ...
+        if n <= D:
+            B = B @ Xc  # ... or the texels' weights of them (Gram)
     else:
         rng = np.random.default_rng(seed)
         Q = np.linalg.qr(Xc @ rng.standard_normal((D, c + OVERSAMPLE), dtype=np.float32))[0]

@@ -169,3 +169,36 @@ def test_a_worker_refuses_a_shot_with_nan_texels(tmp_path, monkeypatch):
     tex[1, 2, 0] = 0.25
     assert stream._work({"view_index": 1, "light_index": 0}, "cal.pkl", "t")[:2] == (1, 0)
     assert np.asarray(open_stack(part, require_complete=False).valid[1, 0]).all()
+
+
+_POLICY_PROBE = r"""
+import os, threading, time, json
+import numpy as np  # starts OpenBLAS's threads unless OPENBLAS_NUM_THREADS=1
+stop = threading.Event()
+t = threading.Thread(target=stop.wait, daemon=True); t.start()
+from btfrig.pipeline.stream import yield_to_rig
+how = yield_to_rig()
+tids = [int(x) for x in os.listdir("/proc/self/task")]
+print(json.dumps({"how": how, "n": len(tids),
+                  "idle": [os.sched_getscheduler(tid) == os.SCHED_IDLE for tid in tids]}))
+stop.set()
+"""
+
+
+def test_stream_workers_yield_every_thread_to_the_rig():
+    """A worker takes only idle cycles: every thread of it (the BLAS pool's and a thread started
+    before the call included) is under SCHED_IDLE; with the follower's environment, numpy starts
+    no BLAS pool at all."""
+    import sys
+
+    from btfrig.pipeline.stream import SINGLE_THREAD_ENV
+
+    def probe(env):
+        out = subprocess.run([sys.executable, "-c", _POLICY_PROBE], capture_output=True, text=True, timeout=120,
+                             env={**os.environ, **env}, cwd=ROOT, check=True).stdout
+        return json.loads(out.strip().splitlines()[-1])
+
+    plain = probe({"OPENBLAS_NUM_THREADS": "2"})
+    assert plain["how"] == "idle" and plain["n"] >= 3 and all(plain["idle"])
+    single = probe(SINGLE_THREAD_ENV)
+    assert all(single["idle"]) and single["n"] == plain["n"] - 1  # no BLAS worker thread

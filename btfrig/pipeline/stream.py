@@ -4,8 +4,9 @@ A *follower* process tails ``RUN/journal.jsonl`` while the rig measures. As soon
 frame of the calibration shots is verified (the plan takes them first:
 ``prepare_plan(calibration_first=True)``) it calibrates (:func:`prepare_calibration`), then
 hands every sample shot whose frames are all verified (the file exists with its sha256) to
-worker processes (niced, so the rig's own process keeps its core), which write the shot's
-chunk into a resumable stack. When the run's ``stop`` record says ``success`` the follower
+single-threaded worker processes, one per core, under ``SCHED_IDLE`` (they run only on cores
+the rig leaves idle, and on all of them once it has finished), which write the shot's chunk
+into a resumable stack. When the run's ``stop`` record says ``success`` the follower
 writes the stack's tables and swaps it in as ``RUN/normtextures.zarr`` with
 ``RUN/postprocess.json``, the same way ``btfrig postprocess`` does
 (:func:`~btfrig.postprocess.pipeline.finish_stack`, :func:`~btfrig.postprocess.pipeline.install_stack`),
@@ -150,17 +151,42 @@ def _watch_parent(ppid: int) -> None:
         time.sleep(0.5)
 
 
-def _init_worker(partial: str, ppid: int, nice: int) -> None:
+#: Thread pools a worker must not start: it is one of ``n`` single-threaded processes, and a BLAS pool's
+#: spinning threads would take cycles from the rig (set in the follower, so spawned workers inherit it).
+SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def yield_to_rig() -> str:
+    """Put every thread of this process under ``SCHED_IDLE`` (it runs only on a core nothing else wants).
+
+    Linux keeps the policy per thread, so each of ``/proc/self/task`` is set. Where ``SCHED_IDLE``
+    is refused or absent, each thread gets nice 19. Returns the policy applied (``"idle"`` or
+    ``"nice 19"``) for the log.
+    """
+    tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+        return "idle"
+    except (AttributeError, OSError):
+        for tid in tids:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, 19)
+            except OSError:
+                pass
+        return "nice 19"
+
+
+def _init_worker(partial: str, ppid: int) -> None:
     """Start a worker before the calibration exists: its imports (seconds) overlap the calibration shots."""
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:
-            pass
+    import cv2
+
+    cv2.setNumThreads(1)
     import btfrig.postprocess.pipeline  # noqa: F401 - warm the imports
     import btfrig.stackformat  # noqa: F401
 
+    yield_to_rig()  # after the imports: every thread they started is covered
     _W.update(partial=partial)
 
 
@@ -308,7 +334,8 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
     components : int, optional
         Its components (default 16, at most lights - 1 so that it compresses).
     workers : int, optional
-        Worker processes (default: ``postprocess.workers`` when above 1, else cores - 1, at least 1).
+        Worker processes (default: ``postprocess.workers`` when above 1, else one per core). Each is
+        single-threaded and runs under ``SCHED_IDLE`` (:func:`yield_to_rig`).
     parent_pid : int, optional
         Exit as soon as this process (the measurement) is gone.
     done_event : multiprocessing.Event, optional
@@ -335,14 +362,16 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
     run = read_run(run_dir, verify=False)
     settings = resolve_settings(run.config_data)
     state = _State(run, settings)
-    n_workers = int(workers or (settings["workers"] if int(settings["workers"]) > 1 else (os.cpu_count() or 2) - 1))
-    n_workers = max(1, n_workers)
+    # Every core: the workers run under SCHED_IDLE, so they take only what the rig leaves, and when
+    # the rig has finished they all work on the shots left.
+    n_workers = max(1, int(workers or (settings["workers"] if int(settings["workers"]) > 1 else os.cpu_count() or 1)))
     calib_shots = {int(s["shot"]) for s in tail.plan if s.get("role") in CALIBRATION_ROLES}
     sample = {int(s["shot"]): s for s in tail.plan if s.get("role") == "sample" and s.get("view_index") is not None}
     cal = cal_sig = cal_ref = None
     ctx = multiprocessing.get_context("spawn")  # never fork the measuring, threaded process
+    os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers
     pool = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
-                                  initargs=(str(state.stack_path), os.getpid(), 5))
+                                  initargs=(str(state.stack_path), os.getpid()))
     for _ in range(n_workers):  # start them now, while the calibration shots are taken
         pool.submit(int, 0)
     pending: dict = {}  # future -> (shot, frames)

@@ -71,12 +71,16 @@ def test_tiny_demo_end_to_end_from_another_directory(tmp_path):
     progress = proc.stderr
     for stage in ("measure", "postprocess", "compress", "export", "fidelity", "trade", "render", "view", "report"):
         assert f"[{stage}] done" in progress, progress
+        # what each stage's wall time bought, its child processes (the stream's workers, Dask's) included
+        assert re.search(rf"\[{stage}\] done: .* \(CPU \d+ s = \d+\.\d\d cores\)", progress), (stage, progress)
     assert re.search(r"sample\.btfz: pvpca, 2 components, \d+ bytes, ratio \d+\.\d\d:1 .*PSNR \d+\.\d dB", progress)
     assert re.search(r"sample\.btf: .*Bonn reader: PSNR \d+\.\d dB vs sample\.btfz", progress)
     res = {k: tmp_path / v for k, v in json.loads(proc.stdout).items() if k != "seconds"}
     assert not Path(json.loads(proc.stdout)["dir"]).is_absolute()
     for k in ("stack", "compressed", "exported", "report", "viewer", "render"):
         assert res[k].exists(), k
+    cpu = json.loads((res["dir"] / "demo.json").read_text())["cpu_s"]
+    assert cpu["measure"] > 1.0 and cpu["postprocess"] > 1.0 and cpu["render"] > 0.1, cpu  # children counted
     import cv2
 
     preview = cv2.imread(str(res["render"]))  # the material on a sphere: lit, not black

@@ -38,6 +38,7 @@ import json
 import logging
 import math
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -226,6 +227,7 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
         while (logs / f"{stage}.{n}.log").exists():
             n += 1
         os.replace(log_path, logs / f"{stage}.{n}.log")
+    cpu0 = _children_cpu_s()
     with open(log_path, "w") as lf:
         lf.write("$ " + " ".join(argv) + "\n")
         lf.flush()
@@ -240,6 +242,8 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
         except KeyboardInterrupt:
             _stop_child(proc, signal.SIGINT, stage, log_path)
             raise stopped(signal.SIGINT) from None
+    cpu = _children_cpu_s() - cpu0  # the stage's process tree, once reaped (its workers included)
+    STAGE_CPU_S[stage] = STAGE_CPU_S.get(stage, 0.0) + cpu
     if proc.returncode < 0 and signal_retries > 0:
         stream.write(f"btfrig demo: stage {stage} died of signal {-proc.returncode}; running it once more "
                      f"(log of the failed attempt kept beside {log_path})\n")
@@ -248,7 +252,26 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
                           poll_every_s=poll_every_s)
     if proc.returncode != 0:
         raise StageFailed(f"stage {stage} failed (exit {proc.returncode}): {_last_line(log_path)}; log: {log_path}")
-    return prog.finish()
+    return prog.finish(_cpu_note(cpu, time.monotonic() - prog.t0))
+
+
+#: CPU seconds (user + system) of each stage of this demo, its child processes included.
+STAGE_CPU_S: dict = {}
+
+
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _self_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _cpu_note(cpu_s: float, wall_s: float) -> str:
+    """``CPU 812 s = 1.84 cores``: what a stage's wall time bought, for the done line."""
+    return f"CPU {cpu_s:.0f} s = {cpu_s / max(wall_s, 1e-9):.2f} cores"
 
 
 def _wait_stage(proc, stage, prog, *, poll, stall_s, poll_every_s, unit, eta_hint, log_path) -> None:
@@ -456,6 +479,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     cfg, logs, run = d / "rig.yaml", d / "logs", d / "run"
     _NOW.update(stage=None, run=run, demo=d)  # the CLI's stop and failure lines say how to go on
     timings = {}
+    STAGE_CPU_S.clear()
     t0 = time.monotonic()
     compressed = d / "sample.btfz"
     if resume is not None and compressed.exists() and (run / "normtextures.zarr").exists():
@@ -515,9 +539,11 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         fid = json.loads(fid_path.read_bytes())
     else:
         prog = ProgressLine("fidelity", 1, stream=stream, unit="files")
+        cpu0 = _self_cpu_s()
         fid = _in_process("fidelity", compression_fidelity, stack, compressed, exported)
         _in_process("fidelity", write_fidelity, fid_path, fid)
-        timings["fidelity"] = prog.finish()
+        STAGE_CPU_S["fidelity"] = _self_cpu_s() - cpu0
+        timings["fidelity"] = prog.finish(_cpu_note(STAGE_CPU_S["fidelity"], time.monotonic() - prog.t0))
     for line in fidelity_lines(fid):
         stream.write(f"btfrig demo: {line}\n")
     from btfrig.pipeline.trade import trade_progress
@@ -547,7 +573,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
     result = {"dir": d, "run": run, "stack": stack, "compressed": compressed, "exported": exported,
               "report": report, "viewer": viewer, "render": render, "seconds": round(total, 1)}
     atomic_write_bytes(d / "demo.json", json.dumps(
-        {"settings": {**base, "sampling": samp}, "timings_s": timings, "total_s": total,
+        {"settings": {**base, "sampling": samp}, "timings_s": timings, "cpu_s": dict(STAGE_CPU_S), "total_s": total,
          "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())
     stream.write(f"btfrig demo: done in {format_eta(total)}; report: {report}\n")
     _NOW.update(stage=None, demo=None)

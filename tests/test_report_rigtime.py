@@ -28,6 +28,10 @@ def test_prediction_counts_every_frame_and_matches_the_simulated_clock(tmp_path)
     assert main(["measure", str(cfg), "--out", str(run), "--sampling", str(demo_sampling_csv(tmp_path / "s.csv")),
                  "--quiet"]) == 0
     records = read_journal(run)
+    # every exposure of the brackets is judged (shotcheck.JUDGE_LONGER_EXPOSURES); with saturation read from
+    # the quads' mean this run had 71 good frames judged bad (65 lamp, 6 sharp), and none may be
+    checked = [r["check"] for r in records if r.get("type") == "shot" and r.get("check")]
+    assert len(checked) >= 3 * 169 and not [c for c in checked if c["status"] == "bad"]
     rt = rig_time(run, records)
     pred = rt["predicted"]
     assert rt["clock"] == "simulated clock" and pred["n_brackets"] == 3

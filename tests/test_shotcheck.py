@@ -44,7 +44,8 @@ def test_bad_frames_never_enter_the_references(tmp_path, monkeypatch):
 
     c = ShotChecker(min_reference=1)
     levels = iter([15.0, 5.0, 5.0, 5.0, 15.0])
-    monkeypatch.setattr(sc, "preview", lambda path: np.zeros((8, 8), np.float32))
+    monkeypatch.setattr(sc, "preview", lambda path, with_peak=False: (np.zeros((8, 8), np.float32),) * 2 if with_peak
+                        else np.zeros((8, 8), np.float32))
     monkeypatch.setattr(sc, "shot_metrics", lambda img, **kw: _m(next(levels)))
     shot = {"role": "sample", "lamp": True, "light_dir": [0, 0, 1], "view_index": 0, "positions": None}
     got = [c(tmp_path / "x.dng", shot, exposure_s=0.01, gain=1.0).status for _ in range(5)]
@@ -234,7 +235,7 @@ def _bracket(monkeypatch, exposures_s):
 def test_every_exposure_of_a_bracket_is_judged(tmp_path, monkeypatch):
     """A flicker and a failed focus in the longer exposure of a 5 ms / 20 ms bracket (the 20 ms frame is
     the structure frame here: the plate stays below saturation) are retaken; with the shortest exposure
-    alone judged they went unnoticed. (Off by default: shotcheck.JUDGE_LONGER_EXPOSURES.)"""
+    alone judged they went unnoticed. (shotcheck.JUDGE_LONGER_EXPOSURES, on by default, set here anyway.)"""
     import btfrig.acquisition.shotcheck as shotcheck
 
     monkeypatch.setattr(shotcheck, "JUDGE_LONGER_EXPOSURES", True)
@@ -323,3 +324,33 @@ def test_dome_resume_retake_flagged(dome_run, tmp_path):
     new = [r for r in read_journal(run)[len(before):] if r["type"] == "shot"]
     assert [(r["shot"], r["bracket_index"], r["check"]["status"]) for r in new] == [(8, 0, "ok")]
     assert read_run(run).flagged() == []
+
+
+def test_a_quad_with_one_clipped_channel_counts_as_saturated(tmp_path):
+    """A grey plate bright enough that green clips in most quads while red and blue do not: the
+    quad mean stays below the saturation level and, unchecked, its median passed for a lamp level
+    (it is no longer linear in the light: the bracket's longer exposures were judged 27 % dim).
+    With the quads' peak the plate counts as clipped and the lamp is not judged there."""
+    from btfrig.acquisition.shotcheck import preview
+    from btfrig.testing.synthetic import write_dng
+
+    black, white = 256, 4095
+    rng = np.random.default_rng(1)
+    h, w = 48, 64
+    grey = rng.uniform(0.85, 1.1, (h // 2, w // 2))  # linear signal of each quad, 1.0 = full scale
+    cfa = np.empty((h, w))
+    gains = {(0, 0): 0.7, (0, 1): 1.15, (1, 0): 1.15, (1, 1): 0.6}  # RGGB: green is the brightest
+    for (dy, dx), g in gains.items():
+        cfa[dy::2, dx::2] = np.clip(grey * g, 0, 1)
+    raw = np.round(black + cfa * (white - black)).astype(np.uint16)
+    write_dng(tmp_path / "f.dng", raw, black_level=black, white_level=white)
+    mean, peak = preview(tmp_path / "f.dng", with_peak=True)
+    np.testing.assert_array_equal(mean, preview(tmp_path / "f.dng"))
+    plate = np.ones(mean.shape, bool)
+    kw = dict(exposure_s=0.01, gain=1.0, light_dir=[0, 0, 1], plate=plate, sample=plate)
+    by_mean = shot_metrics(mean, **kw)
+    by_peak = shot_metrics(mean, peak=peak, **kw)
+    assert by_mean["plate_clip"] < 0.05  # the mean hides the clipped green
+    assert by_peak["plate_clip"] > 0.9 and by_peak["saturated_frac"] > 0.9 and by_peak["plate_p99"] >= 0.98
+    c = ShotChecker()
+    assert not by_peak["plate_clip"] <= c.max_plate_clip  # so __call__ leaves the lamp unjudged

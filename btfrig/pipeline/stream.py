@@ -160,8 +160,8 @@ def yield_to_rig() -> str:
     """Put every thread of this process under ``SCHED_IDLE`` (it runs only on a core nothing else wants).
 
     Linux keeps the policy per thread, so each of ``/proc/self/task`` is set. Where ``SCHED_IDLE``
-    is refused or absent, each thread gets nice 19. Returns the policy applied (``"idle"`` or
-    ``"nice 19"``) for the log.
+    is refused or absent, each thread gets nice 19. Threads started later inherit the policy of the
+    thread that starts them. Returns the policy applied: ``"idle"`` or ``"nice 19"``.
     """
     tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
     try:

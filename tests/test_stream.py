@@ -81,12 +81,24 @@ def test_stream_killed_and_resumed_equals_postprocess_after_the_run(tmp_path):
     proc = subprocess.Popen(btfrig_cmd("measure", cfg, "--out", run, "--postprocess", "--compress", "pvpca",
                                        "--quiet"), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
     done = run / ".stream" / "done.jsonl"
+    journal = run / "journal.jsonl"
     deadline = time.monotonic() + 150
-    # kill once the stream has postprocessed a shot and before it has all: mid-stream
-    while proc.poll() is None and not (done.exists() and done.read_bytes().count(b"\n") >= 1):
-        assert time.monotonic() < deadline, "the stream never postprocessed a shot"
+
+    def sample_frames() -> int:
+        lines = journal.read_bytes().splitlines() if journal.exists() else []
+        return sum(b'"type":"shot"' in ln and b'"role":"sample"' in ln for ln in lines)
+
+    # Mid-stream: the workers run only on cores the rig leaves idle (SCHED_IDLE), so on a busy machine
+    # they may start only when the rig has finished, and then finish at once. Stop the rig after 3 of
+    # its 9 sample frames, so that the stream can do those 3 and no more; kill once it has done one.
+    while proc.poll() is None and sample_frames() < 3:
+        assert time.monotonic() < deadline, "the rig never took 3 sample frames"
         time.sleep(0.02)
     assert proc.poll() is None, (tmp_path / "stderr.txt").read_text()[-2000:]
+    os.kill(proc.pid, signal.SIGSTOP)
+    while not (done.exists() and done.read_bytes().count(b"\n") >= 1):
+        assert time.monotonic() < deadline, "the stream never postprocessed a shot"
+        time.sleep(0.02)
     below = _descendants(proc.pid)
     assert below, "no follower process"
     os.kill(proc.pid, signal.SIGKILL)

@@ -227,7 +227,7 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
         while (logs / f"{stage}.{n}.log").exists():
             n += 1
         os.replace(log_path, logs / f"{stage}.{n}.log")
-    cpu0 = _children_cpu_s()
+    cpu0 = _cpu_s()
     with open(log_path, "w") as lf:
         lf.write("$ " + " ".join(argv) + "\n")
         lf.flush()
@@ -242,7 +242,7 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
         except KeyboardInterrupt:
             _stop_child(proc, signal.SIGINT, stage, log_path)
             raise stopped(signal.SIGINT) from None
-    cpu = _children_cpu_s() - cpu0  # the stage's process tree, once reaped (its workers included)
+    cpu = _cpu_s() - cpu0  # the stage's process tree, once reaped (its workers included)
     STAGE_CPU_S[stage] = STAGE_CPU_S.get(stage, 0.0) + cpu
     if proc.returncode < 0 and signal_retries > 0:
         stream.write(f"btfrig demo: stage {stage} died of signal {-proc.returncode}; running it once more "
@@ -259,13 +259,9 @@ def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="ste
 STAGE_CPU_S: dict = {}
 
 
-def _children_cpu_s() -> float:
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
-
-
-def _self_cpu_s() -> float:
-    ru = resource.getrusage(resource.RUSAGE_SELF)
+def _cpu_s(who=resource.RUSAGE_CHILDREN) -> float:
+    """User + system seconds of ``who`` (``RUSAGE_CHILDREN``: every reaped descendant; ``RUSAGE_SELF``)."""
+    ru = resource.getrusage(who)
     return ru.ru_utime + ru.ru_stime
 
 
@@ -539,10 +535,10 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         fid = json.loads(fid_path.read_bytes())
     else:
         prog = ProgressLine("fidelity", 1, stream=stream, unit="files")
-        cpu0 = _self_cpu_s()
+        cpu0 = _cpu_s(resource.RUSAGE_SELF)
         fid = _in_process("fidelity", compression_fidelity, stack, compressed, exported)
         _in_process("fidelity", write_fidelity, fid_path, fid)
-        STAGE_CPU_S["fidelity"] = _self_cpu_s() - cpu0
+        STAGE_CPU_S["fidelity"] = _cpu_s(resource.RUSAGE_SELF) - cpu0
         timings["fidelity"] = prog.finish(_cpu_note(STAGE_CPU_S["fidelity"], time.monotonic() - prog.t0))
     for line in fidelity_lines(fid):
         stream.write(f"btfrig demo: {line}\n")

@@ -25,7 +25,7 @@ _COMMAND_MODULES = [
     "btfrig.sim.cli",  # sim-render, groundtruth
     "btfrig.postprocess.cli",  # postprocess
     "btfrig.compress.cli",  # compress, export, inspect
-    "btfrig.pipeline.cli",  # demo, batch, report
+    "btfrig.pipeline.cli",  # demo, batch, trade, fidelity, report, view
     "btfrig.mitsuba.cli",  # render (a material preview of a BTF file)
 ]
 

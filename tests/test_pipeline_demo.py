@@ -208,15 +208,6 @@ def test_streamed_demo_on_the_planar_rig(tmp_path):
     assert summary["stream"] is True and summary["counts"]["ok"] == 9, summary["flags"]
 
 
-def test_an_in_process_stage_that_raises_is_one_line():
-    def boom():
-        raise RuntimeError("factors overflow\nsecond line")
-
-    with pytest.raises(demo.StageFailed) as exc:
-        demo._in_process("fidelity", boom)
-    assert str(exc.value) == "stage fidelity failed: RuntimeError: factors overflow"
-
-
 def test_full_streams_by_default_and_no_stream_turns_it_off():
     import argparse
 

@@ -231,6 +231,30 @@ def test_fidelity_reads_both_files_back_through_the_public_api(tmp_path, capsys)
     assert "ratio" in lines[0] and "PSNR" in lines[0] and "Bonn reader" in lines[1]
 
 
+def test_fidelity_command_writes_the_json_and_refuses_to_overwrite_another_file(tmp_path, capsys):
+    from btfrig.cli import main
+    from btfrig.pipeline.fidelity import compression_fidelity
+
+    stack, btfz, btf = _compressed_and_exported(tmp_path)
+    capsys.readouterr()
+    out = tmp_path / "fid.json"
+    assert main(["fidelity", str(stack), str(btfz), "--exported", str(btf), "-o", str(out)]) == 0
+    said = capsys.readouterr().out.splitlines()
+    assert len(said) == 2 and "s.btfz: pvpca, 1 components" in said[0] and "Bonn reader" in said[1], said
+    fid = json.loads(out.read_text())
+    assert fid["compressed"]["psnr_db"] == pytest.approx(compression_fidelity(stack, btfz, btf)["compressed"]["psnr_db"])
+    assert main(["fidelity", str(stack), str(btfz), "-o", str(out)]) == 0  # its own output: written again
+    assert "exported" not in json.loads(out.read_text())
+    other = tmp_path / "notes.json"
+    other.write_text('{"mine": 1}')
+    assert main(["fidelity", str(stack), str(btfz), "-o", str(other)]) == 1
+    err = capsys.readouterr().err
+    assert "notes.json: exists and is not a fidelity JSON; not overwritten" in err
+    assert other.read_text() == '{"mine": 1}'
+    assert main(["fidelity", str(stack), str(tmp_path / "nope.btfz"), "-o", str(out)]) == 1
+    assert "nope.btfz: COMPRESSED: no such file" in capsys.readouterr().err
+
+
 def test_report_cli_takes_the_exported_btf(run, tmp_path, capsys):
     from btfrig.cli import main
 

@@ -1,4 +1,4 @@
-"""Subcommands ``demo``, ``batch``, ``report`` and ``view`` (registered by :mod:`btfrig.cli`)."""
+"""Subcommands ``demo``, ``batch``, ``trade``, ``fidelity``, ``report`` and ``view`` (see :mod:`btfrig.cli`)."""
 
 from __future__ import annotations
 
@@ -114,6 +114,40 @@ def _trade(args) -> int:
     return 0 if any("error" not in r for r in rows) else 1
 
 
+def _fidelity(args) -> int:
+    from pathlib import Path
+
+    from btfrig.compress.cli import resolve_stack
+    from btfrig.errors import ConfigError, MissingInputError, OutputExistsError
+    from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
+
+    stack = resolve_stack(args.stack)
+    for name, f in (("COMPRESSED", args.compressed), ("--exported", args.exported)):
+        if f is not None and not Path(f).is_file():
+            raise MissingInputError(f"{f}: {name}: no such file")
+    out = Path(args.output)
+    if out.is_dir() or (out.exists() and not _is_fidelity(out)):
+        raise OutputExistsError(f"{out}: exists and is not a fidelity JSON; not overwritten "
+                                "(remove it or choose another -o)")
+    if not out.parent.is_dir():
+        raise ConfigError(f"{out}: the output's directory {out.parent} does not exist")
+    fid = compression_fidelity(stack, args.compressed, args.exported)
+    write_fidelity(out, fid)
+    for line in fidelity_lines(fid):
+        print(line)
+    return 0
+
+
+def _is_fidelity(path) -> bool:
+    from pathlib import Path
+
+    try:
+        t = json.loads(Path(path).read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(t, dict) and "compressed" in t and "shots_compared" in t
+
+
 def _demo(args) -> int:
     import signal  # noqa: PLC0415
 
@@ -157,6 +191,15 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="keep the rows an interrupted table at OUTPUT "
                    "measured on the same stack and slots")
     p.set_defaults(func=_trade)
+
+    p = subparsers.add_parser("fidelity", help="how faithful a compressed BTF (and its export) is to its stack: "
+                              "ratio and PSNR")
+    p.add_argument("stack", help="normtexture stack (.zarr) or a run directory")
+    p.add_argument("compressed", metavar="COMPRESSED", help="the compressed BTF made from it (.btfz)")
+    p.add_argument("--exported", default=None, help="its export (a Bonn .btf): PSNR against COMPRESSED and "
+                   "the stack")
+    p.add_argument("-o", "--output", default="fidelity.json", help="output JSON (default fidelity.json)")
+    p.set_defaults(func=_fidelity)
 
     p = subparsers.add_parser("report", help="write a self-contained HTML report of a run")
     p.add_argument("run", help="run directory")

@@ -8,13 +8,14 @@ memory stays contained; its output goes to ``DEMO/logs/STAGE.log``):
 3. ``btfrig compress --method pvpca --components C``: the compressed BTF, with fewer
    components than lights (8 for the demo's 13, 16 for ``--full``'s 81) so that it is
    compressed;
-4. ``btfrig export --format ubo2014``: the Bonn ``.btf`` file;
-5. in process: the files' fidelity (ratio and PSNR of the ``.btfz`` against the stack, PSNR
-   of the ``.btf`` read back by btfrig's Bonn reader against the ``.btfz``:
-   :mod:`btfrig.pipeline.fidelity`), printed and written to ``RUN/fidelity.json``, and the
-   codec trade table; then ``btfrig render``'s material preview ``render.png`` (the ``.btfz`` on a
-   sphere, Mitsuba 3), ``btfrig view``'s interactive ``viewer.html`` and ``btfrig report``'s HTML
-   report (which embeds the preview and links to the viewer).
+4. beside each other, two at a time (:func:`post_parallel`; :mod:`btfrig.pipeline.stages`):
+   ``btfrig export --format ubo2014`` (the Bonn ``.btf`` file), ``btfrig render``'s material
+   preview ``render.png`` (the ``.btfz`` on a sphere, Mitsuba 3), ``btfrig trade``'s codec trade
+   table, ``btfrig fidelity`` once the export is there (ratio and PSNR of the ``.btfz`` against
+   the stack, PSNR of the ``.btf`` read back by btfrig's Bonn reader against the ``.btfz``:
+   :mod:`btfrig.pipeline.fidelity`; printed and written to ``RUN/fidelity.json``) and
+   ``btfrig view``'s interactive ``viewer.html``;
+5. ``btfrig report``'s HTML report (which embeds the preview and links to the viewer).
 
 With ``--stream`` (the default of ``--full``; ``--no-stream`` turns it off) stages 2 and 3 run inside stage 1: ``measure --postprocess
 --compress pvpca`` postprocesses each shot while the rig measures (:mod:`btfrig.pipeline.stream`).
@@ -36,11 +37,8 @@ from __future__ import annotations
 import datetime
 import json
 import logging
-import math
 import os
-import resource
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -49,6 +47,7 @@ import yaml
 
 from btfrig.errors import BtfrigError, ConfigError, MissingInputError
 from btfrig.fileio import atomic_write_bytes
+from btfrig.pipeline.stages import POLL_EVERY_S, STALL_S, DemoSignal, Stage, StageFailed, run_stages
 from btfrig.progress import ProgressLine, format_eta
 from btfrig.resources import resolve, shipped_names
 
@@ -69,19 +68,6 @@ FULL = {"sampling": "h2", "resolution": 256, "material": "woven", "spp": 8, "tim
 DEMO_RINGS = ((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 6, 30.0))
 
 
-class StageFailed(BtfrigError):
-    """A demo stage exited non-zero; the message names the stage and its log."""
-
-
-class DemoSignal(BaseException):
-    """SIGTERM arrived (raised by :func:`handle_termination`'s handler; not an ``Exception``, so no
-    stage's error handling swallows it)."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
 class DemoStopped(BtfrigError):
     """The demo was stopped by a signal; ``exit_code`` is 128 + the signal number."""
 
@@ -99,21 +85,6 @@ def handle_termination():
 
 #: the stage running now and its run directory, for the stop message
 _NOW: dict = {"stage": None, "run": None, "demo": None}
-
-
-def _stop_child(proc, signum: int, stage: str, log_path: Path, grace_s: float = 120.0) -> None:
-    """Pass ``signum`` on to a running stage and wait for it (a measurement stops at a shot boundary and
-    leaves a resumable run); kill it after ``grace_s``."""
-    if proc.poll() is not None:
-        return
-    try:
-        proc.send_signal(signum)
-        proc.wait(timeout=grace_s)
-    except subprocess.TimeoutExpired:
-        log.warning("stage %s did not stop within %.0f s of signal %d; killed (log: %s)", stage, grace_s, signum,
-                    log_path)
-        proc.kill()
-        proc.wait()
 
 
 def stopped(signum: int) -> DemoStopped:
@@ -199,125 +170,42 @@ def _btfrig_argv(*args) -> list[str]:
     return [sys.executable, "-m", "btfrig.cli", *map(str, args)]
 
 
-#: A stage whose progress (``poll``) has not moved for this long is stopped as stalled.
-STALL_S = 600.0
+def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="steps", stall_s: float = STALL_S,
+               signal_retries: int = 0, poll_every_s: float = POLL_EVERY_S) -> float:
+    """Run one child command (:class:`~btfrig.pipeline.stages.Stage`'s parameters); its wall seconds."""
+    return _run_stages([Stage(stage, argv, poll=poll, total=total, unit=unit, stall_s=stall_s,
+                              signal_retries=signal_retries, poll_every_s=poll_every_s)], logs=logs,
+                       stream=stream)[stage]
 
 
-#: Seconds between two progress polls. A poll once re-read the run's whole journal (6736 shots for
-#: ``--full``): every second that cost ~40 % of the measurement's CPU time, every 5 s still ~20 % of a core;
-#: it now reads only the appended lines (:class:`btfrig.runformat.JournalProgress`).
-POLL_EVERY_S = 5.0
+def _run_stages(stages, *, logs: Path, stream, parallel: int = 1) -> dict:
+    """:func:`~btfrig.pipeline.stages.run_stages` with the demo's stop line and CPU record; each stage's wall s."""
+    def now(names):
+        _NOW["stage"] = ", ".join(names) if names else _NOW["stage"]
+
+    try:
+        return run_stages(stages, logs=logs, stream=stream, parallel=parallel, on_running=now, cpu_s=STAGE_CPU_S)
+    except DemoSignal as sig:
+        raise stopped(sig.signum) from None
+    except KeyboardInterrupt:
+        raise stopped(signal.SIGINT) from None
 
 
-def _run_stage(stage, argv, *, logs: Path, stream, poll=None, total=1, unit="steps", eta_hint=None,
-               stall_s: float = STALL_S, signal_retries: int = 0, poll_every_s: float = POLL_EVERY_S):
-    """Run one child command with a progress line; ``poll()`` -> (done, total) from disk, at most every
-    ``poll_every_s`` seconds.
+#: Stages after the measurement that run at once (each needs one or two cores and at most ~4 GiB).
+POST_PARALLEL = 2
 
-    With ``poll``, a stage that makes no progress for ``stall_s`` seconds is killed and
-    reported as stalled (a hung device or renderer must not hang the demo forever).
-    ``signal_retries``: run a stage that died of a signal (not one that exited with an error)
-    again, at most this often, saying so; its earlier logs are kept as ``STAGE.N.log``.
-    """
-    logs.mkdir(exist_ok=True)
-    log_path = logs / f"{stage}.log"
-    prog = ProgressLine(stage, total, stream=stream, unit=unit, every_s=10.0)
-    if log_path.exists():  # a retry: keep the earlier attempt's log
-        n = 1
-        while (logs / f"{stage}.{n}.log").exists():
-            n += 1
-        os.replace(log_path, logs / f"{stage}.{n}.log")
-    cpu0 = _cpu_s()
-    with open(log_path, "w") as lf:
-        lf.write("$ " + " ".join(argv) + "\n")
-        lf.flush()
-        proc = subprocess.Popen(argv, stdout=lf, stderr=subprocess.STDOUT, env={**os.environ})
-        _NOW["stage"] = stage
-        try:
-            _wait_stage(proc, stage, prog, poll=poll, stall_s=stall_s, poll_every_s=poll_every_s, unit=unit,
-                        eta_hint=eta_hint, log_path=log_path)
-        except DemoSignal as sig:
-            _stop_child(proc, sig.signum, stage, log_path)
-            raise stopped(sig.signum) from None
-        except KeyboardInterrupt:
-            _stop_child(proc, signal.SIGINT, stage, log_path)
-            raise stopped(signal.SIGINT) from None
-    cpu = _cpu_s() - cpu0  # the stage's process tree, once reaped (its workers included)
-    STAGE_CPU_S[stage] = STAGE_CPU_S.get(stage, 0.0) + cpu
-    if proc.returncode < 0 and signal_retries > 0:
-        stream.write(f"btfrig demo: stage {stage} died of signal {-proc.returncode}; running it once more "
-                     f"(log of the failed attempt kept beside {log_path})\n")
-        return _run_stage(stage, argv, logs=logs, stream=stream, poll=poll, total=total, unit=unit,
-                          eta_hint=eta_hint, stall_s=stall_s, signal_retries=signal_retries - 1,
-                          poll_every_s=poll_every_s)
-    if proc.returncode != 0:
-        raise StageFailed(f"stage {stage} failed (exit {proc.returncode}): {_last_line(log_path)}; log: {log_path}")
-    return prog.finish(_cpu_note(cpu, time.monotonic() - prog.t0))
+
+def post_parallel() -> int:
+    """How many of the stages after the measurement run at once: :data:`POST_PARALLEL`, at most one per core."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(POST_PARALLEL, cores))
 
 
 #: CPU seconds (user + system) of each stage of this demo, its child processes included.
 STAGE_CPU_S: dict = {}
-
-
-def _cpu_s(who=resource.RUSAGE_CHILDREN) -> float:
-    """User + system seconds of ``who`` (``RUSAGE_CHILDREN``: every reaped descendant; ``RUSAGE_SELF``)."""
-    ru = resource.getrusage(who)
-    return ru.ru_utime + ru.ru_stime
-
-
-def _cpu_note(cpu_s: float, wall_s: float) -> str:
-    """``CPU 812 s = 1.84 cores``: what a stage's wall time bought, for the done line."""
-    return f"CPU {cpu_s:.0f} s = {cpu_s / max(wall_s, 1e-9):.2f} cores"
-
-
-def _wait_stage(proc, stage, prog, *, poll, stall_s, poll_every_s, unit, eta_hint, log_path) -> None:
-    """Wait for the stage's process, updating its progress line; stop it when stalled."""
-    last_done, last_move, last_poll = -1, time.monotonic(), -math.inf
-    while proc.poll() is None:
-        time.sleep(1.0)
-        eta = None
-        if poll is not None:
-            if time.monotonic() - last_move > stall_s:
-                proc.kill()
-                proc.wait()
-                raise StageFailed(f"stage {stage} stalled: no progress for {stall_s:.0f} s "
-                                  f"({max(last_done, 0)} {unit} done); stopped it. Log: {log_path}")
-            if time.monotonic() - last_poll < poll_every_s:
-                continue
-            last_poll = time.monotonic()
-            try:
-                done, tot = poll()
-            except Exception:  # noqa: BLE001 - progress is best effort while the stage starts up
-                done, tot = None, None
-            if done is not None:
-                if done != last_done:
-                    last_done, last_move = done, time.monotonic()
-                prog.total = max(1, tot)
-                prog.update(done)
-                continue
-        if eta_hint is not None:
-            eta = max(0.0, eta_hint - (time.monotonic() - prog.t0))
-        prog.update(0, eta_s=eta)
-
-
-def _last_line(log_path: Path) -> str:
-    """The stage's own last word: its last line that is not a progress line, cut to 300 characters."""
-    lines = [ln.strip() for ln in log_path.read_text(errors="replace").splitlines() if ln.strip()]
-    for ln in reversed(lines):
-        if not ln.startswith("$ ") and " ETA " not in ln:
-            return ln[:300]
-    return "no output"
-
-
-def _in_process(stage: str, fn, *args, **kwargs):
-    """Run an in-process stage; any failure ends the demo with one line naming the stage."""
-    _NOW["stage"] = stage
-    try:
-        return fn(*args, **kwargs)
-    except Exception as exc:  # noqa: BLE001 - the demo's contract: a failed stage is one line, not a traceback
-        log.debug("stage %s failed", stage, exc_info=True)
-        raise StageFailed(f"stage {stage} failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-                          ) from None
 
 
 def _measure_progress(run_dir, *, streamed: bool = False):
@@ -522,47 +410,40 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
         timings["compress"] = _unless_kept("compress", compressed if keep else None, stream, lambda: _run_stage(
             "compress", _btfrig_argv("compress", stack, "--method", "pvpca", "--components", base["components"],
                                      "-o", compressed), logs=logs, stream=stream))
-    exported = d / "sample.btf"
-    timings["export"] = _unless_kept("export", exported if keep else None, stream, lambda: _run_stage(
-        "export", _btfrig_argv("export", compressed, "--format", "ubo2014", "-o", exported), logs=logs,
-        stream=stream))
-    from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
-
-    fid_path = run / "fidelity.json"
-    if keep and fid_path.exists():
-        _kept("fidelity", fid_path, stream)
-        timings["fidelity"] = 0.0
-        fid = json.loads(fid_path.read_bytes())
-    else:
-        prog = ProgressLine("fidelity", 1, stream=stream, unit="files")
-        cpu0 = _cpu_s(resource.RUSAGE_SELF)
-        fid = _in_process("fidelity", compression_fidelity, stack, compressed, exported)
-        _in_process("fidelity", write_fidelity, fid_path, fid)
-        STAGE_CPU_S["fidelity"] = _cpu_s(resource.RUSAGE_SELF) - cpu0
-        timings["fidelity"] = prog.finish(_cpu_note(STAGE_CPU_S["fidelity"], time.monotonic() - prog.t0))
-    for line in fidelity_lines(fid):
-        stream.write(f"btfrig demo: {line}\n")
-    from btfrig.pipeline.trade import trade_progress
-
-    trade = run / "codec_trade.json"  # a child process: a signal stops it at once, and its rows so far are kept
-    timings["trade"] = _unless_kept(
-        "trade", trade if keep and _complete_table(trade) else None, stream, lambda: _run_stage(
-            "trade", _btfrig_argv("trade", stack, "-o", trade, "--resume"), logs=logs, stream=stream,
-            poll=trade_progress(trade), unit="settings", stall_s=max(stall_s, TRADE_STALL_S)))
+    exported, fid_path, trade = d / "sample.btf", run / "fidelity.json", run / "codec_trade.json"
+    render, viewer = d / "render.png", d / "viewer.html"  # before the report, which embeds and links them
     summary = next((p for p in (run / "postprocess.json", stack / "summary.json", run / "summary.json")
                     if p.exists()), None)
     manifest = {k: _run_relative(v, run) for k, v in (
         ("stack", stack), ("compressed", compressed), ("exported", exported), ("trade", trade),
-        ("summary", summary), ("fidelity", run / "fidelity.json"))}
+        ("summary", summary), ("fidelity", fid_path))}
     atomic_write_bytes(run / "artefacts.json", json.dumps(manifest, indent=1).encode())
-    render = d / "render.png"  # before the report, which embeds it
-    timings["render"] = _unless_kept("render", render if keep else None, stream, lambda: _run_stage(
-        "render", _btfrig_argv("render", compressed, "--scene", "sphere", "--spp", 32, "--resolution", 320,
-                               "-o", render), logs=logs,
-        stream=stream, signal_retries=1))  # Dr.Jit's LLVM backend once segfaulted here
-    viewer = d / "viewer.html"  # before the report, which links to it
-    timings["view"] = _unless_kept("view", viewer if keep else None, stream, lambda: _run_stage(
-        "view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run), logs=logs, stream=stream))
+    from btfrig.pipeline.fidelity import fidelity_lines
+    from btfrig.pipeline.trade import trade_progress
+
+    # Each a child process (a signal stops it at once; the trade table keeps its rows so far), two at a
+    # time where they do not need each other's output; the longest one-core stage (render) starts beside the
+    # export, so both cores stay busy
+    post = [Stage("export", _btfrig_argv("export", compressed, "--format", "ubo2014", "-o", exported)),
+            Stage("render", _btfrig_argv("render", compressed, "--scene", "sphere", "--spp", 32, "--resolution",
+                                         320, "-o", render),
+                  signal_retries=1),  # Dr.Jit's LLVM backend once segfaulted here
+            Stage("trade", _btfrig_argv("trade", stack, "-o", trade, "--resume"), poll=trade_progress(trade),
+                  unit="settings", stall_s=max(stall_s, TRADE_STALL_S)),
+            Stage("fidelity", _btfrig_argv("fidelity", stack, compressed, "--exported", exported, "-o", fid_path),
+                  needs=("export",), unit="files"),
+            Stage("view", _btfrig_argv("view", compressed, "-o", viewer, "--run", run))]
+    kept = {"export": exported, "render": render, "fidelity": fid_path, "view": viewer,
+            "trade": trade if _complete_table(trade) else None}
+    todo = []
+    for st in post:
+        if keep and _kept(st.name, kept[st.name], stream):
+            timings[st.name] = 0.0
+        else:
+            todo.append(Stage(**{**vars(st), "needs": tuple(n for n in st.needs if n not in timings)}))
+    timings.update(_run_stages(todo, logs=logs, stream=stream, parallel=post_parallel()))
+    for line in fidelity_lines(json.loads(fid_path.read_bytes())):
+        stream.write(f"btfrig demo: {line}\n")
     report = d / "report.html"  # always written again: it shows every stage's outputs
     timings["report"] = _run_stage("report", _btfrig_argv("report", run, "-o", report), logs=logs, stream=stream)
     total = time.monotonic() - t0

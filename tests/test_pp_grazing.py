@@ -190,3 +190,35 @@ def test_fast_pose_fit_is_faster_than_the_previous_fit_and_as_accurate(mitsuba_8
                                                     sigma_px=fit.sigma_px), R, t, camera)
     assert cpu[True] <= 0.75 * cpu[False], cpu  # 6 steps of a cheaper step against 12; the window set-up is shared
     assert err[True] <= max(1.25 * err[False], err[False] + 0.05), err
+
+
+@pytest.mark.parametrize("name", ["sim-rig.yaml", "sim-rig-6mp.yaml", "strong"])
+def test_subsample_rays_match_the_exact_undistortion(name):
+    """The pose fit's sub-pixel rays (each pixel's centre ray plus the undistortion's Jacobian times the
+    offset) against ``cv2.undistortPoints`` of every ray, over the whole frame, corners included: within
+    1e-3 px for each configured lens and for a strong one (radial and tangential terms), where the
+    centre ray plus the offset over the focal length is 10 times further off."""
+    import cv2
+
+    from btfrig.postprocess.posefit import _normalized, _subsample_rays
+
+    if name == "strong":
+        K = np.array([[800.0, 0, 640], [0, 800.0, 480], [0, 0, 1]])
+        dist = np.array([-0.25, 0.08, 0.004, -0.003, 0.0])
+    else:
+        camera = camera_from_config(_config(name).data)
+        K, dist = np.asarray(camera.K, np.float64), np.asarray(camera.dist, np.float64).ravel()
+    w, h = int(round(2 * K[0, 2])), int(round(2 * K[1, 2]))
+    uu, vv = np.meshgrid(np.linspace(0.5, w - 1.5, 41), np.linspace(0.5, h - 1.5, 31))
+    centres = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    o = (np.arange(8) + 0.5) / 8 - 0.5
+    su, sv = np.meshgrid(o, o)
+    offsets = np.stack([su.ravel(), sv.ravel()], axis=1)
+    n_centre = _normalized(centres, K, dist)
+    got = _subsample_rays(n_centre, offsets, K, dist)
+    exact = _normalized((centres[:, None, :] + offsets[None]).reshape(-1, 2), K, dist)
+    err_px = np.abs(got.astype(np.float64) - exact).max() * K[0, 0]
+    assert err_px < 1e-3, err_px
+    if name == "strong":
+        naive = (n_centre[:, None, :] + offsets[None] / K[0, 0]).reshape(-1, 2)
+        assert np.abs(naive - exact).max() * K[0, 0] > 10 * err_px

@@ -10,6 +10,7 @@ avoids the 8-bit quantization.
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -297,60 +298,65 @@ def refine_corners_by_edges(f, c, *, step_px: float = 0.25, max_shift_px: float 
     c = np.asarray(c, np.float64)
     centre = c.mean(axis=0)
     sides, xs, ys = [], [], []
-    for k in range(4):
-        a, b = c[k], c[(k + 1) % 4]
-        d = b - a
-        length = float(np.linalg.norm(d))
-        d /= length
-        n = np.array([d[1], -d[0]])
-        if n @ (a - centre) < 0:
-            n = -n
-        half_width = abs(float(n @ (a - centre)))  # centre to this side = 3 modules
-        r = float(np.clip(0.8 * half_width / 3, 1.0, 4.0))
+    for k in range(4):  # scalar geometry in Python floats: a 2-vector's numpy call costs more than its maths
+        ax, ay = float(c[k, 0]), float(c[k, 1])
+        dx, dy = float(c[(k + 1) % 4, 0]) - ax, float(c[(k + 1) % 4, 1]) - ay
+        length = math.hypot(dx, dy)
+        dx, dy = dx / length, dy / length
+        nx, ny = dy, -dx
+        side = nx * (ax - centre[0]) + ny * (ay - centre[1])
+        if side < 0:
+            nx, ny = -nx, -ny
+        half_width = abs(side)  # centre to this side = 3 modules
+        r = min(max(0.8 * half_width / 3, 1.0), 4.0)
         m = max(int(length * 0.6), 5)
-        ts = np.linspace(0.2, 0.8, m) * length
+        ts = (0.2 + 0.6 / (m - 1) * np.arange(m)) * length  # np.linspace(0.2, 0.8, m) * length
         if max_rows is not None and m > max_rows:
             ts = ts[np.round(np.linspace(0, m - 1, max(int(max_rows), 3))).astype(np.intp)]
         offs = np.arange(-r, r + 1e-9, step_px)
         # (rows, samples) coordinates, x and y apart: the same sums as a + t d + o n per point
-        xs.append(((a[0] + ts[:, None] * d[0]) + offs[None, :] * n[0]).ravel())
-        ys.append(((a[1] + ts[:, None] * d[1]) + offs[None, :] * n[1]).ravel())
-        sides.append((a, d, n, ts, offs))
+        xs.append(((ax + ts[:, None] * dx) + offs[None, :] * nx).ravel())
+        ys.append(((ay + ts[:, None] * dy) + offs[None, :] * ny).ravel())
+        sides.append((ax, ay, dx, dy, nx, ny, ts, offs))
     samples = _bilinear(f, np.concatenate(xs), np.concatenate(ys))
     lines = []
     start = 0
-    for a, d, n, ts, offs in sides:
+    for ax, ay, dx, dy, nx, ny, ts, offs in sides:
         prof = samples[start:start + ts.size * offs.size].reshape(ts.size, offs.size)
         start += ts.size * offs.size
         q = max(len(offs) // 4, 1)
         lo = _row_median(prof[:, :q])
         hi = _row_median(prof[:, -q:])
-        good = hi - lo > 0.05 * max(float(np.max(hi)), 1e-6)
+        good = hi - lo > 0.05 * max(float(hi.max()), 1e-6)
         level = 0.5 * (lo + hi)
         above = prof >= level[:, None]
         j = np.argmax(above, axis=1)  # first sample at or above the mid level
         use = good & above.any(axis=1) & (j > 0)
         rows = np.nonzero(use)[0]
+        if len(rows) < 3:
+            return None
         j = j[rows]
         p0, p1 = prof[rows, j - 1], prof[rows, j]
         sub = offs[j - 1] + (level[rows] - p0) / np.maximum(p1 - p0, 1e-12) * step_px
-        edge = a[None] + ts[rows, None] * d[None] + sub[:, None] * n[None]
-        if len(edge) < 3:
-            return None
-        mu = edge.mean(axis=0)
-        e = edge - mu
-        # total least squares: the principal axis of the 2x2 scatter (as the SVD's first right vector)
-        _, vecs = np.linalg.eigh(e.T @ e)
-        lines.append((mu, vecs[:, 1]))
+        t = ts[rows]
+        ex, ey = ax + t * dx + sub * nx, ay + t * dy + sub * ny
+        mx, my = float(ex.sum()) / len(ex), float(ey.sum()) / len(ey)
+        ex, ey = ex - mx, ey - my
+        # total least squares: the principal axis of the 2x2 scatter [[sxx, sxy], [sxy, syy]] (the SVD's
+        # first right vector), in closed form
+        sxx, syy, sxy = float(ex @ ex), float(ey @ ey), float(ex @ ey)
+        ang = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+        lines.append((mx, my, math.cos(ang), math.sin(ang)))
     out = np.empty((4, 2))
     for k in range(4):
-        (p, u), (q_, w) = lines[(k - 1) % 4], lines[k]
-        A = np.stack([u, -w], axis=1)
-        if abs(np.linalg.det(A)) < 1e-9:
+        (px, py, ux, uy), (qx, qy, wx, wy) = lines[(k - 1) % 4], lines[k]
+        # p + s u = q + s' w: Cramer's rule on [u, -w] (s, s') = q - p
+        det = -ux * wy + wx * uy
+        if abs(det) < 1e-9:
             return None
-        s = np.linalg.solve(A, q_ - p)
-        out[k] = p + s[0] * u
-    if np.max(np.linalg.norm(out - c, axis=1)) > max_shift_px:
+        s0 = (-(qx - px) * wy + wx * (qy - py)) / det
+        out[k] = (px + s0 * ux, py + s0 * uy)
+    if np.max(np.hypot(*(out - c).T)) > max_shift_px:
         return None
     return out
 

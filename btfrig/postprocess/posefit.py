@@ -183,6 +183,33 @@ def _rays_to_plane(uv, R, t, K, dist):
     return _plane_hits(_normalized(uv, K, dist), R, t)
 
 
+def _subsample_rays(n_centre, offsets, K, dist) -> np.ndarray:
+    """Normalized rays (N * M, 2) of pixel centres plus sub-pixel ``offsets`` (M, 2) (px, |o| <= 0.5).
+
+    ``n_centre`` (N, 2) are the centres' undistorted normalized coordinates. The undistortion is
+    linear across a pixel to far below the class raster's pitch: each pixel's rays are its centre's
+    ray plus the offsets times the undistortion's Jacobian there, the inverse of the lens model's
+    (the projection's derivative by the translation's x and y, for the point (x, y, 1) at the zero
+    pose, is its derivative by x and y). One ``projectPoints`` then replaces the iterative
+    ``undistortPoints`` of every ray (16-256 a pixel at grazing views). The linearization's error is
+    the distortion's second derivative times (0.5 px)^2 / 2: under 1e-4 px for the lenses here
+    (``tests/test_posefit.py`` holds it to 1e-3 px).
+    """
+    import cv2
+
+    n = n_centre.astype(np.float64)
+    _, jac = cv2.projectPoints(np.c_[n, np.ones(len(n))], np.zeros(3), np.zeros(3), K, dist)
+    jd = jac[:, 3:5].reshape(-1, 2, 2)  # d (u, v) / d (x, y) per point
+    det = jd[:, 0, 0] * jd[:, 1, 1] - jd[:, 0, 1] * jd[:, 1, 0]
+    # columns of the inverse: d (x, y) / d u and d (x, y) / d v
+    dxy_du = (np.stack([jd[:, 1, 1], -jd[:, 1, 0]], axis=1) / det[:, None]).astype(np.float32)
+    dxy_dv = (np.stack([-jd[:, 0, 1], jd[:, 0, 0]], axis=1) / det[:, None]).astype(np.float32)
+    o = offsets.astype(np.float32)
+    rays = (n_centre.astype(np.float32)[:, None, :] + o[None, :, :1] * dxy_du[:, None, :]
+            + o[None, :, 1:] * dxy_dv[:, None, :])
+    return rays.reshape(-1, 2)
+
+
 class _Window:
     """One marker's model window: observed luminance, pixel grid, subsample rays (normalized, fixed)."""
 
@@ -201,22 +228,24 @@ class _Window:
         offsets = np.stack([su.ravel(), sv.ravel()], axis=1)
         self.n_off = len(offsets)
         self.rays_centre = _normalized(centres, K, dist)
-        self.rays = _normalized((centres[:, None, :] + offsets[None]).reshape(-1, 2), K, dist)
+        self.rays = _subsample_rays(self.rays_centre, offsets, K, dist)
+        # coverage's bins: pixel k's class c counts in bin N_CLASSES k + c
+        self._bins = np.repeat(np.arange(h * w, dtype=np.intp) * N_CLASSES, self.n_off)
 
     def coverage(self, R, t, layout):
         """Class coverage (h, w, N_CLASSES) float32, the pixel centres' plane points (h*w, 2), and
         the pixels whose footprint reaches the opening (h, w) bool."""
         n_off = self.n_off
         xy = _plane_hits(self.rays, R, t)
-        cls = classes_at(xy, layout).reshape(-1, n_off)
-        cov = np.stack([(cls == k).mean(axis=1, dtype=np.float32) for k in range(N_CLASSES)], axis=1)
+        cls = classes_at(xy, layout)
         h, w = self.shape
+        cov = np.bincount(self._bins + cls, minlength=h * w * N_CLASSES).astype(np.float32) * np.float32(1 / n_off)
         centre_xy = _plane_hits(self.rays_centre, R, t)
         # the opening (sample texture) is not modelled: pixels whose footprint reaches it are not used
         ho = layout.opening_size / 2 + 0.001
         inner = (np.abs(xy[:, 0]) < ho) & (np.abs(xy[:, 1]) < ho)
         touches = inner.reshape(-1, n_off).any(axis=1)
-        return cov.reshape(h, w, N_CLASSES).astype(np.float32), centre_xy, touches.reshape(h, w)
+        return cov.reshape(h, w, N_CLASSES), centre_xy, touches.reshape(h, w)
 
 
 def _blur(img, sigma):
@@ -330,6 +359,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
     for stage, sigma in enumerate(sigmas):
         last = stage == len(sigmas) - 1
         flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
+        observed: dict = {}  # per window, its luminance at this stage's blur
         for _ in range(max_iter if last else 4):
             it_total += 1
             R = cv2.Rodrigues(rvec)[0]
@@ -337,7 +367,9 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
             for w in windows:
                 cov, cxy, touches = w.coverage(R, tvec, layout)
                 model_cls = _blur(cov, sigma) if binomial_observed else _gauss(cov, sigma)
-                obs = _gauss(w.lum, sigma)
+                if w.mid not in observed:
+                    observed[w.mid] = _gauss(w.lum, sigma)
+                obs = observed[w.mid]
                 use = ~touches & np.isfinite(cxy[:, 0]).reshape(w.shape)
                 # fitted class intensities (variable projection): the lamp and gain per window
                 # the lamp's falloff across a window: a linear gradient of the lit classes' intensities
@@ -349,7 +381,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                 if len(b) < 16:
                     continue
                 A64 = A.astype(np.float64)
-                c = np.linalg.lstsq(A64.T @ A64, A64.T @ b.astype(np.float64), rcond=None)[0]
+                AtA = A64.T @ A64
+                c = np.linalg.lstsq(AtA, A64.T @ b.astype(np.float64), rcond=None)[0]
                 model = (A_all.reshape(-1, A_all.shape[-1]) @ c).reshape(w.shape).astype(np.float32)
                 gy, gx = np.gradient(model)
                 if fast:
@@ -363,7 +396,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                     jac = jac[:, :6].reshape(-1, 2, 6)
                 J = -(gx[use][:, None] * jac[:, 0] + gy[use][:, None] * jac[:, 1])
                 if fast:  # the class intensities are refitted at every step: move only what they cannot absorb
-                    J = J - A64 @ np.linalg.lstsq(A64.T @ A64, A64.T @ J, rcond=None)[0]  # 8 x 8: no threads
+                    J = J - A64 @ np.linalg.lstsq(AtA, A64.T @ J, rcond=None)[0]  # 8 x 8: no threads
                 Js.append(J)
                 rs.append((b - model[use]).astype(np.float64))
             if not Js:

@@ -217,3 +217,42 @@ def test_batch_summary_layout_is_what_the_report_reads(tmp_path):
     assert s["flags"][0]["reason"] == "registration: 2 markers"
     th, r = registration_residuals(s)
     assert th.tolist() == [0.0, 30.0] and r.tolist() == pytest.approx([0.2, 0.3])
+
+
+@pytest.mark.parametrize("streamed", [False, True])
+def test_batch_pvpca_file_equals_btfrig_compress_and_streams_one_slot_at_a_time(tmp_path, monkeypatch, streamed):
+    """The batch's file from its workers' slot files: the arrays, directions and metadata of
+    ``btfrig compress`` of the same stack (``compress_to_btf``), in memory below the streaming threshold
+    and streamed above it; streamed, the client's peak holds about one slot's factors, not all of them."""
+    import tracemalloc
+
+    import btfrig
+    from btfrig.compress import btfstream
+    from btfrig.pipeline.compressout import write_pvpca
+    from pipeline_synth import make_stack, ring_dirs
+
+    views, lights = ring_dirs((0, 30, 60), (1, 6, 9)), ring_dirs((0, 45), (1, 4))
+    st = make_stack(tmp_path / "s.zarr", views, lights, res=48, flagged=[(3, 2)])
+    V = len(views)
+    for v in range(V):
+        shotwork.run_slot(str(tmp_path / "s.zarr"), v, tmp_path / "w", components=3)
+    monkeypatch.setattr(btfstream, "STREAM_FROM_BYTES", 0 if streamed else 2**40)
+    out = tmp_path / ("streamed" if streamed else "packed")
+    out.mkdir()
+    tracemalloc.start()
+    name = write_pvpca(st, tmp_path / "w", out, stem="sample.pvpca", components=3)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    ref_path = btfstream.compress_to_btf(st, tmp_path / f"ref-{streamed}.btfz", method="pvpca", components=3,
+                                         attrs=dict(st.attrs))
+    got, ref = btfrig.open(out / name), btfrig.open(ref_path)
+    assert got.encoded.arrays.keys() == ref.encoded.arrays.keys()
+    for k in ref.encoded.arrays:
+        np.testing.assert_array_equal(np.asarray(ref.encoded.arrays[k]), np.asarray(got.encoded.arrays[k]), err_msg=k)
+    np.testing.assert_array_equal(got.view_dir, ref.view_dir)
+    assert got.encoded.params == ref.encoded.params and got.meta == ref.meta
+    slot_bytes = 3 * 48 * 48 * 3 * 8  # one slot's float64 eigen-textures as np.load gives them
+    if streamed:
+        assert peak < 3 * slot_bytes, (peak, slot_bytes)  # about one slot (measured: 0.29 MB for 0.17 MB)
+    else:
+        assert peak > V / 2 * slot_bytes, (peak, slot_bytes)  # every slot at once (1.9 MB for 16 slots)

@@ -39,7 +39,7 @@ from btfrig.fileio import atomic_write
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BTFStreamWriter", "compress_to_btf"]
+__all__ = ["BTFStreamWriter", "compress_to_btf", "pvpca_slots_to_btf"]
 
 _WIDEST = 2**63 - 1  # a placeholder at least as wide (in JSON digits) as any offset, size or dimension
 
@@ -287,4 +287,34 @@ def compress_to_btf(source, path, *, method: str = "pvpca", attrs: dict | None =
     with BTFStreamWriter(path, method=method, shape=(src.V, src.L, src.H, src.W), params=params,
                          sampling=getattr(src, "sampling", {}), meta=meta) as sink, blas_threads():
         codec.encode_into(src, sink, **options)
+    return Path(path)
+
+
+def pvpca_slots_to_btf(path, stack, slots, *, components: int, transform: str = "linear",
+                       dtype: str = "float16") -> Path:
+    """The ``pvpca`` file of ``stack`` from per-slot PCA results computed elsewhere, streamed.
+
+    ``slots`` yields ``(mean (D,), comps (c, D), weights (L, c))`` per view slot in order, as
+    :func:`~btfrig.compress.pvpca.slot_pca` returns them (the Dask batch's workers compute them).
+    The file equals :func:`compress_to_btf`'s of the same stack and options (arrays bit for bit):
+    the same parameters (nominal directions, missing slots), measured directions and metadata.
+    Each slot is written as it arrives, so the memory held is one slot's factors plus the weights
+    and scales (V x L x c values); a stack under :data:`STREAM_FROM_BYTES` is packed in memory,
+    as :func:`compress_to_btf` does.
+    """
+    from btfrig.compress.pvpca import pack_slots, stream_slots
+
+    src = as_source(stack)
+    shape = (src.V, src.L, src.H, src.W)
+    params = {MISSING_FIELD: src.missing_slots().to_json(), "view_dir": src.view_dir.tolist(),
+              "light_dir": src.light_dir.tolist()}
+    sampling = dict(getattr(src, "sampling", {}))
+    meta = _meta_from_attrs(dict(stack.attrs))
+    if src.V * src.L * src.H * src.W * 3 * 2 < STREAM_FROM_BYTES:
+        enc = pack_slots(shape, slots, dtype=dtype, transform=transform, components=components)
+        enc.params.update(params)
+        enc.sampling.update(sampling)
+        return write_btf(path, enc, meta=meta)
+    with BTFStreamWriter(path, method="pvpca", shape=shape, params=params, sampling=sampling, meta=meta) as sink:
+        stream_slots(sink, shape, slots, dtype=dtype, transform=transform, components=components)
     return Path(path)

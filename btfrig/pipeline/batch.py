@@ -33,7 +33,7 @@ import numpy as np
 from btfrig.fileio import atomic_write_bytes, sha256_file, swap_in
 from btfrig.pipeline import shotwork
 from btfrig.pipeline.batchsummary import batch_summary
-from btfrig.pipeline.compressout import assemble_pvpca, write_compressed
+from btfrig.pipeline.compressout import write_compressed, write_pvpca
 from btfrig.progress import ProgressLine
 
 log = logging.getLogger(__name__)
@@ -267,17 +267,17 @@ def _compress_runs(client, states, *, codec, components, transform, progress_str
             from btfrig.stackformat import open_stack
 
             stack = open_stack(st["run"].path / STACK_NAME, require_complete=True)
-            if codec == "pvpca":
-                enc = assemble_pvpca(stack, st["work"], components=components, transform=transform)
+            if codec == "pvpca":  # streamed from the workers' slot files, one slot at a time
+                name = write_pvpca(stack, st["work"], st["run"].path, stem=f"sample.{codec}",
+                                   components=components, transform=transform)
             else:
                 from btfrig.compress.codecs import codec_options, encode
 
                 # Dask out of core where the codec can (fullpca, dfmf); the others hold the stack in memory
                 ooc = {"out_of_core": True} if "out_of_core" in codec_options(codec) else {}
                 enc = encode(stack, method=codec, components=components, **ooc)
-                if codec != "pvpca":
-                    prog.advance()
-            name = write_compressed(enc, st["run"].path, stem=f"sample.{codec}", attrs=stack.attrs)
+                prog.advance()
+                name = write_compressed(enc, st["run"].path, stem=f"sample.{codec}", attrs=stack.attrs)
             out.outputs["compressed"] = name
         except Exception as exc:  # noqa: BLE001
             out.status, out.reason = "failed", f"compress: {type(exc).__name__}: {exc}"

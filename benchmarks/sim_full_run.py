@@ -61,6 +61,20 @@ def _journal(run_dir: Path) -> list[dict]:
     return out
 
 
+def _extrapolate(frames: list[dict], total: int, wall: float) -> tuple[float, float]:
+    """``(full run s, s per frame)``: the wall so far plus the frames left at the steady rate of the sample
+    frames, measured over the second half of those taken (the calibration frames and the first kernel
+    compiles of each film window come first and are slower: extrapolating from all frames said 39.3 min
+    for a run whose 81x81 measurement took 32.8)."""
+    sample = [e for e in frames if e.get("role") == "sample"]
+    half = sample[len(sample) // 2:]
+    if len(half) < 2:  # no steady state yet: every frame so far
+        per = (frames[-1]["time"] - frames[0]["time"]) / (len(frames) - 1) if len(frames) > 1 else float("nan")
+    else:
+        per = (half[-1]["time"] - half[0]["time"]) / (len(half) - 1)
+    return wall + max(total - len(frames), 0) * per, per
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "sim-rig.yaml"))
@@ -111,7 +125,7 @@ def main(argv=None) -> int:
     t_first = frames[0]["time"] - start if frames else float("nan")
     t_cap = (frames[-1]["time"] - frames[0]["time"]) if len(frames) > 1 else float("nan")
     per_frame = t_cap / max(len(frames) - 1, 1)
-    full_est = (wall - t_cap) + per_frame * total  # the time outside capturing (planning, start) + all frames
+    full_est, steady = _extrapolate(frames, total, wall)
     complete = len(frames) == total and total > 0
     rows = [
         ("frames written / planned", f"{len(frames)} / {total}  ({n_shots} shots x {n_brackets} exposures)"),
@@ -119,6 +133,7 @@ def main(argv=None) -> int:
         ("start -> first frame (connect, auto-exposure)", f"{t_first:.1f} s"),
         ("capturing (first -> last frame)", f"{t_cap:.1f} s"),
         ("wall per frame while capturing", f"{per_frame * 1e3:.1f} ms"),
+        ("wall per sample frame, second half of those taken", f"{steady * 1e3:.1f} ms"),
         ("wall, whole command (incl. planning)", f"{wall:.1f} s = {wall / 60:.1f} min"),
         ("CPU, whole command (all threads)", f"{cpu:.1f} s = {cpu / max(wall, 1e-9):.2f} cores busy"),
         ("full run" + (" (measured)" if complete else " (extrapolated: incomplete)"),

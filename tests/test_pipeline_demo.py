@@ -113,6 +113,12 @@ def test_tiny_demo_end_to_end_from_another_directory(tmp_path):
     assert len(imgs) == 7 and all(base64.b64decode(i).startswith(b"\x89PNG") for i in imgs)  # 6 plots + render.png
     info = json.loads((res["dir"] / "demo.json").read_text())
     assert set(info["timings_s"]) >= {"measure", "postprocess", "compress", "export", "fidelity", "report"}
+    # the stages after the measurement ran side by side (two at a time on this 2-core machine or more)
+    side = info["side_by_side"]
+    assert side["stages"] == ["export", "render", "trade", "fidelity", "view"], side
+    assert side["at_a_time"] == demo.post_parallel() and 0 < side["wall_s"] <= sum(
+        info["timings_s"][k] for k in side["stages"]) + 5, (side, info["timings_s"])
+    assert re.search(r"btfrig demo: export, render, trade, fidelity, view: \d\d:\d\d:\d\d wall, \d at a time", progress)
     trade = json.loads((res["run"] / "codec_trade.json").read_text())
     assert any(r["codec"] == "pvpca" and "rmse" in r for r in trade["rows"])
     print(f"tiny demo: {info['total_s']:.0f} s", file=sys.stderr)

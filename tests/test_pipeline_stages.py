@@ -126,3 +126,21 @@ def test_sigterm_reaches_every_running_stage_and_the_demo_ends_with_one_line(tmp
     assert err.strip().splitlines()[-1].startswith("stopped by SIGTERM during stage render, trade"), err
     for n in ("render", "trade"):
         assert (tmp_path / f"{n}.stopped").read_text() == str(int(signal.SIGTERM)), n
+
+
+def test_a_stage_that_cannot_start_leaves_no_other_running(tmp_path):
+    sleeper = _py(f"""
+        import pathlib, signal, sys, time
+        signal.signal(signal.SIGTERM, lambda *a: (pathlib.Path({str(tmp_path / "stopped")!r}).write_text("1"), sys.exit(1)))
+        pathlib.Path({str(tmp_path / "ready")!r}).write_text("1")
+        time.sleep(60)
+    """)
+    wait_ready = _py(f"""
+        import pathlib, time
+        while not pathlib.Path({str(tmp_path / "ready")!r}).exists(): time.sleep(0.05)
+    """)
+    with open(tmp_path / "p.txt", "w") as stream, pytest.raises(FileNotFoundError):
+        run_stages([Stage("render", sleeper), Stage("wait", wait_ready),
+                    Stage("export", [str(tmp_path / "no-such-command")], needs=("wait",))],
+                   logs=tmp_path / "logs", stream=stream, parallel=2, tick_s=0.1)
+    assert (tmp_path / "stopped").exists()

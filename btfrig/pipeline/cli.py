@@ -194,7 +194,7 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("fidelity", help="how faithful a compressed BTF (and its export) is to its stack: "
                               "ratio and PSNR")
-    p.add_argument("stack", help="normtexture stack (.zarr) or a run directory")
+    p.add_argument("stack", metavar="STACK", help="normtexture stack (.zarr) or a run directory")
     p.add_argument("compressed", metavar="COMPRESSED", help="the compressed BTF made from it (.btfz)")
     p.add_argument("--exported", default=None, help="its export (a Bonn .btf): PSNR against COMPRESSED and "
                    "the stack")

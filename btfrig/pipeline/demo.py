@@ -441,7 +441,14 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
             timings[st.name] = 0.0
         else:
             todo.append(Stage(**{**vars(st), "needs": tuple(n for n in st.needs if n not in timings)}))
-    timings.update(_run_stages(todo, logs=logs, stream=stream, parallel=post_parallel()))
+    t_post, parallel = time.monotonic(), post_parallel()
+    walls = _run_stages(todo, logs=logs, stream=stream, parallel=parallel)
+    timings.update(walls)
+    post_s = time.monotonic() - t_post
+    side = [st.name for st in todo]  # in their order of start
+    if len(side) > 1:
+        stream.write(f"btfrig demo: {', '.join(side)}: {format_eta(post_s)} wall, {parallel} at a time "
+                     f"(their own times add up to {format_eta(sum(walls.values()))})\n")
     for line in fidelity_lines(json.loads(fid_path.read_bytes())):
         stream.write(f"btfrig demo: {line}\n")
     report = d / "report.html"  # always written again: it shows every stage's outputs
@@ -451,6 +458,7 @@ def run_demo(*, out="demo-out", sampling=None, resolution=None, material=None, f
               "report": report, "viewer": viewer, "render": render, "seconds": round(total, 1)}
     atomic_write_bytes(d / "demo.json", json.dumps(
         {"settings": {**base, "sampling": samp}, "timings_s": timings, "cpu_s": dict(STAGE_CPU_S), "total_s": total,
+         "side_by_side": {"stages": side, "at_a_time": parallel, "wall_s": post_s},
          "outputs": {k: str(v) for k, v in result.items()}}, indent=1).encode())
     stream.write(f"btfrig demo: done in {format_eta(total)}; report: {report}\n")
     _NOW.update(stage=None, demo=None)

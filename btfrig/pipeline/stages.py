@@ -262,13 +262,13 @@ def run_stages(stages, *, logs, stream, parallel: int = 1, on_running=None, cpu_
                                       f"log: {c.log_path}")
                 walls[st.name] = c.prog.finish(_cpu_note(c.cpu_s, time.monotonic() - c.prog.t0))
                 done.add(st.name)
-    except StageFailed:
-        _stop(running, signal.SIGTERM)
-        raise
     except DemoSignal as sig:
         _stop(running, sig.signum)
         raise
     except KeyboardInterrupt:
         _stop(running, signal.SIGINT)
+        raise
+    except BaseException:  # a failed or stalled stage, or a child that could not start: none is left running
+        _stop(running, signal.SIGTERM)
         raise
     return walls

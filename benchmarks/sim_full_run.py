@@ -62,10 +62,13 @@ def _journal(run_dir: Path) -> list[dict]:
 
 
 def _extrapolate(frames: list[dict], total: int, wall: float) -> tuple[float, float]:
-    """``(full run s, s per frame)``: the wall so far plus the frames left at the steady rate of the sample
-    frames, measured over the second half of those taken (the calibration frames and the first kernel
-    compiles of each film window come first and are slower: extrapolating from all frames said 39.3 min
-    for a run whose 81x81 measurement took 32.8)."""
+    """``(full run s, s per frame)``: the wall so far plus the frames left at the rate of the sample frames,
+    measured over the second half of those taken (the calibration frames come first and are slower).
+
+    Not yet the steady rate after a short run: the first frame of each new film window compiles its
+    kernels. On the fifth full run's ``rig.yaml`` (woven, 8 spp) a ``--limit-s 150`` run took 266 frames and
+    extrapolated to 48.7 min (428 ms a sample frame), where the full measurement's rig took 32.7 min
+    (0.29 s a frame): run it longer, or whole, for a figure to quote."""
     sample = [e for e in frames if e.get("role") == "sample"]
     half = sample[len(sample) // 2:]
     if len(half) < 2:  # no steady state yet: every frame so far

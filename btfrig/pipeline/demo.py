@@ -48,7 +48,7 @@ import yaml
 from btfrig.errors import BtfrigError, ConfigError, MissingInputError
 from btfrig.fileio import atomic_write_bytes
 from btfrig.pipeline.stages import POLL_EVERY_S, STALL_S, DemoSignal, Stage, StageFailed, run_stages
-from btfrig.progress import ProgressLine, format_eta
+from btfrig.progress import format_eta
 from btfrig.resources import resolve, shipped_names
 
 log = logging.getLogger(__name__)

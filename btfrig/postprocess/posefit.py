@@ -191,9 +191,10 @@ def _subsample_rays(n_centre, offsets, K, dist) -> np.ndarray:
     ray plus the offsets times the undistortion's Jacobian there, the inverse of the lens model's
     (the projection's derivative by the translation's x and y, for the point (x, y, 1) at the zero
     pose, is its derivative by x and y). One ``projectPoints`` then replaces the iterative
-    ``undistortPoints`` of every ray (16-256 a pixel at grazing views). The linearization's error is
-    the distortion's second derivative times (0.5 px)^2 / 2: under 1e-4 px for the lenses here
-    (``tests/test_posefit.py`` holds it to 1e-3 px).
+    ``undistortPoints`` of every ray (4-256 a pixel). Against the exact undistortion of every ray over
+    the whole frame the rays are within 5e-5 px (the 512x384 lens), 1.3e-4 px (the 6 MP lens) and
+    5.7e-4 px (a strong lens with tangential terms), float32 rounding included;
+    ``tests/test_pp_grazing.py::test_subsample_rays_match_the_exact_undistortion`` holds them under 1e-3 px.
     """
     import cv2
 

@@ -5,8 +5,8 @@ watchdog that stops a stage whose progress on disk has stalled, one retry for a 
 of a signal (Dr.Jit's LLVM backend once segfaulted), and its CPU seconds (user + system of its
 whole process tree, from ``os.wait4``). Stages that do not need each other's output run
 ``parallel`` at a time: after the measurement, the export, the codec trade table, the material
-preview and the viewer each use one or two cores, and on 2 cores running them one after the
-other left a core idle for about 5 of the full demo's 9 minutes after the measurement.
+preview, the fidelity check and the viewer each use one or two cores; on 2 cores the full demo's
+five took 400 s side by side against 511 s one after the other (docs/full-job.md, fifth run).
 
 A signal (:class:`DemoSignal`, ``KeyboardInterrupt``) while stages run is passed on to every
 running child, which is waited for (outputs are only ever written whole, so nothing half-written

@@ -253,6 +253,10 @@ def test_fidelity_command_writes_the_json_and_refuses_to_overwrite_another_file(
     assert other.read_text() == '{"mine": 1}'
     assert main(["fidelity", str(stack), str(tmp_path / "nope.btfz"), "-o", str(out)]) == 1
     assert "nope.btfz: COMPRESSED: no such file" in capsys.readouterr().err
+    assert main(["fidelity", str(stack), str(btfz), "-o", str(tmp_path)]) == 1  # the same check as trade's
+    assert "is a directory; -o names the output file" in capsys.readouterr().err
+    assert main(["fidelity", str(stack), str(btfz), "-o", str(tmp_path / "no" / "f.json")]) == 1
+    assert "the output's directory" in capsys.readouterr().err and not (tmp_path / "no").exists()
 
 
 def test_report_cli_takes_the_exported_btf(run, tmp_path, capsys):

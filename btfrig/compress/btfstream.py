@@ -256,6 +256,24 @@ class BTFStreamWriter:
 STREAM_FROM_BYTES = 64 * 2**20
 
 
+def _in_memory(src) -> bool:
+    """Whether ``src`` is small enough to encode in memory (:data:`STREAM_FROM_BYTES`): the streamed
+    header's reserve (the widest offsets and sizes) would outweigh a tiny file's arrays."""
+    return src.V * src.L * src.H * src.W * 3 * 2 < STREAM_FROM_BYTES
+
+
+def _file_params(src) -> dict:
+    """The parameters every streamed file of ``src`` carries: its missing slots (refusing a view slot
+    with nothing measured, before any file is opened; a decoded file's codec keeps its own) and the
+    slots' nominal directions."""
+    missing = src.missing_slots()
+    params: dict = {}
+    if not isinstance(src, DecodedSource):
+        params[MISSING_FIELD] = missing.to_json()
+    params.update(view_dir=src.view_dir.tolist(), light_dir=src.light_dir.tolist())
+    return params
+
+
 def compress_to_btf(source, path, *, method: str = "pvpca", attrs: dict | None = None, meta: dict | None = None,
                     **options) -> Path:
     """Encode ``source`` (a stack or :class:`~btfrig.compress.source.Source`) with ``method`` into ``path``.
@@ -275,15 +293,9 @@ def compress_to_btf(source, path, *, method: str = "pvpca", attrs: dict | None =
     meta = meta if meta is not None else _meta_from_attrs(attrs or {})
     src = as_source(source)
     codec = cls()
-    if not hasattr(codec, "encode_into") or src.V * src.L * src.H * src.W * 3 * 2 < STREAM_FROM_BYTES:
-        # a small stack is encoded in memory: the streamed header's reserve (the widest offsets and
-        # sizes) would outweigh a tiny file's arrays
+    if not hasattr(codec, "encode_into") or _in_memory(src):
         return write_btf(path, encode(src, method=method, **options), meta=meta)
-    missing = src.missing_slots()  # refuses a view slot with nothing measured before the file is opened
-    params: dict = {}
-    if not isinstance(src, DecodedSource):
-        params[MISSING_FIELD] = missing.to_json()
-    params.update(view_dir=src.view_dir.tolist(), light_dir=src.light_dir.tolist())
+    params = _file_params(src)
     with BTFStreamWriter(path, method=method, shape=(src.V, src.L, src.H, src.W), params=params,
                          sampling=getattr(src, "sampling", {}), meta=meta) as sink, blas_threads():
         codec.encode_into(src, sink, **options)
@@ -306,11 +318,10 @@ def pvpca_slots_to_btf(path, stack, slots, *, components: int, transform: str = 
 
     src = as_source(stack)
     shape = (src.V, src.L, src.H, src.W)
-    params = {MISSING_FIELD: src.missing_slots().to_json(), "view_dir": src.view_dir.tolist(),
-              "light_dir": src.light_dir.tolist()}
+    params = _file_params(src)
     sampling = dict(getattr(src, "sampling", {}))
     meta = _meta_from_attrs(dict(stack.attrs))
-    if src.V * src.L * src.H * src.W * 3 * 2 < STREAM_FROM_BYTES:
+    if _in_memory(src):
         enc = pack_slots(shape, slots, dtype=dtype, transform=transform, components=components)
         enc.params.update(params)
         enc.sampling.update(sampling)

@@ -67,8 +67,8 @@ def _view_slots(text: str):
     return vals[0] if len(vals) == 1 and "," not in text else vals
 
 
-def _check_trade_output(path) -> "Path":
-    """Refuse an output that exists and is not a codec trade table (nothing else is overwritten)."""
+def _check_output(path, is_ours, what: str) -> "Path":
+    """Refuse an output that exists and is not ``what`` (``is_ours(parsed JSON)``): nothing else is overwritten."""
     from pathlib import Path
 
     from btfrig.errors import ConfigError, OutputExistsError
@@ -81,12 +81,20 @@ def _check_trade_output(path) -> "Path":
             t = json.loads(p.read_bytes()) if p.is_file() else None
         except (OSError, ValueError):
             t = None
-        if not (isinstance(t, dict) and "rows" in t and "view_slots" in t):
-            raise OutputExistsError(f"{p}: exists and is not a codec trade table; not overwritten "
+        if not (isinstance(t, dict) and is_ours(t)):
+            raise OutputExistsError(f"{p}: exists and is not {what}; not overwritten "
                                     "(remove it or choose another -o)")
     if not p.parent.is_dir():
         raise ConfigError(f"{p}: the output's directory {p.parent} does not exist")
     return p
+
+
+def _is_trade_table(t: dict) -> bool:
+    return "rows" in t and "view_slots" in t
+
+
+def _is_fidelity(t: dict) -> bool:
+    return "compressed" in t and "shots_compared" in t
 
 
 def _trade(args) -> int:
@@ -95,7 +103,7 @@ def _trade(args) -> int:
     from btfrig.progress import ProgressLine
 
     stack = resolve_stack(args.stack)
-    out = _check_trade_output(args.output)
+    out = _check_output(args.output, _is_trade_table, "a codec trade table")
     prog = ProgressLine("trade", len(trade.DEFAULT_SETTINGS), unit="settings", every_s=0.0)
 
     def progress(done, total, row):
@@ -118,34 +126,19 @@ def _fidelity(args) -> int:
     from pathlib import Path
 
     from btfrig.compress.cli import resolve_stack
-    from btfrig.errors import ConfigError, MissingInputError, OutputExistsError
+    from btfrig.errors import MissingInputError
     from btfrig.pipeline.fidelity import compression_fidelity, fidelity_lines, write_fidelity
 
     stack = resolve_stack(args.stack)
     for name, f in (("COMPRESSED", args.compressed), ("--exported", args.exported)):
         if f is not None and not Path(f).is_file():
             raise MissingInputError(f"{f}: {name}: no such file")
-    out = Path(args.output)
-    if out.is_dir() or (out.exists() and not _is_fidelity(out)):
-        raise OutputExistsError(f"{out}: exists and is not a fidelity JSON; not overwritten "
-                                "(remove it or choose another -o)")
-    if not out.parent.is_dir():
-        raise ConfigError(f"{out}: the output's directory {out.parent} does not exist")
+    out = _check_output(args.output, _is_fidelity, "a fidelity JSON")
     fid = compression_fidelity(stack, args.compressed, args.exported)
     write_fidelity(out, fid)
     for line in fidelity_lines(fid):
         print(line)
     return 0
-
-
-def _is_fidelity(path) -> bool:
-    from pathlib import Path
-
-    try:
-        t = json.loads(Path(path).read_bytes())
-    except (OSError, ValueError):
-        return False
-    return isinstance(t, dict) and "compressed" in t and "shots_compared" in t
 
 
 def _demo(args) -> int:

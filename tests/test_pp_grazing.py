@@ -222,3 +222,29 @@ def test_subsample_rays_match_the_exact_undistortion(name):
     if name == "strong":
         naive = (n_centre[:, None, :] + offsets[None] / K[0, 0]).reshape(-1, 2)
         assert np.abs(naive - exact).max() * K[0, 0] > 10 * err_px
+
+
+def test_cached_pixel_rays_equal_the_direct_ones_and_stay_bounded(monkeypatch):
+    """The pose fit's per-pixel ray tiles (cached per lens) give, bit for bit, the rays that undistorting
+    the window's own pixels gives, for windows across tile edges and at the frame's origin; the cache
+    holds at most ``RAY_CACHE_BYTES`` (oldest dropped), and another lens gets tiles of its own."""
+    from btfrig.postprocess import posefit as pf
+
+    camera = camera_from_config(_config("sim-rig.yaml").data)
+    K, dist = np.asarray(camera.K, np.float64), np.asarray(camera.dist, np.float64).ravel()
+    strong = np.array([-0.25, 0.08, 0.004, -0.003, 0.0])
+    tile_bytes = pf.RAY_TILE_PX ** 2 * 6 * 4
+    monkeypatch.setattr(pf, "RAY_CACHE_BYTES", 5 * tile_bytes)
+    monkeypatch.setattr(pf, "_RAY_TILES", pf.OrderedDict())
+    for lens in (dist, strong):
+        for x0, y0, w, h in ((0, 0, 7, 5), (60, 61, 70, 9), (127, 200, 3, 130), (300, 100, 64, 64)):
+            n, du, dv = pf._pixel_rays(x0, y0, w, h, K, lens)
+            vv, uu = np.mgrid[y0:y0 + h, x0:x0 + w].astype(np.float64)
+            n_direct = pf._normalized(np.stack([uu.ravel(), vv.ravel()], axis=1), K, lens)
+            du_direct, dv_direct = pf._inverse_jacobians(n_direct, K, lens)
+            assert n.shape == (w * h, 2) and n.dtype == np.float32
+            assert np.array_equal(n, n_direct) and np.array_equal(du, du_direct) and np.array_equal(dv, dv_direct)
+            assert len(pf._RAY_TILES) <= 5
+    assert {key[0][1] for key in pf._RAY_TILES} == {strong.tobytes()}  # the last lens's tiles, the oldest dropped
+    # the strong lens is not the configured one: its rays differ (the tiles are not shared between lenses)
+    assert not np.array_equal(pf._pixel_rays(300, 100, 4, 4, K, strong)[0], pf._pixel_rays(300, 100, 4, 4, K, dist)[0])

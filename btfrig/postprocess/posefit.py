@@ -26,6 +26,7 @@ position of the opening's corners (:attr:`PoseFit.sigma_px`).
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,6 +167,51 @@ def _class_raster(layout: HolderLayout):
     return _RASTERS[key]
 
 
+def _padded_raster(layout: HolderLayout):
+    """:func:`_class_raster` with a border of class 3 all round, flattened, cached: a clipped index
+    then lands on the border for any point outside the raster (and for NaN, see :func:`_ray_classes`)."""
+    key = ("padded", layout.plate_size, layout.marker_size, layout.marker_margin, layout.marker_centres.tobytes())
+    if key not in _RASTERS:
+        raster, lo, n = _class_raster(layout)
+        padded = np.full((n + 2, n + 2), 3, np.int8)
+        padded[1:-1, 1:-1] = raster
+        _RASTERS[key] = (padded.ravel(), lo, n)
+    return _RASTERS[key]
+
+
+def _ray_classes(n, R, t, layout: HolderLayout):
+    """Albedo class (int8) where the normalized rays n (N, 2) hit the plane, and whether each hit lies
+    within the opening plus 1 mm (bool): :func:`classes_at` of :func:`_plane_hits`, fused.
+
+    The same float32 arithmetic as the two (the classes are identical); a ray whose hit is behind
+    the camera is class 3 and outside the opening. Out-of-raster and NaN indices are clamped onto
+    the padded raster's border (``fmax``/``fmin`` drop NaN) instead of masked out and gathered.
+    """
+    Hi = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], np.asarray(t, np.float64).reshape(3)])).astype(np.float32)
+    x, y = n[:, 0], n[:, 1]
+    w = Hi[2, 0] * x + Hi[2, 1] * y + Hi[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iw = np.float32(1.0) / w
+        iw[~(w > 0)] = np.nan  # behind the camera (as _plane_hits)
+        px = (Hi[0, 0] * x + Hi[0, 1] * y + Hi[0, 2]) * iw
+        py = (Hi[1, 0] * x + Hi[1, 1] * y + Hi[1, 2]) * iw
+        raster, lo, m = _padded_raster(layout)
+        ho = layout.opening_size / 2 + 0.001
+        touches = np.abs(px) < ho
+        touches &= np.abs(py) < ho
+        ix = np.floor((px - lo) / RASTER_M)
+        iy = np.floor((py - lo) / RASTER_M)
+    # -1 and m (and NaN, which fmax/fmin drop) fall on the border of class 3
+    np.fmin(np.fmax(ix, -1.0, out=ix), m, out=ix)
+    np.fmin(np.fmax(iy, -1.0, out=iy), m, out=iy)
+    idx = iy.astype(np.intp)
+    idx += 1
+    idx *= m + 2
+    idx += ix.astype(np.intp)
+    idx += 1
+    return raster[idx], touches
+
+
 def classes_at(xy, layout: HolderLayout = DEFAULT_HOLDER) -> np.ndarray:
     """Albedo class (int8) of plane points (N, 2) looked up on the raster; NaN and outside: 3."""
     raster, lo, n = _class_raster(layout)
@@ -196,6 +242,11 @@ def _subsample_rays(n_centre, offsets, K, dist) -> np.ndarray:
     5.7e-4 px (a strong lens with tangential terms), float32 rounding included;
     ``tests/test_pp_grazing.py::test_subsample_rays_match_the_exact_undistortion`` holds them under 1e-3 px.
     """
+    return _rays_from(n_centre.astype(np.float32), *_inverse_jacobians(n_centre, K, dist), offsets)
+
+
+def _inverse_jacobians(n_centre, K, dist):
+    """Columns d (x, y) / d u and d (x, y) / d v (N, 2) float32 of the undistortion at ``n_centre`` (N, 2)."""
     import cv2
 
     n = n_centre.astype(np.float64)
@@ -205,10 +256,54 @@ def _subsample_rays(n_centre, offsets, K, dist) -> np.ndarray:
     # columns of the inverse: d (x, y) / d u and d (x, y) / d v
     dxy_du = (np.stack([jd[:, 1, 1], -jd[:, 1, 0]], axis=1) / det[:, None]).astype(np.float32)
     dxy_dv = (np.stack([-jd[:, 0, 1], jd[:, 0, 0]], axis=1) / det[:, None]).astype(np.float32)
+    return dxy_du, dxy_dv
+
+
+def _rays_from(n_centre, dxy_du, dxy_dv, offsets) -> np.ndarray:
+    """Rays (N * M, 2) float32: each centre (N, 2) plus the offsets (M, 2) times its inverse Jacobian."""
     o = offsets.astype(np.float32)
-    rays = (n_centre.astype(np.float32)[:, None, :] + o[None, :, :1] * dxy_du[:, None, :]
-            + o[None, :, 1:] * dxy_dv[:, None, :])
+    rays = n_centre[:, None, :] + o[None, :, :1] * dxy_du[:, None, :] + o[None, :, 1:] * dxy_dv[:, None, :]
     return rays.reshape(-1, 2)
+
+
+#: Side (px) of the square tiles in which each pixel's undistorted centre ray and inverse lens
+#: Jacobian are cached (they depend on the lens alone, not on the pose or the shot).
+RAY_TILE_PX = 64
+#: Most bytes the cached tiles take per process (least recently used dropped first): 64 MiB holds
+#: the whole 512x384 frame 13 times over, or about 680 of the 6 MP frame's 1536 tiles.
+RAY_CACHE_BYTES = 64 * 2**20
+_RAY_TILES: "OrderedDict" = OrderedDict()
+
+
+def _pixel_rays(x0, y0, w, h, K, dist):
+    """Undistorted centre rays and inverse Jacobians, each (h * w, 2) float32, of the pixels
+    ``[x0, x0 + w) x [y0, y0 + h)`` (row-major), assembled from cached :data:`RAY_TILE_PX` tiles.
+
+    Per pixel the values are exactly those of :func:`_normalized` and :func:`_inverse_jacobians`
+    on that pixel (both work point by point), so a cached tile changes no result, only its cost:
+    a shot's marker windows no longer undistort their pixels again (about 14 % of the pose fit).
+    """
+    T = RAY_TILE_PX
+    lens = (K.tobytes(), dist.tobytes())
+    out = np.empty((h, w, 6), np.float32)
+    for ty in range(y0 // T, (y0 + h - 1) // T + 1):
+        for tx in range(x0 // T, (x0 + w - 1) // T + 1):
+            key = (lens, tx, ty)
+            tile = _RAY_TILES.get(key)
+            if tile is None:
+                vv, uu = np.mgrid[ty * T:(ty + 1) * T, tx * T:(tx + 1) * T].astype(np.float64)
+                n = _normalized(np.stack([uu.ravel(), vv.ravel()], axis=1), K, dist)
+                tile = np.concatenate([n, *_inverse_jacobians(n, K, dist)], axis=1).reshape(T, T, 6)
+                _RAY_TILES[key] = tile
+                while len(_RAY_TILES) * tile.nbytes > RAY_CACHE_BYTES:
+                    _RAY_TILES.popitem(last=False)
+            else:
+                _RAY_TILES.move_to_end(key)
+            ax, ay = max(x0, tx * T), max(y0, ty * T)
+            bx, by = min(x0 + w, (tx + 1) * T), min(y0 + h, (ty + 1) * T)
+            out[ay - y0:by - y0, ax - x0:bx - x0] = tile[ay - ty * T:by - ty * T, ax - tx * T:bx - tx * T]
+    out = out.reshape(-1, 6)
+    return out[:, :2], out[:, 2:4], out[:, 4:]
 
 
 class _Window:
@@ -223,13 +318,12 @@ class _Window:
         self.n_sub = n_sub
         ou = (np.arange(n_sub[0]) + 0.5) / n_sub[0] - 0.5
         ov = (np.arange(n_sub[1]) + 0.5) / n_sub[1] - 0.5
-        uu, vv = np.meshgrid(np.arange(w, dtype=np.float64) + origin[0], np.arange(h, dtype=np.float64) + origin[1])
-        centres = np.stack([uu.ravel(), vv.ravel()], axis=1)
         su, sv = np.meshgrid(ou, ov)
         offsets = np.stack([su.ravel(), sv.ravel()], axis=1)
         self.n_off = len(offsets)
-        self.rays_centre = _normalized(centres, K, dist)
-        self.rays = _subsample_rays(self.rays_centre, offsets, K, dist)
+        n, dxy_du, dxy_dv = _pixel_rays(int(origin[0]), int(origin[1]), w, h, K, dist)
+        self.rays_centre = np.ascontiguousarray(n)
+        self.rays = _rays_from(self.rays_centre, dxy_du, dxy_dv, offsets)
         # coverage's bins: pixel k's class c counts in bin N_CLASSES k + c
         self._bins = np.repeat(np.arange(h * w, dtype=np.intp) * N_CLASSES, self.n_off)
 
@@ -237,14 +331,11 @@ class _Window:
         """Class coverage (h, w, N_CLASSES) float32, the pixel centres' plane points (h*w, 2), and
         the pixels whose footprint reaches the opening (h, w) bool."""
         n_off = self.n_off
-        xy = _plane_hits(self.rays, R, t)
-        cls = classes_at(xy, layout)
+        # the opening (sample texture) is not modelled: pixels whose footprint reaches it are not used
+        cls, inner = _ray_classes(self.rays, R, t, layout)
         h, w = self.shape
         cov = np.bincount(self._bins + cls, minlength=h * w * N_CLASSES).astype(np.float32) * np.float32(1 / n_off)
         centre_xy = _plane_hits(self.rays_centre, R, t)
-        # the opening (sample texture) is not modelled: pixels whose footprint reaches it are not used
-        ho = layout.opening_size / 2 + 0.001
-        inner = (np.abs(xy[:, 0]) < ho) & (np.abs(xy[:, 1]) < ho)
         touches = inner.reshape(-1, n_off).any(axis=1)
         return cov.reshape(h, w, N_CLASSES), centre_xy, touches.reshape(h, w)
 
@@ -389,13 +480,19 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                 if fast:
                     if w.mid not in flow:
                         pts = np.c_[np.nan_to_num(cxy), np.zeros(len(cxy))]
-                        flow[w.mid] = cv2.projectPoints(pts, rvec, tvec, K, dist)[1][:, :6].reshape(-1, 2, 6)
-                    jac = flow[w.mid][use.ravel()]
+                        flow[w.mid] = [cv2.projectPoints(pts, rvec, tvec, K, dist)[1][:, :6].reshape(-1, 2, 6),
+                                       None, None]
+                    f = flow[w.mid]  # [all pixels' motion, the pixels used last step, their motion]
+                    if f[1] is None or not np.array_equal(f[1], use):  # the used pixels rarely change
+                        f[1], f[2] = use, np.ascontiguousarray(f[0][use.ravel()].transpose(1, 0, 2))
+                    jac = f[2]  # (2, n, 6)
                 else:
                     pts = np.c_[cxy[use.ravel()], np.zeros(int(use.sum()))]
                     _, jac = cv2.projectPoints(pts, rvec, tvec, K, dist)
-                    jac = jac[:, :6].reshape(-1, 2, 6)
-                J = -(gx[use][:, None] * jac[:, 0] + gy[use][:, None] * jac[:, 1])
+                    jac = jac[:, :6].reshape(-1, 2, 6).transpose(1, 0, 2)
+                J = gx[use][:, None] * jac[0]
+                J += gy[use][:, None] * jac[1]
+                np.negative(J, out=J)
                 if fast:  # the class intensities are refitted at every step: move only what they cannot absorb
                     J = J - A64 @ np.linalg.lstsq(AtA, A64.T @ J, rcond=None)[0]  # 8 x 8: no threads
                 Js.append(J)

@@ -119,6 +119,43 @@ def test_pose_prior_is_the_commanded_pose_and_pickles():
     assert PosePrior.from_config({}) is None
 
 
+def test_the_light_comes_from_the_measured_pose_and_the_prior_lamp():
+    """``PosePrior.lamp_in_camera`` with the commanded pose gives the solver's achieved light direction;
+    with the pose moved by a positioning error (a roll about the view included) it gives that pose's
+    true light direction, which turning the light with the view's least rotation misses."""
+    import cv2
+
+    from btfrig.postprocess.registration import Registration, corrected_directions
+
+    cfg = _config()
+    rig = RigModel.from_config(cfg)
+    prior = PosePrior.from_config(cfg.data)
+    for v, lt in ((dir_from_angles(np.deg2rad(60), 0.5), dir_from_angles(np.deg2rad(20), 2.0)),
+                  (dir_from_angles(np.deg2rad(80), 4.0), dir_from_angles(np.deg2rad(45), 1.0))):
+        pose = rig.solve(v, lt)
+        rec = {"commanded": pose.positions}
+        R, t = prior(rec)
+        lamp = prior.lamp_in_camera(rec)
+        assert lamp.shape == (4,) and lamp[3] == 1.0
+        reg = Registration(H=np.eye(3), R=R, t=t)
+        vd, ld = corrected_directions(reg, pose.achieved_view_dir, pose.achieved_light_dir, lamp)
+        assert np.allclose(ld, pose.achieved_light_dir, atol=1e-9) and np.allclose(vd, pose.achieved_view_dir)
+        # the sample rolled by 0.5 deg about the view and shifted 0.5 mm (camera and lamp stay): the view
+        # barely moves, the light by about 0.5 deg times the sine of the view-light angle
+        dR = cv2.Rodrigues(np.deg2rad(0.5) * pose.achieved_view_dir)[0]
+        off = np.array([0.0005, -0.0003, 0.0])
+        R1, t1 = R @ dR, t - R @ dR @ off
+        lamp_s = R1.T @ (lamp[:3] - t1)
+        true_l = lamp_s / np.linalg.norm(lamp_s)
+        reg1 = Registration(H=np.eye(3), R=R1, t=t1)
+        _, ld1 = corrected_directions(reg1, pose.achieved_view_dir, pose.achieved_light_dir, lamp)
+        _, ld_view = corrected_directions(reg1, pose.achieved_view_dir, pose.achieved_light_dir)
+        err = np.degrees(np.arccos(np.clip(ld1 @ true_l, -1, 1)))
+        err_view = np.degrees(np.arccos(np.clip(ld_view @ true_l, -1, 1)))
+        assert err < 1e-5 and err_view > 0.2, (err, err_view)
+    assert prior.lamp_in_camera({"view_dir": [0, 0, 1]}) is None
+
+
 def _dry_run(tmp_path, config_name, thetas):
     from btfrig.acquisition.cli import measure
 

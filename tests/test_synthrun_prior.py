@@ -59,3 +59,46 @@ def test_a_grazing_synthetic_view_registers_with_the_prior(tmp_path, with_prior)
         assert max(errs) < 0.1 and np.mean(errs) < np.mean(offs) / 3, (errs, offs)
     else:
         assert not grazing or all(m != "prior+markers" for m in grazing)
+
+
+class _NoLampPrior(LookAtPrior):
+    """The prior without the lamp: the light then turns with the view's least rotation (no roll)."""
+
+    lamp_in_camera = None
+
+
+@pytest.mark.parametrize("prior_cls", [LookAtPrior, _NoLampPrior])
+def test_the_light_direction_comes_from_the_measured_pose_and_the_lamp(tmp_path, prior_cls):
+    """The stack's light direction against the synthetic run's true one (its pose perturbed by up to
+    0.5 deg, roll included): from the measured pose and the prior's lamp it is as good as the measured
+    view, shot by shot; turning the nominal light with the view's least rotation leaves the roll's error.
+    (At this 758x502 camera the frontal view's markers leave 0.14-0.28 deg of tilt, so the view is the bar.)"""
+    views = np.array([dir_from_angles(np.deg2rad(th), np.deg2rad(ph)) for th, ph in ((0, 0), (45, 30), (70, 200))])
+    lights = np.array([dir_from_angles(np.deg2rad(th), np.deg2rad(ph)) for th, ph in ((0, 0), (40, 90), (60, 200))])
+    made = make_synthetic_run(tmp_path / "run", view_dirs=views, light_dirs=lights, seed=5, jitter_deg=0.5)
+    out = tmp_path / "s.zarr"
+    postprocess_run(tmp_path / "run", out=out, resolution=64, workers=1,
+                    pose_prior_for=lambda cfg: prior_cls(synthetic_pose_prior(cfg).distance))
+    from btfrig.stackformat import open_stack
+
+    st = open_stack(out)
+    summary = json.loads(summary_path(out).read_text())
+    froms = {s.get("light_from") for s in summary["shots"] if s.get("role", "sample") == "sample" and s["ok"]}
+    def angle(a, b):
+        return np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+    err_l, err_v, off = [], [], []
+    for shot in made["shots"].values():
+        if shot["role"] != "sample":
+            continue
+        v, lt = shot["view_index"], shot["light_index"]
+        err_l.append(angle(np.asarray(st.light_dir[v, lt], np.float64), shot["light_dir"]))
+        err_v.append(angle(np.asarray(st.view_dir[v, lt], np.float64), shot["view_dir"]))
+        off.append(angle(shot["nominal_light_dir"], shot["light_dir"]))
+    err_l, err_v, off = np.array(err_l), np.array(err_v), np.array(off)
+    if prior_cls is LookAtPrior:
+        assert froms == {"lamp"}, froms
+        assert np.all(err_l <= err_v + 0.01), (err_l, err_v)
+    else:
+        assert froms == {"view"}, froms
+        assert err_l.mean() > err_v.mean() + 0.05 and err_l.mean() > off.mean() / 2, (err_l, err_v, off)

@@ -10,10 +10,14 @@ least squares on the inliers), and directions cannot be measured.
 Actual directions ("software jitter correction"). The camera centre in the sample frame
 (``-R^T t``) gives the actual view direction. The lamp is fixed relative to the camera
 for a shot, so a positioning error of the sample moves both by the same rotation in
-the sample frame; we take the smallest rotation that carries the nominal view direction
-to the measured one and apply it to the nominal light direction. (A roll about the view
-axis is not observable from directions alone; its effect on the light direction is
-second order for the sub-degree errors a positioner makes.)
+the sample frame. With the lamp's position in the camera frame (from the rig's pose
+prior: the commanded axes through the calibrated rig) the actual light direction is
+``R^T (lamp - t)``, exact for the measured pose, its roll about the view included.
+Without it we take the smallest rotation that carries the nominal view direction to the
+measured one and apply it to the nominal light direction. That misses the roll, which
+moves the light by up to the roll angle times the sine of the view-light angle: first
+order, not second (0.196 deg mean error left of 0.249 in a synthetic run perturbed by
+0.3 deg; ``benchmarks/h1_6mp.py``).
 
 Resampling. Each texel is the box-filtered average of ``n_i x n_j`` bilinear samples of
 the image inside the texel's footprint, with ``n`` per texture axis chosen from the
@@ -328,13 +332,27 @@ class _Scaled:
         self.opening_size = size
 
 
-def corrected_directions(reg: Registration, nominal_view_dir, nominal_light_dir):
-    """Actual (view_dir, light_dir) from the measured pose (see module docstring); nominal without a pose."""
+def corrected_directions(reg: Registration, nominal_view_dir, nominal_light_dir, lamp_in_camera=None):
+    """Actual (view_dir, light_dir) from the measured pose (see module docstring); nominal without a pose.
+
+    ``lamp_in_camera`` (homogeneous (4,): a point ``(x, y, z, 1)`` in metres or a direction
+    ``(x, y, z, 0)``, camera frame; from the rig's pose prior) gives the light exactly:
+    ``R^T (lamp - w t)`` from the sample centre, with the pose's roll and offset. Without it the
+    light turns with the least rotation that takes the nominal view to the measured one, which
+    misses any roll about the view (in a synthetic run perturbed by 0.3 deg, the light's error
+    falls from 0.196 deg to the view's; ``tests/test_pp_registration.py``).
+    """
     v0 = np.asarray(nominal_view_dir, np.float64)
     l0 = np.asarray(nominal_light_dir, np.float64)
     v1 = reg.view_dir
     if v1 is None:
         return v0, l0
+    if lamp_in_camera is not None and reg.R is not None and reg.t is not None:
+        L = np.asarray(lamp_in_camera, np.float64).reshape(4)
+        ld = np.asarray(reg.R, np.float64).T @ (L[:3] - L[3] * np.asarray(reg.t, np.float64).reshape(3))
+        n = float(np.linalg.norm(ld))
+        if np.isfinite(n) and n > 0:
+            return v1, ld / n
     v0 = v0 / np.linalg.norm(v0)
     axis = np.cross(v0, v1)
     sn, cs = np.linalg.norm(axis), float(v0 @ v1)

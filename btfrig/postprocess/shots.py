@@ -309,6 +309,8 @@ def register_shot(corners, frames, *, luminance_at, frame_size, resolution, sett
     from btfrig.frames import angles_from_dir
 
     prior = pose_prior(frames[0]) if pose_prior is not None and camera is not None else None
+    lamp_at = getattr(pose_prior, "lamp_in_camera", None) if prior is not None else None
+    lamp = lamp_at(frames[0]) if lamp_at is not None else None
     theta_deg = float(np.rad2deg(angles_from_dir(np.asarray(frames[0]["view_dir"], float))[0]))
     grazing = theta_deg > float(settings["pose_fit_above_deg"])
     reg, why = None, ""
@@ -320,7 +322,7 @@ def register_shot(corners, frames, *, luminance_at, frame_size, resolution, sett
             raise ShotFlag(why) from None
     if reg is not None:
         try:
-            out = _check_registration(reg, frames, resolution, settings, layout, check_pose)
+            out = _check_registration(reg, frames, resolution, settings, layout, check_pose, lamp)
             # a grazing view keeps its decoded markers only when most were found and they are accurate
             # (the fit costs seconds where the markers are large: the seed's raw size)
             good = (len(reg.marker_ids) >= GRAZING_KEEP_MARKERS and out[2]["est_registration_error_texels"]
@@ -334,7 +336,7 @@ def register_shot(corners, frames, *, luminance_at, frame_size, resolution, sett
                 raise
             why = str(exc)
     reg = _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout)
-    out = _check_registration(reg, frames, resolution, settings, layout, check_pose)
+    out = _check_registration(reg, frames, resolution, settings, layout, check_pose, lamp)
     if why:
         out[2]["markers_reason"] = why
     return reg, out
@@ -379,11 +381,18 @@ def _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout):
                              marker_ids=fit.marker_ids)
 
 
-def _check_registration(reg, frames, resolution, settings, layout, check_pose):
-    """Measured directions and the registration diagnostics; ShotFlag where a limit is exceeded."""
+def _check_registration(reg, frames, resolution, settings, layout, check_pose, lamp=None):
+    """Measured directions and the registration diagnostics; ShotFlag where a limit is exceeded.
+
+    ``lamp``: the lamp in the camera frame (homogeneous, the pose prior's ``lamp_in_camera``);
+    the light direction then comes from the measured pose and it (``light_from``: ``"lamp"``),
+    else from turning the nominal light with the view (``"view"``), else it is nominal.
+    """
     nominal_v = np.asarray(frames[0]["view_dir"], float)
     nominal_l = np.asarray(frames[0]["light_dir"], float)
-    view_dir, light_dir = corrected_directions(reg, nominal_v, nominal_l)
+    view_dir, light_dir = corrected_directions(reg, nominal_v, nominal_l, lamp)
+    light_from = ("nominal" if reg.view_dir is None else
+                  "lamp" if lamp is not None and reg.R is not None and reg.t is not None else "view")
     (fi, fj), (mi, mj) = texel_footprint_px(reg, resolution=resolution, layout=layout)
     if reg.method == "markers":
         est_err = reg.residual_px * np.sqrt(8.0 / max(reg.n_corners, 1)) / max(min(mi, mj), 1e-9)
@@ -392,6 +401,7 @@ def _check_registration(reg, frames, resolution, settings, layout, check_pose):
     info = {"registration_method": reg.method, "markers": len(reg.marker_ids), "marker_ids": reg.marker_ids,
             "n_corners": reg.n_corners,
             "residual_px": round(reg.residual_px, 4), "est_registration_error_texels": round(float(est_err), 4),
+            "light_from": light_from,
             "texel_footprint_px": [round(float(min(mi, mj)), 4), round(float(max(fi, fj)), 4)]}
     if reg.view_dir is not None:
         info["pose_error_deg"] = round(float(np.rad2deg(angle_between(view_dir, nominal_v))), 4)

@@ -378,3 +378,23 @@ class PosePrior:
             log.debug("no pose prior for %s: %s", commanded, exc)
             return None
         return sample_to_camera(geometry)
+
+    def lamp_in_camera(self, record: dict):
+        """The lamp's emitting centre in the camera frame (homogeneous ``(x, y, z, 1)``, metres) for a
+        journal shot record, or None (as :meth:`__call__`).
+
+        Camera and lamp do not move with the sample's positioning error, so with a measured
+        sample-to-camera pose ``(R, t)`` the actual light direction is ``R^T (lamp - t)``, roll and
+        offset included (:func:`btfrig.postprocess.registration.corrected_directions`).
+        """
+        commanded = record.get("commanded")
+        if not commanded:
+            return None
+        if self._model is None:
+            self._model = RigModel(self.rig)
+        try:
+            g = self._model.forward({k: float(v) for k, v in commanded.items()})
+        except (KeyError, ValueError, TypeError):
+            return None
+        lamp = np.linalg.inv(np.asarray(g.camera_to_world, np.float64)) @ np.r_[np.asarray(g.lamp_pos_world, float), 1.0]
+        return lamp / lamp[3]

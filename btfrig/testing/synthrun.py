@@ -55,6 +55,16 @@ class LookAtPrior:
         vd = record.get("view_dir")
         return None if vd is None else look_at_pose(np.asarray(vd, np.float64), self.distance)
 
+    def lamp_in_camera(self, record: dict):
+        """The stand-in lamp in the commanded camera frame: at infinity along the record's nominal light
+        direction (homogeneous ``(x, y, z, 0)``), as :func:`make_synthetic_run` places it; None without
+        directions."""
+        vd, ld = record.get("view_dir"), record.get("light_dir")
+        if vd is None or ld is None:
+            return None
+        R0, _ = look_at_pose(np.asarray(vd, np.float64), self.distance)
+        return np.r_[R0 @ np.asarray(ld, np.float64), 0.0]
+
 
 def synthetic_pose_prior(config_data: dict | None) -> LookAtPrior | None:
     """``pose_prior_for`` of :func:`btfrig.postprocess.pipeline.postprocess_run` for a synthetic run

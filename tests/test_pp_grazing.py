@@ -44,14 +44,14 @@ def _config(name="sim-rig.yaml", *, renderer="planar", spp=None):
     return Config.from_dict(data, name)
 
 
-def _shot(tmp_path, cfg, theta_deg, phi_deg=50.0):
+def _shot(tmp_path, cfg, theta_deg, phi_deg=50.0, error=ERROR):
     """Render one grazing shot; returns (frame records, true (R, t))."""
     from btfrig.sim.camera import SimCamera
 
     rig = RigModel.from_config(cfg)
     pose = rig.solve(dir_from_angles(np.deg2rad(theta_deg), np.deg2rad(phi_deg)),
                      dir_from_angles(np.deg2rad(30), np.deg2rad(200)))
-    true = {k: v + ERROR.get(k, 0.0) for k, v in pose.positions.items()}
+    true = {k: v + error.get(k, 0.0) for k, v in pose.positions.items()}
     g = rig.forward(true)
     cam = SimCamera(cfg, sim_rig=FakeRig(g))
     path = tmp_path / f"v{theta_deg:g}.dng"
@@ -285,3 +285,43 @@ def test_cached_pixel_rays_equal_the_direct_ones_and_stay_bounded(monkeypatch):
     assert {key[0][1] for key in pf._RAY_TILES} == {strong.tobytes()}  # the last lens's tiles, the oldest dropped
     # the strong lens is not the configured one: its rays differ (the tiles are not shared between lenses)
     assert not np.array_equal(pf._pixel_rays(300, 100, 4, 4, K, strong)[0], pf._pixel_rays(300, 100, 4, 4, K, dist)[0])
+
+
+class _PriorWithoutLamp:
+    """The rig's prior with no lamp position: registration turns the light with the view (the old rule)."""
+
+    def __init__(self, prior):
+        self.prior = prior
+
+    def __call__(self, record):
+        return self.prior(record)
+
+
+@pytest.mark.parametrize("theta_deg", [30, 60, 80])
+def test_the_measured_light_direction_against_the_simulated_rigs_truth(tmp_path, theta_deg):
+    """A shot rendered at the true axis positions (the commanded ones plus a 0.1 deg class error): the light
+    direction measured with the rig's lamp against the true geometry's sample-to-lamp direction, by decoded
+    markers (30, 60 deg) and by the marker-image fit (80 deg). With the errors on the sample's axes it is
+    within 0.03 deg, where turning the nominal light with the view leaves most of the error. An error of
+    the camera's rail moves the camera against the lamp, which one image cannot tell from a sample error:
+    then the lamp's rule is still no worse than the old one."""
+    cfg = _config()
+    rig = RigModel.from_config(cfg)
+    pose = rig.solve(dir_from_angles(np.deg2rad(theta_deg), np.deg2rad(50.0)),
+                     dir_from_angles(np.deg2rad(30), np.deg2rad(200)))
+    camera = camera_from_config(cfg.data)
+    prior = PosePrior.from_config(cfg.data)
+    sample_axes = {k: v for k, v in ERROR.items() if k != "rail"}
+    for error in (sample_axes, ERROR):
+        frames, _ = _shot(tmp_path, cfg, theta_deg, error=error)
+        true_l = rig.forward({k: v + error.get(k, 0.0) for k, v in pose.positions.items()}).local_light_dir()
+        err = {}
+        for name, p in (("lamp", prior), ("view", _PriorWithoutLamp(prior))):
+            m = measure_shot(frames, resolution=RES, settings=DEFAULT_SETTINGS, camera=camera, pose_prior=p)
+            assert m.info["light_from"] == name
+            err[name] = float(np.degrees(np.arccos(np.clip(np.dot(m.light_dir, true_l), -1, 1))))
+        nominal = float(np.degrees(np.arccos(np.clip(np.dot(frames[0]["light_dir"], true_l), -1, 1))))
+        if error is sample_axes:
+            assert err["lamp"] < 0.03 and err["lamp"] < err["view"] / 2 and err["lamp"] < nominal / 3, (err, nominal)
+        else:
+            assert err["lamp"] <= err["view"] + 0.01, (err, nominal)

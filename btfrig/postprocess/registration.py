@@ -12,8 +12,10 @@ Actual directions ("software jitter correction"). The camera centre in the sampl
 for a shot, so a positioning error of the sample moves both by the same rotation in
 the sample frame. With the lamp's position in the camera frame (from the rig's pose
 prior: the commanded axes through the calibrated rig) the actual light direction is
-``R^T (lamp - t)``, exact for the measured pose, its roll about the view included.
-Without it we take the smallest rotation that carries the nominal view direction to the
+``R^T (lamp - t)``, exact for the measured pose, its roll about the view included, as long
+as the camera stands where it was commanded: an error of the camera's own axis (the rail)
+looks, in one image, like a sample error and stays in the light (about 0.1 deg for a 0.1 deg
+rail error; ``tests/test_pp_grazing.py``). Without it we take the smallest rotation that carries the nominal view direction to the
 measured one and apply it to the nominal light direction. That misses the roll, which
 moves the light by up to the roll angle times the sine of the view-light angle: first
 order, not second (0.196 deg mean error left of 0.249 in a synthetic run perturbed by

@@ -367,17 +367,21 @@ class PosePrior:
 
     def __call__(self, record: dict):
         """``(R (3, 3), t (3,))`` for a journal shot record, or None (no commanded positions, unknown axes)."""
+        geometry = self._geometry(record)
+        return None if geometry is None else sample_to_camera(geometry)
+
+    def _geometry(self, record: dict):
+        """The commanded positions' ``ShotGeometry``, or None (none recorded, or axes this rig lacks)."""
         commanded = record.get("commanded")
         if not commanded:
             return None
         if self._model is None:
             self._model = RigModel(self.rig)
         try:
-            geometry = self._model.forward({k: float(v) for k, v in commanded.items()})
+            return self._model.forward({k: float(v) for k, v in commanded.items()})
         except (KeyError, ValueError, TypeError) as exc:
             log.debug("no pose prior for %s: %s", commanded, exc)
             return None
-        return sample_to_camera(geometry)
 
     def lamp_in_camera(self, record: dict):
         """The lamp's emitting centre in the camera frame (homogeneous ``(x, y, z, 1)``, metres) for a
@@ -385,16 +389,12 @@ class PosePrior:
 
         Camera and lamp do not move with the sample's positioning error, so with a measured
         sample-to-camera pose ``(R, t)`` the actual light direction is ``R^T (lamp - t)``, roll and
-        offset included (:func:`btfrig.postprocess.registration.corrected_directions`).
+        offset included (:func:`btfrig.postprocess.registration.corrected_directions`). An error of
+        the camera's own axis (the rail) does move the camera against the lamp; it stays in the light.
         """
-        commanded = record.get("commanded")
-        if not commanded:
+        g = self._geometry(record)
+        if g is None:
             return None
-        if self._model is None:
-            self._model = RigModel(self.rig)
-        try:
-            g = self._model.forward({k: float(v) for k, v in commanded.items()})
-        except (KeyError, ValueError, TypeError):
-            return None
-        lamp = np.linalg.inv(np.asarray(g.camera_to_world, np.float64)) @ np.r_[np.asarray(g.lamp_pos_world, float), 1.0]
+        world_to_camera = np.linalg.inv(np.asarray(g.camera_to_world, np.float64))
+        lamp = world_to_camera @ np.r_[np.asarray(g.lamp_pos_world, np.float64), 1.0]
         return lamp / lamp[3]

@@ -86,17 +86,21 @@ def make_run(run: Path, *, thetas, phi_deg: float, light_step: int) -> dict:
 
 
 def _true_dirs(p: dict, cam) -> dict:
-    """The shot's true actual view and light directions from its true pose (R, t).
+    """The shot's true actual view and light directions from its true pose (R, t), derived as
+    ``make_synthetic_run`` derives them: the lamp is the nominal light direction in the nominal
+    look-at camera frame.
 
-    ``make_synthetic_run``'s truth records carry the plan's nominal directions under ``view_dir`` /
-    ``light_dir`` (the plan entry is merged last), so they are derived here as it derives them.
+    Its truth records keep the plan's directions as ``nominal_view_dir`` / ``nominal_light_dir``
+    (``view_dir`` / ``light_dir`` are the actual ones). Until 18 December this used ``view_dir`` /
+    ``light_dir`` as the nominal ones, which put the light's truth 0.10 deg (mean) off and made every
+    light error in the table about 0.1 deg too large.
     """
     from btfrig.testing.synthetic import look_at_pose
 
     R, t = np.asarray(p["R"], float), np.asarray(p["t"], float)
-    R0, _ = look_at_pose(p["view_dir"], cam.distance)
+    R0, _ = look_at_pose(np.asarray(p.get("nominal_view_dir", p["view_dir"]), float), cam.distance)
     c = -R.T @ t
-    ld = R.T @ (R0 @ np.asarray(p["light_dir"], float))
+    ld = R.T @ (R0 @ np.asarray(p.get("nominal_light_dir", p["light_dir"]), float))
     return {"view_dir": c / np.linalg.norm(c), "light_dir": ld / np.linalg.norm(ld)}
 
 

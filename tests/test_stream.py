@@ -123,7 +123,12 @@ def test_stream_killed_and_resumed_equals_postprocess_after_the_run(tmp_path):
     roles = [s["role"] for s in st.plan]
     assert roles.index("sample") > max(i for i, r_ in enumerate(roles) if r_ != "sample")
 
-    s = postprocess_run(run, out=tmp_path / "after.zarr", progress_stream=io.StringIO())
+    # as `btfrig postprocess RUN` does it: with the rig's pose prior (the stream's), which now also gives
+    # every shot's light direction from the lamp (btfrig.postprocess.registration.corrected_directions)
+    from btfrig.rig.kinematics import PosePrior
+
+    s = postprocess_run(run, out=tmp_path / "after.zarr", progress_stream=io.StringIO(),
+                        pose_prior_for=PosePrior.from_config)
     assert s["counts"] == summary["counts"]
     _assert_equal_stacks(run / "normtextures.zarr", tmp_path / "after.zarr")
 

@@ -18,8 +18,9 @@ looks, in one image, like a sample error and stays in the light (about 0.1 deg f
 rail error; ``tests/test_pp_grazing.py``). Without it we take the smallest rotation that carries the nominal view direction to the
 measured one and apply it to the nominal light direction. That misses the roll, which
 moves the light by up to the roll angle times the sine of the view-light angle: first
-order, not second (0.196 deg mean error left of 0.249 in a synthetic run perturbed by
-0.3 deg; ``benchmarks/h1_6mp.py``).
+order, not second (on the simulated rig with a 0.1 deg class error on the sample's axes,
+0.10-0.12 deg of the light's 0.18 deg error is left, against 0.003-0.012 deg with the
+lamp; ``tests/test_pp_grazing.py``).
 
 Resampling. Each texel is the box-filtered average of ``n_i x n_j`` bilinear samples of
 the image inside the texel's footprint, with ``n`` per texture axis chosen from the
@@ -341,8 +342,7 @@ def corrected_directions(reg: Registration, nominal_view_dir, nominal_light_dir,
     ``(x, y, z, 0)``, camera frame; from the rig's pose prior) gives the light exactly:
     ``R^T (lamp - w t)`` from the sample centre, with the pose's roll and offset. Without it the
     light turns with the least rotation that takes the nominal view to the measured one, which
-    misses any roll about the view (in a synthetic run perturbed by 0.3 deg, the light's error
-    falls from 0.196 deg to the view's; ``tests/test_pp_registration.py``).
+    misses any roll about the view (module docstring).
     """
     v0 = np.asarray(nominal_view_dir, np.float64)
     l0 = np.asarray(nominal_light_dir, np.float64)

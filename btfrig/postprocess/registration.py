@@ -15,8 +15,9 @@ prior: the commanded axes through the calibrated rig) the actual light direction
 ``R^T (lamp - t)``, exact for the measured pose, its roll about the view included, as long
 as the camera stands where it was commanded: an error of the camera's own axis (the rail)
 looks, in one image, like a sample error and stays in the light (about 0.1 deg for a 0.1 deg
-rail error; ``tests/test_pp_grazing.py``). Without it we take the smallest rotation that carries the nominal view direction to the
-measured one and apply it to the nominal light direction. That misses the roll, which
+rail error; ``tests/test_pp_grazing.py``). Without it we take the smallest rotation that
+carries the nominal view direction to the measured one and apply it to the nominal light
+direction. That misses the roll, which
 moves the light by up to the roll angle times the sine of the view-light angle: first
 order, not second (on the simulated rig with a 0.1 deg class error on the sample's axes,
 0.10-0.12 deg of the light's 0.18 deg error is left, against 0.003-0.012 deg with the

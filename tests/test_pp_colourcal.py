@@ -81,6 +81,41 @@ def test_float32_apply_matches_colour_science(method):
     np.testing.assert_allclose(cc.apply(x.astype(np.float64)), ref, rtol=1e-12)  # float64: colour-science itself
 
 
+@pytest.mark.parametrize("method", ["cheung2004-3", "finlayson2015-rp2", "finlayson2015-rp3"])
+def test_step_sigma_is_the_four_corrections_finite_step(method):
+    """The noise's colour step (one sigma per channel) equals its definition, four corrections in float64
+    through colour-science, also across a root term's sign change; rp3 takes the generic path."""
+    import colour
+
+    from btfrig.postprocess.colourcal import METHODS
+
+    refl = spectra.chart_reflectances()
+    cc = fit_colour_correction(spectra.camera_rgb(refl), spectra.reference_srgb(refl), methods=[method])
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-0.05, 1.5, (12, 7, 3)).astype(np.float32)
+    x[0, 0] = [-0.1, 0.2, 0.3]
+    x[0, 1] = [0.0, 0.0, 0.0]
+    sig = rng.uniform(0.0, 0.05, x.shape).astype(np.float32)
+    sig[0, 2] = [0.3, 0.0, 0.0]  # a step that crosses zero
+    x[0, 2] = [-0.1, 0.4, 0.2]
+    name, kw, _ = METHODS[method]
+
+    def apply64(v):
+        return colour.characterisation.apply_matrix_colour_correction(
+            v.reshape(-1, 3).astype(np.float64), cc.matrix, method=name, **kw).reshape(v.shape)
+
+    base = apply64(x)
+    var = np.zeros(x.shape)
+    for c in range(3):
+        step = x.astype(np.float64)
+        step[..., c] += sig[..., c]
+        var += (apply64(step) - base) ** 2
+    want = np.sqrt(var)
+    got = cc.step_sigma(x, sig)
+    assert got.dtype == np.float32 and got.shape == x.shape
+    np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-6)
+
+
 def test_near_singular_fit_is_refused_with_a_message():
     from btfrig.postprocess.colourcal import ColourFitError, design_conditioning
 

@@ -68,6 +68,10 @@ def test_merged_variance_follows_the_merge():
     br = merged_variance(rad, [(0.1, 1.0), (1.0, 1.0)], noise=NOISE, full_scale=15871.0, noise_floor=0.002)
     assert br[0, 1, 0] == pytest.approx((k * 1e4 + k * k * 9 + 1 / 12) / 0.01, rel=1e-4)
     assert br[0, 0, 0] < one[0, 0, 0]  # both exposures serve the dark pixel: less variance than the long alone
+    # below the floor in every exposure the merge takes the longest one; channels keep their own signal
+    dark = np.array([[[0.5, 1.0, 2.0]]], np.float32)
+    v = merged_variance(dark, [(0.1, 1.0), (1.0, 1.0)], noise=NOISE, full_scale=15871.0, noise_floor=0.002)
+    np.testing.assert_allclose(v[0, 0], k * dark[0, 0] + k * k * 9 + 1 / 12, rtol=1e-5)
 
 
 def test_reflectance_sigma_through_the_white_and_a_colour_matrix():

@@ -66,3 +66,34 @@ def test_invalid_texels_take_their_nearest_valid_texels_value():
     inner = tex[3:-3, 3:-3].copy()
     inner[5, 5] = 0.5
     np.testing.assert_array_equal(fill_invalid(inner, np.ones((10, 10), bool)), inner)
+
+
+@pytest.mark.parametrize("pattern", ["border", "speckle", "half"])
+def test_fill_takes_a_nearest_valid_texel_on_either_path(pattern):
+    """Few invalid texels go through the boundary search, many through the whole distance transform; both
+    give every invalid texel the value of a valid texel at exactly the Euclidean distance to the nearest."""
+    from scipy.ndimage import distance_transform_edt
+
+    from btfrig.postprocess import normtextures
+    from btfrig.postprocess.normtextures import fill_invalid
+
+    rng = np.random.default_rng(5)
+    n = 96
+    valid = np.ones((n, n), bool)
+    if pattern == "border":
+        valid[:4] = valid[-3:] = valid[:, :2] = valid[:, -5:] = False
+        valid[40:43, 50:52] = False
+    elif pattern == "speckle":
+        valid &= rng.random((n, n)) > 0.05
+    else:
+        valid[:, : n // 2 + 7] = False
+    assert ((~valid).mean() > normtextures.FILL_KDTREE_MAX_FRACTION) == (pattern == "half")
+    yy, xx = np.mgrid[0:n, 0:n]
+    tex = np.stack([yy, xx, yy * n + xx], -1).astype(np.float32)  # each texel's value names it
+    out = fill_invalid(tex, valid)
+    np.testing.assert_array_equal(out[valid], tex[valid])
+    sy, sx = out[..., 0].astype(int), out[..., 1].astype(int)
+    assert valid[sy, sx].all()
+    dist = np.hypot(sy - yy, sx - xx)
+    want = distance_transform_edt(~valid)
+    np.testing.assert_allclose(dist, want, atol=1e-9)

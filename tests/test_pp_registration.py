@@ -94,6 +94,32 @@ def test_rectify_reproduces_a_smooth_image_and_masks_invalid():
     assert not valid3[0].any() and not valid3[:, -1].any() and valid3[1:-1, 1:-1].all()
 
 
+def test_kept_texel_maps_give_the_same_resampling():
+    """A shot's second resampling (its noise field) reuses the first one's maps: bit-identical to
+    recomputing them; another registration or grid recomputes them."""
+    from btfrig.postprocess.registration import TexelMaps
+
+    reg = _frontal_reg()
+    rng = np.random.default_rng(4)
+    a = rng.uniform(0, 1, (240, 240, 3)).astype(np.float32)
+    b = rng.uniform(0, 1, (240, 240, 3)).astype(np.float32)
+    maps = TexelMaps()
+    for res in (60, 60, 37):
+        ta, va = rectify(a, reg, resolution=res, maps=maps, max_samples=4)
+        tb, vb = rectify(b, reg, resolution=res, maps=maps, max_samples=4)
+        ra, rva = rectify(a, reg, resolution=res, max_samples=4)
+        rb, rvb = rectify(b, reg, resolution=res, max_samples=4)
+        np.testing.assert_array_equal(ta, ra)
+        np.testing.assert_array_equal(tb, rb)
+        np.testing.assert_array_equal(va, rva)
+        np.testing.assert_array_equal(vb, rvb)
+        assert maps._reg is reg and len(maps._maps) == 16  # 4 x 4 supersamples kept
+    other = _frontal_reg(ppm=1900.0)  # the maps held are the first registration's
+    np.testing.assert_array_equal(rectify(a, other, resolution=37, maps=maps, max_samples=4)[0],
+                                  rectify(a, other, resolution=37, max_samples=4)[0])
+    assert maps._reg is other
+
+
 def test_rectify_antialiases_fine_detail():
     reg = _frontal_reg()
     yy, xx = np.mgrid[0:240, 0:240]

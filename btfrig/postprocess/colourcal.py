@@ -98,6 +98,26 @@ class ColourCorrection:
             rgb.reshape(-1, 3).astype(np.float64), self.matrix, method=name, **kw)
         return out.reshape(rgb.shape).astype(rgb.dtype if rgb.dtype.kind == "f" else np.float32)
 
+    def step_sigma(self, rgb, sigma) -> np.ndarray:
+        """The output's sigma (..., 3) float32 for independent input sigmas ``sigma`` (..., 3), by one finite
+        step per channel: ``sqrt(sum_c |apply(rgb + sigma_c e_c) - apply(rgb)|^2)``.
+
+        The fast methods (:meth:`apply`) evaluate only the terms a channel's step changes (about 6x
+        cheaper than four corrections of a 1024 x 1024 texture, and free of the cancellation of
+        subtracting two full corrections); other methods take the four corrections.
+        """
+        rgb = np.asarray(rgb, np.float32)
+        sigma = np.asarray(sigma, np.float32)
+        if self.method in _FAST and rgb.shape[-1:] == (3,):
+            return _step_sigma_fast(self.method, np.asarray(self.matrix, np.float32), rgb, sigma)
+        base = self.apply(rgb)
+        var = np.zeros(base.shape, np.float32)
+        for c in range(3):
+            step = rgb.copy()
+            step[..., c] += sigma[..., c]
+            var += (self.apply(step) - base) ** 2
+        return np.sqrt(var).astype(np.float32)
+
     def summary(self) -> dict:
         d = self.heldout_de00
         return {"method": self.method, "colour_space": "linear sRGB (D65)",
@@ -111,18 +131,64 @@ class ColourCorrection:
 
 
 _FAST = ("cheung2004-3", "finlayson2015-rp2")
+#: The root terms of ``finlayson2015-rp2`` after R, G, B: colour-science's spow(R G, 1/2), spow(G B, 1/2),
+#: spow(R B, 1/2), as channel pairs.
+_RP2_PAIRS = ((0, 1), (1, 2), (0, 2))
+
+
+def _planes(rgb) -> np.ndarray:
+    """Channel planes (3, N) float32, contiguous, of an (..., 3) array: the fast paths work on planes,
+    because numpy's strided column arithmetic costs about twice as much."""
+    return np.ascontiguousarray(np.asarray(rgb, np.float32).reshape(-1, 3).T)
+
+
+def _spow_half(p, out=None) -> np.ndarray:
+    """sign(p) sqrt(|p|) (colour-science's ``spow(p, 1/2)``), float32, into ``out`` (not ``p`` itself)."""
+    q = np.sqrt(np.abs(p, out=out), out=out)
+    return np.copysign(q, p, out=q)
 
 
 def _apply_fast(method, ccm, rgb) -> np.ndarray:
-    x = rgb.reshape(-1, 3)
+    x = _planes(rgb)
     if method == "cheung2004-3":
-        return (x @ ccm.T).reshape(rgb.shape)
-    terms = np.empty((x.shape[0], 6), np.float32)
-    terms[:, :3] = x
-    for k, (a, b) in enumerate(((0, 1), (1, 2), (0, 2))):  # colour's spow(R G, 1/2), spow(G B, 1/2), spow(R B, 1/2)
-        p = x[:, a] * x[:, b]
-        terms[:, 3 + k] = np.sign(p) * np.sqrt(np.abs(p))
-    return (terms @ ccm.T).reshape(rgb.shape)
+        return (ccm @ x).T.reshape(rgb.shape)
+    terms = np.empty((6, x.shape[1]), np.float32)
+    terms[:3] = x
+    p = np.empty(x.shape[1], np.float32)
+    for k, (a, b) in enumerate(_RP2_PAIRS):
+        _spow_half(np.multiply(x[a], x[b], out=p), out=terms[3 + k])
+    return (ccm @ terms).T.reshape(rgb.shape)
+
+
+def _step_sigma_fast(method, ccm, rgb, sigma) -> np.ndarray:
+    """``sqrt(sum_c |apply(rgb + sigma_c e_c) - apply(rgb)|^2)`` (..., 3) float32, without the four products.
+
+    The correction is linear in its terms, so each channel's step changes the output by the matrix's
+    columns times the change of the terms that contain the channel: its own term by ``sigma_c`` and, for
+    the root polynomial, the two root terms of its pairs. Only those terms are evaluated (float32), and
+    the difference is formed per term, not as the difference of two full corrections.
+    """
+    x, s = _planes(rgb), _planes(sigma)
+    n = x.shape[1]
+    rp2 = method != "cheung2004-3"
+    roots = [_spow_half(x[a] * x[b]) for a, b in _RP2_PAIRS] if rp2 else []
+    var = np.zeros((3, n), np.float32)
+    d = np.empty((3, n), np.float32)
+    xc, p, dt, tmp = (np.empty(n, np.float32) for _ in range(4))  # scratch: fresh large temporaries fault pages
+    for c in range(3):
+        for r in range(3):
+            np.multiply(s[c], ccm[r, c], out=d[r])
+        if rp2:
+            np.add(x[c], s[c], out=xc)
+            for k, (a, b) in enumerate(_RP2_PAIRS):
+                if c in (a, b):
+                    _spow_half(np.multiply(xc, x[b if c == a else a], out=p), out=dt)
+                    dt -= roots[k]
+                    for r in range(3):
+                        d[r] += np.multiply(dt, ccm[r, 3 + k], out=tmp)
+        np.multiply(d, d, out=d)
+        var += d
+    return np.sqrt(var).T.reshape(np.shape(rgb))
 
 
 def _fit(name, m_t, m_r):

@@ -31,6 +31,7 @@ and the correlation of neighbouring texels (the estimate is per texel).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,27 +92,47 @@ def merged_variance(rad, exposures, *, noise: SensorNoise, full_scale: float, no
         A dark frame (one frame's read noise) was subtracted from every exposure.
     """
     r = np.clip(np.asarray(rad, np.float32), 0.0, None)
-    peak = r.max(axis=-1)
-    num = np.zeros(r.shape, np.float32)
-    den = np.zeros(peak.shape, np.float32)
+    # var_x of one exposure is a r + c (a = k s, c its constant), so the merged variance is
+    # (r A + C) / D^2 with A, C, D the sums of a, c, s over the exposures that serve the photosite's
+    # peak: planes, not (..., 3) arrays (numpy reduces and broadcasts over a short last axis slowly)
+    peak = np.maximum(np.maximum(r[..., 0], r[..., 1]), r[..., 2]) if r.shape[-1] == 3 else r.max(axis=-1)
+    A = np.zeros(peak.shape, np.float32)
+    C = np.zeros(peak.shape, np.float32)
+    D = np.zeros(peak.shape, np.float32)
     last = None
     for t, g in sorted(exposures, key=lambda e: float(e[0]) * float(e[1])):
         s = float(t) * float(g)
         k = float(g) * noise.dn_per_e  # DN per electron at this gain
         const = k * k * (noise.read_noise_e ** 2 * (2.0 if dark_subtracted else 1.0)
-                         + noise.dark_current_e_per_s * float(t)) + 1.0 / 12.0
-        var_x = np.float32(k * s) * r + np.float32(const)  # DN^2 of x = R s
-        used = (peak * np.float32(s) >= noise_floor * full_scale) & (peak * np.float32(s) < 0.98 * full_scale)
-        num += used[..., None] * var_x
-        den += used * np.float32(s)
-        last = (var_x, s)
+                         + noise.dark_current_e_per_s * float(t)) + 1.0 / 12.0  # DN^2 of x = R s
+        lit = peak * np.float32(s)
+        used = (lit >= noise_floor * full_scale) & (lit < 0.98 * full_scale)
+        A[used] += np.float32(k * s)
+        C[used] += np.float32(const)
+        D[used] += np.float32(s)
+        last = (k * s, const, s)
     assert last is not None, "merged_variance: no exposure"
-    out = np.empty(r.shape, np.float32)
-    pos = den > 0
-    np.divide(num, (den * den)[..., None], out=out, where=pos[..., None])
-    if not pos.all():  # the merge takes the longest exposure where none is above the floor
-        out[~pos] = last[0][~pos] / np.float32(last[1] ** 2)
+    none = D <= 0  # the merge takes the longest exposure where none is above the floor
+    if none.any():
+        A[none], C[none], D[none] = last
+    D *= D
+    inv = np.float32(1.0) / D
+    A *= inv
+    C *= inv
+    out = r * A[..., None]
+    out += C[..., None]
     return out
+
+
+#: Side of the repeated white-noise field of :func:`spatial_gain`, photosites.
+NOISE_TILE = 1024
+
+
+@functools.lru_cache(maxsize=2)
+def _noise_tile(seed: int) -> np.ndarray:
+    tile = np.random.default_rng(seed).standard_normal((NOISE_TILE, NOISE_TILE), dtype=np.float32)
+    tile.setflags(write=False)
+    return tile
 
 
 def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: float = 3.0) -> np.ndarray:
@@ -120,10 +141,14 @@ def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: flo
     ``demosaic(cfa (H, W) float32) -> (h, w, 3)`` and ``resample(rgb) -> (R, R, 3)`` are the shot's own
     (linear) steps; ``shape`` is the photosite box the demosaic reads. The expectation of the squared
     response to unit white noise is ``G_c``; a Gaussian of ``smooth_texels`` averages its scatter.
+    The noise is one :data:`NOISE_TILE` square field per ``seed``, repeated: far wider than any texel's
+    photosites, so each texel still sees white noise, and the same box always gets the same field.
     """
     import cv2
 
-    z = np.random.default_rng(seed).standard_normal(shape, dtype=np.float32)
+    tile = _noise_tile(seed)
+    h, w = (int(n) for n in shape)
+    z = np.tile(tile, (-(-h // tile.shape[0]), -(-w // tile.shape[1])))[:h, :w]
     tex = np.asarray(resample(demosaic(z)), np.float32)
     g = tex * tex
     if smooth_texels > 0:
@@ -135,15 +160,19 @@ def reflectance_sigma(texture_rad, variance, E, colour=None, *, corrected=None) 
     """Sigma (R, R, 3) float32 of the reflectance ``colour(texture_rad / E)`` given ``variance`` of ``texture_rad``.
 
     The colour correction (``colour.apply``) is linearized at each texel by one finite difference of one
-    sigma per camera channel (channels are independent: each comes from its own photosites).
-    ``corrected``: ``colour.apply(texture_rad / E)`` when the caller has it already (it is the
-    shot's own reflectance), which saves one of the four corrections.
+    sigma per camera channel (channels are independent: each comes from its own photosites). A
+    correction with a ``step_sigma(rgb, sigma)`` method
+    (:meth:`btfrig.postprocess.colourcal.ColourCorrection.step_sigma`) computes that itself, cheaply;
+    for one with only ``apply``, ``corrected`` is ``colour.apply(texture_rad / E)`` when the caller has it
+    already (it is the shot's own reflectance), which saves one of the four corrections.
     """
     E = np.asarray(E, np.float32)
     sig = np.sqrt(np.clip(np.asarray(variance, np.float32), 0.0, None)) / E
     if colour is None:
         return sig.astype(np.float32)
     t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32)
+    if hasattr(colour, "step_sigma"):
+        return np.asarray(colour.step_sigma(t0, sig), np.float32)
     base = colour.apply(t0) if corrected is None else np.asarray(corrected, np.float32)
     var = np.zeros(base.shape, np.float32)
     for c in range(3):

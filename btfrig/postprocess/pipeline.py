@@ -85,7 +85,9 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_
             sig = reflectance_sigma(m.texture, m.variance, E, cal.colour, corrected=corrected)
             if width > 0:  # the blend mixes two texels: their variances add (squared weights overestimated)
                 sig = np.sqrt(np.clip(edge_blend(sig * sig, None, width=width)[0], 0, None))
-            noise_out["noise"] = np.where(valid[..., None], np.nan_to_num(sig), 0.0).astype(np.float32)
+            sig = np.nan_to_num(np.asarray(sig, np.float32), copy=False)  # a fresh array: set in place
+            sig[~valid] = 0.0
+            noise_out["noise"] = sig
         m.info["timing_s"]["calibrate"] = round(time.perf_counter() - t0, 4)
         m.info.update(white_rule=how, valid_fraction=round(float(valid.mean()), 6))
         return tex, valid, m.view_dir, m.light_dir, True, m.info

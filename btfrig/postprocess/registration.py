@@ -42,7 +42,7 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout
 log = logging.getLogger(__name__)
 
 __all__ = ["Registration", "RegistrationError", "estimate_registration", "pose_registration", "plane_to_image",
-           "rectify", "nonfinite_pixels", "corrected_directions", "image_to_plane", "texel_footprint_px"]
+           "rectify", "TexelMaps", "nonfinite_pixels", "corrected_directions", "image_to_plane", "texel_footprint_px"]
 
 
 class RegistrationError(ValueError):
@@ -189,9 +189,30 @@ def texel_footprint_px(reg: Registration, *, resolution: int, layout: HolderLayo
     return (di.max(), dj.max()), (di.min(), dj.min())
 
 
+#: :class:`TexelMaps` keeps a resampling's maps only up to this size (9 bytes a texel and supersample).
+MAPS_KEEP_BYTES = 96 * 2 ** 20
+
+
+class TexelMaps:
+    """The sample maps of one :func:`rectify` call, kept for the next call on the same registration and grid.
+
+    One per shot: it holds at most one registration's maps (at most :data:`MAPS_KEEP_BYTES`; finer
+    supersampling is recomputed), and a call with another registration or grid recomputes them.
+    """
+
+    def __init__(self):
+        self._reg = self._key = self._maps = None
+
+    def get(self, reg, key):
+        return self._maps if self._reg is reg and self._key == key else None
+
+    def put(self, reg, key, maps):
+        self._reg, self._key, self._maps = reg, key, maps
+
+
 def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout = DEFAULT_HOLDER,
             invalid=None, max_samples: int = 8, region=None, edge_margin_px: float = 2.0, origin=(0, 0),
-            frame_size=None):
+            frame_size=None, maps: TexelMaps | None = None):
     """Resample an image onto the frontal normtexture grid, anti-aliased.
 
     Parameters
@@ -215,6 +236,9 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
         path): the mapping stays in frame pixels, samples are read from the window.
     frame_size : (width, height), optional
         The whole frame's size (default: the image's); samples outside it are invalid.
+    maps : TexelMaps, optional
+        Keeps the sample maps for the next call with the same registration and grid (a shot's
+        texture and its noise field are resampled alike): the maps are about half of a call's cost.
 
     Returns
     -------
@@ -248,21 +272,31 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     acc = np.zeros((resolution, resolution, img.shape[2]), np.float32)
     badacc = np.zeros((resolution, resolution), np.float32)
     badf = bad.astype(np.float32) if any_bad else None
+    key = (resolution, x0, y0, size, ni, nj, w, h, float(ox), float(oy))
+    kept = maps.get(reg, key) if maps is not None else None
+    keep = [] if maps is not None and kept is None and ni * nj * resolution ** 2 * 9 <= MAPS_KEEP_BYTES else None
     for a in range(ni):
         yy = y0 - (t + (a + 0.5) / ni) * s
         for b in range(nj):
-            xx = x0 + (t + (b + 0.5) / nj) * s
-            mx, my = _grid_to_image(reg, xx, yy)
-            out = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1) | ~np.isfinite(mx) | ~np.isfinite(my)
-            if ox or oy:
-                mx -= ox
-                my -= oy
+            if kept is not None:
+                mx, my, out = kept[a * nj + b]
+            else:
+                xx = x0 + (t + (b + 0.5) / nj) * s
+                mx, my = _grid_to_image(reg, xx, yy)
+                out = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1) | ~np.isfinite(mx) | ~np.isfinite(my)
+                if ox or oy:
+                    mx -= ox
+                    my -= oy
+                if keep is not None:
+                    keep.append((mx, my, out))
             smp = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             acc += smp.reshape(acc.shape)
             if any_bad:
                 badacc += cv2.remap(badf, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=1.0)
             badacc[out] += 1.0
+    if keep is not None:
+        maps.put(reg, key, keep)
     tex = acc / np.float32(ni * nj)
     valid = (badacc <= 1e-6) & ~nonfinite_pixels(tex)
     if region is None and edge_margin_px > 0:

@@ -30,8 +30,8 @@ from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.hdr import merge_exposures
 from btfrig.postprocess.markers import detect_markers, detect_markers_pyramid
 from btfrig.postprocess.raw import RawDecodeError, decode_raw, read_bayer
-from btfrig.postprocess.registration import (RegistrationError, corrected_directions, estimate_registration,
-                                             pose_registration, rectify, texel_footprint_px)
+from btfrig.postprocess.registration import (RegistrationError, TexelMaps, corrected_directions,
+                                             estimate_registration, pose_registration, rectify, texel_footprint_px)
 
 log = logging.getLogger(__name__)
 
@@ -167,8 +167,9 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
             camera=camera, check_pose=check_pose, pose_prior=pose_prior)
     t3 = time.perf_counter()
     info["saturated_fraction"] = round(sat_frac, 6)
+    maps = TexelMaps()
     tex, valid = rectify(rad, reg, resolution=resolution, layout=layout, invalid=~pix_valid,
-                         max_samples=settings["max_samples"])
+                         max_samples=settings["max_samples"], maps=maps)
     t4 = time.perf_counter()
     info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t2 - t1, 4), "register": round(t3 - t2, 4),
                         "resample": round(t4 - t3, 4)}
@@ -181,7 +182,7 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
         var = _texture_variance(tex, frames, noise=noise, full_scale=full, settings=settings, dark=bool(darks),
                                 demosaic=lambda z: demosaic_bilinear(z, channels), shape=rad.shape[:2],
                                 resample=lambda rgb: rectify(rgb, reg, resolution=resolution, layout=layout,
-                                                             max_samples=settings["max_samples"])[0])
+                                                             max_samples=settings["max_samples"], maps=maps)[0])
         info["timing_s"]["noise"] = round(time.perf_counter() - t4, 4)
     return Measured(tex, valid, view_dir, light_dir, info, reg, var)
 
@@ -237,8 +238,9 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
         raise ShotFlag(f"registration: the opening is outside the frame ({exc})") from None
     info["saturated_fraction"] = round(float(np.mean(sat_all)), 6)
     t3 = time.perf_counter()
+    maps = TexelMaps()
     tex, valid = rectify(rad, reg, resolution=resolution, layout=layout, invalid=~pix_valid,
-                         max_samples=settings["max_samples"], origin=origin, frame_size=bracket.size)
+                         max_samples=settings["max_samples"], origin=origin, frame_size=bracket.size, maps=maps)
     t4 = time.perf_counter()
     info["timing_s"] = {"decode": round(t1 - t0, 4), "hdr": round(t3 - t2, 4), "register": round(t2 - t1, 4),
                         "resample": round(t4 - t3, 4)}
@@ -246,12 +248,13 @@ def _measure_region(frames, *, resolution, settings, darks, camera, layout, chec
     if noise is not None:
         var = _texture_variance(tex, frames, noise=noise, full_scale=bracket.full_scale, settings=settings,
                                 dark=bool(darks), **_region_steps(bracket, window, reg, resolution=resolution,
-                                                                  layout=layout, settings=settings, origin=origin))
+                                                                  layout=layout, settings=settings, origin=origin,
+                                                                  maps=maps))
         info["timing_s"]["noise"] = round(time.perf_counter() - t4, 4)
     return Measured(tex, valid, view_dir, light_dir, info, reg, var)
 
 
-def _region_steps(bracket, window, reg, *, resolution, layout, settings, origin) -> dict:
+def _region_steps(bracket, window, reg, *, resolution, layout, settings, origin, maps=None) -> dict:
     """The region path's demosaic of the opening's window and its resampling, as linear maps of a photosite box."""
     from btfrig.postprocess.raw import demosaic_bilinear
     from btfrig.postprocess.region import _demosaic_interior
@@ -270,7 +273,7 @@ def _region_steps(bracket, window, reg, *, resolution, layout, settings, origin)
 
     def resample(rgb):
         return rectify(rgb, reg, resolution=resolution, layout=layout, max_samples=settings["max_samples"],
-                       origin=origin, frame_size=bracket.size)[0]
+                       origin=origin, frame_size=bracket.size, maps=maps)[0]
 
     return {"demosaic": demosaic, "resample": resample, "shape": (hy1 - hy0, hx1 - hx0)}
 

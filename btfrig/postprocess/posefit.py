@@ -50,6 +50,10 @@ SAMPLE_SPACING_M = 0.0008
 STOP_SIGMA_FRACTION = 0.25
 #: ``fast`` fit: at most this many Gauss-Newton steps at the final (unblurred) stage.
 FAST_MAX_ITER = 6
+#: ``fast`` fit: a blurred stage (blur sigma px) ends when a step moves the opening's corners less than this
+#: fraction of its blur; the next stage, at half the blur, captures that easily, and the final unblurred stage
+#: alone decides the precision.
+STAGE_STOP_BLUR_FRACTION = 0.1
 
 
 @dataclass
@@ -383,8 +387,9 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
     max_iter : int, optional
         Gauss-Newton steps at the final stage (default :data:`FAST_MAX_ITER` when ``fast``, else 12).
     fast : bool
-        The fast fit (default): each window's image-motion Jacobian is computed once per blur stage
-        (the pose moves by a fraction of a pixel, the Jacobian by far less than its noise); the Jacobian
+        The fast fit (default): each window's image-motion Jacobian is computed once for the blurred
+        stages and once for the final one (the pose moves by a few pixels, the Jacobian by far less than
+        its noise); a blurred stage ends early (:data:`STAGE_STOP_BLUR_FRACTION`); the Jacobian
         is projected off the per-window class intensities (variable projection, Kaufman's
         approximation), which converges in fewer steps; and the fit stops when a step moves the
         opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma. ``False``: the
@@ -450,7 +455,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
     it_total, converged, rms, JTJ, n_used = 0, False, float("nan"), None, 0
     for stage, sigma in enumerate(sigmas):
         last = stage == len(sigmas) - 1
-        flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
+        if stage == 0 or last:  # the blurred stages move the pose by a few px: one Jacobian serves them all
+            flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
         observed: dict = {}  # per window, its luminance at this stage's blur
         for _ in range(max_iter if last else 4):
             it_total += 1
@@ -519,6 +525,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
             stop = CONVERGED_PX
             if fast:
                 stop = max(stop, STOP_SIGMA_FRACTION * _corner_sigma_px(rvec, tvec, JTJ, rms, K, dist, layout))
+                if not last:  # a blurred stage only brings the pose into the next, sharper stage's reach
+                    stop = max(stop, STAGE_STOP_BLUR_FRACTION * sigma)
             log.debug("step %d (blur %.2f px): corners moved %.4f px, rms %.5f", it_total, sigma, move, rms)
             if move < stop:
                 if last:

@@ -5,7 +5,10 @@ bracket with its darks), each stage timed alone (median of ``--repeat``), single
 (OpenCV and BLAS limited to one thread), for the full-frame path ("before") and the region
 path ("after", the default), as seconds and as ratios to the bare decode of the same
 frames in the same run (rawpy read + OpenCV bilinear demosaic); then both paths end to
-end with their peak traced memory (tracemalloc: numpy and OpenCV arrays).
+end (measurement, white division, colour correction) with their peak traced memory (tracemalloc:
+numpy and OpenCV arrays), and the region path's whole shot as ``btfrig postprocess`` runs it
+(``process_sample_shot``: also the per-texel noise estimate, the edge blend and the fill of
+invalid texels; a flat white).
 Table 2: a small synthetic run postprocessed in-process and with a Dask LocalCluster of
 ``--workers`` processes; seconds per shot and the extrapolation to 81 x 81 = 6561 shots.
 
@@ -32,7 +35,7 @@ from btfrig.frames import dir_from_angles  # noqa: E402
 from btfrig.postprocess.camcal import CameraModel  # noqa: E402
 from btfrig.postprocess.hdr import merge_exposures  # noqa: E402
 from btfrig.postprocess.markers import detect_markers  # noqa: E402
-from btfrig.postprocess.pipeline import postprocess_run  # noqa: E402
+from btfrig.postprocess.pipeline import postprocess_run, process_sample_shot  # noqa: E402
 from btfrig.postprocess.raw import decode_raw  # noqa: E402
 from btfrig.postprocess.registration import estimate_registration, rectify  # noqa: E402
 from btfrig.testing.synthetic import SynthCamera, look_at_pose, render_cfa, write_dng  # noqa: E402
@@ -167,6 +170,17 @@ def stage_table(cam, res, repeat, tmp):
     peak = {p: _peak_mib(lambda p=p: measure_shot(frames, resolution=res, settings={**settings, "shot_path": p},
                                                   darks=darks, camera=camm))
             for p in ("full-frame", "region")}
+    # the whole shot as btfrig postprocess runs it: also the per-texel noise, the edge blend and the fill
+    whole = "region, whole shot (+ noise, blend, fill)"
+    cal = _ShotCalibration(settings, darks, camm, cc, E)
+    shot_rec = {"frames": frames}
+
+    def full():
+        assert process_sample_shot(shot_rec, cal, resolution=res, noise_out={})[4], "the benchmark shot was flagged"
+
+    shot[whole], _ = _t(full, repeat)
+    cpu[whole] = _cpu(full, repeat)
+    peak[whole] = _peak_mib(full)
     print(f"\n## One sample shot, 2-exposure bracket, raw {cam.width}x{cam.height}, output {res}x{res}, one core")
     print(f"bare decode (rawpy read + OpenCV bilinear demosaic) of the 2 frames: {floor:.3f} s = 1.00")
     for title, rows in (("before: full-frame path", before), ("after: region path (default)", after)):
@@ -178,13 +192,34 @@ def stage_table(cam, res, repeat, tmp):
     print(f"\n{'per shot, end to end (measure_shot + white + colour)':<52} {'s':>7} {'x decode':>9} {'cpu s':>7} "
           f"{'x decode':>9} {'peak MiB':>9}")
     print(f"{'bare decode':<52} {floor:>7.3f} {1.0:>9.2f} {cpu['bare decode']:>7.3f} {1.0:>9.2f} {'':>9}")
-    for p in ("full-frame", "region"):
+    for p in ("full-frame", "region", whole):
         print(f"{p:<52} {shot[p]:>7.3f} {shot[p] / floor:>9.2f} {cpu[p]:>7.3f} {cpu[p] / cpu['bare decode']:>9.2f} "
               f"{peak[p]:>9.0f}")
     d = np.abs(tex2 - tex)[np.isfinite(tex) & np.isfinite(tex2)]
     print(f"region vs full-frame texture: max |diff| / max value {d.max() / max(float(np.max(tex)), 1e-12):.2e}; "
           f"corner shift max {max(np.abs(corners2[k] - corners[k]).max() for k in corners if k in corners2):.3f} px")
     return shot["region"]
+
+
+class _FlatWhite:
+    """A white reference of one value everywhere (the benchmark's shot has no white shots)."""
+
+    def __init__(self, E):
+        self.E = E
+
+    def lookup(self, view_dir, light_dir, *, resolution):
+        return self.E, "flat (benchmark)"
+
+
+class _ShotCalibration:
+    """What :func:`btfrig.postprocess.pipeline.process_sample_shot` reads of a run's calibration."""
+
+    def __init__(self, settings, darks, camera, colour, E):
+        from btfrig.holder import DEFAULT_HOLDER
+        from btfrig.postprocess.noise import sensor_noise
+
+        self.settings, self.darks, self.camera, self.colour = settings, darks, camera, colour
+        self.white, self.layout, self.pose_prior, self.noise = _FlatWhite(E), DEFAULT_HOLDER, None, sensor_noise(None)
 
 
 def throughput(cam, res, workers, tmp, n_views=3, n_lights=2):

@@ -174,7 +174,7 @@ def _step_sigma_fast(method, ccm, rgb, sigma) -> np.ndarray:
     roots = [_spow_half(x[a] * x[b]) for a, b in _RP2_PAIRS] if rp2 else []
     var = np.zeros((3, n), np.float32)
     d = np.empty((3, n), np.float32)
-    xc, p, dt, tmp = (np.empty(n, np.float32) for _ in range(4))  # scratch: fresh large temporaries fault pages
+    xc, p, dt, tmp = (np.empty(n, np.float32) for _ in range(4))  # scratch planes: no temporary per term
     for c in range(3):
         for r in range(3):
             np.multiply(s[c], ccm[r, c], out=d[r])

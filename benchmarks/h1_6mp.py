@@ -3,7 +3,8 @@
 A synthetic run (:func:`btfrig.testing.synthrun.make_synthetic_run`, the stand-in renderer, which
 knows each shot's true pose and actual directions) with the camera of ``configs/sim-rig-6mp.yaml``
 (3032 x 2008, f = 8888.9 px, k1 = -0.04, k2 = 0.01), a few view directions (``--view-thetas``,
-default the pole, 45, 75 and 85 deg, azimuth ``--view-phi``) and the lights of the H1 sampling
+default the pole, 45, 75 and 85 deg, at each azimuth of ``--view-phi``, default 30 deg; the pole once)
+and the lights of the H1 sampling
 (every one of its 81 by default; ``--light-step N`` keeps every N-th), cross whites, a colour
 chart and a dark; then, as its own child process, what
 
@@ -21,7 +22,13 @@ postprocess the CPU seconds per sample shot (calibration included) and the peak 
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/h1_6mp.py [--view-thetas 0,45,75,85] [--light-step 1] [--keep DIR [--reuse]]
+    PYTHONPATH=. python benchmarks/h1_6mp.py [--view-thetas 0,45,75,85] [--view-phi 30] [--light-step 1]
+        [--keep DIR [--reuse]]
+
+Grazing rows at more azimuths (the markers the fit sees change with the azimuth), a light subset::
+
+    PYTHONPATH=. python benchmarks/h1_6mp.py --view-thetas 75,85 --view-phi 0,45,90,135,180,225,270,315 \
+        --light-step 16 --json benchmarks/out/h1_6mp_azimuths.json
 
 Writes ``benchmarks/out/h1_6mp.json``. Cost: rendering about 1.5 CPU-s per 6 MP frame, postprocess
 about 2.5 CPU-s per shot (docs/full-job.md); 4 views x 81 lights is 410 frames.
@@ -68,14 +75,19 @@ def _angle_deg(a, b) -> np.ndarray:
     return np.rad2deg(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
 
 
-def make_run(run: Path, *, thetas, phi_deg: float, light_step: int) -> dict:
+def view_angles(thetas, phis) -> list[tuple[float, float]]:
+    """(theta, phi) deg of every view: each polar angle at each azimuth, the pole once."""
+    return [(th, ph) for th in thetas for ph in (phis if th > 0 else phis[:1])]
+
+
+def make_run(run: Path, *, views, light_step: int) -> dict:
     """Render the run; returns the truth (per shot) and the render's CPU seconds per frame."""
     from btfrig.frames import dir_from_angles
     from btfrig.sampling import get_sampling
     from btfrig.testing.synthetic import SynthCamera
     from btfrig.testing.synthrun import make_synthetic_run
 
-    vd = np.array([dir_from_angles(np.deg2rad(th), np.deg2rad(phi_deg)) for th in thetas])
+    vd = np.array([dir_from_angles(np.deg2rad(th), np.deg2rad(ph)) for th, ph in views])
     ld = get_sampling("h1").dirs[::light_step]
     cam = SynthCamera(f_px=F_PX, dist=DIST)
     c0, t0 = time.process_time(), time.monotonic()
@@ -104,7 +116,7 @@ def _true_dirs(p: dict, cam) -> dict:
     return {"view_dir": c / np.linalg.norm(c), "light_dir": ld / np.linalg.norm(ld)}
 
 
-def per_view_table(stack_path: Path, summary: dict, truth: dict, thetas) -> list[dict]:
+def per_view_table(stack_path: Path, summary: dict, truth: dict, views) -> list[dict]:
     from btfrig.stackformat import open_stack
 
     st = open_stack(stack_path)
@@ -113,7 +125,7 @@ def per_view_table(stack_path: Path, summary: dict, truth: dict, thetas) -> list
     tr = {(p["view_index"], p["light_index"]): _true_dirs(p, truth["cam"]) for p in truth["shots"].values()
           if p.get("role") == "sample"}
     rows = []
-    for v, th in enumerate(thetas):
+    for v, (th, ph) in enumerate(views):
         es = [shots[k] for k in sorted(shots) if k[0] == v]
         ok = [e for e in es if e["ok"]]
         methods: dict = {}
@@ -124,7 +136,7 @@ def per_view_table(stack_path: Path, summary: dict, truth: dict, thetas) -> list
         el = [float(_angle_deg(ldir[v, e["light_index"]], tr[(v, e["light_index"])]["light_dir"])) for e in ok]
         est = [e["est_registration_error_texels"] for e in ok if "est_registration_error_texels" in e]
         stage = [sum(e.get("timing_s", {}).values()) for e in es]
-        rows.append({"theta_deg": th, "shots": len(es), "ok": len(ok), "flagged": len(es) - len(ok),
+        rows.append({"theta_deg": th, "phi_deg": ph, "shots": len(es), "ok": len(ok), "flagged": len(es) - len(ok),
                      "methods": methods, "view_err_deg_mean": float(np.mean(ev)) if ev else None,
                      "view_err_deg_max": float(np.max(ev)) if ev else None,
                      "light_err_deg_mean": float(np.mean(el)) if el else None,
@@ -137,7 +149,7 @@ def per_view_table(stack_path: Path, summary: dict, truth: dict, thetas) -> list
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--view-thetas", default="0,45,75,85", help="view polar angles, deg (default %(default)s)")
-    ap.add_argument("--view-phi", type=float, default=30.0, help="view azimuth, deg")
+    ap.add_argument("--view-phi", default="30", help="view azimuths, deg, comma-separated (default %(default)s)")
     ap.add_argument("--light-step", type=int, default=1, help="every N-th of H1's 81 lights (default every one)")
     ap.add_argument("--resolution", type=int, default=1024)
     ap.add_argument("--keep", default=None, help="keep the run and stack in this directory")
@@ -145,6 +157,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=str(JSON_OUT))
     args = ap.parse_args(argv)
     thetas = [float(x) for x in args.view_thetas.split(",")]
+    views = view_angles(thetas, [float(x) for x in args.view_phi.split(",")])
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="btfrig-h1-6mp-"))
     work.mkdir(parents=True, exist_ok=True)
     run = work / "run"
@@ -156,11 +169,11 @@ def main(argv=None) -> int:
             made = pickle.loads(truth_file.read_bytes())
         else:
             shutil.rmtree(run, ignore_errors=True)
-            made = make_run(run, thetas=thetas, phi_deg=args.view_phi, light_step=args.light_step)
+            made = make_run(run, views=views, light_step=args.light_step)
             truth_file.write_bytes(pickle.dumps(made))
         n_lights = len(made["truth"]["light_dirs"])
         print(f"# synthetic run: 3032x2008 (f {F_PX} px, k1 {DIST[0]}, k2 {DIST[1]}), views at theta {thetas} deg "
-              f"(phi {args.view_phi}), {n_lights} H1 lights (every {args.light_step}), cross whites, chart, dark: "
+              f"(phi {args.view_phi}; {len(views)} views), {n_lights} H1 lights (every {args.light_step}), cross whites, chart, dark: "
               f"{made['frames']} frames rendered in {made['render_cpu_s']:.0f} CPU-s = "
               f"{made['render_cpu_s'] / made['frames']:.2f} CPU-s per frame ({made['render_wall_s']:.0f} s wall)",
               flush=True)
@@ -182,27 +195,27 @@ def main(argv=None) -> int:
         from btfrig.postprocess.pipeline import summary_path
 
         summary = json.loads(summary_path(stack).read_text())
-        rows = per_view_table(stack, summary, made["truth"], thetas)
+        rows = per_view_table(stack, summary, made["truth"], views)
         n = summary["counts"]["sample_shots"]
         print(f"# postprocess to {args.resolution}^2 float16, 1 worker: {n} sample shots, counts {summary['counts']}; "
               f"{r['cpu_s']:.0f} CPU-s = {r['cpu_s'] / n:.2f} CPU-s per sample shot (calibration included), "
               f"{r['wall_s']:.0f} s wall; peak RSS of the worker {r['peak_rss_bytes'] / GIB:.2f} GiB; "
               f"calibration {summary['timing_s']['calibration']:.1f} s wall")
-        print(f"{'view':>6} {'shots':>5} {'ok':>4} {'flag':>4}  {'methods':<34} {'view err deg':>16} "
+        print(f"{'view':>9} {'shots':>5} {'ok':>4} {'flag':>4}  {'methods':<34} {'view err deg':>16} "
               f"{'light err':>9} {'est err tx':>10} {'stage s/shot':>12}")
         for w in rows:
             meth = ", ".join(f"{k} {v}" for k, v in sorted(w["methods"].items()))
             ve = "-" if w["view_err_deg_mean"] is None else f"{w['view_err_deg_mean']:.3f} / {w['view_err_deg_max']:.3f}"
             le = "-" if w["light_err_deg_mean"] is None else f"{w['light_err_deg_mean']:.3f}"
             ee = "-" if w["est_err_texels_mean"] is None else f"{w['est_err_texels_mean']:.3f}"
-            print(f"{w['theta_deg']:>6.0f} {w['shots']:>5} {w['ok']:>4} {w['flagged']:>4}  {meth:<34} {ve:>16} "
+            print(f"{w['theta_deg']:>4.0f}/{w['phi_deg']:<4.0f} {w['shots']:>5} {w['ok']:>4} {w['flagged']:>4}  {meth:<34} {ve:>16} "
                   f"{le:>9} {ee:>10} {w['stage_wall_s_per_shot']:>12.2f}")
             for f in w["flags"]:
                 print(f"       flagged: {f}")
         print("# view err: mean / max angle between the measured and the true actual view direction (ok shots); "
               "light err: the same for the light; est err: postprocess's own estimate (texels); stage s/shot: "
               "wall seconds of its per-shot stages (loaded machine: the CPU-s above is the figure to trust)")
-        out = {"views_deg": thetas, "lights": n_lights, "frames": made["frames"],
+        out = {"views_deg": views, "lights": n_lights, "frames": made["frames"],
                "render_cpu_s_per_frame": made["render_cpu_s"] / made["frames"], "postprocess": r,
                "counts": summary["counts"], "rows": rows}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -181,6 +181,14 @@ def stage_table(cam, res, repeat, tmp):
     shot[whole], _ = _t(full, repeat)
     cpu[whole] = _cpu(full, repeat)
     peak[whole] = _peak_mib(full)
+    quiet = "region, whole shot, postprocess.noise: false"
+
+    def no_noise():
+        assert process_sample_shot(shot_rec, cal, resolution=res, noise_out=None)[4], "the benchmark shot was flagged"
+
+    shot[quiet], _ = _t(no_noise, repeat)
+    cpu[quiet] = _cpu(no_noise, repeat)
+    peak[quiet] = _peak_mib(no_noise)
     print(f"\n## One sample shot, 2-exposure bracket, raw {cam.width}x{cam.height}, output {res}x{res}, one core")
     print(f"bare decode (rawpy read + OpenCV bilinear demosaic) of the 2 frames: {floor:.3f} s = 1.00")
     for title, rows in (("before: full-frame path", before), ("after: region path (default)", after)):
@@ -192,7 +200,7 @@ def stage_table(cam, res, repeat, tmp):
     print(f"\n{'per shot, end to end (measure_shot + white + colour)':<52} {'s':>7} {'x decode':>9} {'cpu s':>7} "
           f"{'x decode':>9} {'peak MiB':>9}")
     print(f"{'bare decode':<52} {floor:>7.3f} {1.0:>9.2f} {cpu['bare decode']:>7.3f} {1.0:>9.2f} {'':>9}")
-    for p in ("full-frame", "region", whole):
+    for p in ("full-frame", "region", whole, quiet):
         print(f"{p:<52} {shot[p]:>7.3f} {shot[p] / floor:>9.2f} {cpu[p]:>7.3f} {cpu[p] / cpu['bare decode']:>9.2f} "
               f"{peak[p]:>9.0f}")
     d = np.abs(tex2 - tex)[np.isfinite(tex) & np.isfinite(tex2)]

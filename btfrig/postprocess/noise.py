@@ -152,7 +152,8 @@ def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: flo
     tex = np.asarray(resample(demosaic(z)), np.float32)
     g = tex * tex
     if smooth_texels > 0:
-        g = cv2.GaussianBlur(g, (0, 0), float(smooth_texels), borderType=cv2.BORDER_REFLECT)
+        k = 2 * int(np.ceil(3.0 * smooth_texels)) + 1  # +-3 sigma (OpenCV's default reaches 4: 1.6x the cost)
+        g = cv2.GaussianBlur(g, (k, k), float(smooth_texels), borderType=cv2.BORDER_REFLECT)
     return g
 
 
@@ -170,7 +171,7 @@ def reflectance_sigma(texture_rad, variance, E, colour=None, *, corrected=None) 
     sig = np.sqrt(np.clip(np.asarray(variance, np.float32), 0.0, None)) / E
     if colour is None:
         return sig.astype(np.float32)
-    t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32)
+    t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32, copy=False)
     if hasattr(colour, "step_sigma"):
         return np.asarray(colour.step_sigma(t0, sig), np.float32)
     base = colour.apply(t0) if corrected is None else np.asarray(corrected, np.float32)

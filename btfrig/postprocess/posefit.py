@@ -134,24 +134,28 @@ def _normalized(uv, K, dist) -> np.ndarray:
         np.float32)
 
 
-def _plane_hits(n, R, t):
-    """Plane (x, y) hit by the rays of normalized points n (N, 2); NaN where the plane is behind.
+def _hits(n, R, t):
+    """Plane x and y (float32 (N,) each) hit by the rays of normalized points n (N, 2); NaN where the
+    plane is behind the camera.
 
     The plane-to-normalized-image map is the homography ``[r1 r2 t]``; its inverse applied to
-    ``(x, y, 1)`` (float32: 1e-7 relative, far below a texel).
+    ``(x, y, 1)`` (float32: 1e-7 relative, far below a texel). ``Hi (x, y, 1) = (X, Y, 1) / z_cam``:
+    w > 0 where the plane point lies in front of the camera.
     """
     Hi = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], np.asarray(t, np.float64).reshape(3)])).astype(np.float32)
     x, y = n[:, 0], n[:, 1]
     w = Hi[2, 0] * x + Hi[2, 1] * y + Hi[2, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         iw = np.float32(1.0) / w
+        iw[~(w > 0)] = np.nan
         px = (Hi[0, 0] * x + Hi[0, 1] * y + Hi[0, 2]) * iw
         py = (Hi[1, 0] * x + Hi[1, 1] * y + Hi[1, 2]) * iw
-    # Hi (x, y, 1) = (X, Y, 1) / z_cam: w > 0 where the plane point lies in front of the camera
-    behind = ~(w > 0)
-    px[behind] = np.nan
-    py[behind] = np.nan
-    return np.stack([px, py], axis=1)
+    return px, py
+
+
+def _plane_hits(n, R, t):
+    """Plane (x, y) (N, 2) float32 hit by the rays of normalized points n (N, 2) (:func:`_hits`)."""
+    return np.stack(_hits(n, R, t), axis=1)
 
 
 #: Pitch (m) of the albedo-class raster: the default holder's edges all fall on whole millimetres.
@@ -185,20 +189,14 @@ def _padded_raster(layout: HolderLayout):
 
 def _ray_classes(n, R, t, layout: HolderLayout):
     """Albedo class (int8) where the normalized rays n (N, 2) hit the plane, and whether each hit lies
-    within the opening plus 1 mm (bool): :func:`classes_at` of :func:`_plane_hits`, fused.
+    within the opening plus 1 mm (bool): :func:`classes_at` of :func:`_hits`, fused.
 
-    The same float32 arithmetic as the two (the classes are identical); a ray whose hit is behind
+    The same float32 hits (the classes are identical to :func:`classes_at`'s); a ray whose hit is behind
     the camera is class 3 and outside the opening. Out-of-raster and NaN indices are clamped onto
     the padded raster's border (``fmax``/``fmin`` drop NaN) instead of masked out and gathered.
     """
-    Hi = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], np.asarray(t, np.float64).reshape(3)])).astype(np.float32)
-    x, y = n[:, 0], n[:, 1]
-    w = Hi[2, 0] * x + Hi[2, 1] * y + Hi[2, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        iw = np.float32(1.0) / w
-        iw[~(w > 0)] = np.nan  # behind the camera (as _plane_hits)
-        px = (Hi[0, 0] * x + Hi[0, 1] * y + Hi[0, 2]) * iw
-        py = (Hi[1, 0] * x + Hi[1, 1] * y + Hi[1, 2]) * iw
+    px, py = _hits(n, R, t)  # NaN behind the camera
+    with np.errstate(invalid="ignore"):
         raster, lo, m = _padded_raster(layout)
         ho = layout.opening_size / 2 + 0.001
         touches = np.abs(px) < ho

@@ -42,7 +42,8 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout
 log = logging.getLogger(__name__)
 
 __all__ = ["Registration", "RegistrationError", "estimate_registration", "pose_registration", "plane_to_image",
-           "rectify", "TexelMaps", "nonfinite_pixels", "corrected_directions", "image_to_plane", "texel_footprint_px"]
+           "rectify", "TexelMaps", "nonfinite_pixels", "corrected_directions", "directions_and_rule",
+           "image_to_plane", "texel_footprint_px"]
 
 
 class RegistrationError(ValueError):
@@ -377,29 +378,36 @@ def corrected_directions(reg: Registration, nominal_view_dir, nominal_light_dir,
     ``(x, y, z, 0)``, camera frame; from the rig's pose prior) gives the light exactly:
     ``R^T (lamp - w t)`` from the sample centre, with the pose's roll and offset. Without it the
     light turns with the least rotation that takes the nominal view to the measured one, which
-    misses any roll about the view (module docstring).
+    misses any roll about the view (module docstring). :func:`directions_and_rule` also says which.
     """
+    return directions_and_rule(reg, nominal_view_dir, nominal_light_dir, lamp_in_camera)[:2]
+
+
+def directions_and_rule(reg: Registration, nominal_view_dir, nominal_light_dir, lamp_in_camera=None):
+    """:func:`corrected_directions` and the rule that gave the light: ``(view_dir, light_dir, light_from)``,
+    ``light_from`` one of ``"lamp"`` (from the pose and the lamp), ``"view"`` (turned with the view) and
+    ``"nominal"`` (no measured pose)."""
     v0 = np.asarray(nominal_view_dir, np.float64)
     l0 = np.asarray(nominal_light_dir, np.float64)
     v1 = reg.view_dir
     if v1 is None:
-        return v0, l0
+        return v0, l0, "nominal"
     if lamp_in_camera is not None and reg.R is not None and reg.t is not None:
         L = np.asarray(lamp_in_camera, np.float64).reshape(4)
         ld = np.asarray(reg.R, np.float64).T @ (L[:3] - L[3] * np.asarray(reg.t, np.float64).reshape(3))
         n = float(np.linalg.norm(ld))
         if np.isfinite(n) and n > 0:
-            return v1, ld / n
+            return v1, ld / n, "lamp"
     v0 = v0 / np.linalg.norm(v0)
     axis = np.cross(v0, v1)
     sn, cs = np.linalg.norm(axis), float(v0 @ v1)
     if sn < 1e-12:
-        return v1, l0 / np.linalg.norm(l0)
+        return v1, l0 / np.linalg.norm(l0), "view"
     k = axis / sn
     Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     Rm = np.eye(3) + sn * Kx + (1 - cs) * (Kx @ Kx)
     l1 = Rm @ l0
-    return v1, l1 / np.linalg.norm(l1)
+    return v1, l1 / np.linalg.norm(l1), "view"
 
 
 def image_to_plane(reg: Registration, uv) -> np.ndarray:

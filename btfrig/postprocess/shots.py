@@ -30,7 +30,7 @@ from btfrig.holder import DEFAULT_HOLDER
 from btfrig.postprocess.hdr import merge_exposures
 from btfrig.postprocess.markers import detect_markers, detect_markers_pyramid
 from btfrig.postprocess.raw import RawDecodeError, decode_raw, read_bayer
-from btfrig.postprocess.registration import (RegistrationError, TexelMaps, corrected_directions,
+from btfrig.postprocess.registration import (RegistrationError, TexelMaps, directions_and_rule,
                                              estimate_registration, pose_registration, rectify, texel_footprint_px)
 
 log = logging.getLogger(__name__)
@@ -393,9 +393,7 @@ def _check_registration(reg, frames, resolution, settings, layout, check_pose, l
     """
     nominal_v = np.asarray(frames[0]["view_dir"], float)
     nominal_l = np.asarray(frames[0]["light_dir"], float)
-    view_dir, light_dir = corrected_directions(reg, nominal_v, nominal_l, lamp)
-    light_from = ("nominal" if reg.view_dir is None else
-                  "lamp" if lamp is not None and reg.R is not None and reg.t is not None else "view")
+    view_dir, light_dir, light_from = directions_and_rule(reg, nominal_v, nominal_l, lamp)
     (fi, fj), (mi, mj) = texel_footprint_px(reg, resolution=resolution, layout=layout)
     if reg.method == "markers":
         est_err = reg.residual_px * np.sqrt(8.0 / max(reg.n_corners, 1)) / max(min(mi, mj), 1e-9)

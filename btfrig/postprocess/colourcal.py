@@ -36,7 +36,7 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chart_patch_centres
 log = logging.getLogger(__name__)
 
 __all__ = ["METHODS", "ColourCorrection", "ColourFitError", "fit_colour_correction", "design_conditioning",
-           "delta_e00", "patch_means", "MIN_RELATIVE_SV"]
+           "finite_step_sigma", "delta_e00", "patch_means", "MIN_RELATIVE_SV"]
 
 #: A design whose smallest singular value is below this fraction of its largest is near-singular.
 MIN_RELATIVE_SV = 1e-6
@@ -110,13 +110,7 @@ class ColourCorrection:
         sigma = np.asarray(sigma, np.float32)
         if self.method in _FAST and rgb.shape[-1:] == (3,):
             return _step_sigma_fast(self.method, np.asarray(self.matrix, np.float32), rgb, sigma)
-        base = self.apply(rgb)
-        var = np.zeros(base.shape, np.float32)
-        for c in range(3):
-            step = rgb.copy()
-            step[..., c] += sigma[..., c]
-            var += (self.apply(step) - base) ** 2
-        return np.sqrt(var).astype(np.float32)
+        return finite_step_sigma(self.apply, rgb, sigma)
 
     def summary(self) -> dict:
         d = self.heldout_de00
@@ -128,6 +122,21 @@ class ColourCorrection:
                 "conditioning": self.conditioning, "refused": self.refused,
                 "candidates": {k: {"mean": float(v.mean()), "max": float(v.max())} for k, v in self.candidates.items()},
                 "matrix": np.asarray(self.matrix).tolist()}
+
+
+def finite_step_sigma(apply, rgb, sigma, base=None) -> np.ndarray:
+    """``sqrt(sum_c |apply(rgb + sigma_c e_c) - apply(rgb)|^2)`` (..., 3) float32 by four evaluations of
+    ``apply`` (three when ``base``, ``apply(rgb)``, is given): any correction's one-sigma step."""
+    rgb = np.asarray(rgb, np.float32)
+    sigma = np.asarray(sigma, np.float32)
+    base = apply(rgb) if base is None else np.asarray(base, np.float32)
+    var = np.zeros(base.shape, np.float32)
+    for c in range(3):
+        step = rgb.copy()
+        step[..., c] += sigma[..., c]
+        d = apply(step) - base
+        var += d * d
+    return np.sqrt(var).astype(np.float32)
 
 
 _FAST = ("cheung2004-3", "finlayson2015-rp2")

@@ -174,11 +174,6 @@ def reflectance_sigma(texture_rad, variance, E, colour=None, *, corrected=None) 
     t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32, copy=False)
     if hasattr(colour, "step_sigma"):
         return np.asarray(colour.step_sigma(t0, sig), np.float32)
-    base = colour.apply(t0) if corrected is None else np.asarray(corrected, np.float32)
-    var = np.zeros(base.shape, np.float32)
-    for c in range(3):
-        step = np.zeros_like(t0)
-        step[..., c] = sig[..., c]
-        d = colour.apply((t0 + step).astype(np.float32)) - base
-        var += d * d
-    return np.sqrt(var).astype(np.float32)
+    from btfrig.postprocess.colourcal import finite_step_sigma
+
+    return finite_step_sigma(colour.apply, t0, sig, base=corrected)

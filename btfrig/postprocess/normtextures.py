@@ -92,11 +92,12 @@ def fill_invalid(texture, valid) -> np.ndarray:
     if not valid.any():
         return np.zeros_like(tex)
     invalid = ~valid
-    iy, ix = np.nonzero(invalid)
-    if iy.size > FILL_KDTREE_MAX_FRACTION * valid.size or valid.ndim != 2:
+    if np.count_nonzero(invalid) > FILL_KDTREE_MAX_FRACTION * valid.size:
         ny, nx = distance_transform_edt(invalid, return_distances=False, return_indices=True)
         return tex[ny, nx]
     from scipy.spatial import cKDTree
+
+    iy, ix = np.nonzero(invalid)
 
     edge = np.zeros_like(invalid)  # valid texels with an invalid 4-neighbour
     edge[1:] |= invalid[:-1]

@@ -76,7 +76,7 @@ def test_float32_apply_matches_colour_science(method):
     name, kw, _ = METHODS[method]
     ref = colour.characterisation.apply_matrix_colour_correction(x.reshape(-1, 3).astype(np.float64), cc.matrix,
                                                                  method=name, **kw).reshape(x.shape)
-    assert got.dtype == np.float32 and got.shape == x.shape
+    assert got.dtype == np.float32 and got.shape == x.shape and got.flags.c_contiguous
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(cc.apply(x.astype(np.float64)), ref, rtol=1e-12)  # float64: colour-science itself
 
@@ -112,6 +112,7 @@ def test_step_sigma_is_the_four_corrections_finite_step(method):
         var += (apply64(step) - base) ** 2
     want = np.sqrt(var)
     got = cc.step_sigma(x, sig)
+    assert got.flags.c_contiguous  # a strided view would slow every later step
     assert got.dtype == np.float32 and got.shape == x.shape
     np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-6)
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from btfrig.errors import BtfrigError
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chart_patch_centres
+from btfrig.postprocess.planes import from_planes, to_planes
 
 log = logging.getLogger(__name__)
 
@@ -83,8 +84,8 @@ class ColourCorrection:
         """The correction applied to camera RGB (..., 3); float32 in, float32 out.
 
         ``cheung2004-3`` and ``finlayson2015-rp2`` (the default) are evaluated here in
-        float32 as one matrix product over the expanded terms (a 1024 x 1024 texture in
-        about 20 ms instead of colour-science's float64 path's 0.15 s); they agree with
+        float32 as one matrix product over the expanded terms, in blocks (a 1024 x 1024 texture
+        in about 15 ms instead of colour-science's float64 path's 0.15 s); they agree with
         colour-science to float32 rounding (tests/test_pp_colourcal.py). Other methods go
         through colour-science.
         """
@@ -92,8 +93,8 @@ class ColourCorrection:
 
         name, kw, _ = METHODS[self.method]
         rgb = np.asarray(rgb)
-        if self.method in _FAST and rgb.dtype == np.float32 and rgb.shape[-1:] == (3,):
-            return _apply_fast(self.method, np.asarray(self.matrix, np.float32), rgb)
+        if self._fast(rgb):
+            return _fast_eval(self.method, np.asarray(self.matrix, np.float32), rgb)[0]
         out = colour.characterisation.apply_matrix_colour_correction(
             rgb.reshape(-1, 3).astype(np.float64), self.matrix, method=name, **kw)
         return out.reshape(rgb.shape).astype(rgb.dtype if rgb.dtype.kind == "f" else np.float32)
@@ -106,11 +107,21 @@ class ColourCorrection:
         cheaper than four corrections of a 1024 x 1024 texture, and free of the cancellation of
         subtracting two full corrections); other methods take the four corrections.
         """
+        return self.apply_with_sigma(rgb, sigma, apply=False)[1]
+
+    def apply_with_sigma(self, rgb, sigma, *, apply: bool = True):
+        """``(apply(rgb), step_sigma(rgb, sigma))`` in one pass: the fast methods share the planes and
+        the root terms (a 1024 x 1024 texture in about 35 ms, against 55 ms for the two calls).
+        ``apply=False`` leaves the first None."""
         rgb = np.asarray(rgb, np.float32)
         sigma = np.asarray(sigma, np.float32)
-        if self.method in _FAST and rgb.shape[-1:] == (3,):
-            return _step_sigma_fast(self.method, np.asarray(self.matrix, np.float32), rgb, sigma)
-        return finite_step_sigma(self.apply, rgb, sigma)
+        if self._fast(rgb):
+            return _fast_eval(self.method, np.asarray(self.matrix, np.float32), rgb, sigma, apply=apply)
+        base = self.apply(rgb)
+        return (base if apply else None), finite_step_sigma(self.apply, rgb, sigma, base=base)
+
+    def _fast(self, rgb) -> bool:
+        return self.method in _FAST and rgb.dtype == np.float32 and rgb.shape[-1:] == (3,)
 
     def summary(self) -> dict:
         d = self.heldout_de00
@@ -145,59 +156,83 @@ _FAST = ("cheung2004-3", "finlayson2015-rp2")
 _RP2_PAIRS = ((0, 1), (1, 2), (0, 2))
 
 
-def _planes(rgb) -> np.ndarray:
-    """Channel planes (3, N) float32, contiguous, of an (..., 3) array: the fast paths work on planes,
-    because numpy's strided column arithmetic costs about twice as much."""
-    return np.ascontiguousarray(np.asarray(rgb, np.float32).reshape(-1, 3).T)
-
-
 def _spow_half(p, out=None) -> np.ndarray:
     """sign(p) sqrt(|p|) (colour-science's ``spow(p, 1/2)``), float32, into ``out`` (not ``p`` itself)."""
     q = np.sqrt(np.abs(p, out=out), out=out)
     return np.copysign(q, p, out=q)
 
 
-def _apply_fast(method, ccm, rgb) -> np.ndarray:
-    x = _planes(rgb)
-    if method == "cheung2004-3":
-        return (ccm @ x).T.reshape(rgb.shape)
-    terms = np.empty((6, x.shape[1]), np.float32)
-    terms[:3] = x
-    p = np.empty(x.shape[1], np.float32)
-    for k, (a, b) in enumerate(_RP2_PAIRS):
-        _spow_half(np.multiply(x[a], x[b], out=p), out=terms[3 + k])
-    return (ccm @ terms).T.reshape(rgb.shape)
+#: Texels per block of the fast paths: their dozen scratch planes stay in the cache (about 1.7x
+#: cheaper at 1024 x 1024 than whole planes, which go through memory at every step).
+CHUNK_TEXELS = 65536
 
 
-def _step_sigma_fast(method, ccm, rgb, sigma) -> np.ndarray:
-    """``sqrt(sum_c |apply(rgb + sigma_c e_c) - apply(rgb)|^2)`` (..., 3) float32, without the four products.
+def _fast_eval(method, ccm, rgb, sigma=None, *, apply: bool = True):
+    """``(apply(rgb), step sigma)`` of a fast method, each None where not asked (``apply``; ``sigma``).
 
-    The correction is linear in its terms, so each channel's step changes the output by the matrix's
-    columns times the change of the terms that contain the channel: its own term by ``sigma_c`` and, for
-    the root polynomial, the two root terms of its pairs. Only those terms are evaluated (float32), and
-    the difference is formed per term, not as the difference of two full corrections.
+    The correction is linear in its terms, so each channel's one-sigma step changes the output by the
+    matrix's columns times the change of the terms that contain the channel: its own term by
+    ``sigma_c`` and, for the root polynomial, the two root terms of its pairs. Only those terms are
+    evaluated (float32), the difference is formed per term, not as the difference of two full
+    corrections, and the root terms are shared by the correction and the step. Blocks of
+    :data:`CHUNK_TEXELS` texels.
     """
-    x, s = _planes(rgb), _planes(sigma)
-    n = x.shape[1]
+    shape = np.shape(rgb)
+    x_all = to_planes(rgb)
+    s_all = to_planes(sigma) if sigma is not None else None
+    n = x_all.shape[1]
     rp2 = method != "cheung2004-3"
-    roots = [_spow_half(x[a] * x[b]) for a, b in _RP2_PAIRS] if rp2 else []
-    var = np.zeros((3, n), np.float32)
-    d = np.empty((3, n), np.float32)
-    xc, p, dt, tmp = (np.empty(n, np.float32) for _ in range(4))  # scratch planes: no temporary per term
-    for c in range(3):
-        for r in range(3):
-            np.multiply(s[c], ccm[r, c], out=d[r])
-        if rp2:
+    out = np.empty((3, n), np.float32) if apply else None
+    sig = np.empty((3, n), np.float32) if s_all is not None else None
+    m = max(min(CHUNK_TEXELS, n), 1)
+    six = np.empty((6, m), np.float32)  # the expanded terms: R, G, B and the three roots
+    terms, d, var, o = (np.empty((3, m), np.float32) for _ in range(4))
+    xc, p = np.empty(m, np.float32), np.empty(m, np.float32)
+    lin = np.ascontiguousarray(ccm[:, :3])
+    if rp2:
+        roots = six[3:]
+        steps = []  # per channel: the pairs that contain it, and the matrix columns of its changed terms
+        for c in range(3):
+            ks = [k for k, (a, b) in enumerate(_RP2_PAIRS) if c in (a, b)]
+            steps.append((ks, np.ascontiguousarray(ccm[:, [c] + [3 + k for k in ks]])))
+    else:
+        lin2 = lin * lin
+    for i in range(0, n, CHUNK_TEXELS):
+        j = min(i + CHUNK_TEXELS, n)
+        if j - i != m:
+            m = j - i
+            six, terms, d, var, o = (a[:, :m] for a in (six, terms, d, var, o))
+            roots = six[3:]
+            xc, p = xc[:m], p[:m]
+        x = x_all[:, i:j]
+        s = s_all[:, i:j] if s_all is not None else None
+        if not rp2:
+            if apply:
+                out[:, i:j] = np.matmul(lin, x, out=o)
+            if s is not None:  # linear: the steps are the matrix's columns times sigma
+                np.multiply(s, s, out=d)
+                sig[:, i:j] = np.sqrt(np.matmul(lin2, d, out=var), out=var)
+            continue
+        six[:3] = x
+        for k, (a, b) in enumerate(_RP2_PAIRS):
+            _spow_half(np.multiply(x[a], x[b], out=p), out=six[3 + k])
+        if apply:
+            out[:, i:j] = np.matmul(ccm, six, out=o)
+        if s is None:
+            continue
+        var.fill(0.0)
+        for c, (ks, cols) in enumerate(steps):
+            terms[0] = s[c]
             np.add(x[c], s[c], out=xc)
-            for k, (a, b) in enumerate(_RP2_PAIRS):
-                if c in (a, b):
-                    _spow_half(np.multiply(xc, x[b if c == a else a], out=p), out=dt)
-                    dt -= roots[k]
-                    for r in range(3):
-                        d[r] += np.multiply(dt, ccm[r, 3 + k], out=tmp)
-        np.multiply(d, d, out=d)
-        var += d
-    return np.sqrt(var).T.reshape(np.shape(rgb))
+            for q, k in enumerate(ks):
+                a, b = _RP2_PAIRS[k]
+                t = _spow_half(np.multiply(xc, x[b if c == a else a], out=p), out=terms[1 + q])
+                t -= roots[k]
+            np.matmul(cols, terms, out=d)
+            np.multiply(d, d, out=d)
+            var += d
+        sig[:, i:j] = np.sqrt(var, out=var)
+    return (from_planes(out, shape) if apply else None), (from_planes(sig, shape) if sig is not None else None)
 
 
 def _fit(name, m_t, m_r):

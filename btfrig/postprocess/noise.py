@@ -22,7 +22,7 @@ the sum of the squared weights of the photosites in the texel (the *spatial gain
   same demosaic and the same resampling as the shot, squared, and smoothed over ``smooth_texels``
   (its expectation is exactly ``G_c``; the smoothing averages its chi-square scatter).
 * the white division scales by ``1 / E_c``; the colour correction (a matrix over expanded terms) is
-  linearized at the texel (:func:`reflectance_sigma`: one finite difference per channel, of one sigma).
+  linearized at the texel (:func:`reflectance_and_sigma`: one finite difference per channel, of one sigma).
 
 Left out: the white reference's own noise (it is measured at ``white_resolution``, many pixels per
 texel, and its error is common to every shot of a view: a bias, not noise), registration error,
@@ -36,7 +36,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SensorNoise", "sensor_noise", "merged_variance", "spatial_gain", "reflectance_sigma"]
+from btfrig.postprocess.planes import from_planes, to_planes
+
+__all__ = ["SensorNoise", "sensor_noise", "merged_variance", "spatial_gain", "reflectance_sigma",
+           "reflectance_and_sigma"]
 
 
 @dataclass(frozen=True)
@@ -91,21 +94,25 @@ def merged_variance(rad, exposures, *, noise: SensorNoise, full_scale: float, no
     dark_subtracted : bool
         A dark frame (one frame's read noise) was subtracted from every exposure.
     """
-    r = np.clip(np.asarray(rad, np.float32), 0.0, None)
+    rad = np.asarray(rad, np.float32)
     # var_x of one exposure is a r + c (a = k s, c its constant), so the merged variance is
     # (r A + C) / D^2 with A, C, D the sums of a, c, s over the exposures that serve the photosite's
-    # peak: planes, not (..., 3) arrays (numpy reduces and broadcasts over a short last axis slowly)
-    peak = np.maximum(np.maximum(r[..., 0], r[..., 1]), r[..., 2]) if r.shape[-1] == 3 else r.max(axis=-1)
+    # peak: on channel planes, not (..., 3) arrays (numpy reduces and broadcasts over a short last
+    # axis slowly)
+    planes = to_planes(rad)
+    np.clip(planes, 0.0, None, out=planes)
+    peak = planes.max(axis=0) if len(planes) != 3 else np.maximum(np.maximum(planes[0], planes[1]), planes[2])
     A = np.zeros(peak.shape, np.float32)
     C = np.zeros(peak.shape, np.float32)
     D = np.zeros(peak.shape, np.float32)
+    lit = np.empty(peak.shape, np.float32)
     last = None
     for t, g in sorted(exposures, key=lambda e: float(e[0]) * float(e[1])):
         s = float(t) * float(g)
         k = float(g) * noise.dn_per_e  # DN per electron at this gain
         const = k * k * (noise.read_noise_e ** 2 * (2.0 if dark_subtracted else 1.0)
                          + noise.dark_current_e_per_s * float(t)) + 1.0 / 12.0  # DN^2 of x = R s
-        lit = peak * np.float32(s)
+        np.multiply(peak, np.float32(s), out=lit)
         used = (lit >= noise_floor * full_scale) & (lit < 0.98 * full_scale)
         A[used] += np.float32(k * s)
         C[used] += np.float32(const)
@@ -119,9 +126,10 @@ def merged_variance(rad, exposures, *, noise: SensorNoise, full_scale: float, no
     inv = np.float32(1.0) / D
     A *= inv
     C *= inv
-    out = r * A[..., None]
-    out += C[..., None]
-    return out
+    for p in planes:
+        p *= A
+        p += C
+    return from_planes(planes, rad.shape)
 
 
 #: Side of the repeated white-noise field of :func:`spatial_gain`, photosites.
@@ -157,23 +165,36 @@ def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: flo
     return g
 
 
-def reflectance_sigma(texture_rad, variance, E, colour=None, *, corrected=None) -> np.ndarray:
-    """Sigma (R, R, 3) float32 of the reflectance ``colour(texture_rad / E)`` given ``variance`` of ``texture_rad``.
+def reflectance_sigma(texture_rad, variance, E, colour=None) -> np.ndarray:
+    """Sigma (R, R, 3) float32 of the reflectance ``colour(texture_rad / E)`` given ``variance`` of ``texture_rad``
+    (the second of :func:`reflectance_and_sigma`)."""
+    return reflectance_and_sigma(texture_rad, variance, E, colour, reflectance=False)[1]
+
+
+def reflectance_and_sigma(texture_rad, variance, E, colour=None, *, reflectance: bool = True):
+    """The reflectance ``colour(texture_rad / E)`` and its sigma, each (R, R, 3) float32.
 
     The colour correction (``colour.apply``) is linearized at each texel by one finite difference of one
     sigma per camera channel (channels are independent: each comes from its own photosites). A
-    correction with a ``step_sigma(rgb, sigma)`` method
-    (:meth:`btfrig.postprocess.colourcal.ColourCorrection.step_sigma`) computes that itself, cheaply;
-    for one with only ``apply``, ``corrected`` is ``colour.apply(texture_rad / E)`` when the caller has it
-    already (it is the shot's own reflectance), which saves one of the four corrections.
+    correction with an ``apply_with_sigma(rgb, sigma)`` method
+    (:meth:`btfrig.postprocess.colourcal.ColourCorrection.apply_with_sigma`) computes both in one pass;
+    one with only ``apply`` takes four corrections. ``reflectance=False`` returns None for the first
+    where it is not computed anyway.
     """
-    E = np.asarray(E, np.float32)
-    sig = np.sqrt(np.clip(np.asarray(variance, np.float32), 0.0, None)) / E
+    t0, sig = _white_divided(texture_rad, variance, E)
     if colour is None:
-        return sig.astype(np.float32)
-    t0 = (np.asarray(texture_rad, np.float32) / E).astype(np.float32, copy=False)
-    if hasattr(colour, "step_sigma"):
-        return np.asarray(colour.step_sigma(t0, sig), np.float32)
+        return t0, sig
+    if hasattr(colour, "apply_with_sigma"):
+        return colour.apply_with_sigma(t0, sig, apply=reflectance)
     from btfrig.postprocess.colourcal import finite_step_sigma
 
-    return finite_step_sigma(colour.apply, t0, sig, base=corrected)
+    base = colour.apply(t0)
+    return base, finite_step_sigma(colour.apply, t0, sig, base=base)
+
+
+def _white_divided(texture_rad, variance, E):
+    """``texture_rad / E`` and ``sqrt(variance) / E`` (negative variances as 0), float32."""
+    E = np.asarray(E, np.float32)
+    sig = np.sqrt(np.clip(np.asarray(variance, np.float32), 0.0, None))
+    sig /= E
+    return np.asarray(np.asarray(texture_rad, np.float32) / E, np.float32), sig

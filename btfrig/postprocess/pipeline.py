@@ -71,18 +71,21 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_
                          layout=layout, pose_prior=getattr(cal, "pose_prior", None), noise=sensor)
         t0 = time.perf_counter()
         E, how = cal.white.lookup(nv, nl, resolution=resolution)
-        tex = m.texture / E
-        if cal.colour is not None:
-            tex = cal.colour.apply(tex)
-        corrected = tex if cal.colour is not None and tex.dtype == np.float32 else None
+        sig = None
+        if m.variance is not None and noise_out is not None:
+            from btfrig.postprocess.noise import reflectance_and_sigma
+
+            # the reflectance and its sigma in one pass (they share the colour correction's terms)
+            tex, sig = reflectance_and_sigma(m.texture, m.variance, E, cal.colour)
+        else:
+            tex = m.texture / E
+            if cal.colour is not None:
+                tex = cal.colour.apply(tex)
         width = int(s["edge_blend_texels"])
         tex, valid = edge_blend(tex, m.valid, width=width)
         valid = valid & ~nonfinite_pixels(tex)
         tex = fill_invalid(tex, valid)  # invalid stays so in the mask; its value is the nearest valid texel's
-        if m.variance is not None and noise_out is not None:
-            from btfrig.postprocess.noise import reflectance_sigma
-
-            sig = reflectance_sigma(m.texture, m.variance, E, cal.colour, corrected=corrected)
+        if sig is not None:
             if width > 0:  # the blend mixes two texels: their variances add (squared weights overestimated)
                 sig = np.sqrt(np.clip(edge_blend(sig * sig, None, width=width)[0], 0, None))
             sig = np.nan_to_num(np.asarray(sig, np.float32), copy=False)  # a fresh array: set in place

@@ -270,7 +270,7 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
     ni = int(np.clip(np.ceil(fi), 1, max_samples))
     nj = int(np.clip(np.ceil(fj), 1, max_samples))
     t = np.arange(resolution, dtype=np.float64)
-    acc = np.zeros((resolution, resolution, img.shape[2]), np.float32)
+    acc = None  # the first sample's remap itself: no zeroed sum, and no division for a single sample
     badacc = np.zeros((resolution, resolution), np.float32)
     badf = bad.astype(np.float32) if any_bad else None
     key = (resolution, x0, y0, size, ni, nj, w, h, float(ox), float(oy))
@@ -291,14 +291,20 @@ def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout =
                 if keep is not None:
                     keep.append((mx, my, out))
             smp = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            acc += smp.reshape(acc.shape)
+            smp = smp.reshape(resolution, resolution, img.shape[2])
+            if acc is None:
+                acc = smp
+            else:
+                acc += smp
             if any_bad:
                 badacc += cv2.remap(badf, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=1.0)
             badacc[out] += 1.0
     if keep is not None:
         maps.put(reg, key, keep)
-    tex = acc / np.float32(ni * nj)
+    tex = acc
+    if ni * nj > 1:
+        np.divide(tex, np.float32(ni * nj), out=tex)
     valid = (badacc <= 1e-6) & ~nonfinite_pixels(tex)
     if region is None and edge_margin_px > 0:
         bi = min(int(np.ceil(edge_margin_px / max(mi, 1e-9) - 0.5)), (resolution - 1) // 2)

@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 
 from btfrig.frames import dir_from_angles
-from btfrig.postprocess.noise import SensorNoise, merged_variance, reflectance_sigma, sensor_noise
+from btfrig.postprocess.noise import (SensorNoise, bayer_sample_gain, merged_variance, reflectance_sigma,
+                                      sensor_noise)
+from btfrig.postprocess.raw import demosaic_bilinear
+from btfrig.postprocess.registration import texel_footprint_px
 from btfrig.postprocess.shots import DEFAULT_SETTINGS, measure_shot
 from btfrig.sim.sensor import expose
 from btfrig.testing.synthetic import look_at_pose, render_cfa, write_dng
@@ -57,6 +60,57 @@ def test_predicted_sigma_matches_the_scatter_of_repeated_shots(tmp_path, exposur
         for sel in (mean[:, c] <= lo, mean[:, c] >= hi):
             r = np.sqrt(np.mean(pred[sel, c] ** 2) / np.mean(emp[sel, c] ** 2))
             assert abs(r - 1) < 0.2, (c, r)
+
+
+@pytest.mark.timeout(1800)
+def test_one_sample_texels_get_their_own_variance(tmp_path):
+    """At one sample per texel (a texel under a pixel wide), the texel's noise beats with its sample's
+    position among the photosites; the predicted variance follows it texel by texel: its log ratio
+    to the variance of 24 repeats scatters as the repeats' own chi-square alone (a white-noise gain,
+    smoothed, doubles that scatter)."""
+    from scipy.special import polygamma
+
+    shots = _repeated(tmp_path, (1.0,), 24)
+    ref = measure_shot(shots[0], resolution=256, settings=DEFAULT_SETTINGS)
+    (fi, fj), _ = texel_footprint_px(ref.registration, resolution=256)
+    assert fi < 1 and fj < 1  # one sample per texel: the exact gain
+    ms = [measure_shot(f, resolution=256, settings=DEFAULT_SETTINGS, registration=ref.registration, noise=NOISE)
+          for f in shots]
+    ok = np.logical_and.reduce([m.valid for m in ms])[2:-2, 2:-2]
+    emp = np.stack([m.texture for m in ms]).var(axis=0, ddof=1)[2:-2, 2:-2][ok]
+    pred = ms[0].variance[2:-2, 2:-2][ok]
+    assert ok.sum() > 50000
+    lr = np.log(emp / pred)
+    k = len(ms) - 1  # log(chi2_k / k): mean psi(k/2) + log(2/k), standard deviation sqrt(trigamma(k/2))
+    mean, sd = polygamma(0, k / 2) + np.log(2 / k), np.sqrt(polygamma(1, k / 2))
+    assert np.all(np.abs(lr.mean(axis=0) - mean) < 0.03), (lr.mean(axis=0), mean)
+    assert np.all(lr.std(axis=0) < 1.08 * sd), (lr.std(axis=0), sd)
+
+
+@pytest.mark.parametrize("tile", [[[0, 1], [1, 2]], [[2, 1], [1, 0]], [[1, 0], [2, 1]], [[1, 2], [0, 1]]],
+                         ids=["RGGB", "BGGR", "GRBG", "GBRG"])
+def test_the_exact_gain_is_the_sum_of_squared_photosite_weights(tile):
+    """Against the weights themselves: unit photosites on a lattice sparser than a texel's reach, pushed
+    through the bilinear demosaic and ``cv2.remap``, squared and summed over the lattice's offsets."""
+    import cv2
+
+    tile = np.array(tile, np.int8)
+    rng = np.random.default_rng(7)
+    h, w, ox, oy = 40, 36, 5, 2  # the image's pixel (0, 0) is frame pixel (5, 2)
+    mx = rng.uniform(2, w - 3, (20, 20)).astype(np.float32)
+    my = rng.uniform(2, h - 3, (20, 20)).astype(np.float32)
+    ch = np.roll(tile, (-(oy % 2), -(ox % 2)), axis=(0, 1))
+    ch = np.tile(ch, (h // 2, w // 2))
+    want = np.zeros((20, 20, 3))
+    for a in range(6):
+        for b in range(6):
+            z = np.zeros((h, w), np.float32)
+            z[a::6, b::6] = 1.0
+            t = cv2.remap(demosaic_bilinear(z, ch), mx, my, cv2.INTER_LINEAR)
+            want += np.asarray(t, np.float64) ** 2
+    got = bayer_sample_gain(mx, my, tile, (ox, oy))
+    np.testing.assert_allclose(got, want, rtol=1e-5)  # float32 arithmetic
+    assert bayer_sample_gain(mx, my, np.array([[0, 1], [2, 1]]), (0, 0)) is None  # not a Bayer mosaic
 
 
 def test_merged_variance_follows_the_merge():

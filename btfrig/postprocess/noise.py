@@ -38,8 +38,8 @@ import numpy as np
 
 from btfrig.postprocess.planes import from_planes, to_planes
 
-__all__ = ["SensorNoise", "sensor_noise", "merged_variance", "spatial_gain", "reflectance_sigma",
-           "reflectance_and_sigma"]
+__all__ = ["SensorNoise", "sensor_noise", "merged_variance", "spatial_gain", "bayer_sample_gain",
+           "reflectance_sigma", "reflectance_and_sigma"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,8 @@ def merged_variance(rad, exposures, *, noise: SensorNoise, full_scale: float, no
     dark_subtracted : bool
         A dark frame (one frame's read noise) was subtracted from every exposure.
     """
+    import cv2
+
     rad = np.asarray(rad, np.float32)
     # var_x of one exposure is a r + c (a = k s, c its constant), so the merged variance is
     # (r A + C) / D^2 with A, C, D the sums of a, c, s over the exposures that serve the photosite's
@@ -102,26 +104,43 @@ def merged_variance(rad, exposures, *, noise: SensorNoise, full_scale: float, no
     planes = to_planes(rad)
     np.clip(planes, 0.0, None, out=planes)
     peak = planes.max(axis=0) if len(planes) != 3 else np.maximum(np.maximum(planes[0], planes[1]), planes[2])
-    A = np.zeros(peak.shape, np.float32)
-    C = np.zeros(peak.shape, np.float32)
-    D = np.zeros(peak.shape, np.float32)
-    lit = np.empty(peak.shape, np.float32)
-    last = None
-    for t, g in sorted(exposures, key=lambda e: float(e[0]) * float(e[1])):
+    # which exposures serve each photosite, one bit each (eight exposures to a uint8 code); the sums A,
+    # C and D of a code's exposures are then table lookups (cv2.LUT) instead of masked sums
+    exps = sorted(exposures, key=lambda e: float(e[0]) * float(e[1]))
+    if not exps:
+        raise ValueError("merged_variance: no exposure")
+    terms = []
+    for t, g in exps:
         s = float(t) * float(g)
         k = float(g) * noise.dn_per_e  # DN per electron at this gain
         const = k * k * (noise.read_noise_e ** 2 * (2.0 if dark_subtracted else 1.0)
                          + noise.dark_current_e_per_s * float(t)) + 1.0 / 12.0  # DN^2 of x = R s
-        np.multiply(peak, np.float32(s), out=lit)
-        used = (lit >= noise_floor * full_scale) & (lit < 0.98 * full_scale)
-        A[used] += np.float32(k * s)
-        C[used] += np.float32(const)
-        D[used] += np.float32(s)
-        last = (k * s, const, s)
-    assert last is not None, "merged_variance: no exposure"
+        terms.append((np.float32(k * s), np.float32(const), np.float32(s)))
+    lit = np.empty(peak.shape, np.float32)
+    used = np.empty(peak.shape, bool)
+    below = np.empty(peak.shape, bool)
+    code = np.empty(peak.shape, np.uint8)
+    sums = None
+    for g0 in range(0, len(exps), 8):
+        group = range(g0, min(g0 + 8, len(exps)))
+        code.fill(0)
+        for bit, i in enumerate(group):
+            np.multiply(peak, terms[i][2], out=lit)
+            np.greater_equal(lit, np.float32(noise_floor * full_scale), out=used)
+            np.less(lit, np.float32(0.98 * full_scale), out=below)
+            used &= below
+            code |= used.view(np.uint8) << np.uint8(bit)
+        lut = np.zeros((3, 256), np.float32)
+        for c in range(1, 1 << len(group)):
+            for bit, i in enumerate(group):
+                if c >> bit & 1:
+                    lut[:, c] += terms[i]  # float32, in exposure order
+        part = [cv2.LUT(code.reshape(1, -1), lut[j].reshape(1, 256)).reshape(peak.shape) for j in range(3)]
+        sums = part if sums is None else [a + b for a, b in zip(sums, part)]
+    A, C, D = sums
     none = D <= 0  # the merge takes the longest exposure where none is above the floor
     if none.any():
-        A[none], C[none], D[none] = last
+        A[none], C[none], D[none] = terms[-1]
     D *= D
     inv = np.float32(1.0) / D
     A *= inv
@@ -163,6 +182,117 @@ def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: flo
         k = 2 * int(np.ceil(3.0 * smooth_texels)) + 1  # +-3 sigma (OpenCV's default reaches 4: 1.6x the cost)
         g = cv2.GaussianBlur(g, (k, k), float(smooth_texels), borderType=cv2.BORDER_REFLECT)
     return g
+
+
+#: Texels per block of :func:`bayer_sample_gain`: its dozen scratch rows stay in the cache.
+GAIN_CHUNK_TEXELS = 65536
+
+
+def bayer_sample_gain(map_x, map_y, tile, origin=(0, 0)) -> np.ndarray | None:
+    """``G_c`` (R, R, 3) float32, exactly, of texels resampled by one bilinear sample of a bilinear demosaic.
+
+    Where :func:`btfrig.postprocess.registration.rectify` takes one sample per texel (the texel is at
+    most a pixel wide: the seed's 1024^2 normtexture from a 6 MP frame, the demo's 256^2 from the small
+    camera), the texel is ``sum_e beta_e D_c(q_e)`` over the four pixels ``q_e`` around the sample
+    position, with ``beta`` the bilinear weights and ``D_c`` the bilinear demosaic
+    (:func:`btfrig.postprocess.raw.demosaic_bilinear`, away from the frame edge), so its photosite
+    weights, and the sum of their squares, are known in closed form:
+
+    * red and blue: the colour's photosites are a separable lattice and its kernel is
+      ``[1/2, 1, 1/2]`` in each axis, so ``G = g(f_x, p_x) g(f_y, p_y)`` with ``f`` the fraction of the
+      sample position, ``p`` 0 where the pixel ``floor(position)`` is on the colour's column (row), and
+      ``g(f, 0) = (1 - f/2)^2 + (f/2)^2``, ``g(f, 1) = ((1 - f)/2)^2 + ((1 + f)/2)^2``;
+    * green: with ``a, b`` the weights of the two corners on green photosites and ``c, d`` those of the
+      two off them, ``G = (a + s)^2 + (b + s)^2 + (c^2 + d^2)/8`` with ``s = (c + d)/4`` (each off-green
+      corner is the mean of its four green neighbours, two of them corners).
+
+    No noise field, so no scatter and no smoothing: the squared white-noise response that
+    :func:`spatial_gain` smooths scatters by about 35 % a texel at 1024^2 from a 6 MP frame, and its
+    smoothing flattens a real beat of the same size (texels on a photosite are noisier than texels
+    between photosites; ``benchmarks/noise_gain.py``).
+
+    Parameters
+    ----------
+    map_x, map_y : ndarray (R, R) float32
+        The texel's sample position, pixels of the resampled image (``cv2.remap``'s maps).
+    tile : ndarray (2, 2) int
+        Colour (0 R, 1 G, 2 B) of frame photosites ``[y % 2, x % 2]`` (``BayerFrame.tile``).
+    origin : (x0, y0) int
+        Frame pixel of the resampled image's pixel (0, 0).
+
+    Returns
+    -------
+    ndarray (R, R, 3) float32, or None when ``tile`` is not a Bayer pattern (two greens on a diagonal,
+    red and blue on the other).
+    """
+    tile = np.asarray(tile)
+    where = {c: [(int(i), int(j)) for i, j in zip(*np.nonzero(tile == c))] for c in (0, 1, 2)}
+    if tile.shape != (2, 2) or len(where[0]) != 1 or len(where[2]) != 1 or len(where[1]) != 2 \
+            or (sum(where[0][0]) - sum(where[2][0])) % 2 or (sum(where[1][0]) - sum(where[1][1])) % 2:
+        return None
+    (ry, rx), (by, bx), (gy, gx) = where[0][0], where[2][0], where[1][0]
+    mx = np.asarray(map_x, np.float32)
+    my = np.asarray(map_y, np.float32)
+    shape = mx.shape
+    mx, my = mx.reshape(-1), my.reshape(-1)
+    n = mx.size
+    out = np.empty((3, n), np.float32)
+    m = max(min(GAIN_CHUNK_TEXELS, n), 1)
+    scratch = [np.empty(m, np.float32) for _ in range(10)]
+    ox, oy = int(origin[0]), int(origin[1])
+    for i in range(0, n, GAIN_CHUNK_TEXELS):
+        j = min(i + GAIN_CHUNK_TEXELS, n)
+        k = j - i
+        fx, fy, px, py, ga, gb, a, b, c, d = (s_[:k] for s_ in scratch)
+        for pos, shift, f, p in ((mx[i:j], ox, fx, px), (my[i:j], oy, fy, py)):
+            np.add(pos, np.float32(shift % 2), out=f)  # frame coordinate mod 2 (parity kept)
+            np.floor(f, out=p)
+            f -= p  # the fraction
+            p *= np.float32(0.5)  # the pixel's parity: p/2 - floor(p/2), times 2
+            np.subtract(p, np.floor(p), out=p)
+            p *= np.float32(2.0)
+        # red and blue: g(f, 0) = 1 - f + f^2/2 on the colour's column, + (f - 1/2) off it
+        for ch, (cy, cx) in ((0, (ry, rx)), (2, (by, bx))):
+            for f, p, off, g in ((fx, px, cx, ga), (fy, py, cy, gb)):
+                np.multiply(f, np.float32(0.5), out=g)
+                g -= np.float32(1.0)
+                g *= f
+                g += np.float32(1.0)  # 1 - f + f^2/2
+                if off:  # the colour's column is odd: off it where p == 0
+                    np.subtract(np.float32(1.0), p, out=a)
+                    a *= f - np.float32(0.5)
+                else:
+                    np.multiply(p, f - np.float32(0.5), out=a)
+                g += a
+            np.multiply(ga, gb, out=out[ch, i:j])
+        # green: mirror x where the pixel is off green, so that corners (0, 0) and (1, 1) are on green
+        np.add(px, py, out=a)
+        if (gx + gy) % 2:
+            a += np.float32(1.0)
+        np.subtract(a, np.floor(a * np.float32(0.5)) * np.float32(2.0), out=a)  # 1 off green
+        np.multiply(fx, np.float32(-2.0), out=b)
+        b += np.float32(1.0)
+        b *= a
+        fx += b  # fx, or 1 - fx off green
+        np.subtract(np.float32(1.0), fx, out=ga)  # 1 - fx
+        np.subtract(np.float32(1.0), fy, out=gb)  # 1 - fy
+        np.multiply(ga, gb, out=a)  # on green (0, 0)
+        np.multiply(fx, fy, out=b)  # on green (1, 1)
+        np.multiply(fx, gb, out=c)  # off (1, 0)
+        np.multiply(ga, fy, out=d)  # off (0, 1)
+        np.add(c, d, out=px)
+        px *= np.float32(0.25)  # s
+        a += px
+        b += px
+        np.multiply(a, a, out=py)
+        np.multiply(b, b, out=a)
+        py += a
+        c *= c
+        d *= d
+        c += d
+        c *= np.float32(0.125)
+        np.add(py, c, out=out[1, i:j])
+    return from_planes(out, shape + (3,))
 
 
 def reflectance_sigma(texture_rad, variance, E, colour=None) -> np.ndarray:

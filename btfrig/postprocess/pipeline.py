@@ -88,7 +88,9 @@ def process_sample_shot(shot: dict, cal, *, resolution: int, layout=None, noise_
         if sig is not None:
             if width > 0:  # the blend mixes two texels: their variances add (squared weights overestimated)
                 sig = np.sqrt(np.clip(edge_blend(sig * sig, None, width=width)[0], 0, None))
-            sig = np.nan_to_num(np.asarray(sig, np.float32), copy=False)  # a fresh array: set in place
+            sig = np.asarray(sig, np.float32)  # a fresh array: set in place
+            if not np.isfinite(sig).all():  # rare: the full scan only then
+                np.nan_to_num(sig, copy=False)
             sig[~valid] = 0.0
             noise_out["noise"] = sig
         m.info["timing_s"]["calibrate"] = round(time.perf_counter() - t0, 4)

@@ -210,6 +210,13 @@ class TexelMaps:
     def put(self, reg, key, maps):
         self._reg, self._key, self._maps = reg, key, maps
 
+    def single_sample(self, reg):
+        """``(map_x, map_y)`` (R, R) float32 of the kept maps when they are ``reg``'s and took one sample per
+        texel (pixels of the resampled image), else None."""
+        if self._reg is not reg or self._maps is None or len(self._maps) != 1:
+            return None
+        return self._maps[0][0], self._maps[0][1]
+
 
 def rectify(image, reg: Registration, *, resolution: int, layout: HolderLayout = DEFAULT_HOLDER,
             invalid=None, max_samples: int = 8, region=None, edge_margin_px: float = 2.0, origin=(0, 0),

@@ -177,24 +177,35 @@ def measure_shot(frames, *, resolution: int, settings: dict, darks: dict | None 
     if noise is not None:
         from btfrig.postprocess.raw import demosaic_bilinear, read_bayer as _rb
 
-        channels = _rb(sorted(frames, key=lambda r: r.get("bracket_index", 0))[0]["path"]).channels(
-            0, 0, rad.shape[0], rad.shape[1])
+        bayer = _rb(sorted(frames, key=lambda r: r.get("bracket_index", 0))[0]["path"])
         var = _texture_variance(tex, frames, noise=noise, full_scale=full, settings=settings, dark=bool(darks),
-                                demosaic=lambda z: demosaic_bilinear(z, channels), shape=rad.shape[:2],
+                                demosaic=lambda z: demosaic_bilinear(z, bayer.channels(0, 0, *z.shape)),
+                                shape=rad.shape[:2], maps=maps, reg=reg, tile=bayer.tile,
                                 resample=lambda rgb: rectify(rgb, reg, resolution=resolution, layout=layout,
                                                              max_samples=settings["max_samples"], maps=maps)[0])
         info["timing_s"]["noise"] = round(time.perf_counter() - t4, 4)
     return Measured(tex, valid, view_dir, light_dir, info, reg, var)
 
 
-def _texture_variance(tex, frames, *, noise, full_scale, settings, dark, demosaic, resample, shape):
-    """Variance of a radiance texture, (DN/s)^2 (:mod:`btfrig.postprocess.noise`)."""
-    from btfrig.postprocess.noise import merged_variance, spatial_gain
+def _texture_variance(tex, frames, *, noise, full_scale, settings, dark, demosaic, resample, shape, maps, reg,
+                      tile, origin=(0, 0)):
+    """Variance of a radiance texture, (DN/s)^2 (:mod:`btfrig.postprocess.noise`).
+
+    The spatial gain is exact where the resampling took one sample per texel and the frame is a Bayer
+    mosaic (:func:`~btfrig.postprocess.noise.bayer_sample_gain`), else measured with a white-noise field
+    (:func:`~btfrig.postprocess.noise.spatial_gain`).
+    """
+    from btfrig.postprocess.noise import bayer_sample_gain, merged_variance, spatial_gain
 
     exposures = [(float(fr.get("exposure_s") or 1.0), float(fr.get("gain") or 1.0)) for fr in frames]
     v = merged_variance(tex, exposures, noise=noise, full_scale=full_scale, noise_floor=settings["noise_floor"],
                         dark_subtracted=dark)
-    return v * spatial_gain(demosaic, resample, shape)
+    single = maps.single_sample(reg)
+    gain = bayer_sample_gain(*single, tile, origin) if single is not None else None
+    if gain is None:
+        gain = spatial_gain(demosaic, resample, shape)
+    v *= gain
+    return v
 
 
 def _measure_region(frames, *, resolution, settings, darks, camera, layout, check_pose, registration,
@@ -275,7 +286,8 @@ def _region_steps(bracket, window, reg, *, resolution, layout, settings, origin,
         return rectify(rgb, reg, resolution=resolution, layout=layout, max_samples=settings["max_samples"],
                        origin=origin, frame_size=bracket.size, maps=maps)[0]
 
-    return {"demosaic": demosaic, "resample": resample, "shape": (hy1 - hy0, hx1 - hx0)}
+    return {"demosaic": demosaic, "resample": resample, "shape": (hy1 - hy0, hx1 - hx0), "maps": maps, "reg": reg,
+            "tile": bayer.tile, "origin": origin}
 
 
 def bracket_markers(bracket, *, layout=DEFAULT_HOLDER) -> dict:

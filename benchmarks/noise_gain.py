@@ -5,19 +5,19 @@ photosite weights of the texel through the shot's bilinear demosaic and resampli
 
 * ``bayer_sample_gain``, the closed form, where the resampling takes one sample per texel;
 * ``spatial_gain``, a unit white-noise photosite field pushed through the same two steps, squared and
-  smoothed over 3 texels (the general estimator, and the only one before the closed form).
+  smoothed over 8 texels (the general estimator; before the closed form it served every shot, smoothed over 3).
 
 Table 1 holds each against the exact ``G_c`` (each photosite's weight measured by unit photosites on a
-lattice sparser than a texel's reach, ``P x P`` passes) for three geometries: the seed's 1024^2 from a
-6 MP frame and the demo's 256^2 from the small camera (one sample per texel), and 256^2 from 6 MP (many
-samples: the white-noise field serves). Relative error of ``G`` per texel (RMS, 99th percentile, mean),
+lattice sparser than a texel's reach, ``P x P`` passes) for five geometries: the seed's 1024^2 from a
+6 MP frame and the demo's 256^2 from the small camera (one sample per texel), and 512^2 and 256^2 from
+6 MP and 128^2 from the small camera (several samples: the white-noise field serves). Relative error of ``G`` per texel (RMS, 99th percentile, mean),
 the exact ``G``'s own texel-to-texel spread (the beat of the sample position against the photosites,
 which the smoothing flattens), and each estimator's CPU time at one thread (the
 closed form's from the resampling maps that the shot's texture leaves; the white noise's with its own
 demosaic and resampling).
 
 Table 2 checks the whole chain on repeated shots (``btfrig.sim.sensor.expose``, the simulator's noise law,
-``--repeats`` seeds at one fixed pose, 256^2 from the small camera): the log ratio of the repeats'
+``--repeats`` seeds at one fixed pose, 256^2 and 128^2 from the small camera): the log ratio of the repeats'
 variance to the predicted variance per texel, whose spread is the repeats' own chi-square scatter alone
 (``sqrt(trigamma(k/2))``) when the prediction is right texel by texel.
 
@@ -112,8 +112,10 @@ class Geometry:
         single = self.maps.single_sample(self.reg)
         return None if single is None else bayer_sample_gain(*single, TILE, self.origin)
 
-    def white_noise(self, smooth_texels=3.0):
-        return spatial_gain(self.demosaic, self.resample, self.shape, smooth_texels=smooth_texels)
+    def white_noise(self, smooth_texels=None):
+        """:func:`spatial_gain` of this geometry, smoothed over ``smooth_texels`` (None: its default)."""
+        kw = {} if smooth_texels is None else {"smooth_texels": smooth_texels}
+        return spatial_gain(self.demosaic, self.resample, self.shape, **kw)
 
 
 def gain_table(cases):
@@ -134,7 +136,9 @@ def gain_table(cases):
         if cf is not None:
             rows.append(("closed form (one sample)", cf, s))
         s, wn = _cpu(g.white_noise)
-        rows.append(("white noise, smoothed 3", wn, s))
+        rows.append(("white noise, smoothed 8", wn, s))
+        s, wn3 = _cpu(lambda: g.white_noise(3.0))
+        rows.append(("white noise, smoothed 3", wn3, s))
         s, wn0 = _cpu(lambda: g.white_noise(0.0))
         rows.append(("white noise, unsmoothed", wn0, s))
         for k, (est, val, s) in enumerate(rows):
@@ -144,7 +148,7 @@ def gain_table(cases):
                   f"{r.mean():>+9.4f} {s:>7.4f}")
 
 
-def repeated_table(repeats, tmp):
+def repeated_table(repeats, tmp, res=256):
     """The whole chain on ``repeats`` seeded shots of one pose: predicted against the repeats' variance."""
     from scipy.special import polygamma
 
@@ -158,7 +162,7 @@ def repeated_table(repeats, tmp):
     sensor = {"black_level": cam.black_level, "white_level": cam.white_level, "bits": 14, "full_well_e": full_well,
               "read_noise_e": read_e, "electrons_per_unit": 1.0}
     noise = SensorNoise((cam.white_level - cam.black_level) / full_well, read_e)
-    theta, phi, light, level, res = 30.0, 0.3, (0.5, 0.0, 0.6), 0.15, 256
+    theta, phi, light, level = 30.0, 0.3, (0.5, 0.0, 0.6), 0.15
     R, t = look_at_pose(dir_from_angles(np.deg2rad(theta), phi), cam.distance)
     mean_dn = render_cfa(cam, R, t, target="sample", light_dir=light, exposure=1.0, noise=False,
                          supersample=2).astype(np.float64) - cam.black_level
@@ -196,7 +200,9 @@ def repeated_table(repeats, tmp):
           f"sd {want_sd:.4f}")
     print(f"{'prediction':<44} {'mean R':>8} {'mean G':>8} {'mean B':>8} {'sd R':>7} {'sd G':>7} {'sd B':>7} "
           f"{'sd / chi2':>9}")
-    for name, pv in (("btfrig postprocess (the pipeline's variance)", pred), ("white-noise gain, smoothed 3", v * wn)):
+    wn3 = g.white_noise(3.0)[2:-2, 2:-2][ok]
+    for name, pv in (("btfrig postprocess (the pipeline's variance)", pred), ("white-noise gain, smoothed 8", v * wn),
+                     ("white-noise gain, smoothed 3", v * wn3)):
         lr = np.log(emp / pv)
         mu, sd = lr.mean(axis=0), lr.std(axis=0)
         print(f"{name:<44} {mu[0]:>+8.4f} {mu[1]:>+8.4f} {mu[2]:>+8.4f} {sd[0]:>7.4f} {sd[1]:>7.4f} {sd[2]:>7.4f} "
@@ -215,9 +221,12 @@ def main():
     small = SynthCamera().scaled(0.2)
     gain_table([("6 MP 3032x2008, 45 deg, 1024^2", six, 45.0, 1024),
                 (f"small {small.width}x{small.height}, 30 deg, 256^2", small, 30.0, 256),
-                ("6 MP 3032x2008, 45 deg, 256^2", six, 45.0, 256)])
+                ("6 MP 3032x2008, 45 deg, 512^2", six, 45.0, 512),
+                ("6 MP 3032x2008, 45 deg, 256^2", six, 45.0, 256),
+                (f"small {small.width}x{small.height}, 30 deg, 128^2", small, 30.0, 128)])
     with tempfile.TemporaryDirectory() as d:
-        repeated_table(args.repeats, Path(d))
+        repeated_table(args.repeats, Path(d), 256)  # one sample per texel: the closed form
+        repeated_table(args.repeats, Path(d), 128)  # several: the white-noise field
 
 
 if __name__ == "__main__":

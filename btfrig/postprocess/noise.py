@@ -18,9 +18,11 @@ the sum of the squared weights of the photosites in the texel (the *spatial gain
   divides the sum of those by ``(sum s_i)^2``. The exposures used are those whose signal is above
   the merge's noise floor and below 98 % of the range (the merge's per-photosite test, judged on the
   texel's mean; where none is, the longest exposure, as the merge does).
-* ``G_c`` (:func:`spatial_gain`): a unit-variance white-noise image of photosites pushed through the
-  same demosaic and the same resampling as the shot, squared, and smoothed over ``smooth_texels``
-  (its expectation is exactly ``G_c``; the smoothing averages its chi-square scatter).
+* ``G_c``: in closed form where the resampling takes one sample per texel (:func:`bayer_sample_gain`:
+  exact), else (:func:`spatial_gain`) a unit-variance white-noise image of photosites pushed through the
+  same demosaic and the same resampling as the shot, squared, and smoothed over ``smooth_texels`` (its
+  expectation is exactly ``G_c``; the smoothing averages its chi-square scatter, and also the texel-to-texel
+  beat of the samples against the photosites, which it cannot follow).
 * the white division scales by ``1 / E_c``; the colour correction (a matrix over expanded terms) is
   linearized at the texel (:func:`reflectance_and_sigma`: one finite difference per channel, of one sigma).
 
@@ -162,12 +164,15 @@ def _noise_tile(seed: int) -> np.ndarray:
     return tile
 
 
-def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: float = 3.0) -> np.ndarray:
+def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: float = 8.0) -> np.ndarray:
     """``G_c`` (R, R, 3) float32: the sum of the squared photosite weights of each texel.
 
     ``demosaic(cfa (H, W) float32) -> (h, w, 3)`` and ``resample(rgb) -> (R, R, 3)`` are the shot's own
     (linear) steps; ``shape`` is the photosite box the demosaic reads. The expectation of the squared
-    response to unit white noise is ``G_c``; a Gaussian of ``smooth_texels`` averages its scatter.
+    response to unit white noise is ``G_c``; a Gaussian of ``smooth_texels`` averages its scatter. At several
+    samples per texel, 8 texels left 6-24 % RMS error per texel against the exact ``G_c`` where 3 left 15-34 %
+    (``benchmarks/noise_gain.py``): the exact gain's own texel-to-texel spread there (4-20 %) is a beat
+    that no smoothing follows, and the scatter falls with the smoothing's area.
     The noise is one :data:`NOISE_TILE` square field per ``seed``, repeated: far wider than any texel's
     photosites, so each texel still sees white noise, and the same box always gets the same field.
     """

@@ -325,3 +325,38 @@ def test_the_measured_light_direction_against_the_simulated_rigs_truth(tmp_path,
             assert err["lamp"] < 0.03 and err["lamp"] < err["view"] / 2 and err["lamp"] < nominal / 3, (err, nominal)
         else:
             assert err["lamp"] <= err["view"] + 0.01, (err, nominal)
+
+
+def test_a_linearly_converging_final_stage_is_extrapolated_to_its_limit():
+    """Two plain steps that point the same way and shrink by a steady ratio (what the Huber weights do at 6 MP):
+    the second is taken to the limit of their geometric series, which lands on the fixed point; the step after
+    it is plain again, and a step that turns is never extrapolated."""
+    import cv2
+
+    from btfrig.postprocess.posefit import _extrapolated
+    from btfrig.testing.synthetic import SynthCamera, look_at_pose
+
+    cam = SynthCamera()
+    K, dist = cam.K, np.zeros(5)
+    R, t = look_at_pose(dir_from_angles(np.deg2rad(85.0), 0.4), cam.distance)
+    x_star = np.r_[cv2.Rodrigues(R)[0].ravel(), t]
+    offset = np.array([2e-4, -1e-4, 3e-4, 1e-5, -2e-5, 1e-5])  # rad, m: a few pixels at the opening's corners
+    rho = 0.8
+    x = x_star + offset
+    step0 = -(1 - rho) * (x - x_star)
+    s, acc, m0 = _extrapolated(step0, None, False, x[:3], x[3:], K, dist, L)
+    assert not acc and np.array_equal(s, step0)
+    x = x + s
+    step1 = -(1 - rho) * (x - x_star)
+    s, acc, m1 = _extrapolated(step1, m0, False, x[:3], x[3:], K, dist, L)
+    assert acc
+    np.testing.assert_allclose(s, step1 / (1 - rho), rtol=1e-3)
+    x = x + s
+    assert np.max(np.abs(x - x_star) / np.abs(offset)) < 1e-3  # on the fixed point
+    s, acc, _ = _extrapolated(step1, m1, True, x[:3], x[3:], K, dist, L)  # right after an extrapolated step
+    assert not acc and np.array_equal(s, step1)
+    turned = step1 * np.array([1, -1, 1, -1, 1, -1])
+    s, acc, _ = _extrapolated(turned, m1, False, x[:3], x[3:], K, dist, L)
+    assert not acc and np.array_equal(s, turned)
+    s, acc, _ = _extrapolated(step0 * 0.99, m0, False, x[:3], x[3:], K, dist, L)  # ratio 0.99: no steady shrink
+    assert not acc

@@ -54,6 +54,12 @@ FAST_MAX_ITER = 6
 #: fraction of its blur; the next stage, at half the blur, captures that easily, and the final unblurred stage
 #: alone decides the precision.
 STAGE_STOP_BLUR_FRACTION = 0.1
+#: ``fast`` fit, final stage: a step that points within this cosine of the previous one (the opening corners'
+#: image motions) ...
+ACCEL_COS = 0.9
+#: ... and is at most this fraction of it is taken to the limit of their geometric series, ``step / (1 - ratio)``
+#: (Aitken's extrapolation; at most every other step, so that each ratio is measured between plain steps).
+ACCEL_MAX_RATIO = 0.95
 
 
 @dataclass
@@ -389,8 +395,9 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         stages and once for the final one (the pose moves by a few pixels, the Jacobian by far less than
         its noise); a blurred stage ends early (:data:`STAGE_STOP_BLUR_FRACTION`); the Jacobian
         is projected off the per-window class intensities (variable projection, Kaufman's
-        approximation), which converges in fewer steps; and the fit stops when a step moves the
-        opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma. ``False``: the
+        approximation), which converges in fewer steps; at the final stage two steps that point the same way
+        are extrapolated to the limit of their geometric series (:func:`_extrapolated`); and the fit stops
+        when a step moves the opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma. ``False``: the
         previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps), kept for
         comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
 
@@ -456,6 +463,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         if stage == 0 or last:  # the blurred stages move the pose by a few px: one Jacobian serves them all
             flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
         observed: dict = {}  # per window, its luminance at this stage's blur
+        prev_motion, accelerated = None, False  # the final stage's last plain step (corner motions)
         for _ in range(max_iter if last else 4):
             it_total += 1
             R = cv2.Rodrigues(rvec)[0]
@@ -516,6 +524,9 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                 step = np.linalg.solve(JTJ / np.outer(d, d) + 1e-6 * np.eye(6), g / d) / d
             except np.linalg.LinAlgError:
                 raise ValueError("degenerate marker model fit") from None
+            if fast and last:
+                step, accelerated, prev_motion = _extrapolated(step, prev_motion, accelerated, rvec, tvec, K, dist,
+                                                               layout)
             rvec = rvec + step[:3]
             tvec = tvec + step[3:]
             # converged when the opening corners move less than CONVERGED_PX
@@ -535,6 +546,32 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
     R = cv2.Rodrigues(rvec)[0]
     sigma_px = _corner_sigma_px(rvec, tvec, JTJ, rms, K, dist, layout)
     return PoseFit(R, tvec, [w.mid for w in windows], n_used, rms, sigma_px, it_total, converged)
+
+
+def _extrapolated(step, prev_motion, accelerated, rvec, tvec, K, dist, layout):
+    """The final stage's step, extrapolated where the fit converges linearly: ``(step, accelerated, motion)``.
+
+    With the Huber weights each Gauss-Newton step at the unblurred stage is a steady fraction (about 0.8 at
+    6 MP and 85 deg) of the one before and points the same way: the weights' curvature, ``2 sigma / |r|`` at
+    the edge pixels that the model does not fit exactly, exceeds the Huber loss's own (0 there), so every
+    step falls short by the same factor. Where two plain steps agree in direction (cosine of the opening
+    corners' image motions above :data:`ACCEL_COS`) and shrink by ``ratio`` (below :data:`ACCEL_MAX_RATIO`),
+    the step is taken to the limit of that geometric series, ``step / (1 - ratio)``; the next step is plain
+    again, so that each ratio is measured between plain steps. A fit whose steps halve (the small camera) or
+    turn is left alone. Newton's step on the Huber loss (curvature 1 inside the threshold, 0 outside), the
+    direct cure, diverged at the 512x384 camera, where most of the marker edges' pixels lie outside it.
+    """
+    motion = (_opening_image_jac(rvec, tvec, K, dist, layout) @ step).ravel()
+    if prev_motion is None or accelerated:
+        return step, False, motion
+    n0, n1 = float(np.linalg.norm(prev_motion)), float(np.linalg.norm(motion))
+    if n0 <= 0 or n1 <= 0:
+        return step, False, motion
+    ratio, cos = n1 / n0, float(motion @ prev_motion) / (n0 * n1)
+    if cos > ACCEL_COS and ratio < ACCEL_MAX_RATIO:
+        log.debug("step extrapolated by %.2f (ratio %.3f, cosine %.3f)", 1.0 / (1.0 - ratio), ratio, cos)
+        return step / (1.0 - ratio), True, motion
+    return step, False, motion
 
 
 def _opening_image_jac(rvec, tvec, K, dist, layout):

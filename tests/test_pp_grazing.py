@@ -327,13 +327,13 @@ def test_the_measured_light_direction_against_the_simulated_rigs_truth(tmp_path,
             assert err["lamp"] <= err["view"] + 0.01, (err, nominal)
 
 
-def test_a_linearly_converging_final_stage_is_extrapolated_to_its_limit():
-    """Two plain steps that point the same way and shrink by a steady ratio (what the Huber weights do at 6 MP):
-    the second is taken to the limit of their geometric series, which lands on the fixed point; the step after
-    it is plain again, and a step that turns is never extrapolated."""
+def test_a_slow_steady_final_stage_is_lengthened():
+    """Two plain steps that point the same way and shrink by a steady 0.8 (what the Huber weights do at 6 MP):
+    the second is taken ACCEL_FACTOR times, which leaves half the error that a plain step leaves; the step
+    after it is plain again, and a step that turns, or shrinks fast (the small camera's), is left alone."""
     import cv2
 
-    from btfrig.postprocess.posefit import _extrapolated
+    from btfrig.postprocess.posefit import ACCEL_FACTOR, _extrapolated
     from btfrig.testing.synthetic import SynthCamera, look_at_pose
 
     cam = SynthCamera()
@@ -341,22 +341,29 @@ def test_a_linearly_converging_final_stage_is_extrapolated_to_its_limit():
     R, t = look_at_pose(dir_from_angles(np.deg2rad(85.0), 0.4), cam.distance)
     x_star = np.r_[cv2.Rodrigues(R)[0].ravel(), t]
     offset = np.array([2e-4, -1e-4, 3e-4, 1e-5, -2e-5, 1e-5])  # rad, m: a few pixels at the opening's corners
-    rho = 0.8
-    x = x_star + offset
-    step0 = -(1 - rho) * (x - x_star)
-    s, acc, m0 = _extrapolated(step0, None, False, x[:3], x[3:], K, dist, L)
-    assert not acc and np.array_equal(s, step0)
-    x = x + s
-    step1 = -(1 - rho) * (x - x_star)
+
+    def contraction(rho):
+        x = x_star + offset
+        step0 = -(1 - rho) * (x - x_star)
+        s, acc, m0 = _extrapolated(step0, None, False, x[:3], x[3:], K, dist, L)
+        assert not acc and np.array_equal(s, step0)
+        x = x + s
+        return x, -(1 - rho) * (x - x_star), m0
+
+    x, step1, m0 = contraction(0.8)
     s, acc, m1 = _extrapolated(step1, m0, False, x[:3], x[3:], K, dist, L)
     assert acc
-    np.testing.assert_allclose(s, step1 / (1 - rho), rtol=1e-3)
-    x = x + s
-    assert np.max(np.abs(x - x_star) / np.abs(offset)) < 1e-3  # on the fixed point
-    s, acc, _ = _extrapolated(step1, m1, True, x[:3], x[3:], K, dist, L)  # right after an extrapolated step
+    np.testing.assert_allclose(s, ACCEL_FACTOR * step1)
+    left = np.linalg.norm((x + s - x_star) / offset) / np.linalg.norm((x + step1 - x_star) / offset)
+    assert left == pytest.approx((1 - ACCEL_FACTOR * 0.2) / 0.8)  # half the error a plain step leaves
+    s, acc, _ = _extrapolated(step1, m1, True, x[:3], x[3:], K, dist, L)  # right after a lengthened step
     assert not acc and np.array_equal(s, step1)
     turned = step1 * np.array([1, -1, 1, -1, 1, -1])
-    s, acc, _ = _extrapolated(turned, m1, False, x[:3], x[3:], K, dist, L)
+    s, acc, _ = _extrapolated(turned, m0, False, x[:3], x[3:], K, dist, L)
     assert not acc and np.array_equal(s, turned)
-    s, acc, _ = _extrapolated(step0 * 0.99, m0, False, x[:3], x[3:], K, dist, L)  # ratio 0.99: no steady shrink
+    x, step1, m0 = contraction(0.5)  # steps that halve converge by themselves
+    s, acc, _ = _extrapolated(step1, m0, False, x[:3], x[3:], K, dist, L)
+    assert not acc and np.array_equal(s, step1)
+    x, step1, m0 = contraction(0.99)  # no steady shrink
+    s, acc, _ = _extrapolated(step1, m0, False, x[:3], x[3:], K, dist, L)
     assert not acc

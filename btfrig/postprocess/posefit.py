@@ -54,12 +54,15 @@ FAST_MAX_ITER = 6
 #: fraction of its blur; the next stage, at half the blur, captures that easily, and the final unblurred stage
 #: alone decides the precision.
 STAGE_STOP_BLUR_FRACTION = 0.1
-#: ``fast`` fit, final stage: a step that points within this cosine of the previous one (the opening corners'
-#: image motions) ...
-ACCEL_COS = 0.9
-#: ... and is at most this fraction of it is taken to the limit of their geometric series, ``step / (1 - ratio)``
-#: (Aitken's extrapolation; at most every other step, so that each ratio is measured between plain steps).
+#: ``fast`` fit, final stage: a step that points within this cosine of the previous plain one (the opening
+#: corners' image motions) ...
+ACCEL_COS = 0.98
+#: ... and is between these fractions of it (a slow, steady contraction; faster ones converge by themselves) ...
+ACCEL_MIN_RATIO = 0.7
 ACCEL_MAX_RATIO = 0.95
+#: ... is taken this many times (the geometric series' limit would be 3.3-20 times: the step's other modes,
+#: which decay faster, are multiplied too, so less is taken).
+ACCEL_FACTOR = 3.0
 
 
 @dataclass
@@ -395,8 +398,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         stages and once for the final one (the pose moves by a few pixels, the Jacobian by far less than
         its noise); a blurred stage ends early (:data:`STAGE_STOP_BLUR_FRACTION`); the Jacobian
         is projected off the per-window class intensities (variable projection, Kaufman's
-        approximation), which converges in fewer steps; at the final stage two steps that point the same way
-        are extrapolated to the limit of their geometric series (:func:`_extrapolated`); and the fit stops
+        approximation), which converges in fewer steps; at the final stage a step that shrinks slowly and
+        steadily and points the way of the last is lengthened (:func:`_extrapolated`); and the fit stops
         when a step moves the opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma. ``False``: the
         previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps), kept for
         comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
@@ -464,7 +467,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
             flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
         observed: dict = {}  # per window, its luminance at this stage's blur
         prev_motion, accelerated = None, False  # the final stage's last plain step (corner motions)
-        for _ in range(max_iter if last else 4):
+        pending, extrapolate = None, True  # a lengthened step not yet checked: (rvec, tvec, plain step, rms)
+        for i_step in range(max_iter if last else 4):
             it_total += 1
             R = cv2.Rodrigues(rvec)[0]
             Js, rs = [], []
@@ -518,15 +522,25 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
             JTJ = (J * wgt[:, None]).T @ J
             g = (J * wgt[:, None]).T @ r
             rms = float(np.sqrt(np.mean(r ** 2)))
+            if pending is not None:
+                rv0, tv0, plain, rms0 = pending
+                pending = None
+                if not rms <= rms0:  # the lengthened step made the fit worse: the plain step, and no more of them
+                    log.debug("lengthened step undone (rms %.5f after it, %.5f before)", rms, rms0)
+                    rvec, tvec, extrapolate = rv0 + plain[:3], tv0 + plain[3:], False
+                    continue
             # scale columns (radians vs metres) for the damping
             d = np.sqrt(np.maximum(np.diag(JTJ), 1e-30))
             try:
                 step = np.linalg.solve(JTJ / np.outer(d, d) + 1e-6 * np.eye(6), g / d) / d
             except np.linalg.LinAlgError:
                 raise ValueError("degenerate marker model fit") from None
-            if fast and last:
+            if fast and last and extrapolate and i_step < max_iter - 1:  # never the last step: it is checked
+                plain = step
                 step, accelerated, prev_motion = _extrapolated(step, prev_motion, accelerated, rvec, tvec, K, dist,
                                                                layout)
+                if accelerated:
+                    pending = (rvec.copy(), tvec.copy(), plain, rms)
             rvec = rvec + step[:3]
             tvec = tvec + step[3:]
             # converged when the opening corners move less than CONVERGED_PX
@@ -549,17 +563,19 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
 
 
 def _extrapolated(step, prev_motion, accelerated, rvec, tvec, K, dist, layout):
-    """The final stage's step, extrapolated where the fit converges linearly: ``(step, accelerated, motion)``.
+    """The final stage's step, lengthened where the fit converges slowly and steadily: ``(step, accelerated, motion)``.
 
-    With the Huber weights each Gauss-Newton step at the unblurred stage is a steady fraction (about 0.8 at
-    6 MP and 85 deg) of the one before and points the same way: the weights' curvature, ``2 sigma / |r|`` at
+    With the Huber weights each Gauss-Newton step at the unblurred stage at 6 MP is a steady fraction (about
+    0.8 at 85 deg) of the one before and points the same way: the weights' curvature, ``2 sigma / |r|`` at
     the edge pixels that the model does not fit exactly, exceeds the Huber loss's own (0 there), so every
-    step falls short by the same factor. Where two plain steps agree in direction (cosine of the opening
-    corners' image motions above :data:`ACCEL_COS`) and shrink by ``ratio`` (below :data:`ACCEL_MAX_RATIO`),
-    the step is taken to the limit of that geometric series, ``step / (1 - ratio)``; the next step is plain
-    again, so that each ratio is measured between plain steps. A fit whose steps halve (the small camera) or
-    turn is left alone. Newton's step on the Huber loss (curvature 1 inside the threshold, 0 outside), the
-    direct cure, diverged at the 512x384 camera, where most of the marker edges' pixels lie outside it.
+    step falls short by the same factor. Where a step agrees in direction with the previous plain one (cosine
+    of the opening corners' image motions above :data:`ACCEL_COS`) and is :data:`ACCEL_MIN_RATIO` to
+    :data:`ACCEL_MAX_RATIO` of it, it is taken :data:`ACCEL_FACTOR` times (toward the limit of that geometric
+    series, as Aitken's extrapolation would); the next step is plain again, so that each ratio is measured
+    between plain steps. :func:`refine_pose` undoes a lengthened step that raised the residual and then
+    stops lengthening. A fit whose steps halve (the small camera) or turn is left alone. Newton's step on
+    the Huber loss (curvature 1 inside the threshold, 0 outside), the direct cure, diverged at the 512x384
+    camera, where most of the marker edges' pixels lie outside it.
     """
     motion = (_opening_image_jac(rvec, tvec, K, dist, layout) @ step).ravel()
     if prev_motion is None or accelerated:
@@ -568,9 +584,9 @@ def _extrapolated(step, prev_motion, accelerated, rvec, tvec, K, dist, layout):
     if n0 <= 0 or n1 <= 0:
         return step, False, motion
     ratio, cos = n1 / n0, float(motion @ prev_motion) / (n0 * n1)
-    if cos > ACCEL_COS and ratio < ACCEL_MAX_RATIO:
-        log.debug("step extrapolated by %.2f (ratio %.3f, cosine %.3f)", 1.0 / (1.0 - ratio), ratio, cos)
-        return step / (1.0 - ratio), True, motion
+    if cos > ACCEL_COS and ACCEL_MIN_RATIO <= ratio < ACCEL_MAX_RATIO:
+        log.debug("step lengthened %.1f times (ratio %.3f, cosine %.3f)", ACCEL_FACTOR, ratio, cos)
+        return step * ACCEL_FACTOR, True, motion
     return step, False, motion
 
 

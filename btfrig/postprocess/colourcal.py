@@ -188,7 +188,6 @@ def _fast_eval(method, ccm, rgb, sigma=None, *, apply: bool = True):
     six = np.empty((6, m), np.float32)  # the expanded terms: R, G, B and the three roots
     terms, d, var, o = (np.empty((3, m), np.float32) for _ in range(4))
     xc, p = np.empty(m, np.float32), np.empty(m, np.float32)
-    lin = np.ascontiguousarray(ccm[:, :3])
     if rp2:
         roots = six[3:]
         steps = []  # per channel: the pairs that contain it, and the matrix columns of its changed terms
@@ -196,6 +195,7 @@ def _fast_eval(method, ccm, rgb, sigma=None, *, apply: bool = True):
             ks = [k for k, (a, b) in enumerate(_RP2_PAIRS) if c in (a, b)]
             steps.append((ks, np.ascontiguousarray(ccm[:, [c] + [3 + k for k in ks]])))
     else:
+        lin = np.ascontiguousarray(ccm[:, :3])
         lin2 = lin * lin
     for i in range(0, n, CHUNK_TEXELS):
         j = min(i + CHUNK_TEXELS, n)

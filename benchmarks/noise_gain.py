@@ -10,10 +10,10 @@ photosite weights of the texel through the shot's bilinear demosaic and resampli
 Table 1 holds each against the exact ``G_c`` (each photosite's weight measured by unit photosites on a
 lattice sparser than a texel's reach, ``P x P`` passes) for five geometries: the seed's 1024^2 from a
 6 MP frame and the demo's 256^2 from the small camera (one sample per texel), and 512^2 and 256^2 from
-6 MP and 128^2 from the small camera (several samples: the white-noise field serves). Relative error of ``G`` per texel (RMS, 99th percentile, mean),
-the exact ``G``'s own texel-to-texel spread (the beat of the sample position against the photosites,
-which the smoothing flattens), and each estimator's CPU time at one thread (the
-closed form's from the resampling maps that the shot's texture leaves; the white noise's with its own
+6 MP and 128^2 from the small camera (several samples: the white-noise field serves). Relative error of
+``G`` per texel (RMS, 99th percentile, mean), the exact ``G``'s own texel-to-texel spread (the beat of the
+sample position against the photosites, which the smoothing flattens), and each estimator's CPU time at
+one thread (the closed form's from the resampling maps that the shot's texture leaves; the white noise's with its own
 demosaic and resampling).
 
 Table 2 checks the whole chain on repeated shots (``btfrig.sim.sensor.expose``, the simulator's noise law,

@@ -170,9 +170,9 @@ def spatial_gain(demosaic, resample, shape, *, seed: int = 0, smooth_texels: flo
     ``demosaic(cfa (H, W) float32) -> (h, w, 3)`` and ``resample(rgb) -> (R, R, 3)`` are the shot's own
     (linear) steps; ``shape`` is the photosite box the demosaic reads. The expectation of the squared
     response to unit white noise is ``G_c``; a Gaussian of ``smooth_texels`` averages its scatter. At several
-    samples per texel, 8 texels left 6-24 % RMS error per texel against the exact ``G_c`` where 3 left 15-34 %
-    (``benchmarks/noise_gain.py``): the exact gain's own texel-to-texel spread there (4-20 %) is a beat
-    that no smoothing follows, and the scatter falls with the smoothing's area.
+    samples per texel, 8 texels left 6-21 % RMS error per texel against the exact ``G_c`` where 3 left
+    15-30 % (``benchmarks/noise_gain.py``, three geometries): the exact gain's own texel-to-texel spread
+    there (4-18 %) is a beat that no smoothing follows, and the scatter falls with the smoothing's area.
     The noise is one :data:`NOISE_TILE` square field per ``seed``, repeated: far wider than any texel's
     photosites, so each texel still sees white noise, and the same box always gets the same field.
     """
@@ -221,7 +221,7 @@ def bayer_sample_gain(map_x, map_y, tile, origin=(0, 0)) -> np.ndarray | None:
     map_x, map_y : ndarray (R, R) float32
         The texel's sample position, pixels of the resampled image (``cv2.remap``'s maps).
     tile : ndarray (2, 2) int
-        Colour (0 R, 1 G, 2 B) of frame photosites ``[y % 2, x % 2]`` (``BayerFrame.tile``).
+        Colour (0 R, 1 G, 2 B) of frame photosites ``[y % 2, x % 2]`` (:attr:`btfrig.postprocess.raw.BayerRaw.tile`).
     origin : (x0, y0) int
         Frame pixel of the resampled image's pixel (0, 0).
 

@@ -400,9 +400,9 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         is projected off the per-window class intensities (variable projection, Kaufman's
         approximation), which converges in fewer steps; at the final stage a step that shrinks slowly and
         steadily and points the way of the last is lengthened (:func:`_extrapolated`); and the fit stops
-        when a step moves the opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma. ``False``: the
-        previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps), kept for
-        comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
+        when a step moves the opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma.
+        ``False``: the previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps),
+        kept for comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
 
     Returns
     -------

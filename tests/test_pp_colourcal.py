@@ -144,3 +144,16 @@ def test_leave_patches_out_folds_on_a_large_chart():
     big_ref = np.concatenate([ref * (big_cam[i * 24:(i + 1) * 24] / cam).mean() for i in range(6)])
     cc = fit_colour_correction(big_cam, big_ref, methods=["cheung2004-3"], patch_names=[f"P{i}" for i in range(144)])
     assert cc.heldout_de00.shape == (144,) and MAX_FOLDS == 24 and cc.summary()["patch_names"][-1] == "P143"
+
+
+def test_the_root_terms_signed_square_root_with_and_without_negatives():
+    """``_spow_half`` takes the plain square root for a block with no negative value: the same values and signs
+    (``-0.0`` too) as ``sign(p) sqrt(|p|)``, and a block with a negative or a NaN takes the signed path."""
+    from btfrig.postprocess.colourcal import _spow_half
+
+    rng = np.random.default_rng(0)
+    for p in (rng.uniform(0, 2, 1000), rng.uniform(-1, 2, 1000), [0.0, -0.0, 4.0], [np.nan, 1.0, -4.0], []):
+        p = np.asarray(p, np.float32)
+        want = np.copysign(np.sqrt(np.abs(p)), p)
+        got = _spow_half(p, out=np.empty_like(p))
+        assert np.array_equal(want, got, equal_nan=True) and np.array_equal(np.signbit(want), np.signbit(got)), p

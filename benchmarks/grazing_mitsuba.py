@@ -8,7 +8,8 @@ no converged shading) renders the DNG at the true pose; postprocessing sees the 
 record with ``commanded`` and the rig config (:class:`btfrig.rig.kinematics.PosePrior`), as
 ``btfrig postprocess`` does. The error is that of the texel centres mapped back through the
 estimated pose (256 x 256 texels unless told). Grazing shots are also fitted from the prior by the
-previous fit (``refine_pose(fast=False)``) and the fast one, CPU seconds of each in the same process.
+previous fit (``refine_pose(fast=False)``) and the fast one, CPU seconds of each in the same process,
+both masking what the holder's rim hides or shadows (the prior's ``rim``), as the pipeline does.
 """
 
 from __future__ import annotations
@@ -138,7 +139,7 @@ def mitsuba_table(config_name, *, res, rings, thetas, n_shots, spp, tmp, compare
                     for fast, ek, ck in ((False, "ff", "cf"), (True, "fq", "cq")):
                         c0 = time.process_time()
                         fit = refine_pose(br.luminance, R0, t0_, camera, frame_size=br.size, prior_sigma_px=s0,
-                                          fast=fast)
+                                          fast=fast, rim=prior_of.rim, lamp=prior_of.lamp_in_camera(frames[0]))
                         a[ck].append(time.process_time() - c0)
                         a[ek].append(error_texels(pose_registration(fit.R, fit.t, camera, method="prior+markers",
                                                                     sigma_px=fit.sigma_px), R, t, camera, res))

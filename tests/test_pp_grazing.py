@@ -192,13 +192,51 @@ def mitsuba_85(tmp_path_factory):
 
 
 @pytest.mark.mitsuba
-def test_mitsuba_grazing_shot_registers_within_half_a_texel(mitsuba_85):
+def test_mitsuba_grazing_shot_behind_the_rim_is_flagged_or_within_half_a_texel(mitsuba_85):
+    """At 85 deg (azimuth 50) the rendered rim hides most of the near markers: the shot is flagged by its own
+    estimate or registered within half a texel, never registered silently wrong. Without the rim's mask the
+    fit lands where the rim's faces pull it: far off, with an estimate that does not say so."""
     cfg, frames, (R, t) = mitsuba_85
     camera = camera_from_config(cfg.data)
-    m = measure_shot(frames, resolution=RES, settings=DEFAULT_SETTINGS, camera=camera,
-                     pose_prior=PosePrior.from_config(cfg.data))
-    assert m.info["registration_method"] == "prior+markers"
-    assert _error_texels(m.registration, R, t, camera) <= 0.5
+    prior = PosePrior.from_config(cfg.data)
+    assert prior.rim == (0.002, 0.09)
+    try:
+        m = measure_shot(frames, resolution=RES, settings=DEFAULT_SETTINGS, camera=camera, pose_prior=prior)
+    except ShotFlag as exc:
+        assert "estimated error" in str(exc)
+    else:
+        assert m.info["registration_method"] == "prior+markers"
+        assert _error_texels(m.registration, R, t, camera) <= 0.5
+
+
+@pytest.mark.mitsuba
+def test_mitsuba_shot_at_80_deg_registers_past_the_rim(tmp_path):
+    """80 deg, azimuth 50: the rim hides the near markers' outer strips; masked, the fit registers within half a
+    texel, and without the mask it is worse."""
+    pytest.importorskip("mitsuba")
+    from btfrig.postprocess.posefit import refine_pose
+    from btfrig.postprocess.raw import read_bayer
+    from btfrig.postprocess.region import Bracket, Exposure
+    from btfrig.postprocess.registration import pose_registration
+    from btfrig.postprocess.shots import _prior_sigma_px
+
+    cfg = _config(renderer="mitsuba", spp=2)
+    frames, (R, t) = _shot(tmp_path, cfg, 80)
+    camera = camera_from_config(cfg.data)
+    prior = PosePrior.from_config(cfg.data)
+    m = measure_shot(frames, resolution=RES, settings=DEFAULT_SETTINGS, camera=camera, pose_prior=prior)
+    masked = _error_texels(m.registration, R, t, camera)
+    assert m.info["registration_method"] == "prior+markers" and masked <= 0.5
+    br = Bracket([Exposure(read_bayer(frames[0]["path"]), 1.0)], noise_floor=DEFAULT_SETTINGS["noise_floor"])
+    R0, t0 = prior(frames[0])
+    s0 = max(_prior_sigma_px(R0, t0, camera, DEFAULT_SETTINGS, L), 1.0)
+    err = {}
+    for rim in (prior.rim, None):
+        fit = refine_pose(br.luminance, R0, t0, camera, frame_size=br.size, prior_sigma_px=s0, rim=rim,
+                          lamp=prior.lamp_in_camera(frames[0]))
+        err[rim] = _error_texels(pose_registration(fit.R, fit.t, camera, method="prior+markers",
+                                                   sigma_px=fit.sigma_px), R, t, camera)
+    assert err[prior.rim] <= 0.5 and err[None] > 1.5 * err[prior.rim], err
 
 
 @pytest.mark.mitsuba
@@ -367,3 +405,34 @@ def test_a_slow_steady_final_stage_is_lengthened():
     x, step1, m0 = contraction(0.99)  # no steady shrink
     s, acc, _ = _extrapolated(step1, m0, False, x[:3], x[3:], K, dist, L)
     assert not acc
+
+
+@pytest.mark.parametrize("theta_deg, phi_deg", [(85, 0), (85, 30), (80, 200), (75, 135), (60, 290)])
+def test_the_rim_hides_what_the_planner_says_it_hides(theta_deg, phi_deg):
+    """``posefit.rim_hidden`` for a far eye against the rig's own ``hidden_fraction`` on the same lattice of
+    the plate inside the rim (two implementations of one wall: the planner's directional one, the fit's
+    perspective one)."""
+    from btfrig.postprocess.posefit import rim_hidden
+    from btfrig.rig.kinematics import hidden_fraction
+
+    d = dir_from_angles(np.deg2rad(theta_deg), np.deg2rad(phi_deg))
+    h, s, half, grid = 0.002, 0.09, 0.0895, 48
+    c = (np.arange(grid) + 0.5) / grid * 2 * half - half
+    px, py = np.meshgrid(c, c)
+    hidden = rim_hidden(px, py, 1e5 * np.asarray(d), height=h, half_size=s)
+    want = hidden_fraction(d, rim_height=h, rim_half_size=s, opening_half_size=half, grid=grid)
+    assert abs(hidden.mean() - want) <= 1.0 / grid ** 2 + 1e-12, (hidden.mean(), want)
+    assert want > 0  # every case hides something
+
+
+def test_the_rim_stands_between_a_point_beyond_it_and_the_eye():
+    """Beyond the plate the ray meets the rim's inner, top or outer face first when the wall's band lies
+    within the ray's climb to the rim's height; points on the far side of the eye, or too far out, see past it."""
+    from btfrig.postprocess.posefit import rim_hidden
+
+    eye = np.array([-10.0, 0.0, 10.0 * np.tan(np.deg2rad(5.0))])  # 85 deg from the -x side: a climb of 22.9 mm
+    x = np.array([-0.08, 0.0, 0.08, 0.0952, 0.11, 0.13, -0.10, np.nan])
+    got = rim_hidden(x, np.zeros_like(x), eye, height=0.002, half_size=0.09, thickness=0.005)
+    # inside 22.9 mm of the near wall | mid plate | far plate | beyond: over the far wall's band within the
+    # climb, 15 mm on, 35 mm on (past it) | beyond the near wall, heading away | NaN
+    assert got.tolist() == [True, False, False, True, True, False, False, False]

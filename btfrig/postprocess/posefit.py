@@ -15,7 +15,11 @@ image of the marker windows matches the observed linear luminance:
 * update: Gauss-Newton on the residual with the flow Jacobian (model gradient times the
   image motion of the pixel's plane point, ``cv2.projectPoints``), coarse to fine over a
   Gaussian blur schedule so that a prior a few pixels off converges; robust (Huber) weights
-  let a hidden or shadowed strip of a marker count less.
+  let a hidden or shadowed strip of a marker count less;
+* occlusion: given the holder's rim (a wall standing around the plate), pixels whose plane points
+  the rim hides from the camera or shadows from the lamp (:func:`rim_hidden`, at each blur stage's
+  starting pose, widened by the pixel footprint and the blur) are left out, as the pixels that
+  reach the sample opening are.
 
 The fit's precision comes from all the marker edges at once (hundreds of pixels), not from
 corners, so it stays sub-texel where the corners are unmeasurable. Its uncertainty is the
@@ -35,7 +39,7 @@ from btfrig.holder import DEFAULT_HOLDER, HolderLayout, marker_image
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PoseFit", "refine_pose", "albedo_class", "N_CLASSES"]
+__all__ = ["PoseFit", "refine_pose", "albedo_class", "rim_hidden", "N_CLASSES"]
 
 #: Albedo classes of the model: plate grey, white, black, outside the plate.
 N_CLASSES = 4
@@ -132,6 +136,48 @@ def albedo_class(x, y, *, layout: HolderLayout = DEFAULT_HOLDER, ids=None) -> np
         row = np.clip(((hs - dy[inside]) / layout.marker_size * m).astype(int), 0, m - 1)
         out[inside] = np.where(bits[i][row, col], 1, 2)
     return out
+
+
+#: Thickness (m) of the rim's wall where the config does not state it (the simulated rim's).
+RIM_THICKNESS_M = 0.005
+
+
+def rim_hidden(px, py, eye, *, height: float, half_size: float, thickness: float = RIM_THICKNESS_M) -> np.ndarray:
+    """Whether the rim stands between the plane points ``(px, py, 0)`` (sample frame, m) and ``eye``.
+
+    The rim is a square wall of ``height`` (m) whose inner face is at ``+-half_size`` (m), ``thickness``
+    thick, as :func:`btfrig.rig.kinematics.hidden_fraction` plans with it; ``eye`` (3,) is the camera's
+    centre or the lamp's in the sample frame. The segment from a point to the eye climbs ``height`` over
+    a horizontal run ``height * rho / eye_z`` (``rho`` its horizontal length); the rim is in the way when
+    that run passes over the wall's band (between the inner and the outer square): a plate point the wall
+    hides (or shadows), or, for a point beyond the plate, a ray that meets the wall's inner, top or outer
+    face before the plane (the pixel sees the rim, not what the model draws there). NaN: False.
+    """
+    px, py = np.asarray(px), np.asarray(py)
+    ex, ey, ez = (float(v) for v in np.asarray(eye, np.float64).ravel()[:3])
+    s, o, h = float(half_size), float(half_size) + float(thickness), float(height)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if ez <= 0:
+            return np.isfinite(px) & np.isfinite(py)  # an eye below the plate plane: nothing is seen
+        f = h / ez  # the run's end: P + f (E - P) horizontally
+        qx, qy = px + f * (ex - px), py + f * (ey - py)
+        in_inner = (np.abs(px) < s) & (np.abs(py) < s) & (np.abs(qx) < s) & (np.abs(qy) < s)
+        # Liang-Barsky: does the segment P-Q meet the outer square [-o, o]^2?
+        lo, hi = np.zeros_like(px), np.ones_like(px)
+        for p, q in ((px, qx), (py, qy)):
+            d = q - p
+            t1, t2 = (-o - p) / d, (o - p) / d  # +-inf where d == 0
+            lo = np.fmax(lo, np.where(d == 0, np.where(np.abs(p) <= o, -np.inf, np.inf), np.fmin(t1, t2)))
+            hi = np.fmin(hi, np.where(d == 0, np.where(np.abs(p) <= o, np.inf, -np.inf), np.fmax(t1, t2)))
+        return (lo <= hi) & ~in_inner & np.isfinite(px) & np.isfinite(py)
+
+
+def _rim_reach(eye, height: float) -> float:
+    """The farthest (m) from the rim's wall that it can hide a plate point from ``eye`` (sample frame)."""
+    ex, ey, ez = (float(v) for v in np.asarray(eye, np.float64).ravel()[:3])
+    if ez <= 0:
+        return np.inf
+    return float(height) * (np.hypot(ex, ey) + 0.2) / ez  # 0.2 m: more than any plate point's distance
 
 
 def _normalized(uv, K, dist) -> np.ndarray:
@@ -338,6 +384,28 @@ class _Window:
         # coverage's bins: pixel k's class c counts in bin N_CLASSES k + c
         self._bins = np.repeat(np.arange(h * w, dtype=np.intp) * N_CLASSES, self.n_off)
 
+    def rim_mask(self, R, t, layout, rim, eyes, grow: int):
+        """Pixels (h, w) bool whose centre's plane point the rim ``(height, half_size)`` hides from one of
+        ``eyes`` (sample frame), widened by ``grow`` pixels each way; None where the rim is too far to."""
+        near = [e for e in eyes if self.rim_gap(layout, rim) < _rim_reach(e, rim[0])]
+        if not near:
+            return None
+        cxy = _plane_hits(self.rays_centre, R, t)
+        hid = np.zeros(len(cxy), bool)
+        for e in near:
+            hid |= rim_hidden(cxy[:, 0], cxy[:, 1], e, height=rim[0], half_size=rim[1])
+        if not hid.any():
+            return None
+        import cv2
+
+        k = 2 * int(grow) + 1
+        return cv2.dilate(hid.reshape(self.shape).view(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+
+    def rim_gap(self, layout, rim) -> float:
+        """Distance (m) from this window's plane square (marker, quiet zone, plate margin) to the rim's wall."""
+        hz = layout.marker_size / 2 + layout.marker_margin + WINDOW_PLATE_M
+        return float(rim[1]) - float(np.max(np.abs(layout.marker_centres[self.mid]))) - hz
+
     def coverage(self, R, t, layout):
         """Class coverage (h, w, N_CLASSES) float32, the pixel centres' plane points (h*w, 2), and
         the pixels whose footprint reaches the opening (h, w) bool."""
@@ -349,6 +417,17 @@ class _Window:
         centre_xy = _plane_hits(self.rays_centre, R, t)
         touches = inner.reshape(-1, n_off).any(axis=1)
         return cov.reshape(h, w, N_CLASSES), centre_xy, touches.reshape(h, w)
+
+
+def _eyes(R, t, lamp) -> list:
+    """The camera's centre and (given) the lamp's in the sample frame at pose ``(R, t)``."""
+    t = np.asarray(t, np.float64).reshape(3)
+    eyes = [-R.T @ t]
+    if lamp is not None:
+        lp = np.asarray(lamp, np.float64).ravel()
+        lp = lp[:3] / lp[3] if len(lp) == 4 else lp[:3]
+        eyes.append(R.T @ (lp - t))
+    return eyes
 
 
 def _blur(img, sigma):
@@ -371,7 +450,7 @@ _BINOMIAL = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 16
 
 def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayout = DEFAULT_HOLDER,
                 prior_sigma_px: float = 3.0, ids=None, max_iter: int | None = None, binomial_observed: bool = True,
-                fast: bool = True) -> PoseFit:
+                fast: bool = True, rim: tuple[float, float] | None = None, lamp=None) -> PoseFit:
     """Refine a sample-to-camera pose so that the marker windows' model matches the image.
 
     Parameters
@@ -403,6 +482,14 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         when a step moves the opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma.
         ``False``: the previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps),
         kept for comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
+    rim : (height, half_size), optional
+        The holder's rim (m, :func:`rim_hidden`). At the first step of each blur stage, a window's pixels
+        whose centre's plane point the rim hides from the camera (and, with ``lamp``, shadows from it) are
+        found, widened by 2 px plus twice the stage's blur (the footprint, the binomial, the blur: the
+        model does not draw the rim) and left out for the stage; a mask that moved at every step would
+        keep the fit from converging.
+    lamp : array_like (3,) or (4,), optional
+        The lamp's centre in the camera frame (m; homogeneous allowed), for the rim's shadow.
 
     Returns
     -------
@@ -471,6 +558,11 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         for i_step in range(max_iter if last else 4):
             it_total += 1
             R = cv2.Rodrigues(rvec)[0]
+            if rim is not None and i_step == 0:  # what the rim hides or shadows, fixed for the stage
+                eyes = _eyes(R, tvec, lamp)
+                # a pixel's footprint, the binomial's reach and the stage's blur: their model lacks the rim
+                rim_masks = {w.mid: w.rim_mask(R, tvec, layout, rim, eyes, 2 + int(np.ceil(2 * sigma)))
+                             for w in windows}
             Js, rs = [], []
             for w in windows:
                 cov, cxy, touches = w.coverage(R, tvec, layout)
@@ -479,6 +571,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                     observed[w.mid] = _gauss(w.lum, sigma)
                 obs = observed[w.mid]
                 use = ~touches & np.isfinite(cxy[:, 0]).reshape(w.shape)
+                if rim is not None and rim_masks[w.mid] is not None:
+                    use &= ~rim_masks[w.mid]
                 # fitted class intensities (variable projection): the lamp and gain per window
                 # the lamp's falloff across a window: a linear gradient of the lit classes' intensities
                 rel = np.nan_to_num(cxy - layout.marker_centres[w.mid]).reshape(w.shape + (2,)) / 0.1

@@ -350,7 +350,8 @@ def register_shot(corners, frames, *, luminance_at, frame_size, resolution, sett
             if prior is None:
                 raise
             why = str(exc)
-    reg = _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout)
+    rim = getattr(pose_prior, "rim", None)
+    reg = _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout, rim=rim, lamp=lamp)
     out = _check_registration(reg, frames, resolution, settings, layout, check_pose, lamp)
     if why:
         out[2]["markers_reason"] = why
@@ -364,8 +365,11 @@ def _prior_sigma_px(R, t, camera, settings, layout) -> float:
     return f * r * np.deg2rad(float(settings["pose_prior_sigma_deg"])) / max(float(np.linalg.norm(t)), 1e-9)
 
 
-def _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout):
-    """The prior (or the decoded markers' pose) refined by the marker images; the prior when that fails."""
+def _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout, *, rim=None, lamp=None):
+    """The prior (or the decoded markers' pose) refined by the marker images; the prior when that fails.
+
+    ``rim`` (height, inner half size, m: the pose prior's ``rim``) and ``lamp`` (camera frame): the fit
+    leaves out what the rim hides or shadows (:func:`btfrig.postprocess.posefit.rim_hidden`)."""
     import cv2
 
     from btfrig.postprocess.posefit import refine_pose
@@ -379,7 +383,7 @@ def _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout):
     fallback = pose_registration(R0, t0, camera, method="prior", sigma_px=sigma0)
     try:
         fit = refine_pose(luminance_at, R_init, t_init, camera, frame_size=frame_size, layout=layout,
-                          prior_sigma_px=max(s_init, 1.0))
+                          prior_sigma_px=max(s_init, 1.0), rim=rim, lamp=lamp)
     except ValueError as exc:
         log.debug("marker model fit failed (%s): the prior alone", exc)
         return fallback

@@ -383,6 +383,14 @@ class PosePrior:
             log.debug("no pose prior for %s: %s", commanded, exc)
             return None
 
+    @property
+    def rim(self) -> tuple[float, float] | None:
+        """The holder's rim, ``(height, inner half size)`` in metres (``rig.holder``), or None without one:
+        the marker fit leaves out what it hides or shadows."""
+        h = self.rig.get("holder") or {}
+        height = float(h.get("rim_height_mm", 0.0)) / 1000.0
+        return (height, float(h["rim_half_size_mm"]) / 1000.0) if height > 0 else None
+
     def lamp_in_camera(self, record: dict):
         """The lamp's emitting centre in the camera frame (homogeneous ``(x, y, z, 1)``, metres) for a
         journal shot record, or None (as :meth:`__call__`).

@@ -2,7 +2,7 @@
 
 Pure numpy (no Mitsuba): PLY files for the plate (a square frame around the opening, with
 the marker texture's uv), the opening's walls, heightfield samples, and the bitmaps of
-the plate (grey + ArUco markers) and the chessboard.
+the plate (grey + ArUco markers) and the chessboard, and the rim standing around the plate.
 
 Texture orientation (a known trap): Mitsuba looks a bitmap up with row 0 at
 ``v = 0``. Our meshes set ``v = (top - y) / extent``, so image row 0 is the *top*
@@ -19,13 +19,15 @@ from btfrig.errors import ConfigError
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chessboard_corners, marker_image
 
 __all__ = ["write_ply", "vertex_normals", "plate_mesh", "wall_mesh", "square_mesh", "grid_mesh", "plate_bitmap",
-           "chessboard_bitmap", "MARKER_WHITE", "MARKER_BLACK", "WALL_DEPTH"]
+           "chessboard_bitmap", "rim_mesh", "MARKER_WHITE", "MARKER_BLACK", "WALL_DEPTH", "RIM_THICKNESS"]
 
 #: Reflectances of the printed marker's white and black (diffuse, spectrally flat).
 MARKER_WHITE = 0.90
 MARKER_BLACK = 0.03
 #: Depth of the opening's walls below the reference plane, metres (deeper than any relief).
 WALL_DEPTH = 0.012
+#: Thickness of the rim's wall (m): only its faces' extent in the image depends on it.
+RIM_THICKNESS = 0.005
 
 
 def write_ply(path, vertices, faces, uv=None, normals=None) -> Path:
@@ -140,6 +142,42 @@ def wall_mesh(layout: HolderLayout = DEFAULT_HOLDER, depth: float = WALL_DEPTH):
         # Corners run clockwise seen from +z, so (p, q, q_low) would face outward: reversed.
         faces += [[base, base + 2, base + 1], [base, base + 3, base + 2]]
     return np.array(verts), np.array(faces), None
+
+
+def _quad(a, b, c, d, normal):
+    """Two triangles of the quad a-b-c-d (vertices in order round it), wound to face ``normal``."""
+    a, b, c, d = (np.asarray(p, np.float64) for p in (a, b, c, d))
+    if np.dot(np.cross(b - a, c - a), normal) < 0:
+        a, b, c, d = a, d, c, b
+    return [a, b, c, d]
+
+
+def rim_mesh(*, height: float, half_size: float, thickness: float = RIM_THICKNESS):
+    """The holder's rim: a square wall of ``height`` (m) standing on the plate plane (z = 0 to ``height``),
+    its inner face at ``+-half_size`` (m), ``thickness`` thick; inner, top and outer faces.
+
+    The rig's kinematics plans with the same wall (``rig.holder.rim_height_mm``, ``rim_half_size_mm``:
+    :func:`btfrig.rig.kinematics.hidden_fraction`); here it is drawn, so that it hides the plate near it
+    at grazing views and shadows it under grazing light, as a real rim does.
+    """
+    s, o, h = float(half_size), float(half_size) + float(thickness), float(height)
+    quads = []
+    for k in range(4):  # the sides at +x, +y, -x, -y: rotate the +x side's faces by k quarter turns
+        c, sn = (1.0, 0.0, -1.0, 0.0)[k], (0.0, 1.0, 0.0, -1.0)[k]
+
+        def rot(x, y, z):
+            return (c * x - sn * y, sn * x + c * y, z)
+
+        def n(x, y, z):
+            return np.array(rot(x, y, z))
+
+        quads.append(_quad(rot(s, -s, 0), rot(s, s, 0), rot(s, s, h), rot(s, -s, h), n(-1, 0, 0)))  # inner face
+        quads.append(_quad(rot(o, -o, 0), rot(o, o, 0), rot(o, o, h), rot(o, -o, h), n(1, 0, 0)))  # outer face
+        quads.append(_quad(rot(s, -s, h), rot(s, s, h), rot(o, o, h), rot(o, -o, h), n(0, 0, 1)))  # top
+    verts = np.array([p for q in quads for p in q])
+    faces = np.array([[4 * i, 4 * i + 1, 4 * i + 2] for i in range(len(quads))]
+                     + [[4 * i, 4 * i + 2, 4 * i + 3] for i in range(len(quads))])
+    return verts, faces, None
 
 
 def plate_bitmap(*, texels_per_mm: float, layout: HolderLayout = DEFAULT_HOLDER) -> np.ndarray:

@@ -390,10 +390,11 @@ class _Window:
         near = [e for e in eyes if self.rim_gap(layout, rim) < _rim_reach(e, rim[0])]
         if not near:
             return None
-        cxy = _plane_hits(self.rays_centre, R, t)
-        hid = np.zeros(len(cxy), bool)
+        px, py = _hits(self.rays, R, t)
+        hid = np.zeros(len(px), bool)
         for e in near:
-            hid |= rim_hidden(cxy[:, 0], cxy[:, 1], e, height=rim[0], half_size=rim[1])
+            hid |= rim_hidden(px, py, e, height=rim[0], half_size=rim[1])
+        hid = hid.reshape(-1, self.n_off).any(axis=1)
         if not hid.any():
             return None
         import cv2
@@ -561,7 +562,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
             if rim is not None and i_step == 0:  # what the rim hides or shadows, fixed for the stage
                 eyes = _eyes(R, tvec, lamp)
                 # a pixel's footprint, the binomial's reach and the stage's blur: their model lacks the rim
-                rim_masks = {w.mid: w.rim_mask(R, tvec, layout, rim, eyes, 2 + int(np.ceil(2 * sigma)))
+                rim_masks = {w.mid: w.rim_mask(R, tvec, layout, rim, eyes, 1 + int(np.ceil(2 * sigma)))
                              for w in windows}
             Js, rs = [], []
             for w in windows:

@@ -436,3 +436,35 @@ def test_the_rim_stands_between_a_point_beyond_it_and_the_eye():
     # inside 22.9 mm of the near wall | mid plate | far plate | beyond: over the far wall's band within the
     # climb, 15 mm on, 35 mm on (past it) | beyond the near wall, heading away | NaN
     assert got.tolist() == [True, False, False, True, True, False, False, False]
+
+
+def test_saturated_marker_pixels_are_left_out_not_taken_for_black(tmp_path):
+    """Pixels the luminance marks unobserved (NaN: saturated in every exposure) leave the fit; before, they
+    entered it as black. Half of the white modules and quiet zones made NaN: the pose stays within 0.1 texel."""
+    from btfrig.postprocess.posefit import refine_pose
+    from btfrig.postprocess.raw import read_bayer
+    from btfrig.postprocess.region import Bracket, Exposure
+    from btfrig.postprocess.registration import pose_registration
+    from btfrig.postprocess.shots import _prior_sigma_px
+
+    cfg = _config()
+    frames, (R, t) = _shot(tmp_path, cfg, 80)
+    camera = camera_from_config(cfg.data)
+    br = Bracket([Exposure(read_bayer(frames[0]["path"]), 1.0)], noise_floor=DEFAULT_SETTINGS["noise_floor"])
+    R0, t0 = PosePrior.from_config(cfg.data)(frames[0])
+    s0 = max(_prior_sigma_px(R0, t0, camera, DEFAULT_SETTINGS, L), 1.0)
+
+    def clipped(x0, y0, x1, y1):
+        lum, origin = br.luminance(x0, y0, x1, y1)
+        lum = lum.copy()
+        bright = lum > np.nanpercentile(lum, 80)
+        bright[:, ::2] = False  # every other column: half of the bright pixels
+        lum[bright] = np.nan
+        return lum, origin
+
+    err = {}
+    for name, lum_at in (("all", br.luminance), ("clipped", clipped)):
+        fit = refine_pose(lum_at, R0, t0, camera, frame_size=br.size, prior_sigma_px=s0)
+        err[name] = _error_texels(pose_registration(fit.R, fit.t, camera, method="prior+markers",
+                                                    sigma_px=fit.sigma_px), R, t, camera)
+    assert err["clipped"] <= err["all"] + 0.1, err

@@ -528,16 +528,19 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         if lo[0] < 0 or lo[1] < 0 or hi[0] > W or hi[1] > H or x1 - x0 < 4 or y1 - y0 < 4:
             continue
         lum, origin = luminance_at(x0, y0, x1, y1)
-        lum = np.where(np.isfinite(lum), lum, 0.0).astype(np.float32)
+        invalid = ~np.isfinite(lum)  # saturated in every exposure (or no data): not observed, not black
+        lum = np.where(invalid, 0.0, lum).astype(np.float32)
         # plane length of a pixel step along u and v at the marker (foreshortening), for the sampling
         mid_uv = uv.mean(axis=0)
         p = _rays_to_plane(np.array([mid_uv, mid_uv + (1, 0), mid_uv + (0, 1)]), R, tvec, K, dist)
         du, dv = np.linalg.norm(p[1] - p[0]), np.linalg.norm(p[2] - p[0])
         n_sub = tuple(int(np.clip(np.ceil(d / SAMPLE_SPACING_M), 2, 16)) for d in (du, dv))
         windows.append(_Window(mid, lum, origin, n_sub, K, dist))
+        windows[-1].invalid = invalid if invalid.any() else None
     if not windows:
         raise ValueError("no holder marker window inside the frame at the prior pose")
-    top = max(float(np.percentile(np.concatenate([w.lum.ravel() for w in windows]), 99)), 1e-12)
+    seen = np.concatenate([w.lum.ravel() if w.invalid is None else w.lum[~w.invalid] for w in windows])
+    top = max(float(np.percentile(seen, 99)), 1e-12) if seen.size else 1.0
     for w in windows:
         w.lum = (w.lum / top).astype(np.float32)
     sigmas = []
@@ -554,6 +557,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         if stage == 0 or last:  # the blurred stages move the pose by a few px: one Jacobian serves them all
             flow: dict = {}  # fast: per window, the image motion (h*w, 2, 6) of its pixels' plane points
         observed: dict = {}  # per window, its luminance at this stage's blur
+        unseen: dict = {}  # per window, the pixels that no valid observation reaches at this stage's blur
         prev_motion, accelerated = None, False  # the final stage's last plain step (corner motions)
         pending, extrapolate = None, True  # a lengthened step not yet checked: (rvec, tvec, plain step, rms)
         for i_step in range(max_iter if last else 4):
@@ -574,6 +578,11 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                 use = ~touches & np.isfinite(cxy[:, 0]).reshape(w.shape)
                 if rim is not None and rim_masks[w.mid] is not None:
                     use &= ~rim_masks[w.mid]
+                if w.invalid is not None:  # and whatever the blur or the binomial mixes them into
+                    if w.mid not in unseen:
+                        k = 3 + 2 * int(np.ceil(2 * sigma))
+                        unseen[w.mid] = cv2.dilate(w.invalid.view(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+                    use &= ~unseen[w.mid]
                 # fitted class intensities (variable projection): the lamp and gain per window
                 # the lamp's falloff across a window: a linear gradient of the lit classes' intensities
                 rel = np.nan_to_num(cxy - layout.marker_centres[w.mid]).reshape(w.shape + (2,)) / 0.1

@@ -155,7 +155,7 @@ def main(argv=None) -> int:
         w, c = run_child(_btfrig("groundtruth", args.material, "--sampling", sampling, "--resolution", args.resolution,
                                  "--spp", args.gt_spp, "--overwrite", "-o", gt), work / "gt.log")
         print(f"ground truth {args.material}, {args.gt_spp} spp, {args.resolution}^2: {c:.0f} CPU-s", flush=True)
-    results = {}
+    results, refused = {}, {}
     for strategy in STRATEGIES:
         run = work / f"run_{strategy}"
         cfg = derive(work / f"{strategy}.yaml", strategy=strategy, resolution=args.resolution, snr=args.snr)
@@ -170,8 +170,14 @@ def main(argv=None) -> int:
                 print(f"{strategy}: measure {mc:.0f} CPU-s", flush=True)
             out = run / "truecam"
             true_camera_json(cfg, out / "camera_calibration.json")
-            pw, pc = run_child(_btfrig("postprocess", run, "--resolution", args.resolution, "--out",
-                                       out / "normtextures.zarr"), work / f"postprocess_{strategy}.log")
+            try:
+                pw, pc = run_child(_btfrig("postprocess", run, "--resolution", args.resolution, "--out",
+                                           out / "normtextures.zarr"), work / f"postprocess_{strategy}.log")
+            except SystemExit:  # a refused stack (a whole view slot flagged) is a result too: say so, go on
+                last = (work / f"postprocess_{strategy}.log").read_text().strip().splitlines()[-1]
+                refused[strategy] = last.split("error: ", 1)[-1]
+                print(f"{strategy}: postprocess refused the stack: {refused[strategy]}", flush=True)
+                continue
             (run / "normtextures_true.zarr").symlink_to(out / "normtextures.zarr")
             print(f"{strategy}: postprocess {pc:.0f} CPU-s", flush=True)
         rt, frames = rig_time(run)
@@ -183,6 +189,8 @@ def main(argv=None) -> int:
     print(f"{'strategy':20s} {'frames':>7s} {'rig s':>8s}")
     for s, r in results.items():
         print(f"{s:20s} {r['frames']:7d} {r['rig_s']:8.1f}")
+    for strategy, why in refused.items():
+        print(f"{strategy:20s} not scored: {why}")
     for key, label in (("light", "light"), ("view", "view")):
         print(f"\nby {label} elevation: relative RMS error / negative texels % / z RMS (error over the noise "
               f"estimate) / shots ok of usable")

@@ -18,8 +18,8 @@ image of the marker windows matches the observed linear luminance:
   let a hidden or shadowed strip of a marker count less;
 * occlusion: given the holder's rim (a wall standing around the plate), pixels whose plane points
   the rim hides from the camera or shadows from the lamp (:func:`rim_hidden`, at each blur stage's
-  starting pose, widened by the pixel footprint and the blur) are left out, as the pixels that
-  reach the sample opening are.
+  starting pose, widened by the blur) are left out, as the pixels that reach the sample opening
+  and the unobserved (saturated) ones are.
 
 The fit's precision comes from all the marker edges at once (hundreds of pixels), not from
 corners, so it stays sub-texel where the corners are unmeasurable. Its uncertainty is the
@@ -383,10 +383,12 @@ class _Window:
         self.rays = _rays_from(self.rays_centre, dxy_du, dxy_dv, offsets)
         # coverage's bins: pixel k's class c counts in bin N_CLASSES k + c
         self._bins = np.repeat(np.arange(h * w, dtype=np.intp) * N_CLASSES, self.n_off)
+        self.invalid = None  # (h, w) bool where the luminance is not observed (set by refine_pose)
 
     def rim_mask(self, R, t, layout, rim, eyes, grow: int):
-        """Pixels (h, w) bool whose centre's plane point the rim ``(height, half_size)`` hides from one of
-        ``eyes`` (sample frame), widened by ``grow`` pixels each way; None where the rim is too far to."""
+        """Pixels (h, w) bool with a footprint ray whose plane point the rim ``(height, half_size)`` hides
+        from one of ``eyes`` (sample frame), widened by ``grow`` pixels each way; None where the rim is too
+        far to hide any."""
         near = [e for e in eyes if self.rim_gap(layout, rim) < _rim_reach(e, rim[0])]
         if not near:
             return None
@@ -485,10 +487,11 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         kept for comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
     rim : (height, half_size), optional
         The holder's rim (m, :func:`rim_hidden`). At the first step of each blur stage, a window's pixels
-        whose centre's plane point the rim hides from the camera (and, with ``lamp``, shadows from it) are
-        found, widened by 2 px plus twice the stage's blur (the footprint, the binomial, the blur: the
+        with any footprint ray whose plane point the rim hides from the camera (and, with ``lamp``, shadows
+        from it) are found, widened by 1 px plus twice the stage's blur (the binomial and the blur: the
         model does not draw the rim) and left out for the stage; a mask that moved at every step would
-        keep the fit from converging.
+        keep the fit from converging. Unobserved pixels (NaN luminance: saturated in every exposure) are
+        left out the same way, never taken for black.
     lamp : array_like (3,) or (4,), optional
         The lamp's centre in the camera frame (m; homogeneous allowed), for the rim's shadow.
 

@@ -172,14 +172,6 @@ def rim_hidden(px, py, eye, *, height: float, half_size: float, thickness: float
         return (lo <= hi) & ~in_inner & np.isfinite(px) & np.isfinite(py)
 
 
-def _rim_reach(eye, height: float) -> float:
-    """The farthest (m) from the rim's wall that it can hide a plate point from ``eye`` (sample frame)."""
-    ex, ey, ez = (float(v) for v in np.asarray(eye, np.float64).ravel()[:3])
-    if ez <= 0:
-        return np.inf
-    return float(height) * (np.hypot(ex, ey) + 0.2) / ez  # 0.2 m: more than any plate point's distance
-
-
 def _normalized(uv, K, dist) -> np.ndarray:
     """Undistorted normalized image coordinates (N, 2) of pixels uv (N, 2) (independent of the pose)."""
     import cv2
@@ -366,9 +358,10 @@ def _pixel_rays(x0, y0, w, h, K, dist):
 class _Window:
     """One marker's model window: observed luminance, pixel grid, subsample rays (normalized, fixed)."""
 
-    def __init__(self, mid, lum, origin, n_sub, K, dist):
+    def __init__(self, mid, lum, origin, n_sub, K, dist, invalid=None):
         self.mid = mid
         self.lum = lum
+        self.invalid = invalid  # (h, w) bool where the luminance is not observed, or None
         self.origin = origin
         h, w = lum.shape
         self.shape = (h, w)
@@ -383,31 +376,16 @@ class _Window:
         self.rays = _rays_from(self.rays_centre, dxy_du, dxy_dv, offsets)
         # coverage's bins: pixel k's class c counts in bin N_CLASSES k + c
         self._bins = np.repeat(np.arange(h * w, dtype=np.intp) * N_CLASSES, self.n_off)
-        self.invalid = None  # (h, w) bool where the luminance is not observed (set by refine_pose)
 
     def rim_mask(self, R, t, layout, rim, eyes, grow: int):
         """Pixels (h, w) bool with a footprint ray whose plane point the rim ``(height, half_size)`` hides
-        from one of ``eyes`` (sample frame), widened by ``grow`` pixels each way; None where the rim is too
-        far to hide any."""
-        near = [e for e in eyes if self.rim_gap(layout, rim) < _rim_reach(e, rim[0])]
-        if not near:
-            return None
+        from one of ``eyes`` (sample frame), widened by ``grow`` pixels each way; None where it hides none."""
         px, py = _hits(self.rays, R, t)
         hid = np.zeros(len(px), bool)
-        for e in near:
+        for e in eyes:
             hid |= rim_hidden(px, py, e, height=rim[0], half_size=rim[1])
         hid = hid.reshape(-1, self.n_off).any(axis=1)
-        if not hid.any():
-            return None
-        import cv2
-
-        k = 2 * int(grow) + 1
-        return cv2.dilate(hid.reshape(self.shape).view(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
-
-    def rim_gap(self, layout, rim) -> float:
-        """Distance (m) from this window's plane square (marker, quiet zone, plate margin) to the rim's wall."""
-        hz = layout.marker_size / 2 + layout.marker_margin + WINDOW_PLATE_M
-        return float(rim[1]) - float(np.max(np.abs(layout.marker_centres[self.mid]))) - hz
+        return _grown(hid.reshape(self.shape), grow) if hid.any() else None
 
     def coverage(self, R, t, layout):
         """Class coverage (h, w, N_CLASSES) float32, the pixel centres' plane points (h*w, 2), and
@@ -420,6 +398,14 @@ class _Window:
         centre_xy = _plane_hits(self.rays_centre, R, t)
         touches = inner.reshape(-1, n_off).any(axis=1)
         return cov.reshape(h, w, N_CLASSES), centre_xy, touches.reshape(h, w)
+
+
+def _grown(mask, radius: int) -> np.ndarray:
+    """``mask`` (h, w) bool widened by ``radius`` pixels each way (a square dilation)."""
+    import cv2
+
+    k = 2 * int(radius) + 1
+    return cv2.dilate(mask.view(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
 
 
 def _eyes(R, t, lamp) -> list:
@@ -538,8 +524,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         p = _rays_to_plane(np.array([mid_uv, mid_uv + (1, 0), mid_uv + (0, 1)]), R, tvec, K, dist)
         du, dv = np.linalg.norm(p[1] - p[0]), np.linalg.norm(p[2] - p[0])
         n_sub = tuple(int(np.clip(np.ceil(d / SAMPLE_SPACING_M), 2, 16)) for d in (du, dv))
-        windows.append(_Window(mid, lum, origin, n_sub, K, dist))
-        windows[-1].invalid = invalid if invalid.any() else None
+        windows.append(_Window(mid, lum, origin, n_sub, K, dist, invalid if invalid.any() else None))
     if not windows:
         raise ValueError("no holder marker window inside the frame at the prior pose")
     seen = np.concatenate([w.lum.ravel() if w.invalid is None else w.lum[~w.invalid] for w in windows])
@@ -583,8 +568,7 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
                     use &= ~rim_masks[w.mid]
                 if w.invalid is not None:  # and whatever the blur or the binomial mixes them into
                     if w.mid not in unseen:
-                        k = 3 + 2 * int(np.ceil(2 * sigma))
-                        unseen[w.mid] = cv2.dilate(w.invalid.view(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+                        unseen[w.mid] = _grown(w.invalid, 1 + int(np.ceil(2 * sigma)))
                     use &= ~unseen[w.mid]
                 # fitted class intensities (variable projection): the lamp and gain per window
                 # the lamp's falloff across a window: a linear gradient of the lit classes' intensities

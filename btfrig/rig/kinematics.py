@@ -46,8 +46,8 @@ from btfrig.rig.geometry import Axis, Unreachable, cross3, look_at, rot_y, rot_z
 from btfrig.rig.motion import axis_move_time
 from btfrig.rig.topologies import make_topology
 
-__all__ = ["Axis", "Pose", "PosePrior", "Unreachable", "RigModel", "hidden_fraction", "separate", "rot_y", "rot_z",
-           "look_at", "cross3", "sample_to_camera"]
+__all__ = ["Axis", "Pose", "PosePrior", "Unreachable", "RigModel", "hidden_fraction", "holder_rim", "separate",
+           "rot_y", "rot_z", "look_at", "cross3", "sample_to_camera"]
 
 log = logging.getLogger(__name__)
 
@@ -325,6 +325,17 @@ def sample_to_camera(geometry: ShotGeometry) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, :3].copy(), T[:3, 3].copy()
 
 
+def holder_rim(rig: dict | None) -> tuple[float, float] | None:
+    """The holder's rim of a ``rig`` config section, ``(height, inner half size)`` in metres, the schema's
+    defaults where absent (2 mm at 90 mm); None for a height of 0. The rim the kinematics plans with, the
+    simulator draws and the marker fit masks."""
+    from btfrig.rig.schema import HOLDER
+
+    h = {**{k: f.default for k, f in HOLDER.fields.items()}, **((rig or {}).get("holder") or {})}
+    height = float(h["rim_height_mm"]) / 1000.0
+    return (height, float(h["rim_half_size_mm"]) / 1000.0) if height > 0 else None
+
+
 class PosePrior:
     """The expected sample-to-camera pose of a shot from its commanded axis positions (a pose prior).
 
@@ -387,9 +398,7 @@ class PosePrior:
     def rim(self) -> tuple[float, float] | None:
         """The holder's rim, ``(height, inner half size)`` in metres (``rig.holder``), or None without one:
         the marker fit leaves out what it hides or shadows."""
-        h = self.rig.get("holder") or {}
-        height = float(h.get("rim_height_mm", 0.0)) / 1000.0
-        return (height, float(h["rim_half_size_mm"]) / 1000.0) if height > 0 else None
+        return holder_rim(self.rig)
 
     def lamp_in_camera(self, record: dict):
         """The lamp's emitting centre in the camera frame (homogeneous ``(x, y, z, 1)``, metres) for a

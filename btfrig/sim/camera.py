@@ -34,8 +34,7 @@ from btfrig.sim.sensor import expose, sensor_levels, sensor_settings, shot_seed
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SimCamera", "make_renderer", "rim_of", "spoil_radiance", "FLICKER_FACTOR", "DEFOCUS_SIGMA_FRAC",
-           "BUMP_DEG"]
+__all__ = ["SimCamera", "make_renderer", "spoil_radiance", "FLICKER_FACTOR", "DEFOCUS_SIGMA_FRAC", "BUMP_DEG"]
 
 #: ``flicker``: the lamp's output during the exposure, relative to its set output (an HMI arc's dip).
 FLICKER_FACTOR = 0.5
@@ -50,19 +49,11 @@ def _section(config, name):
     return data.get(name) or {}
 
 
-def rim_of(config=None) -> tuple[float, float]:
-    """The holder rim of a config, ``(height, inner half size)`` in metres: its ``rig.holder`` section,
-    the rig schema's defaults where absent (2 mm at 90 mm), as the kinematics plans with it."""
-    from btfrig.rig.schema import HOLDER
-
-    h = {**{k: f.default for k, f in HOLDER.fields.items()}, **(_section(config, "rig").get("holder") or {})}
-    return float(h["rim_height_mm"]) / 1000.0, float(h["rim_half_size_mm"]) / 1000.0
-
-
 def make_renderer(config=None, *, renderer: str | None = None):
     """The renderer of a config: :class:`RigScene` (Mitsuba) or :class:`PlanarRenderer` (stand-in),
     drawing the config's holder (:func:`btfrig.holderconfig.holder_from_config`). The Mitsuba scene
-    draws the holder's rim (:func:`rim_of`); the planar stand-in has no relief and draws none."""
+    draws the holder's rim (:func:`btfrig.rig.kinematics.holder_rim` of ``rig``); the planar stand-in has no
+    relief and draws none."""
     sim = {**sim_defaults(), **_section(config, "sim")}
     layout = holder_from_config(config)
     renderer = renderer or sim["renderer"]
@@ -75,10 +66,12 @@ def make_renderer(config=None, *, renderer: str | None = None):
                               plate_texels_per_mm=float(sim["render"]["plate_texels_per_mm"]), chart=sim["chart"],
                               layout=layout)
     if renderer == "mitsuba":
+        from btfrig.rig.kinematics import holder_rim
         from btfrig.sim.scene import RigScene
 
         return RigScene(load_material(sim["material"]), cam, render=sim["render"], lamp=sim["lamp"],
-                        camera_model_name=model, chart=sim["chart"], layout=layout, rim=rim_of(config))
+                        camera_model_name=model, chart=sim["chart"], layout=layout,
+                        rim=holder_rim(_section(config, "rig")))
     raise ConfigError(f"sim.renderer: must be 'mitsuba' or 'planar', not {renderer!r}")
 
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -51,6 +52,8 @@ __all__ = [
     "ARUCO_DICTIONARIES",
     "marker_bits",
     "ring_centres",
+    "Rim",
+    "rim_hidden",
 ]
 
 #: The preset's ArUco dictionary (OpenCV's predefined name).
@@ -276,3 +279,47 @@ def chessboard_corners(layout: HolderLayout = DEFAULT_HOLDER) -> np.ndarray:
     t = (np.arange(1, n) - n / 2) * s
     x, y = np.meshgrid(t, -t)
     return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1)
+
+
+class Rim(NamedTuple):
+    """The holder's rim: a square wall standing on the plate plane around the plate, metres.
+
+    ``height`` above the plate plane, the inner face at ``+-half_size`` (sample frame), ``thickness``
+    from the inner to the outer face. The rig config's ``rig.holder`` section states it
+    (``rim_height_mm``, ``rim_half_size_mm``, ``rim_thickness_mm``; read by
+    :func:`btfrig.rig.kinematics.holder_rim`): the kinematics plans with it, the simulator draws it and
+    the marker fit leaves out what it hides.
+    """
+
+    height: float
+    half_size: float
+    thickness: float = 0.005
+
+
+def rim_hidden(px, py, eye, rim: Rim) -> np.ndarray:
+    """Whether the rim stands between the plane points ``(px, py, 0)`` (sample frame, m) and ``eye``.
+
+    ``rim`` is a :class:`Rim`, as :func:`btfrig.rig.kinematics.hidden_fraction` plans with it; ``eye`` (3,)
+    is the camera's centre or the lamp's in the sample frame. The segment from a point to the eye climbs
+    the rim's height over a horizontal run ``height * rho / eye_z`` (``rho`` its horizontal length); the
+    rim is in the way when that run passes over the wall's band (between the inner and the outer square):
+    a plate point the wall hides (or shadows), or, for a point beyond the plate, a ray that meets the
+    wall's inner, top or outer face before the plane (the pixel sees the rim, not the plate). NaN: False.
+    """
+    px, py = np.asarray(px), np.asarray(py)
+    ex, ey, ez = (float(v) for v in np.asarray(eye, np.float64).ravel()[:3])
+    s, o, h = float(rim.half_size), float(rim.half_size) + float(rim.thickness), float(rim.height)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if ez <= 0:
+            return np.isfinite(px) & np.isfinite(py)  # an eye below the plate plane: nothing is seen
+        f = h / ez  # the run's end: P + f (E - P) horizontally
+        qx, qy = px + f * (ex - px), py + f * (ey - py)
+        in_inner = (np.abs(px) < s) & (np.abs(py) < s) & (np.abs(qx) < s) & (np.abs(qy) < s)
+        # Liang-Barsky: does the segment P-Q meet the outer square [-o, o]^2?
+        lo, hi = np.zeros_like(px), np.ones_like(px)
+        for p, q in ((px, qx), (py, qy)):
+            d = q - p
+            t1, t2 = (-o - p) / d, (o - p) / d  # +-inf where d == 0
+            lo = np.fmax(lo, np.where(d == 0, np.where(np.abs(p) <= o, -np.inf, np.inf), np.fmin(t1, t2)))
+            hi = np.fmin(hi, np.where(d == 0, np.where(np.abs(p) <= o, np.inf, -np.inf), np.fmax(t1, t2)))
+        return (lo <= hi) & ~in_inner & np.isfinite(px) & np.isfinite(py)

@@ -10,7 +10,7 @@ rig:
   axes:
     camera: {kind: selector, device: cameras, channel: 0, count: 151, switch_time_s: 0.0, settle_s: 0.0}
     lamp:   {kind: selector, device: flashes, channel: 0, count: 151, switch_time_s: 0.05, settle_s: 0.0}
-  holder: {rim_height_mm: 2.0, rim_half_size_mm: 90.0, max_hidden_fraction: 0.02, max_theta_deg: 89.0}
+  holder: {rim_height_mm: 2.0, rim_half_size_mm: 90.0, rim_thickness_mm: 5.0, max_hidden_fraction: 0.02, max_theta_deg: 89.0}
   dome:
     sampling: dome151
     radius_m: 0.65

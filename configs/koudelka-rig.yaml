@@ -21,7 +21,7 @@ rig:
     tilt:     # positioner, about world y after pan
       {kind: rotary, device: positioner, channel: 2, limits_deg: [-90, 90],
        max_speed_deg_s: 60.0, accel_deg_s2: 120.0, settle_s: 0.2}
-  holder: {rim_height_mm: 2.0, rim_half_size_mm: 90.0, max_hidden_fraction: 0.02, max_theta_deg: 89.0}
+  holder: {rim_height_mm: 2.0, rim_half_size_mm: 90.0, rim_thickness_mm: 5.0, max_hidden_fraction: 0.02, max_theta_deg: 89.0}
   koudelka:
     arm_axes: [lamp_az, lamp_el]
     positioner_axes: [pan, tilt]

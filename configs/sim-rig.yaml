@@ -25,6 +25,7 @@ rig:
   holder:
     rim_height_mm: 2.0
     rim_half_size_mm: 90.0
+    rim_thickness_mm: 5.0
     max_hidden_fraction: 0.02
     max_theta_deg: 89.0
   reference:

@@ -100,6 +100,7 @@ def test_missing_required_and_missing_device(sim_data):
                                                         "in rig.axes (did you mean 'rail'?)"),
     (lambda r: r["axes"].update({"bad name": r["axes"]["rail"]}), "rig.axes.bad name: names must be identifiers"),
     (lambda r: r["holder"].update(rim_half_size_mm=40.0), "rig.holder.rim_half_size_mm: the rim must stand outside"),
+    (lambda r: r["holder"].update(rim_thickness_mm=0.0), "rig.holder.rim_thickness_mm: "),
     (lambda r: r.update(min_separation_deg=float("nan")), "rig.min_separation_deg: expected a number, got NaN"),
     (lambda r: r["reference"].update(positioner_axes=["yaw", "yaw", "roll"]),
      "rig.reference: axis 'yaw' used for two roles"),

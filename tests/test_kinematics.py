@@ -162,6 +162,30 @@ def test_holder_rim_hides_and_shadows():
     rig.solve(d(75, 0), d(75, 180))  # 10 tan 75 = 37 mm < 40 mm between opening and rim: nothing hidden
 
 
+def test_the_rims_thickness_is_configuration_for_the_simulator_and_the_fit():
+    """``rig.holder.rim_thickness_mm`` reaches the one reader (``holder_rim``), the simulator's mesh (its outer
+    face) and the fit's mask (a ray past the plate meets a thicker wall's top); a height of 0 is no rim."""
+    from btfrig.holder import Rim, rim_hidden
+    from btfrig.rig.kinematics import holder_rim
+    from btfrig.sim.geometry import rim_mesh
+
+    assert holder_rim(None) == Rim(0.002, 0.09, 0.005)
+    assert holder_rim({"holder": {"rim_height_mm": 0.0}}) is None
+    thick = holder_rim({"holder": {"rim_thickness_mm": 12.0, "rim_half_size_mm": 95.0}})
+    assert thick == pytest.approx((0.002, 0.095, 0.012))
+    verts, _, _ = rim_mesh(thick)
+    assert np.abs(verts[:, :2]).max() == pytest.approx(0.107)
+    assert np.abs(rim_mesh(Rim(0.002, 0.095))[0][:, :2]).max() == pytest.approx(0.100)
+    # 85 deg from the -x side: the ray from x = 0.125 climbs 2 mm over 22.9 mm towards -x, to x = 0.102: past
+    # the outer face of a 5 mm wall (0.100), into a 12 mm one (0.107); from x = 0.135 it stays clear of both
+    eye = np.array([-10.0, 0.0, 10.0 * math.tan(math.radians(5.0))])
+    x, y = np.array([0.125, 0.135]), np.zeros(2)
+    assert rim_hidden(x, y, eye, Rim(0.002, 0.095)).tolist() == [False, False]
+    assert rim_hidden(x, y, eye, thick).tolist() == [True, False]
+    rig = rig_from("configs/sim-rig.yaml", lambda r: r["holder"].update(rim_height_mm=0.0))
+    assert rig.rim_height == 0.0 and rig.rim_half_size == pytest.approx(0.09)
+
+
 def test_hidden_fraction_matches_strip_geometry():
     h, r, s = 0.010, 0.090, 0.050
     for theta in (70, 80, 84):

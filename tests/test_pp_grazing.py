@@ -199,7 +199,7 @@ def test_mitsuba_grazing_shot_behind_the_rim_is_flagged_or_within_half_a_texel(m
     cfg, frames, (R, t) = mitsuba_85
     camera = camera_from_config(cfg.data)
     prior = PosePrior.from_config(cfg.data)
-    assert prior.rim == (0.002, 0.09)
+    assert prior.rim == (0.002, 0.09, 0.005)
     try:
         m = measure_shot(frames, resolution=RES, settings=DEFAULT_SETTINGS, camera=camera, pose_prior=prior)
     except ShotFlag as exc:
@@ -409,17 +409,17 @@ def test_a_slow_steady_final_stage_is_lengthened():
 
 @pytest.mark.parametrize("theta_deg, phi_deg", [(85, 0), (85, 30), (80, 200), (75, 135), (60, 290)])
 def test_the_rim_hides_what_the_planner_says_it_hides(theta_deg, phi_deg):
-    """``posefit.rim_hidden`` for a far eye against the rig's own ``hidden_fraction`` on the same lattice of
+    """``holder.rim_hidden`` for a far eye against the rig's own ``hidden_fraction`` on the same lattice of
     the plate inside the rim (two implementations of one wall: the planner's directional one, the fit's
     perspective one)."""
-    from btfrig.postprocess.posefit import rim_hidden
+    from btfrig.holder import Rim, rim_hidden
     from btfrig.rig.kinematics import hidden_fraction
 
     d = dir_from_angles(np.deg2rad(theta_deg), np.deg2rad(phi_deg))
     h, s, half, grid = 0.002, 0.09, 0.0895, 48
     c = (np.arange(grid) + 0.5) / grid * 2 * half - half
     px, py = np.meshgrid(c, c)
-    hidden = rim_hidden(px, py, 1e5 * np.asarray(d), height=h, half_size=s)
+    hidden = rim_hidden(px, py, 1e5 * np.asarray(d), Rim(h, s))
     want = hidden_fraction(d, rim_height=h, rim_half_size=s, opening_half_size=half, grid=grid)
     assert abs(hidden.mean() - want) <= 1.0 / grid ** 2 + 1e-12, (hidden.mean(), want)
     assert want > 0  # every case hides something
@@ -428,11 +428,11 @@ def test_the_rim_hides_what_the_planner_says_it_hides(theta_deg, phi_deg):
 def test_the_rim_stands_between_a_point_beyond_it_and_the_eye():
     """Beyond the plate the ray meets the rim's inner, top or outer face first when the wall's band lies
     within the ray's climb to the rim's height; points on the far side of the eye, or too far out, see past it."""
-    from btfrig.postprocess.posefit import rim_hidden
+    from btfrig.holder import Rim, rim_hidden
 
     eye = np.array([-10.0, 0.0, 10.0 * np.tan(np.deg2rad(5.0))])  # 85 deg from the -x side: a climb of 22.9 mm
     x = np.array([-0.08, 0.0, 0.08, 0.0952, 0.11, 0.13, -0.10, np.nan])
-    got = rim_hidden(x, np.zeros_like(x), eye, height=0.002, half_size=0.09, thickness=0.005)
+    got = rim_hidden(x, np.zeros_like(x), eye, Rim(0.002, 0.09, 0.005))
     # inside 22.9 mm of the near wall | mid plate | far plate | beyond: over the far wall's band within the
     # climb, 15 mm on, 35 mm on (past it) | beyond the near wall, heading away | NaN
     assert got.tolist() == [True, False, False, True, True, False, False, False]

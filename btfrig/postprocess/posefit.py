@@ -17,7 +17,7 @@ image of the marker windows matches the observed linear luminance:
   Gaussian blur schedule so that a prior a few pixels off converges; robust (Huber) weights
   let a hidden or shadowed strip of a marker count less;
 * occlusion: given the holder's rim (a wall standing around the plate), pixels whose plane points
-  the rim hides from the camera or shadows from the lamp (:func:`rim_hidden`, at each blur stage's
+  the rim hides from the camera or shadows from the lamp (:func:`btfrig.holder.rim_hidden`, at each blur stage's
   starting pose, widened by the blur) are left out, as the pixels that reach the sample opening
   and the unobserved (saturated) ones are.
 
@@ -35,11 +35,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from btfrig.holder import DEFAULT_HOLDER, HolderLayout, marker_image
+from btfrig.holder import DEFAULT_HOLDER, HolderLayout, Rim, marker_image, rim_hidden
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PoseFit", "refine_pose", "albedo_class", "rim_hidden", "N_CLASSES"]
+__all__ = ["PoseFit", "refine_pose", "albedo_class", "N_CLASSES"]
 
 #: Albedo classes of the model: plate grey, white, black, outside the plate.
 N_CLASSES = 4
@@ -136,40 +136,6 @@ def albedo_class(x, y, *, layout: HolderLayout = DEFAULT_HOLDER, ids=None) -> np
         row = np.clip(((hs - dy[inside]) / layout.marker_size * m).astype(int), 0, m - 1)
         out[inside] = np.where(bits[i][row, col], 1, 2)
     return out
-
-
-#: Thickness (m) of the rim's wall where the config does not state it (the simulated rim's).
-RIM_THICKNESS_M = 0.005
-
-
-def rim_hidden(px, py, eye, *, height: float, half_size: float, thickness: float = RIM_THICKNESS_M) -> np.ndarray:
-    """Whether the rim stands between the plane points ``(px, py, 0)`` (sample frame, m) and ``eye``.
-
-    The rim is a square wall of ``height`` (m) whose inner face is at ``+-half_size`` (m), ``thickness``
-    thick, as :func:`btfrig.rig.kinematics.hidden_fraction` plans with it; ``eye`` (3,) is the camera's
-    centre or the lamp's in the sample frame. The segment from a point to the eye climbs ``height`` over
-    a horizontal run ``height * rho / eye_z`` (``rho`` its horizontal length); the rim is in the way when
-    that run passes over the wall's band (between the inner and the outer square): a plate point the wall
-    hides (or shadows), or, for a point beyond the plate, a ray that meets the wall's inner, top or outer
-    face before the plane (the pixel sees the rim, not what the model draws there). NaN: False.
-    """
-    px, py = np.asarray(px), np.asarray(py)
-    ex, ey, ez = (float(v) for v in np.asarray(eye, np.float64).ravel()[:3])
-    s, o, h = float(half_size), float(half_size) + float(thickness), float(height)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        if ez <= 0:
-            return np.isfinite(px) & np.isfinite(py)  # an eye below the plate plane: nothing is seen
-        f = h / ez  # the run's end: P + f (E - P) horizontally
-        qx, qy = px + f * (ex - px), py + f * (ey - py)
-        in_inner = (np.abs(px) < s) & (np.abs(py) < s) & (np.abs(qx) < s) & (np.abs(qy) < s)
-        # Liang-Barsky: does the segment P-Q meet the outer square [-o, o]^2?
-        lo, hi = np.zeros_like(px), np.ones_like(px)
-        for p, q in ((px, qx), (py, qy)):
-            d = q - p
-            t1, t2 = (-o - p) / d, (o - p) / d  # +-inf where d == 0
-            lo = np.fmax(lo, np.where(d == 0, np.where(np.abs(p) <= o, -np.inf, np.inf), np.fmin(t1, t2)))
-            hi = np.fmin(hi, np.where(d == 0, np.where(np.abs(p) <= o, np.inf, -np.inf), np.fmax(t1, t2)))
-        return (lo <= hi) & ~in_inner & np.isfinite(px) & np.isfinite(py)
 
 
 def _normalized(uv, K, dist) -> np.ndarray:
@@ -378,12 +344,12 @@ class _Window:
         self._bins = np.repeat(np.arange(h * w, dtype=np.intp) * N_CLASSES, self.n_off)
 
     def rim_mask(self, R, t, layout, rim, eyes, grow: int):
-        """Pixels (h, w) bool with a footprint ray whose plane point the rim ``(height, half_size)`` hides
+        """Pixels (h, w) bool with a footprint ray whose plane point the rim (:class:`btfrig.holder.Rim`) hides
         from one of ``eyes`` (sample frame), widened by ``grow`` pixels each way; None where it hides none."""
         px, py = _hits(self.rays, R, t)
         hid = np.zeros(len(px), bool)
         for e in eyes:
-            hid |= rim_hidden(px, py, e, height=rim[0], half_size=rim[1])
+            hid |= rim_hidden(px, py, e, rim)
         hid = hid.reshape(-1, self.n_off).any(axis=1)
         return _grown(hid.reshape(self.shape), grow) if hid.any() else None
 
@@ -439,7 +405,7 @@ _BINOMIAL = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 16
 
 def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayout = DEFAULT_HOLDER,
                 prior_sigma_px: float = 3.0, ids=None, max_iter: int | None = None, binomial_observed: bool = True,
-                fast: bool = True, rim: tuple[float, float] | None = None, lamp=None) -> PoseFit:
+                fast: bool = True, rim: Rim | None = None, lamp=None) -> PoseFit:
     """Refine a sample-to-camera pose so that the marker windows' model matches the image.
 
     Parameters
@@ -471,8 +437,8 @@ def refine_pose(luminance_at, R0, t0, camera, *, frame_size, layout: HolderLayou
         when a step moves the opening's corners less than :data:`STOP_SIGMA_FRACTION` of its own 1-sigma.
         ``False``: the previous fit (fresh Jacobian every step, stop at :data:`CONVERGED_PX` or 12 steps),
         kept for comparisons (``benchmarks/postprocess_accuracy.py --mitsuba``).
-    rim : (height, half_size), optional
-        The holder's rim (m, :func:`rim_hidden`). At the first step of each blur stage, a window's pixels
+    rim : btfrig.holder.Rim, optional
+        The holder's rim (:func:`btfrig.holder.rim_hidden`). At the first step of each blur stage, a window's pixels
         with any footprint ray whose plane point the rim hides from the camera (and, with ``lamp``, shadows
         from it) are found, widened by 1 px plus twice the stage's blur (the binomial and the blur: the
         model does not draw the rim) and left out for the stage; a mask that moved at every step would

@@ -369,7 +369,7 @@ def _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout, *, r
     """The prior (or the decoded markers' pose) refined by the marker images; the prior when that fails.
 
     ``rim`` (height, inner half size, m: the pose prior's ``rim``) and ``lamp`` (camera frame): the fit
-    leaves out what the rim hides or shadows (:func:`btfrig.postprocess.posefit.rim_hidden`)."""
+    leaves out what the rim hides or shadows (:func:`btfrig.holder.rim_hidden`)."""
     import cv2
 
     from btfrig.postprocess.posefit import refine_pose

@@ -41,7 +41,7 @@ import numpy as np
 
 from btfrig.frames import ShotGeometry, angle_between, angles_from_dir
 from btfrig.errors import ConfigError
-from btfrig.holder import DEFAULT_HOLDER
+from btfrig.holder import DEFAULT_HOLDER, Rim
 from btfrig.rig.geometry import Axis, Unreachable, cross3, look_at, rot_y, rot_z
 from btfrig.rig.motion import axis_move_time
 from btfrig.rig.topologies import make_topology
@@ -186,8 +186,9 @@ class RigModel:
         self.min_separation = math.radians(rig["min_separation_deg"])
         h = rig["holder"]
         self.max_theta = math.radians(h["max_theta_deg"])
-        self.rim_height = h["rim_height_mm"] / 1000.0
-        self.rim_half_size = h["rim_half_size_mm"] / 1000.0
+        rim = holder_rim(rig)
+        self.rim_height = rim.height if rim is not None else 0.0
+        self.rim_half_size = (rim.half_size if rim is not None else float(h["rim_half_size_mm"]) / 1000.0)
         self.max_hidden_fraction = h["max_hidden_fraction"]
         self.opening_half_size = float(opening_size) / 2  # metres
         if self.rim_half_size < self.opening_half_size:
@@ -325,15 +326,17 @@ def sample_to_camera(geometry: ShotGeometry) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, :3].copy(), T[:3, 3].copy()
 
 
-def holder_rim(rig: dict | None) -> tuple[float, float] | None:
-    """The holder's rim of a ``rig`` config section, ``(height, inner half size)`` in metres, the schema's
-    defaults where absent (2 mm at 90 mm); None for a height of 0. The rim the kinematics plans with, the
-    simulator draws and the marker fit masks."""
+def holder_rim(rig: dict | None) -> Rim | None:
+    """The holder's rim of a ``rig`` config section (:class:`btfrig.holder.Rim`, metres), the schema's
+    defaults where absent (2 mm high at 90 mm, 5 mm thick); None for a height of 0. The rim the kinematics
+    plans with, the simulator draws and the marker fit masks."""
     from btfrig.rig.schema import HOLDER
 
     h = {**{k: f.default for k, f in HOLDER.fields.items()}, **((rig or {}).get("holder") or {})}
     height = float(h["rim_height_mm"]) / 1000.0
-    return (height, float(h["rim_half_size_mm"]) / 1000.0) if height > 0 else None
+    if height <= 0:
+        return None
+    return Rim(height, float(h["rim_half_size_mm"]) / 1000.0, float(h["rim_thickness_mm"]) / 1000.0)
 
 
 class PosePrior:
@@ -395,8 +398,8 @@ class PosePrior:
             return None
 
     @property
-    def rim(self) -> tuple[float, float] | None:
-        """The holder's rim, ``(height, inner half size)`` in metres (``rig.holder``), or None without one:
+    def rim(self) -> Rim | None:
+        """The holder's rim (:class:`btfrig.holder.Rim`, metres, from ``rig.holder``), or None without one:
         the marker fit leaves out what it hides or shadows."""
         return holder_rim(self.rig)
 

@@ -74,6 +74,8 @@ HOLDER = Section({
                            doc="height of the frame standing on the plate around the sample"),
     "rim_half_size_mm": Field(float, default=90.0, range=(1.0, 1000.0),
                               doc="half side of the square frame (its inner wall), sample-local mm"),
+    "rim_thickness_mm": Field(float, default=5.0, range=(0.0, 100.0), above=0.0,
+                              doc="thickness of the frame's wall, inner to outer face, mm"),
     "max_hidden_fraction": Field(float, default=0.02, range=(0.0, 1.0),
                                  doc="largest fraction of the sample opening that may be shadowed or hidden"),
     "max_theta_deg": Field(float, default=89.0, range=(0.0, 90.0),

@@ -16,18 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.errors import ConfigError
-from btfrig.holder import DEFAULT_HOLDER, HolderLayout, chessboard_corners, marker_image
+from btfrig.holder import DEFAULT_HOLDER, HolderLayout, Rim, chessboard_corners, marker_image
 
 __all__ = ["write_ply", "vertex_normals", "plate_mesh", "wall_mesh", "square_mesh", "grid_mesh", "plate_bitmap",
-           "chessboard_bitmap", "rim_mesh", "MARKER_WHITE", "MARKER_BLACK", "WALL_DEPTH", "RIM_THICKNESS"]
+           "chessboard_bitmap", "rim_mesh", "MARKER_WHITE", "MARKER_BLACK", "WALL_DEPTH"]
 
 #: Reflectances of the printed marker's white and black (diffuse, spectrally flat).
 MARKER_WHITE = 0.90
 MARKER_BLACK = 0.03
 #: Depth of the opening's walls below the reference plane, metres (deeper than any relief).
 WALL_DEPTH = 0.012
-#: Thickness of the rim's wall (m): only its faces' extent in the image depends on it.
-RIM_THICKNESS = 0.005
 
 
 def write_ply(path, vertices, faces, uv=None, normals=None) -> Path:
@@ -152,15 +150,15 @@ def _quad(a, b, c, d, normal):
     return [a, b, c, d]
 
 
-def rim_mesh(*, height: float, half_size: float, thickness: float = RIM_THICKNESS):
-    """The holder's rim: a square wall of ``height`` (m) standing on the plate plane (z = 0 to ``height``),
-    its inner face at ``+-half_size`` (m), ``thickness`` thick; inner, top and outer faces.
+def rim_mesh(rim: Rim):
+    """The holder's rim (:class:`btfrig.holder.Rim`): a square wall standing on the plate plane (z = 0 to
+    its height), its inner face at ``+-half_size`` (m), ``thickness`` thick; inner, top and outer faces.
 
-    The rig's kinematics plans with the same wall (``rig.holder.rim_height_mm``, ``rim_half_size_mm``:
+    The rig's kinematics plans with the same wall (``rig.holder``:
     :func:`btfrig.rig.kinematics.hidden_fraction`); here it is drawn, so that it hides the plate near it
     at grazing views and shadows it under grazing light, as a real rim does.
     """
-    s, o, h = float(half_size), float(half_size) + float(thickness), float(height)
+    s, o, h = float(rim.half_size), float(rim.half_size) + float(rim.thickness), float(rim.height)
     quads = []
     for k in range(4):  # the sides at +x, +y, -x, -y: rotate the +x side's faces by k quarter turns
         c, sn = (1.0, 0.0, -1.0, 0.0)[k], (0.0, 1.0, 0.0, -1.0)[k]

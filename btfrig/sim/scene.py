@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from btfrig.charts import chart_grid, load_chart
-from btfrig.holder import DEFAULT_HOLDER, WHITE_REFLECTANCE, HolderLayout
+from btfrig.holder import DEFAULT_HOLDER, WHITE_REFLECTANCE, HolderLayout, Rim
 from btfrig.sim import geometry as geo
 from btfrig.sim import spectral
 from btfrig.sim.cameramodel import CameraModel
@@ -186,19 +186,19 @@ class RigScene:
         The ``sim.lamp`` config section.
     camera_model_name : str
         ``colour.MSDS_CAMERA_SENSITIVITIES`` key.
-    rim : (height, half_size), optional
-        The holder's rim (m, :func:`btfrig.sim.geometry.rim_mesh`), drawn for every target;
+    rim : btfrig.holder.Rim, optional
+        The holder's rim (:func:`btfrig.sim.geometry.rim_mesh`), drawn for every target;
         ``None`` (the default here) or a height of 0: none. A simulated rig's camera passes its
         config's ``rig.holder`` (:func:`btfrig.sim.camera.make_renderer`).
     """
 
     def __init__(self, material: Material, camera: CameraModel, *, render: dict, lamp: dict,
                  camera_model_name: str = "Nikon 5100 (NPL)", layout: HolderLayout = DEFAULT_HOLDER,
-                 chart: str = "ColorChecker N Ohta", rim: tuple[float, float] | None = None):
+                 chart: str = "ColorChecker N Ohta", rim: Rim | None = None):
         self.material, self.camera, self.render_cfg, self.lamp_cfg = material, camera, render, lamp
         self.chart = chart
         self.layout = layout
-        self.rim = None if rim is None or float(rim[0]) <= 0 else (float(rim[0]), float(rim[1]))
+        self.rim = None if rim is None or float(rim[0]) <= 0 else Rim(*(float(v) for v in rim))
         self.spectral = bool(render["spectral"])
         self.camera_rgb = not self.spectral and render.get("rgb_mode", "camera") == "camera"
         self.sens = spectral.camera_sensitivities(camera_model_name)
@@ -307,7 +307,7 @@ class RigScene:
                        "bsdf": {"type": "diffuse", "reflectance": _reflectance(L.plate_reflectance,
                                                                                spectral_mode=self.spectral)}}}
         if self.rim is not None:
-            v, fa, _ = geo.rim_mesh(height=self.rim[0], half_size=self.rim[1])
+            v, fa, _ = geo.rim_mesh(self.rim)
             grey = _reflectance(L.plate_reflectance, spectral_mode=self.spectral)
             d["rim"] = {"type": "ply", "filename": str(geo.write_ply(self._tmp / "rim.ply", v, fa)),
                         "face_normals": True, "bsdf": {"type": "diffuse", "reflectance": grey}}

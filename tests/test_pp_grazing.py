@@ -181,6 +181,31 @@ def test_dry_run_has_no_warning_where_the_fit_registers(tmp_path):
     assert "prior+markers" in line
 
 
+def test_dry_run_counts_the_markers_behind_the_rim(tmp_path):
+    """The dry run sees the holder's rim: at 85 deg (small camera) it hides the near markers in part, as the
+    rendered shots show (3 along a side, 4 towards a corner); a 20 mm rim at 60 deg hides the 3 near markers whole (it climbs 34.6 mm over
+    the 12 mm between their outer edge and the rim; the sample opening stays clear), so they are neither decodable
+    nor used by the fit, and a postprocessing that wants 6 markers is warned before anything moves."""
+    text = _dry_run(tmp_path, "sim-rig.yaml", [(0, 0), (85, 30), (85, 0)])
+    line = next(ln for ln in text.splitlines() if ln.startswith("  theta  85 deg"))
+    assert "7-8 in frame, 3-4 behind the rim, 0-0 decodable: prior+markers 2" in line, line
+    assert "0-0 behind the rim, 8-8 decodable" in next(ln for ln in text.splitlines() if ln.startswith("  theta   0"))
+
+    d = yaml.safe_load((ROOT / "configs" / "sim-rig.yaml").read_text())
+    d["rig"]["holder"]["rim_height_mm"] = 20.0
+    tall = tmp_path / "tall.yaml"
+    tall.write_text(yaml.safe_dump(d, sort_keys=False))
+    text = _dry_run(tmp_path, str(tall), [(0, 0), (60, 0)])
+    line = next(ln for ln in text.splitlines() if ln.startswith("  theta  60 deg"))
+    assert "8-8 in frame, 3-3 behind the rim, 5-5 decodable: markers 1" in line, line
+    assert not [ln for ln in text.splitlines() if ln.startswith("warning: view theta")], text
+    d["postprocess"] = {**(d.get("postprocess") or {}), "min_markers": 6}
+    tall.write_text(yaml.safe_dump(d, sort_keys=False))
+    warn = [ln for ln in _dry_run(tmp_path, str(tall), [(0, 0), (60, 0)]).splitlines()
+            if ln.startswith("warning: view theta 60 deg")]
+    assert warn and "cannot be registered" in warn[0] and "the holder's rim hides 3-3 of them in part" in warn[0]
+
+
 @pytest.fixture(scope="module")
 def mitsuba_85(tmp_path_factory):
     """An 85 deg shot rendered by the simulator's Mitsuba camera (small camera, 2 spp: the marker edges need

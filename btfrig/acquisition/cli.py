@@ -158,7 +158,7 @@ def _print_registration(reg) -> None:
     if not rings:
         return
     print(f"registration (predicted, {reg['camera']} camera): per view elevation, the markers' shorter side and "
-          f"module in px, markers in frame / decodable, method")
+          f"module in px, markers in frame / hidden in part by the rim / decodable, method")
     for th, es in sorted(rings.items()):
         px = [e["marker_px"] for e in es]
         meth: dict = {}
@@ -167,7 +167,8 @@ def _print_registration(reg) -> None:
         print(f"  theta {th:>3} deg ({len(es)} views): marker {min(px):.1f}-{max(px):.1f} px, module "
               f"{min(e['module_px'] for e in es):.2f} px, "
               f"{min(e['markers_in_frame'] for e in es)}-{max(e['markers_in_frame'] for e in es)}"
-              f" in frame, {min(e['decodable'] for e in es)}-{max(e['decodable'] for e in es)} decodable: "
+              f" in frame, {min(e['rim_hidden'] for e in es)}-{max(e['rim_hidden'] for e in es)} behind the rim, "
+              f"{min(e['decodable'] for e in es)}-{max(e['decodable'] for e in es)} decodable: "
               + ", ".join(f"{m} {n}" for m, n in sorted(meth.items())))
 
 

@@ -88,9 +88,8 @@ def test_stream_killed_and_resumed_equals_postprocess_after_the_run(tmp_path):
         lines = journal.read_bytes().splitlines() if journal.exists() else []
         return sum(b'"type":"shot"' in ln and b'"role":"sample"' in ln for ln in lines)
 
-    # Mid-stream: the workers run only on cores the rig leaves idle (SCHED_IDLE), so on a busy machine
-    # they may start only when the rig has finished, and then finish at once. Stop the rig after 3 of
-    # its 9 sample frames, so that the stream can do those 3 and no more; kill once it has done one.
+    # Mid-stream: stop the rig after 3 of its 9 sample frames, so that the stream can do those 3 and no
+    # more; kill once it has done one.
     while proc.poll() is None and sample_frames() < 3:
         assert time.monotonic() < deadline, "the rig never took 3 sample frames"
         time.sleep(0.02)
@@ -101,6 +100,11 @@ def test_stream_killed_and_resumed_equals_postprocess_after_the_run(tmp_path):
         time.sleep(0.02)
     below = _descendants(proc.pid)
     assert below, "no follower process"
+    # a simulated rig: the follower and its workers share the cores with the simulator's renders at the
+    # measurement's priority, not under SCHED_IDLE (stream.worker_policy)
+    nice = os.getpriority(os.PRIO_PROCESS, proc.pid)
+    assert [(os.sched_getscheduler(p), os.getpriority(os.PRIO_PROCESS, p)) for p in below] == \
+        [(os.SCHED_OTHER, nice)] * len(below)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     err.close()

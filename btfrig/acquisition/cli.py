@@ -280,7 +280,9 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
         if stream is not None:  # postprocessing beside the rig, in its own processes
             from btfrig.pipeline.stream import start_follower
 
-            follower = start_follower(writer.run_dir, progress=progress, **stream)
+            devices = cfg.section("rig")["devices"]
+            follower = start_follower(writer.run_dir, progress=progress, **stream,
+                                      simulated_rig=bool(devices) and all(d.get("simulate") for d in devices.values()))
         engine.run(steps())
         rc = _report(engine, writer)
     finally:

@@ -6,7 +6,10 @@ frame of the calibration shots is verified (the plan takes them first:
 hands every sample shot whose frames are all verified (the file exists with its sha256) to
 single-threaded worker processes, one per core, under ``SCHED_IDLE`` (they run only on cores
 the rig leaves idle, and on all of them once it has finished), which write the shot's chunk
-into a resumable stack. When the run's ``stop`` record says ``success`` the follower
+into a resumable stack. On a simulated rig the workers and the follower keep the measuring
+process's priority instead: there the rig's "exposure and transfer" are the simulator's renders on
+this host's cores, which a real rig's camera does not take, so the stream shares the cores with
+them rather than waiting for them (:func:`worker_policy`). When the run's ``stop`` record says ``success`` the follower
 writes the stack's tables and swaps it in as ``RUN/normtextures.zarr`` with
 ``RUN/postprocess.json``, the same way ``btfrig postprocess`` does
 (:func:`~btfrig.postprocess.pipeline.finish_stack`, :func:`~btfrig.postprocess.pipeline.install_stack`),
@@ -47,6 +50,7 @@ from btfrig.fileio import atomic_write_bytes, fsync_dir, sha256_file
 log = logging.getLogger(__name__)
 
 __all__ = ["STREAM_DIR", "BTF_NAME", "StreamError", "JournalTail", "follow", "start_follower", "stream_pending",
+           "worker_policy",
            "CALIBRATION_ROLES"]
 
 STREAM_DIR = ".stream"
@@ -177,7 +181,15 @@ def yield_to_rig() -> str:
         return "nice 19"
 
 
-def _init_worker(partial: str, ppid: int) -> None:
+def worker_policy(simulated_rig: bool) -> str:
+    """How the stream's workers are scheduled: ``"idle"`` on a real rig (:func:`yield_to_rig`: the rig's own
+    process comes first), ``"share"`` on a simulated one (the measuring process's priority: the simulator's
+    renders stand in for the camera's exposure and transfer, which cost a real rig's host no CPU; yielding to
+    them would leave the stream a backlog of most of the run at the last frame)."""
+    return "share" if simulated_rig else "idle"
+
+
+def _init_worker(partial: str, ppid: int, policy: str = "idle") -> None:
     """Start a worker before the calibration exists: its imports (seconds) overlap the calibration shots."""
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
     import cv2
@@ -186,8 +198,9 @@ def _init_worker(partial: str, ppid: int) -> None:
     import btfrig.postprocess.pipeline  # noqa: F401 - warm the imports
     import btfrig.stackformat  # noqa: F401
 
-    yield_to_rig()  # after the imports: every thread they started is covered
-    _W.update(partial=partial)
+    if policy == "idle":
+        yield_to_rig()  # after the imports: every thread they started is covered
+    _W.update(partial=partial, policy=policy)
 
 
 def _load_calibration(path: str, token: str):
@@ -324,7 +337,7 @@ def _calibrate(run, settings):
 
 def follow(run_dir, *, compress: str | None = None, components: int | None = None, workers: int | None = None,
            parent_pid: int | None = None, done_event=None, poll_s: float = 0.2, progress: bool = True,
-           stream=None) -> int:
+           stream=None, simulated_rig: bool = False) -> int:
     """Tail ``run_dir``'s journal and postprocess it as it is measured (module docstring).
 
     Parameters
@@ -335,7 +348,8 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
         Its components (default 16, at most lights - 1 so that it compresses).
     workers : int, optional
         Worker processes (default: ``postprocess.workers`` when above 1, else one per core). Each is
-        single-threaded and runs under ``SCHED_IDLE`` (:func:`yield_to_rig`).
+        single-threaded and runs under ``SCHED_IDLE`` (:func:`yield_to_rig`), or, with ``simulated_rig``,
+        at the caller's priority (:func:`worker_policy`).
     parent_pid : int, optional
         Exit as soon as this process (the measurement) is gone.
     done_event : multiprocessing.Event, optional
@@ -362,8 +376,8 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
     run = read_run(run_dir, verify=False)
     settings = resolve_settings(run.config_data)
     state = _State(run, settings)
-    # Every core: the workers run under SCHED_IDLE, so they take only what the rig leaves, and when
-    # the rig has finished they all work on the shots left.
+    # Every core: on a real rig the workers run under SCHED_IDLE, so they take only what the rig leaves, and
+    # when the rig has finished they all work on the shots left (a simulated rig: worker_policy).
     n_workers = max(1, int(workers or (settings["workers"] if int(settings["workers"]) > 1 else os.cpu_count() or 1)))
     calib_shots = {int(s["shot"]) for s in tail.plan if s.get("role") in CALIBRATION_ROLES}
     sample = {int(s["shot"]): s for s in tail.plan if s.get("role") == "sample" and s.get("view_index") is not None}
@@ -371,7 +385,7 @@ def follow(run_dir, *, compress: str | None = None, components: int | None = Non
     ctx = multiprocessing.get_context("spawn")  # never fork the measuring, threaded process
     os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers
     pool = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
-                                  initargs=(str(state.stack_path), os.getpid()))
+                                  initargs=(str(state.stack_path), os.getpid(), worker_policy(simulated_rig)))
     for _ in range(n_workers):  # start them now, while the calibration shots are taken
         pool.submit(int, 0)
     pending: dict = {}  # future -> (shot, frames)
@@ -510,10 +524,11 @@ def stream_pending(run_dir, *, compress: str | None = None) -> bool:
 
 
 def _follower_main(run_dir, opts, parent_pid, done_event, rc_value):
-    try:
-        os.nice(5)  # the measurement's own process comes first
-    except OSError:
-        pass
+    if worker_policy(opts.get("simulated_rig", False)) == "idle":
+        try:
+            os.nice(5)  # the measurement's own process comes first
+        except OSError:
+            pass
     try:
         rc_value.value = follow(run_dir, parent_pid=parent_pid, done_event=done_event, **opts)
     except BtfrigError as exc:
@@ -549,6 +564,8 @@ class Follower:
         return int(self.rc.value)
 
 
-def start_follower(run_dir, *, compress=None, components=None, progress=True) -> Follower:
-    """Start the follower of ``run_dir`` in its own process (it dies with this one)."""
-    return Follower(run_dir, compress=compress, components=components, progress=progress)
+def start_follower(run_dir, *, compress=None, components=None, progress=True, simulated_rig=False) -> Follower:
+    """Start the follower of ``run_dir`` in its own process (it dies with this one); ``simulated_rig``: every
+    device of the run's rig is simulated (:func:`worker_policy`)."""
+    return Follower(run_dir, compress=compress, components=components, progress=progress,
+                    simulated_rig=bool(simulated_rig))

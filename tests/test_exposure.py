@@ -133,6 +133,25 @@ def test_opening_mask_follows_the_geometry():
     assert oblique.sum() == pytest.approx(0.5 * frontal.sum(), rel=0.08)  # foreshortened by cos 60
 
 
+def test_markers_mask_covers_the_holders_markers_and_their_quiet_zones():
+    from btfrig.acquisition.exposure import markers_mask, opening_mask
+    from btfrig.config import load_config
+    from btfrig.rig.kinematics import RigModel
+
+    cfg = load_config("configs/sim-rig.yaml")
+    rig = RigModel.from_config(cfg)
+    cam = cfg.section("camera")
+    shape = (cam["height"], cam["width"])
+    g = rig.forward(rig.solve([0, 0, 1], dir_from_angles(np.radians(40), 0.0)).positions)
+    m = markers_mask(g, cam, shape=shape)
+    # 8 squares of 32 mm (24 mm marker + 4 mm quiet zone each side) at 1 m with f = 1666.7 px: 53.3 px each
+    assert m.sum() == pytest.approx(8 * 53.33 ** 2, rel=0.05)
+    assert not (m & opening_mask(g, cam, shape=shape, shrink=1.0)).any()  # none of the sample opening
+    steep = markers_mask(rig.forward(rig.solve(dir_from_angles(np.radians(75), 0.0), [0, 0, 1]).positions), cam,
+                         shape=shape)
+    assert 0.15 * m.sum() < steep.sum() < 0.4 * m.sum()  # foreshortened by about cos 75 = 0.26
+
+
 # -- calibration targets (white reference, chart) are tested too ----------------------------------------
 
 def _cfg_shots():

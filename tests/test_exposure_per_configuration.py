@@ -7,7 +7,7 @@ import yaml
 
 from acq_testing import tiny_config
 from btfrig.cli import main
-from btfrig.config import load_config
+from btfrig.config import Config, load_config
 from btfrig.errors import BtfrigError
 from btfrig.frames import angles_from_dir
 from btfrig.runformat import read_journal, read_run
@@ -105,3 +105,34 @@ def test_default_strategy_is_global_and_the_decision_has_no_per_shot_table(tmp_p
                          read_noise_e=3.0)
     assert [e["exposure_s"] for e in br["exposures"]] == pytest.approx([0.01, 0.08, 0.64])
     assert yaml.safe_load(cfg.to_yaml())["acquisition"]["exposure"]["strategy"] == "global"
+
+
+@pytest.mark.slow
+def test_steep_views_keep_the_holders_markers_unsaturated_in_their_first_frame(paused_and_resumed):
+    """At the 80 deg view the sample's exposures saturate the holder's white marker zones (the marker-image
+    fit then has nothing to register): each such shot starts with a frame exposed for the markers, whose white
+    the sample test shots measured (``kappa_markers``)."""
+    from btfrig.acquisition.exposure import frame_stats, markers_mask, read_raw
+    from btfrig.rig.kinematics import RigModel
+
+    out, rc, rc2, _ = paused_and_resumed
+    run = read_run(out)
+    exp = [r for r in read_journal(out) if r["type"] == "exposure"][0]
+    assert exp["kappa_markers_source"] == "test shots" and exp["kappa_markers"] > exp["kappa"]
+    cfg = Config(run.config_data)
+    rig = RigModel.from_config(cfg)
+    cam = cfg.section("camera")
+    stats = {}
+    for r in run.shots("sample"):
+        if _theta(r["view_dir"]) < 70:
+            continue
+        path = out / r["path"]
+        mask = markers_mask(rig.forward(run.plan[r["shot"]]["positions"]), cam, shape=read_raw(path)[0].shape)
+        st = frame_stats(path, saturation_level=0.98, underexposed_level=0.02, roi_frac=0.5,
+                         saturated_max_frac=0.005, underexposed_max_frac=0.05, markers=mask)
+        stats[(r["shot"], r["bracket_index"])] = st["markers_saturated_frac"]
+    first = {s: f for (s, b), f in stats.items() if b == 0}
+    later = {s: max(f for (s2, b), f in stats.items() if s2 == s and b > 0) for s in first
+             if any(s2 == s and b > 0 for s2, b in stats)}
+    assert len(first) >= 3 and max(first.values()) <= 0.005, first
+    assert sum(f > 0.2 for f in later.values()) >= 3, later  # the sample's own exposures saturate them

@@ -273,7 +273,8 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
         def steps():
             if exposure_rec is None:  # one engine path: the auto-exposure is a plan like the shots'
                 yield from auto_exposure_plan(shots, acq["exposure"], run_dir=writer.run_dir, rig_model=rig_model,
-                                              camera=cfg.section("camera"), finish=finish)
+                                              camera=cfg.section("camera"), finish=finish,
+                                              layout=holder_from_config(cfg))
             yield from plan_steps(shots, engine.brackets_of, settle_s=settle, done=done,
                                   parallel_axis=rig_model.parallel_axis)
 

@@ -36,8 +36,8 @@ from btfrig.acquisition.plan import Step
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_raw", "frame_stats", "opening_mask", "auto_exposure_plan", "brightness_score", "test_configurations",
-           "calibration_configurations", "choose_exposure"]
+__all__ = ["read_raw", "frame_stats", "opening_mask", "markers_mask", "MARKERS_WHITE_QUANTILE", "auto_exposure_plan",
+           "brightness_score", "test_configurations", "calibration_configurations", "choose_exposure"]
 
 
 def read_raw(path) -> tuple[np.ndarray, float, float]:
@@ -66,6 +66,26 @@ def read_raw(path) -> tuple[np.ndarray, float, float]:
     return img, black, white
 
 
+def _plane_polygons_mask(geometry, camera: dict, polygons, *, shape) -> np.ndarray:
+    """Pixels (bool (H, W)) inside plane polygons ((n, k, 2) m, sample frame, z = 0) projected into a shot
+    (pinhole ``intrinsics``; distortion ignored); a polygon with a corner behind the camera is left out."""
+    import cv2
+
+    mask = np.zeros(shape, np.uint8)
+    k = camera["intrinsics"]
+    sx, sy = shape[1] / camera["width"], shape[0] / camera["height"]
+    to_cam = np.linalg.inv(np.asarray(geometry.camera_to_world)) @ np.asarray(geometry.sample_to_world)
+    for poly in np.asarray(polygons, np.float64):
+        pts = np.c_[poly, np.zeros(len(poly)), np.ones(len(poly))]
+        cam = pts @ to_cam.T
+        if not np.all(cam[:, 2] > 0):
+            continue
+        u = (k["fx"] * cam[:, 0] / cam[:, 2] + k["cx"]) * sx
+        v = (k["fy"] * cam[:, 1] / cam[:, 2] + k["cy"]) * sy
+        cv2.fillConvexPoly(mask, np.round(np.stack([u, v], 1) * 16).astype(np.int32), 1, shift=4)
+    return mask.astype(bool)
+
+
 def opening_mask(geometry, camera: dict, *, shape, shrink: float = 0.8,
                  opening_size: float | None = None) -> np.ndarray:
     """Pixels (bool (H, W)) where the sample opening appears in a shot.
@@ -84,26 +104,31 @@ def opening_mask(geometry, camera: dict, *, shape, shrink: float = 0.8,
     opening_size : float, optional
         Side of the holder's opening, metres (default: the preset holder's).
     """
-    import cv2
-
     from btfrig.holder import DEFAULT_HOLDER
 
     h = (DEFAULT_HOLDER.opening_size if opening_size is None else opening_size) / 2 * shrink
-    corners = np.array([[-h, -h, 0, 1], [h, -h, 0, 1], [h, h, 0, 1], [-h, h, 0, 1]], dtype=np.float64)
-    world = corners @ np.asarray(geometry.sample_to_world).T
-    cam = world @ np.linalg.inv(np.asarray(geometry.camera_to_world)).T
-    k = camera["intrinsics"]
-    sx, sy = shape[1] / camera["width"], shape[0] / camera["height"]
-    u = (k["fx"] * cam[:, 0] / cam[:, 2] + k["cx"]) * sx
-    v = (k["fy"] * cam[:, 1] / cam[:, 2] + k["cy"]) * sy
-    mask = np.zeros(shape, np.uint8)
-    if np.all(cam[:, 2] > 0):
-        cv2.fillConvexPoly(mask, np.round(np.stack([u, v], 1) * 16).astype(np.int32), 1, shift=4)
-    return mask.astype(bool)
+    return _plane_polygons_mask(geometry, camera, [[[-h, -h], [h, -h], [h, h], [-h, h]]], shape=shape)
+
+
+def markers_mask(geometry, camera: dict, *, shape, layout=None) -> np.ndarray:
+    """Pixels (bool (H, W)) where the holder's markers and their white quiet zones appear in a shot
+    (``layout``: :class:`btfrig.holder.HolderLayout`, default the preset; as :func:`opening_mask`)."""
+    from btfrig.holder import DEFAULT_HOLDER
+
+    layout = DEFAULT_HOLDER if layout is None else layout
+    hz = layout.marker_size / 2 + layout.marker_margin
+    sq = np.array([(-hz, -hz), (hz, -hz), (hz, hz), (-hz, hz)])
+    return _plane_polygons_mask(geometry, camera, [sq + c[:2] for c in np.asarray(layout.marker_centres)],
+                                shape=shape)
+
+
+#: The quantile of the markers' pixels taken as their white (their quiet zones and white modules are about
+#: 60 % of the squares; a colour filter array's brightest channel is at least a quarter of the pixels).
+MARKERS_WHITE_QUANTILE = 0.95
 
 
 def frame_stats(path, *, saturation_level: float, underexposed_level: float, roi_frac: float,
-                saturated_max_frac: float, underexposed_max_frac: float, mask=None) -> dict:
+                saturated_max_frac: float, underexposed_max_frac: float, mask=None, markers=None) -> dict:
     """Statistics of one raw frame, values as fractions of the raw range ``white - black``.
 
     Pixels: ``mask`` (bool, frame shape; e.g. :func:`opening_mask`) when it selects at
@@ -114,7 +139,9 @@ def frame_stats(path, *, saturation_level: float, underexposed_level: float, roi
     dict
         ``saturated_frac``, ``underexposed_frac`` (of ROI pixels), ``q_hi`` (the
         ``1 - saturated_max_frac`` quantile), ``q_lo`` (the ``underexposed_max_frac``
-        quantile), ``mean``.
+        quantile), ``mean``; with ``markers`` (bool, frame shape: :func:`markers_mask`) selecting at least
+        64 pixels also ``markers_q_hi`` (their :data:`MARKERS_WHITE_QUANTILE` quantile: the markers' white)
+        and ``markers_saturated_frac``.
     """
     img, black, white = read_raw(path)
     h, w = img.shape[:2]
@@ -124,13 +151,18 @@ def frame_stats(path, *, saturation_level: float, underexposed_level: float, roi
         dh, dw = int(round(h * (1 - roi_frac) / 2)), int(round(w * (1 - roi_frac) / 2))
         roi = img[dh:h - dh or None, dw:w - dw or None]
     x = (roi - black) / max(white - black, 1.0)
-    return {
+    out = {
         "saturated_frac": float(np.mean(x >= saturation_level)),
         "underexposed_frac": float(np.mean(x < underexposed_level)),
         "q_hi": float(np.quantile(x, 1.0 - saturated_max_frac)),
         "q_lo": float(np.quantile(x, underexposed_max_frac)),
         "mean": float(np.mean(x)),
     }
+    if markers is not None and markers.shape == img.shape and markers.sum() >= 64:
+        m = (img[markers] - black) / max(white - black, 1.0)
+        out.update(markers_q_hi=float(np.quantile(m, MARKERS_WHITE_QUANTILE)),
+                   markers_saturated_frac=float(np.mean(m >= saturation_level)))
+    return out
 
 
 def brightness_score(view_dirs, light_dirs, *, lobe_rad: float = 0.25, specular: float = 4.0) -> np.ndarray:
@@ -323,8 +355,8 @@ def _decide(bright: list[int], dark: list[int], *, policy: dict, exposure_range,
 
 
 def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=None,
-                       camera: dict | None = None, finish: Callable[[dict, tuple], dict] | None = None
-                       ) -> Generator[Step, Any, dict]:
+                       camera: dict | None = None, finish: Callable[[dict, tuple], dict] | None = None,
+                       layout=None) -> Generator[Step, Any, dict]:
     """The auto-exposure phase of a run as a plan, executed by the engine like the shots' plan.
 
     Switches the lamp on and shoots test frames into ``RUN/exposure/``: the brightest white and chart
@@ -332,7 +364,9 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
     sample configurations (the sample stays in). Frames are numbered in shooting order (so a repeated
     phase reproduces them). Its last step, ``exposure``, hands the decision to the engine (which journals
     the ``exposure`` record and takes every later frame at its exposures); the plan returns it too. With
-    ``rig_model`` (RigModel) and ``camera`` (the config section) the statistics cover the sample opening only.
+    ``rig_model`` (RigModel) and ``camera`` (the config section) the statistics cover the sample opening only,
+    and a sample test shot also measures the holder's markers (``layout``, default the preset:
+    :func:`markers_mask`), which the per-configuration strategy keeps unsaturated at steep views.
     ``finish(decision, exposure_range)`` extends the decision before it is journaled (the exposure strategy,
     :func:`btfrig.acquisition.exposure_strategy.finish_decision`: per-shot exposures).
 
@@ -356,6 +390,7 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
         yield Step("lamp", {"on": True})
     rng = yield Step("exposure_limits")
     masks: dict[int, np.ndarray] = {}
+    marker_masks: dict[int, np.ndarray] = {}
     gen = _decide(bright, dark, policy=policy, exposure_range=tuple(rng), calibration=calibration)
     try:
         config, exposure_s = next(gen)
@@ -367,9 +402,13 @@ def auto_exposure_plan(shots: list[dict], policy: dict, *, run_dir, rig_model=No
             files.append({"file": f"exposure/{path.name}", "sha256": sha256_file(path)})
             if config not in masks and rig_model is not None and camera is not None:
                 shape = read_raw(path)[0].shape
-                masks[config] = opening_mask(rig_model.forward(shots[config]["positions"]), camera, shape=shape,
+                geometry = rig_model.forward(shots[config]["positions"])
+                masks[config] = opening_mask(geometry, camera, shape=shape,
                                              opening_size=2 * rig_model.opening_half_size)
-            config, exposure_s = gen.send(frame_stats(path, **stat_kw, mask=masks.get(config)))
+                if shots[config]["role"] == "sample":
+                    marker_masks[config] = markers_mask(geometry, camera, shape=shape, layout=layout)
+            config, exposure_s = gen.send(frame_stats(path, **stat_kw, mask=masks.get(config),
+                                                      markers=marker_masks.get(config)))
     except StopIteration as stop:
         decision = stop.value
     for t, f in zip(decision["tests"], files):

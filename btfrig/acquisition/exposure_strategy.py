@@ -20,6 +20,11 @@ by shot number (null: the global ones), so a resumed run takes the same ones.
 3. After that shot, a bracket where the frame's dark end misses the signal-to-noise target: longer
    exposures by ``bracket_ratio`` until the ``dark_quantile`` of the frame's signal reaches ``snr`` or
    ``max_s`` is reached (:func:`needs_bracket`, :func:`snr_of`).
+4. At a view steeper than ``markers_unsaturated_above_deg``, a shorter first exposure where the holder's
+   markers would saturate at the sample's: the marker-image fit registers such views from the markers'
+   luminance, and a saturated pixel carries none (docs/registration.md). Their white is predicted as a
+   diffuse surface, ``kappa_markers * cos(theta_l)`` per second, ``kappa_markers`` measured on the sample
+   test shots' markers (:func:`calibrate_markers`; :func:`markers_exposure`).
 
 Units: exposures in seconds; signals in electrons per pixel (the sensor's full well is the range).
 The noise model is the simulator's (:mod:`btfrig.sim.sensor`): shot noise plus read noise,
@@ -35,7 +40,8 @@ import numpy as np
 from btfrig.acquisition.exposure import brightness_score
 
 __all__ = ["calibrate_kappa", "plan_exposure", "snr_of", "needs_bracket", "noise_sigma_e", "STRATEGIES",
-           "finish_decision", "plan_per_configuration", "predicted_rig_times", "DARK_FRACTION_GUESS"]
+           "finish_decision", "plan_per_configuration", "predicted_rig_times", "DARK_FRACTION_GUESS",
+           "calibrate_markers", "markers_exposure"]
 
 #: The values of ``acquisition.exposure.strategy``.
 STRATEGIES = ("global", "bracket", "per-configuration")
@@ -78,6 +84,38 @@ def plan_exposure(view_dir, light_dir, *, kappa: float, target_level: float = 0.
     return float(np.clip(target_level / (kappa * score), min_s, max_s))
 
 
+def calibrate_markers(tests: list[dict], shots: list[dict], *, saturated_max_frac: float) -> tuple[float, str] | None:
+    """``(kappa_markers, source)``: the holder markers' white, raw-range fraction per second per unit
+    ``cos(theta_l)``, from the sample test shots' ``markers_q_hi`` (:func:`btfrig.acquisition.exposure.frame_stats`).
+
+    The median over the test shots whose markers are unsaturated (``source`` ``"test shots"``); where every
+    test shot saturated them, the largest of their lower bounds (``"lower bound"``: the white was at least
+    the saturated level); None without a sample test shot that saw the markers.
+    """
+    ok, low = [], []
+    for t in tests:
+        if t.get("role") != "sample" or not t.get("markers_q_hi", 0) > 0:
+            continue
+        cos_l = float(np.asarray(shots[t["config"]]["light_dir"], float)[2])
+        if not cos_l > 0:
+            continue
+        rate = float(t["markers_q_hi"]) / (float(t["exposure_s"]) * cos_l)
+        (ok if t.get("markers_saturated_frac", 1.0) <= saturated_max_frac else low).append(rate)
+    if ok:
+        return float(np.median(ok)), "test shots"
+    if low:
+        return float(max(low)), "lower bound"
+    return None
+
+
+def markers_exposure(light_dir, *, kappa_markers: float, target_level: float, min_s: float, max_s: float) -> float:
+    """Seconds that put the holder markers' predicted white under ``light_dir`` at ``target_level`` of the range."""
+    cos_l = float(np.asarray(light_dir, float)[2])
+    if not cos_l > 0 or not kappa_markers > 0:
+        return float(max_s)
+    return float(np.clip(target_level / (kappa_markers * cos_l), min_s, max_s))
+
+
 def needs_bracket(signal_e, *, exposure_s: float, max_s: float, snr: float, read_noise_e: float, pixels: float,
                   dark_quantile: float = 0.05, ratio: float = 8.0, max_brackets: int = 3) -> list[float]:
     """Longer exposures (s) to add after a shot at ``exposure_s`` whose pixels read ``signal_e`` electrons.
@@ -107,14 +145,18 @@ def _global_bracket(t_short: float, policy: dict, hi: float) -> list[float]:
 
 
 def plan_per_configuration(shots: list[dict], *, kappa: float, dark_fraction: float, t_short: float, hi: float,
-                           policy: dict, full_well_e: float, read_noise_e: float) -> list[list[float] | None]:
+                           policy: dict, full_well_e: float, read_noise_e: float, kappa_markers: float | None = None,
+                           lo: float | None = None) -> list[list[float] | None]:
     """Exposures (s, shortest first) of every sample shot; None for the other roles (they keep the global ones).
 
     Each sample shot: :func:`plan_exposure` (never shorter than ``t_short``, the global exposure that keeps
     every tested configuration unsaturated; at most ``hi``), then longer exposures (ratio
     ``bracket_ratio``, at most ``max_brackets`` in all) while the predicted dark end of the frame
     (``dark_fraction`` of its predicted peak) misses ``target_snr`` (:func:`needs_bracket`).
-    ``full_well_e`` / ``read_noise_e``: the sensor, electrons at base gain.
+    ``full_well_e`` / ``read_noise_e``: the sensor, electrons at base gain. With ``kappa_markers``
+    (:func:`calibrate_markers`), a view steeper than ``policy["markers_unsaturated_above_deg"]`` whose first
+    exposure would take the markers' white past ``target_level`` starts with :func:`markers_exposure`
+    instead (at least ``lo``); within ``max_brackets`` it keeps the longest of the sample's exposures.
     """
     gain = float(policy["gain"])
     out: list[list[float] | None] = []
@@ -130,8 +172,20 @@ def plan_per_configuration(shots: list[dict], *, kappa: float, dark_fraction: fl
         more = needs_bracket(dark_e, exposure_s=t, max_s=hi, snr=float(policy["target_snr"]),
                              read_noise_e=read_noise_e, pixels=1.0, ratio=float(policy["bracket_ratio"]),
                              max_brackets=int(policy["max_brackets"]))
-        out.append([t] + [m for m in more if m > t * (1 + 1e-9)])
+        exps = [t] + [m for m in more if m > t * (1 + 1e-9)]
+        if kappa_markers is not None and _theta_deg(s["view_dir"]) > float(policy["markers_unsaturated_above_deg"]):
+            t_m = markers_exposure(s["light_dir"], kappa_markers=kappa_markers, target_level=policy["target_level"],
+                                   min_s=t_short if lo is None else lo, max_s=hi)
+            if t_m < exps[0] * (1 - 1e-9):
+                keep = int(policy["max_brackets"]) - 1
+                exps = [t_m] + (exps[-keep:] if keep > 0 else [])
+        out.append(exps)
     return out
+
+
+def _theta_deg(direction) -> float:
+    d = np.asarray(direction, float)
+    return math.degrees(math.acos(float(np.clip(d[2] / max(np.linalg.norm(d), 1e-300), -1.0, 1.0))))
 
 
 def _dark_exposures(per_shot, global_s: list[float]) -> list[float]:
@@ -148,7 +202,8 @@ def finish_decision(decision: dict, shots: list[dict], policy: dict, *, exposure
     sample test shots (their ``q_hi`` per second over the geometric score, unsaturated ones only),
     ``dark_fraction`` (median ``q_lo / q_hi`` of those shots), and ``per_shot`` (one list of
     ``{exposure_s, gain}`` per shot number, null where the global exposures serve: calibration shots;
-    dark frames get the global exposures and the longest per-shot one). Without a usable sample test shot
+    dark frames get the global exposures and the longest per-shot one), ``kappa_markers`` and its source
+    (:func:`calibrate_markers`; ``guess``: the sample's ``kappa`` where no test shot was taken). Without a usable sample test shot
     (a ``fixed`` policy) the prediction assumes ``exposure_s`` puts the brightest sample configuration at
     ``target_level`` and the dark end at :data:`DARK_FRACTION_GUESS`.
     """
@@ -173,11 +228,17 @@ def finish_decision(decision: dict, shots: list[dict], policy: dict, *, exposure
         source = "test shots"
     else:
         kappa, dark_fraction, source = _kappa_guess(shots, policy), DARK_FRACTION_GUESS, "guess"
+    markers = calibrate_markers(decision.get("tests", []), shots, saturated_max_frac=policy["saturated_max_frac"])
+    if markers is None and not tests:  # no test shot (the dry run, a fixed policy): white as bright as the sample
+        markers = (kappa, "guess")
+    kappa_m = markers[0] if markers is not None else None
     per = plan_per_configuration(shots, kappa=kappa, dark_fraction=dark_fraction, t_short=max(t_short, lo), hi=hi,
-                                 policy=policy, full_well_e=full_well_e, read_noise_e=read_noise_e)
+                                 policy=policy, full_well_e=full_well_e, read_noise_e=read_noise_e,
+                                 kappa_markers=kappa_m, lo=lo)
     dark = _dark_exposures(per, [float(e["exposure_s"]) for e in decision["exposures"]])
     per = [dark if s["role"] == "dark" else p for s, p in zip(shots, per)]
     out.update(kappa=kappa, dark_fraction=dark_fraction, kappa_source=source, target_snr=float(policy["target_snr"]),
+               kappa_markers=kappa_m, kappa_markers_source=markers[1] if markers is not None else None,
                per_shot=[None if p is None else [{"exposure_s": float(t), "gain": gain} for t in p] for p in per])
     return out
 

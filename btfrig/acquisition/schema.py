@@ -51,6 +51,11 @@ EXPOSURE = Section({
                           "bracket of max_brackets exposures at every shot; per-configuration: each sample shot "
                           "exposed for its own predicted signal, bracketed where its dark end misses target_snr "
                           "(btfrig.acquisition.exposure_strategy, docs/exposure.md)"),
+    "markers_unsaturated_above_deg": Field(float, default=65.0, range=(0.0, 90.0),
+                                           doc="per-configuration: a view steeper than this starts with an "
+                                               "exposure that keeps the holder's markers unsaturated where the "
+                                               "sample's would saturate them (the marker-image fit registers "
+                                               "grazing views from their luminance); 90: never"),
     "target_snr": Field(float, default=20.0, range=(1.0, 10000.0),
                         doc="per-configuration: signal-to-noise ratio the dark end of each frame should reach"),
     "full_well_e": Field(float, default=None, nullable=True, range=(100.0, 1e7),

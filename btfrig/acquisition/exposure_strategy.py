@@ -203,9 +203,10 @@ def finish_decision(decision: dict, shots: list[dict], policy: dict, *, exposure
     ``dark_fraction`` (median ``q_lo / q_hi`` of those shots), and ``per_shot`` (one list of
     ``{exposure_s, gain}`` per shot number, null where the global exposures serve: calibration shots;
     dark frames get the global exposures and the longest per-shot one), ``kappa_markers`` and its source
-    (:func:`calibrate_markers`; ``guess``: the sample's ``kappa`` where no test shot was taken). Without a usable sample test shot
-    (a ``fixed`` policy) the prediction assumes ``exposure_s`` puts the brightest sample configuration at
-    ``target_level`` and the dark end at :data:`DARK_FRACTION_GUESS`.
+    (:func:`calibrate_markers`; ``guess``: the sample's ``kappa`` where no test shot was taken, which adds no
+    markers' frame). Without a usable sample test shot (a ``fixed`` policy) the prediction assumes
+    ``exposure_s`` puts the brightest sample configuration at ``target_level`` and the dark end at
+    :data:`DARK_FRACTION_GUESS`.
     """
     strategy = policy.get("strategy", "global")
     out = dict(decision, strategy=strategy)

@@ -122,8 +122,8 @@ def predict_registration(cfg, plan, *, layout: HolderLayout = DEFAULT_HOLDER) ->
     -------
     dict
         ``views``: one entry per planned view (its first sample shot's pose): ``view_index``,
-        ``theta_deg``, ``markers_in_frame``, ``marker_px`` (the extent of the fit's median marker along its most foreshortened
-        direction, px),
+        ``theta_deg``, ``markers_in_frame``, ``marker_px`` (the extent of the fit's median marker along its most
+        foreshortened direction, px),
         ``module_px`` (the sharpest detail a decoder must resolve: one of the marker's 6 modules
         along that side, px), ``rim_hidden`` (markers in frame that the holder's rim hides in part from the
         camera: :func:`marker_hidden_fractions`), ``decodable`` (markers the rim hides none of whose module

@@ -183,9 +183,10 @@ def test_dry_run_has_no_warning_where_the_fit_registers(tmp_path):
 
 def test_dry_run_counts_the_markers_behind_the_rim(tmp_path):
     """The dry run sees the holder's rim: at 85 deg (small camera) it hides the near markers in part, as the
-    rendered shots show (3 along a side, 4 towards a corner); a 20 mm rim at 60 deg hides the 3 near markers whole (it climbs 34.6 mm over
-    the 12 mm between their outer edge and the rim; the sample opening stays clear), so they are neither decodable
-    nor used by the fit, and a postprocessing that wants 6 markers is warned before anything moves."""
+    rendered shots show (3 along a side, 4 towards a corner); a 20 mm rim at 60 deg hides the 3 near markers
+    whole (it climbs 34.6 mm over the 12 mm between their outer edge and the rim; the sample opening stays
+    clear), so they are neither decodable nor used by the fit, and a postprocessing that wants 6 markers is
+    warned before anything moves."""
     text = _dry_run(tmp_path, "sim-rig.yaml", [(0, 0), (85, 30), (85, 0)])
     line = next(ln for ln in text.splitlines() if ln.startswith("  theta  85 deg"))
     assert "7-8 in frame, 3-4 behind the rim, 0-0 decodable: prior+markers 2" in line, line

@@ -279,11 +279,10 @@ def _execute(cfg, writer, shots, exposure_rec, done, *, time_scale, faults, prog
                                   parallel_axis=rig_model.parallel_axis)
 
         if stream is not None:  # postprocessing beside the rig, in its own processes
+            from btfrig.acquisition.preflight import all_simulated
             from btfrig.pipeline.stream import start_follower
 
-            devices = cfg.section("rig")["devices"]
-            follower = start_follower(writer.run_dir, progress=progress, **stream,
-                                      simulated_rig=bool(devices) and all(d.get("simulate") for d in devices.values()))
+            follower = start_follower(writer.run_dir, progress=progress, **stream, simulated_rig=all_simulated(cfg))
         engine.run(steps())
         rc = _report(engine, writer)
     finally:

@@ -21,7 +21,7 @@ import numpy as np
 from btfrig.errors import ConfigError
 from btfrig.holder import DEFAULT_HOLDER, HolderLayout
 
-__all__ = ["check_time_scale", "check_runnable", "predict_registration", "MIN_DECODE_MODULE_PX",
+__all__ = ["check_time_scale", "check_runnable", "all_simulated", "predict_registration", "MIN_DECODE_MODULE_PX",
            "MIN_FIT_MARKER_PX", "FIT_HIDDEN_FRACTION", "marker_hidden_fractions"]
 
 #: ArUco decodes a marker whose module (1/6 of its side) spans at least this many pixels along its shorter
@@ -52,6 +52,12 @@ def check_time_scale(time_scale, *, simulated: bool) -> None:
                           "leave it out")
 
 
+def all_simulated(cfg) -> bool:
+    """Whether every device of ``cfg``'s rig is simulated (``rig.devices.*.simulate``; False without devices)."""
+    devices = cfg.section("rig")["devices"]
+    return bool(devices) and all(d.get("simulate") for d in devices.values())
+
+
 def check_runnable(cfg, *, time_scale=None, faults=True, sim_check=None) -> None:
     """Everything about ``cfg`` that the schemas cannot check alone.
 
@@ -72,8 +78,7 @@ def check_runnable(cfg, *, time_scale=None, faults=True, sim_check=None) -> None
     ConfigError
         One line naming the config and the field.
     """
-    devices = cfg.section("rig")["devices"]
-    simulated = bool(devices) and all(d.get("simulate") for d in devices.values())
+    simulated = all_simulated(cfg)
     check_time_scale(time_scale, simulated=simulated)
     if simulated and sim_check is not None:
         sim_check(cfg, faults=faults)
@@ -166,7 +171,8 @@ def predict_registration(cfg, plan, *, layout: HolderLayout = DEFAULT_HOLDER) ->
         fit = inside & (hidden < FIT_HIDDEN_FRACTION)
         short_all = sv[:, 1]
         marker_px = float(np.median(short_all[fit])) if fit.any() else 0.0
-        decodable = int(np.sum(inside & (hidden == 0) & (short_all / layout.marker_modules >= MIN_DECODE_MODULE_PX)))
+        sharp = short_all / layout.marker_modules >= MIN_DECODE_MODULE_PX
+        decodable = int(np.sum(inside & (hidden == 0) & sharp))
         vd = np.asarray(s.get("view_dir") or (-R.T @ t), float)
         theta = math.degrees(math.acos(float(np.clip(vd[2] / np.linalg.norm(vd), -1, 1))))
         if decodable >= min_markers:

@@ -9,8 +9,8 @@ the rig leaves idle, and on all of them once it has finished), which write the s
 into a resumable stack. On a simulated rig the workers and the follower keep the measuring
 process's priority instead: there the rig's "exposure and transfer" are the simulator's renders on
 this host's cores, which a real rig's camera does not take, so the stream shares the cores with
-them rather than waiting for them (:func:`worker_policy`). When the run's ``stop`` record says ``success`` the follower
-writes the stack's tables and swaps it in as ``RUN/normtextures.zarr`` with
+them rather than waiting for them (:func:`worker_policy`). When the run's ``stop`` record says
+``success`` the follower writes the stack's tables and swaps it in as ``RUN/normtextures.zarr`` with
 ``RUN/postprocess.json``, the same way ``btfrig postprocess`` does
 (:func:`~btfrig.postprocess.pipeline.finish_stack`, :func:`~btfrig.postprocess.pipeline.install_stack`),
 then, with ``--compress METHOD``, writes ``RUN/sample.btfz``.
@@ -50,8 +50,7 @@ from btfrig.fileio import atomic_write_bytes, fsync_dir, sha256_file
 log = logging.getLogger(__name__)
 
 __all__ = ["STREAM_DIR", "BTF_NAME", "StreamError", "JournalTail", "follow", "start_follower", "stream_pending",
-           "worker_policy",
-           "CALIBRATION_ROLES"]
+           "worker_policy", "CALIBRATION_ROLES"]
 
 STREAM_DIR = ".stream"
 BTF_NAME = "sample.btfz"
@@ -200,7 +199,7 @@ def _init_worker(partial: str, ppid: int, policy: str = "idle") -> None:
 
     if policy == "idle":
         yield_to_rig()  # after the imports: every thread they started is covered
-    _W.update(partial=partial, policy=policy)
+    _W.update(partial=partial)
 
 
 def _load_calibration(path: str, token: str):

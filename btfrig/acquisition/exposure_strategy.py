@@ -92,7 +92,8 @@ def calibrate_markers(tests: list[dict], shots: list[dict], *, saturated_max_fra
     test shot saturated them, the largest of their lower bounds (``"lower bound"``: the white was at least
     the saturated level); None without a sample test shot that saw the markers.
     """
-    ok, low = [], []
+    ok: list[float] = []
+    low: list[float] = []
     for t in tests:
         if t.get("role") != "sample" or not t.get("markers_q_hi", 0) > 0:
             continue

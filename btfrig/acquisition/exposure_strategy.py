@@ -38,6 +38,7 @@ import math
 import numpy as np
 
 from btfrig.acquisition.exposure import brightness_score
+from btfrig.frames import angles_from_dir
 
 __all__ = ["calibrate_kappa", "plan_exposure", "snr_of", "needs_bracket", "noise_sigma_e", "STRATEGIES",
            "finish_decision", "plan_per_configuration", "predicted_rig_times", "DARK_FRACTION_GUESS",
@@ -160,6 +161,7 @@ def plan_per_configuration(shots: list[dict], *, kappa: float, dark_fraction: fl
     instead (at least ``lo``); within ``max_brackets`` it keeps the longest of the sample's exposures.
     """
     gain = float(policy["gain"])
+    steep_rad = math.radians(float(policy["markers_unsaturated_above_deg"]))
     out: list[list[float] | None] = []
     for s in shots:
         if s["role"] != "sample" or s.get("view_dir") is None or s.get("light_dir") is None:
@@ -174,7 +176,7 @@ def plan_per_configuration(shots: list[dict], *, kappa: float, dark_fraction: fl
                              read_noise_e=read_noise_e, pixels=1.0, ratio=float(policy["bracket_ratio"]),
                              max_brackets=int(policy["max_brackets"]))
         exps = [t] + [m for m in more if m > t * (1 + 1e-9)]
-        if kappa_markers is not None and _theta_deg(s["view_dir"]) > float(policy["markers_unsaturated_above_deg"]):
+        if kappa_markers is not None and float(angles_from_dir(s["view_dir"])[0]) > steep_rad:
             t_m = markers_exposure(s["light_dir"], kappa_markers=kappa_markers, target_level=policy["target_level"],
                                    min_s=t_short if lo is None else lo, max_s=hi)
             if t_m < exps[0] * (1 - 1e-9):
@@ -183,10 +185,6 @@ def plan_per_configuration(shots: list[dict], *, kappa: float, dark_fraction: fl
         out.append(exps)
     return out
 
-
-def _theta_deg(direction) -> float:
-    d = np.asarray(direction, float)
-    return math.degrees(math.acos(float(np.clip(d[2] / max(np.linalg.norm(d), 1e-300), -1.0, 1.0))))
 
 
 def _dark_exposures(per_shot, global_s: list[float]) -> list[float]:

@@ -368,7 +368,7 @@ def _prior_sigma_px(R, t, camera, settings, layout) -> float:
 def _fitted(prior, reg, luminance_at, frame_size, camera, settings, layout, *, rim=None, lamp=None):
     """The prior (or the decoded markers' pose) refined by the marker images; the prior when that fails.
 
-    ``rim`` (height, inner half size, m: the pose prior's ``rim``) and ``lamp`` (camera frame): the fit
+    ``rim`` (:class:`btfrig.holder.Rim`: the pose prior's ``rim``) and ``lamp`` (camera frame): the fit
     leaves out what the rim hides or shadows (:func:`btfrig.holder.rim_hidden`)."""
     import cv2
 

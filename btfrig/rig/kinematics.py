@@ -186,9 +186,8 @@ class RigModel:
         self.min_separation = math.radians(rig["min_separation_deg"])
         h = rig["holder"]
         self.max_theta = math.radians(h["max_theta_deg"])
-        rim = holder_rim(rig)
-        self.rim_height = rim.height if rim is not None else 0.0
-        self.rim_half_size = (rim.half_size if rim is not None else float(h["rim_half_size_mm"]) / 1000.0)
+        self.rim_height = h["rim_height_mm"] / 1000.0  # the validated section: holder_rim's values
+        self.rim_half_size = h["rim_half_size_mm"] / 1000.0
         self.max_hidden_fraction = h["max_hidden_fraction"]
         self.opening_half_size = float(opening_size) / 2  # metres
         if self.rim_half_size < self.opening_half_size:
